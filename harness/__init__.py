@@ -1,0 +1,1 @@
+"""harness: what one THAW run does."""

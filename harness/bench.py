@@ -1,0 +1,127 @@
+"""`thaw bench latency`: predict_action latency and peak memory, distilled vs baseline.
+
+Peak memory: each variant alone in its own process. Latency: both variants in one process with
+their calls interleaved, so the ratio is measured side by side. The distilled student is
+exported (projector dropped) before it is measured, as it would be deployed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing as mp
+import resource
+import statistics
+import time
+from typing import Any
+
+import torch
+
+from harness.config import load_config
+
+
+def _peak_rss_gb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # ru_maxrss is KiB on Linux
+
+
+def _build(preset, overrides, variant, device):
+    from harness.export import deployable
+    from harness.models.policy import QwenGR00T
+
+    cfg = load_config(preset, overrides=overrides)
+    align = cfg.align if variant == "distilled" else dataclasses.replace(cfg.align, weight=0.0)
+    torch.manual_seed(0)
+    trained = QwenGR00T.build(cfg.model, align)
+    has_projector = trained.projector is not None
+    return cfg, deployable(trained).to(device), has_projector
+
+
+def _inputs(cfg):
+    V, S = len(cfg.model.views), cfg.model.image_size
+    gen = torch.Generator().manual_seed(0)
+    images = torch.randint(0, 255, (1, V, S, S, 3), dtype=torch.uint8, generator=gen)
+    state = torch.randn(1, cfg.model.head.state_dim, generator=gen)
+    return images, ["pick up the red cube and place it in the bin"], state
+
+
+def _timed_call(policy, inputs, device) -> float:
+    cuda = device.startswith("cuda")
+    if cuda:
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    policy.predict_action(*inputs)
+    if cuda:
+        torch.cuda.synchronize()
+    return time.perf_counter() - t0
+
+
+def _memory(preset, overrides, variant, device, warmup) -> dict[str, Any]:
+    """Peak memory of one variant alone (own process), after a few calls."""
+    cfg, policy, has_projector = _build(preset, overrides, variant, device)
+    if device.startswith("cuda"):
+        torch.cuda.reset_peak_memory_stats()
+    inputs = _inputs(cfg)
+    for _ in range(max(warmup, 1)):
+        _timed_call(policy, inputs, device)
+    peak = torch.cuda.max_memory_allocated() / 1e9 if device.startswith("cuda") else _peak_rss_gb()
+    return {"variant": variant, "trained_with_projector": has_projector,
+            "params": sum(p.numel() for p in policy.parameters()), "peak_gb": peak,
+            "peak_kind": "CUDA allocated" if device.startswith("cuda") else "process peak RSS"}
+
+
+def _latency(preset, overrides, device, iters, warmup) -> dict[str, list[float]]:
+    """Both variants in one process, calls interleaved, so drift hits them equally."""
+    built = {v: _build(preset, overrides, v, device) for v in ("baseline", "distilled")}
+    inputs = _inputs(built["baseline"][0])
+    times = {v: [] for v in built}
+    for i in range(warmup + iters):
+        for v, (_, policy, _) in built.items():
+            t = _timed_call(policy, inputs, device)
+            if i >= warmup:
+                times[v].append(t)
+    return times
+
+
+def _child(queue, fn, threads, *args):
+    try:
+        if threads:
+            torch.set_num_threads(threads)
+        queue.put(fn(*args))
+    except BaseException as exc:  # report, do not hang the parent
+        queue.put({"error": f"{type(exc).__name__}: {exc}"})
+
+
+def _in_process(fn, threads, *args):
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_child, args=(queue, fn, threads, *args))
+    proc.start()
+    result = queue.get()
+    proc.join()
+    if isinstance(result, dict) and "error" in result:
+        raise RuntimeError(f"benchmark process failed: {result['error']}")
+    return result
+
+
+def latency(preset: str | None, overrides: list[str], device: str = "cpu", iters: int = 20, warmup: int = 3,
+            threads: int | None = None) -> list[dict[str, Any]]:
+    cfg = load_config(preset, overrides=overrides)  # fail fast on bad input, in this process
+    if cfg.align.weight == 0:
+        overrides = [*overrides, "align.weight=0.5"]
+    results = [_in_process(_memory, threads, preset, overrides, v, device, warmup) for v in ("baseline", "distilled")]
+    times = _in_process(_latency, threads, preset, overrides, device, iters, warmup)
+    for r in results:
+        t = sorted(times[r["variant"]])
+        r.update(median_ms=1000 * statistics.median(t), p90_ms=1000 * t[int(0.9 * (len(t) - 1))], iters=iters)
+    return results
+
+
+def format_latency(results: list[dict[str, Any]], label: str, device: str) -> str:
+    base, dist = results
+    lines = [f"predict_action latency, {label} on {device} (one backbone prefill + flow steps, batch 1)",
+             f"{'variant':<10} {'params':>14} {'median ms':>10} {'p90 ms':>9} {'peak GB':>8}  ({base['peak_kind']})"]
+    for r in results:
+        lines.append(f"{r['variant']:<10} {r['params']:>14,} {r['median_ms']:>10.2f} {r['p90_ms']:>9.2f} {r['peak_gb']:>8.3f}")
+    lines.append(f"distilled/baseline: latency {dist['median_ms'] / base['median_ms']:.2f}, "
+                 f"memory {dist['peak_gb'] / base['peak_gb']:.2f}, params {dist['params'] / base['params']:.2f} "
+                 f"(median of {base['iters']} calls each)")
+    return "\n".join(lines)

@@ -1,0 +1,248 @@
+"""Config loading: presets and YAML files merged with dotted overrides into frozen dataclasses.
+
+    cfg = load_config(preset="tiny", overrides=["train.steps=200", "align.weight=0"])
+
+Unknown keys fail with the nearest valid name; a value of the wrong type names the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import types
+import typing
+from functools import cache
+from pathlib import Path
+from typing import Any, Literal, Union
+
+import yaml
+
+from harness.config_schema import RunConfig
+from harness.errors import ConfigError
+
+PRESET_DIR = Path(__file__).parent / "presets"
+
+__all__ = [
+    "RunConfig",
+    "apply_overrides",
+    "config_to_dict",
+    "from_dict",
+    "list_presets",
+    "load_config",
+    "preset_dict",
+    "read_yaml",
+]
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file '{path}' does not exist")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file '{path}' is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file '{path}' must hold a mapping at top level, got {type(data).__name__}")
+    return data
+
+
+def _deep_merge(base: dict, update: dict) -> dict:
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+@cache
+def _preset_files() -> dict[str, Path]:
+    return {p.stem: p for p in sorted(PRESET_DIR.glob("*.yaml"))}
+
+
+def list_presets() -> dict[str, str]:
+    """Preset name -> its one-line description."""
+    return {name: str(read_yaml(path).get("description", "")) for name, path in _preset_files().items()}
+
+
+def preset_dict(name: str, _seen: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A preset as a raw mapping, with its `base:` chain merged in (base first)."""
+    files = _preset_files()
+    if name not in files:
+        near = difflib.get_close_matches(name, files, n=1)
+        hint = f" (did you mean '{near[0]}'?)" if near else f"; known presets: {', '.join(files)}"
+        raise ConfigError(f"unknown preset '{name}'{hint}")
+    if name in _seen:
+        raise ConfigError(f"preset '{name}' inherits from itself through {' -> '.join(_seen)}")
+    data = read_yaml(files[name])
+    base = data.pop("base", None)
+    if base is not None:
+        data = _deep_merge(preset_dict(str(base), (*_seen, name)), data)
+    data.setdefault("name", name)
+    return data
+
+
+def _parse_override(text: str) -> tuple[list[str], Any]:
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"override '{text}' must look like key.path=value, e.g. train.steps=200")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    return key.strip().split("."), value
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """Set `a.b.c=value` pairs in a nested mapping; values are parsed as YAML scalars/lists."""
+    out = _deep_merge({}, data)
+    for text in overrides:
+        path, value = _parse_override(text)
+        node = out
+        for part in path[:-1]:
+            child = node.get(part)
+            if not isinstance(child, dict):
+                child = {}
+                node[part] = child
+            node = child
+        node[path[-1]] = value
+    return out
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return " | ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in typing.get_args(tp))
+    if origin is tuple:
+        return f"list of {_type_name(typing.get_args(tp)[0])}"
+    if tp is type(None):
+        return "null"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    """Check `value` against the annotation `tp`; return it in the dataclass's own form."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where} must be a mapping of {tp.__name__} fields, got {value!r}")
+        return from_dict(tp, value, where)
+    if origin in (Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, where)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{where} must be {_type_name(tp)}, got {value!r}")
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        if value not in choices:
+            near = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1)
+            hint = f" (did you mean '{near[0]}'?)" if near else ""
+            raise ConfigError(f"{where} must be one of {', '.join(map(repr, choices))}, got {value!r}{hint}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where} must be {_type_name(tp)}, got {value!r}")
+        (item,) = typing.get_args(tp)[:1]
+        return tuple(_coerce(v, item, f"{where}[{i}]") for i, v in enumerate(value))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        return value
+    raise TypeError(f"unsupported config annotation {tp!r} at {where}")
+
+
+@cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any:
+    """Build dataclass `cls` from a nested mapping, strictly."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = _hints(cls)
+    kwargs = {}
+    for key, value in data.items():
+        dotted = f"{where}.{key}" if where else str(key)
+        if key not in fields:
+            near = difflib.get_close_matches(str(key), fields, n=1, cutoff=0.5)
+            prefix = f"{where}." if where else ""
+            hint = f" (did you mean '{prefix}{near[0]}'?)" if near else f"; valid keys: {', '.join(fields)}"
+            raise ConfigError(f"unknown config key '{dotted}'{hint}")
+        kwargs[key] = _coerce(value, hints[key], dotted)
+    return cls(**kwargs)
+
+
+def config_to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain nested dict (tuples as lists) suitable for YAML/JSON."""
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, tuple | list):
+            return [plain(x) for x in v]
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return v
+
+    return plain(dataclasses.asdict(cfg))
+
+
+def load_config(
+    preset: str | None = None,
+    file: str | Path | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
+) -> RunConfig:
+    """Preset, then file, then overrides, each layered on the last; validated at the end."""
+    data: dict[str, Any] = {}
+    if preset is not None:
+        data = preset_dict(preset)
+    if file is not None:
+        data = _deep_merge(data, read_yaml(file))
+    data.pop("base", None)
+    data = apply_overrides(data, overrides)
+    cfg = from_dict(RunConfig, data)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: RunConfig) -> None:
+    """Cross-field checks that single field types cannot express."""
+    if cfg.align.weight < 0:
+        raise ConfigError(f"align.weight must be >= 0, got {cfg.align.weight}")
+    if cfg.align.weight > 0 and cfg.align.teacher_dim is None and cfg.align.cache is None:
+        raise ConfigError("align.weight > 0 needs align.teacher_dim or align.cache (or set align.weight=0 for a baseline)")
+    if not cfg.model.views:
+        raise ConfigError("model.views must name at least one camera view")
+    for name in ("chunk", "action_dim", "state_dim", "flow_steps", "hidden", "layers", "heads"):
+        if getattr(cfg.model.head, name) < 1:
+            raise ConfigError(f"model.head.{name} must be >= 1, got {getattr(cfg.model.head, name)}")
+    if cfg.model.head.hidden % cfg.model.head.heads:
+        raise ConfigError(
+            f"model.head.hidden ({cfg.model.head.hidden}) must be divisible by model.head.heads ({cfg.model.head.heads})"
+        )
+    if cfg.train.batch_size % cfg.train.per_device_batch:
+        raise ConfigError(
+            f"train.batch_size ({cfg.train.batch_size}) must be a multiple of train.per_device_batch "
+            f"({cfg.train.per_device_batch})"
+        )

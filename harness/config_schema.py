@@ -1,0 +1,121 @@
+"""Typed, frozen configs for one run.
+
+Every field has a default so a preset only states what differs. `harness.config` turns YAML
+and dotted overrides into these classes and rejects unknown keys and wrong types.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+Family = Literal["qwen3_vl", "qwen3_5", "internvl"]
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    family: Family = "qwen3_vl"
+    # Local folder written by `save_pretrained` (config.json + weights). None builds the
+    # architecture named by `arch` with random weights (tests, latency benchmarks).
+    weights: str | None = None
+    arch: str = "tiny"
+    dtype: Literal["float32", "bfloat16", "float16"] = "float32"
+    image_mean: tuple[float, ...] = (0.5, 0.5, 0.5)
+    image_std: tuple[float, ...] = (0.5, 0.5, 0.5)
+    gradient_checkpointing: bool = False
+    freeze_vision: bool = False
+
+
+@dataclass(frozen=True)
+class HeadConfig:
+    """GR00T-style flow-matching action expert."""
+
+    hidden: int = 64
+    layers: int = 2
+    heads: int = 4
+    mlp_ratio: int = 4
+    chunk: int = 8  # K: actions predicted per chunk
+    action_dim: int = 7
+    state_dim: int = 9
+    flow_steps: int = 4  # Euler steps at inference, tau 1 -> 0
+    # Training-time distribution of the flow time tau (tau=1 is noise, paper convention).
+    # "beta" is GR00T's Beta(alpha, beta) on its data-time t, mapped to tau = 1 - t.
+    time_sampling: Literal["uniform", "beta"] = "uniform"
+    beta_alpha: float = 1.5
+    beta_beta: float = 1.0
+    # Backbone layer the action head attends to: an index, a depth fraction, or "final".
+    layer: int | str = "final"
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    head: HeadConfig = field(default_factory=HeadConfig)
+    views: tuple[str, ...] = ("agentview", "wrist")
+    image_size: int = 64
+    max_instruction_tokens: int = 48
+    padding_side: Literal["left", "right"] = "right"
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    """The THAW term: lambda * (1 - cos(projector(pooled student view), teacher view))."""
+
+    weight: float = 0.5
+    # Student layer to align: an index into hidden states (0 = embeddings), a depth fraction
+    # "1/3", "1/2", "2/3", or "final" (Table V).
+    layer: int | str = "final"
+    teacher: str | None = None
+    teacher_dim: int | None = None  # D_t; read from the cache when training with one
+    cache: str | None = None
+    projector_hidden: int = 0  # 0: auto-size to max(D_s, D_t)
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    benchmark: str = "tabletop-mini"
+    dataset: str | None = None  # local dataset folder (LeRobot layout)
+    tasks: tuple[str, ...] = ()
+    episodes_per_task: int = 50
+    num_workers: int = 0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 200
+    batch_size: int = 8  # effective batch: per_device_batch * accumulation * world size
+    per_device_batch: int = 8
+    lr: float = 1e-4
+    backbone_lr: float | None = None  # None: same as lr
+    head_lr: float | None = None
+    projector_lr: float | None = None
+    weight_decay: float = 0.01
+    warmup_steps: int = 10
+    min_lr_ratio: float = 0.1
+    grad_clip: float = 1.0
+    seed: int = 0
+    checkpoint_every: int = 100
+    keep_last: int = 2
+    device: str = "auto"
+    precision: Literal["fp32", "bf16"] = "fp32"
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    seeds: tuple[int, ...] = (0, 1)
+    device_slots: tuple[str, ...] = ("local-a", "local-b")
+    episodes_per_task: int = 10
+    replan_every: int = 4
+    max_steps: int | None = None
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    name: str = "run"
+    description: str = ""
+    out_dir: str = "runs"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)

@@ -1,0 +1,166 @@
+"""Backbone families and their named architectures (for building from a config).
+
+A family says which `transformers` classes implement it and which special tokens frame a
+view's image placeholder run. An architecture is a set of config dimensions: `tiny` for tests
+and CPU runs, and the paper's student sizes (dimensions as released) for random-weight
+benchmarks. Real weights are loaded from a local folder instead (see `harness.models.backbone`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from harness.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Family:
+    name: str
+    config_class: str
+    model_class: str
+    start_token: str
+    end_token: str
+    image_token: str
+    extra_tokens: tuple[str, ...] = ()
+
+    @property
+    def special_tokens(self) -> list[str]:
+        return [self.start_token, self.end_token, self.image_token, *self.extra_tokens]
+
+    def classes(self):
+        import transformers
+
+        return getattr(transformers, self.config_class), getattr(transformers, self.model_class)
+
+
+FAMILIES: dict[str, Family] = {
+    "qwen3_vl": Family("qwen3_vl", "Qwen3VLConfig", "Qwen3VLForConditionalGeneration",
+                       "<|vision_start|>", "<|vision_end|>", "<|image_pad|>", ("<|video_pad|>",)),
+    "qwen3_5": Family("qwen3_5", "Qwen3_5Config", "Qwen3_5ForConditionalGeneration",
+                      "<|vision_start|>", "<|vision_end|>", "<|image_pad|>", ("<|video_pad|>",)),
+    "internvl": Family("internvl", "InternVLConfig", "InternVLForConditionalGeneration",
+                       "<img>", "</img>", "<IMG_CONTEXT>"),
+}
+
+
+def family(name: str) -> Family:
+    if name not in FAMILIES:
+        raise ConfigError(f"model.backbone.family '{name}' is not supported; choose one of {', '.join(FAMILIES)}")
+    return FAMILIES[name]
+
+
+def _qwen_vision(**kw: Any) -> dict[str, Any]:
+    base = dict(patch_size=16, temporal_patch_size=2, spatial_merge_size=2, num_position_embeddings=2304)
+    return {**base, **kw}
+
+
+# Each entry: family -> arch -> function(specials: token->id, image_size) -> config kwargs.
+def _qwen3_vl_tiny(ids, image_size):
+    return dict(
+        text_config=dict(vocab_size=_vocab(ids), hidden_size=64, intermediate_size=128, num_hidden_layers=4,
+                         num_attention_heads=4, num_key_value_heads=2, head_dim=16, max_position_embeddings=4096,
+                         # head_dim 16 -> 8 rotary frequencies; mrope_section must sum to 8
+                         rope_parameters=dict(rope_type="default", rope_theta=5e6, mrope_section=[4, 2, 2],
+                                              mrope_interleaved=True)),
+        vision_config=_qwen_vision(depth=2, hidden_size=64, intermediate_size=128, num_heads=4, out_hidden_size=64,
+                                   num_position_embeddings=256, deepstack_visual_indexes=[0, 1]),
+    )
+
+
+def _qwen3_vl_4b(ids, image_size):
+    return dict(
+        text_config=dict(vocab_size=151936, hidden_size=2560, intermediate_size=9728, num_hidden_layers=36,
+                         num_attention_heads=32, num_key_value_heads=8, head_dim=128, max_position_embeddings=262144,
+                         tie_word_embeddings=True,
+                         rope_parameters=dict(rope_type="default", rope_theta=5e6, mrope_section=[24, 20, 20],
+                                              mrope_interleaved=True)),
+        vision_config=_qwen_vision(depth=24, hidden_size=1024, intermediate_size=4096, num_heads=16,
+                                   out_hidden_size=2560, deepstack_visual_indexes=[5, 11, 17]),
+        tie_word_embeddings=True,
+    )
+
+
+def _qwen3_5_tiny(ids, image_size):
+    return dict(
+        text_config=dict(vocab_size=_vocab(ids), hidden_size=64, intermediate_size=128, num_hidden_layers=4,
+                         num_attention_heads=4, num_key_value_heads=2, head_dim=32,
+                         # 4 layers -> three linear-attention layers then one full-attention layer
+                         linear_num_key_heads=2, linear_num_value_heads=4, linear_key_head_dim=16,
+                         linear_value_head_dim=16, linear_conv_kernel_dim=4, max_position_embeddings=4096,
+                         # rotary dim 32 * 0.25 = 8 -> 4 frequencies; mrope_section sums to 4
+                         rope_parameters=dict(rope_type="default", rope_theta=1e7, partial_rotary_factor=0.25,
+                                              mrope_section=[2, 1, 1], mrope_interleaved=True)),
+        vision_config=_qwen_vision(depth=2, hidden_size=64, intermediate_size=128, num_heads=4, out_hidden_size=64,
+                                   num_position_embeddings=256),
+    )
+
+
+def _qwen3_5_0p8b(ids, image_size):
+    return dict(
+        text_config=dict(vocab_size=248320, hidden_size=1024, intermediate_size=3584, num_hidden_layers=24,
+                         num_attention_heads=8, num_key_value_heads=2, head_dim=256,
+                         linear_num_key_heads=16, linear_num_value_heads=16, linear_key_head_dim=128,
+                         linear_value_head_dim=128, linear_conv_kernel_dim=4, max_position_embeddings=262144,
+                         tie_word_embeddings=True,
+                         rope_parameters=dict(rope_type="default", rope_theta=1e7, partial_rotary_factor=0.25,
+                                              mrope_section=[11, 11, 10], mrope_interleaved=True)),
+        vision_config=_qwen_vision(depth=12, hidden_size=768, intermediate_size=3072, num_heads=12,
+                                   out_hidden_size=1024),
+        tie_word_embeddings=True,
+    )
+
+
+def _internvl_tiny(ids, image_size):
+    patch = 8
+    return dict(
+        vision_config=dict(hidden_size=64, num_hidden_layers=2, num_attention_heads=4, intermediate_size=128,
+                           image_size=image_size, patch_size=patch),
+        text_config=dict(model_type="qwen2", vocab_size=_vocab(ids), hidden_size=64, intermediate_size=128,
+                         num_hidden_layers=4, num_attention_heads=4, num_key_value_heads=2),
+        downsample_ratio=0.5,
+        image_seq_length=(image_size // patch) ** 2 // 4,
+    )
+
+
+def _internvl_1b(ids, image_size):
+    patch = 14
+    return dict(
+        vision_config=dict(hidden_size=1024, num_hidden_layers=24, num_attention_heads=16, intermediate_size=4096,
+                           image_size=image_size, patch_size=patch),
+        text_config=dict(model_type="qwen2", vocab_size=151674, hidden_size=896, intermediate_size=4864,
+                         num_hidden_layers=24, num_attention_heads=14, num_key_value_heads=2,
+                         rope_theta=1e6, tie_word_embeddings=True, max_position_embeddings=32768),
+        downsample_ratio=0.5,
+        image_seq_length=(image_size // patch) ** 2 // 4,
+    )
+
+
+def _vocab(ids: dict[str, int]) -> int:
+    # room for the byte tokenizer and its specials, rounded up for tidy embedding shapes
+    return (max(ids.values()) + 1 + 15) // 16 * 16
+
+
+ARCHITECTURES = {
+    "qwen3_vl": {"tiny": _qwen3_vl_tiny, "qwen3_vl_4b": _qwen3_vl_4b},
+    "qwen3_5": {"tiny": _qwen3_5_tiny, "qwen3_5_0p8b": _qwen3_5_0p8b},
+    "internvl": {"tiny": _internvl_tiny, "internvl_1b": _internvl_1b},
+}
+
+
+def build_hf_config(family_name: str, arch: str, ids: dict[str, int], image_size: int):
+    """A transformers config for `arch`, with special token ids taken from the tokenizer."""
+    fam = family(family_name)
+    archs = ARCHITECTURES[fam.name]
+    if arch not in archs:
+        raise ConfigError(
+            f"model.backbone.arch '{arch}' is not defined for family '{fam.name}'; choose one of {', '.join(archs)}"
+        )
+    kwargs = archs[arch](ids, image_size)
+    config_cls, _ = fam.classes()
+    if fam.name == "internvl":
+        kwargs["image_token_id"] = ids[fam.image_token]
+    else:
+        kwargs.update(image_token_id=ids[fam.image_token], video_token_id=ids["<|video_pad|>"],
+                      vision_start_token_id=ids[fam.start_token], vision_end_token_id=ids[fam.end_token])
+    return config_cls(**kwargs)

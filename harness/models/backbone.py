@@ -1,0 +1,211 @@
+"""The vision-language backbone: a `transformers` model, its tokenizer and image processor.
+
+`VLBackbone.encode` turns per-view images and instructions into the model's inputs (one
+framed image-placeholder run per view, then the instruction, padded to a batch);
+`VLBackbone.forward` runs ONE prefill and returns the hidden states the caller asks for.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from harness.config_schema import BackboneConfig, ModelConfig
+from harness.errors import ConfigError
+from harness.models.architectures import Family, build_hf_config, family
+from harness.models.spans import view_token_masks
+from harness.models.tokenizer import build_byte_tokenizer, special_ids
+
+DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+DEPTH_FRACTIONS = {"1/3": 1 / 3, "1/2": 1 / 2, "2/3": 2 / 3, "final": 1.0}
+
+
+def resolve_layer(layer: int | str, num_layers: int, field: str) -> int:
+    """Index into `hidden_states` (0 = embeddings, num_layers = final) for an index or depth fraction."""
+    if isinstance(layer, str):
+        if layer not in DEPTH_FRACTIONS:
+            raise ConfigError(f"{field} must be an integer or one of {', '.join(DEPTH_FRACTIONS)}, got '{layer}'")
+        return round(DEPTH_FRACTIONS[layer] * num_layers)
+    index = layer + num_layers + 1 if layer < 0 else layer
+    if not 0 <= index <= num_layers:
+        raise ConfigError(
+            f"{field}={layer} is out of range: this backbone has {num_layers} layers "
+            f"(use 0..{num_layers}, a negative index, or a depth fraction like 1/2)"
+        )
+    return index
+
+
+def _image_processor(fam: Family, hf_config, cfg: ModelConfig):
+    bb = cfg.backbone
+    if fam.name == "internvl":
+        from transformers import GotOcr2ImageProcessorPil
+
+        size = hf_config.vision_config.image_size
+        size = size[0] if isinstance(size, list | tuple) else size
+        return GotOcr2ImageProcessorPil(size={"height": size, "width": size}, crop_to_patches=False,
+                                        image_mean=list(bb.image_mean), image_std=list(bb.image_std))
+    from transformers import Qwen2VLImageProcessorPil
+
+    vc = hf_config.vision_config
+    return Qwen2VLImageProcessorPil(
+        patch_size=vc.patch_size, temporal_patch_size=vc.temporal_patch_size, merge_size=vc.spatial_merge_size,
+        image_mean=list(bb.image_mean), image_std=list(bb.image_std),
+        # small bounds so views are never resized away from the configured resolution
+        size={"shortest_edge": 32 * 32, "longest_edge": 4096 * 4096},
+    )
+
+
+def _load_tokenizer(folder: Path, fam: Family):
+    from transformers import AutoTokenizer
+
+    try:
+        return AutoTokenizer.from_pretrained(str(folder))
+    except (OSError, ValueError):
+        # a weights folder without tokenizer files: the byte tokenizer keeps it usable
+        return build_byte_tokenizer(["<|pad|>", *fam.special_tokens])
+
+
+class VLBackbone(nn.Module):
+    """A base VL model (no LM head) plus everything needed to feed it."""
+
+    def __init__(self, vlm: nn.Module, hf_config, tokenizer, cfg: ModelConfig):
+        super().__init__()
+        self.vlm = vlm
+        self.hf_config = hf_config
+        self.tokenizer = tokenizer
+        self.cfg = cfg
+        self.family = family(cfg.backbone.family)
+        try:
+            self.ids = special_ids(tokenizer, self.family.special_tokens[:3])
+        except KeyError as exc:
+            raise ConfigError(
+                f"the tokenizer of model.backbone.weights lacks the {self.family.name} special token {exc}"
+            ) from None
+        self.image_token_id = self.ids[self.family.image_token]
+        self.pad_token_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0
+        self.processor = _image_processor(self.family, hf_config, cfg)
+        text = hf_config.text_config
+        self.num_layers = int(text.num_hidden_layers)
+        self.hidden_size = int(text.hidden_size)
+
+    # ---- construction -------------------------------------------------------------------
+    @classmethod
+    def build(cls, cfg: ModelConfig) -> VLBackbone:
+        """From `cfg.backbone.weights` (a local folder) or, if unset, the named architecture."""
+        bb = cfg.backbone
+        fam = family(bb.family)
+        _, model_cls = fam.classes()
+        dtype = DTYPES[bb.dtype]
+        if bb.weights is not None:
+            folder = Path(os.path.expanduser(bb.weights))
+            if not (folder / "config.json").is_file():
+                raise ConfigError(
+                    f"model.backbone.weights: '{folder}' is not a model folder (expected config.json and "
+                    f"*.safetensors written by save_pretrained); set it to a local folder or null for random weights"
+                )
+            model = model_cls.from_pretrained(str(folder), dtype=dtype)
+            tokenizer = _load_tokenizer(folder, fam)
+            hf_config = model.config
+        else:
+            tokenizer = build_byte_tokenizer(["<|pad|>", *fam.special_tokens])
+            ids = special_ids(tokenizer, fam.special_tokens)
+            hf_config = build_hf_config(fam.name, bb.arch, ids, cfg.image_size)
+            model = model_cls._from_config(hf_config, dtype=dtype)
+        return cls.from_hf(model, tokenizer, cfg)
+
+    @classmethod
+    def from_hf(cls, model: nn.Module, tokenizer, cfg: ModelConfig) -> VLBackbone:
+        vlm = model.model  # the base model; the LM head is not used by a policy
+        if cfg.backbone.gradient_checkpointing:
+            model.gradient_checkpointing_enable()
+        if cfg.backbone.freeze_vision:
+            for p in _vision_tower(vlm).parameters():
+                p.requires_grad_(False)
+        return cls(vlm, model.config, tokenizer, cfg)
+
+    # ---- inputs -----------------------------------------------------------------------------
+    def tokens_per_view(self, grid_thw: torch.Tensor | None) -> list[int]:
+        if self.family.name == "internvl":
+            return [int(self.hf_config.image_seq_length)] * (0 if grid_thw is None else len(grid_thw))
+        merge = int(self.hf_config.vision_config.spatial_merge_size)
+        return [int(g.prod()) // merge**2 for g in grid_thw]
+
+    def encode(self, images: torch.Tensor | np.ndarray, instructions: list[str]) -> dict[str, torch.Tensor]:
+        """images: uint8 [B, V, H, W, 3]; instructions: B strings -> model inputs (CPU tensors)."""
+        images = images.cpu().numpy() if torch.is_tensor(images) else np.asarray(images)
+        B, V = images.shape[:2]
+        if V != len(self.cfg.views):
+            raise ValueError(f"got {V} views per sample, model.views names {len(self.cfg.views)}")
+        flat = [images[b, v] for b in range(B) for v in range(V)]  # sample-major, views in order
+        enc = self.processor(images=flat, return_tensors="pt")
+        grid = enc.get("image_grid_thw")
+        if self.family.name == "internvl":
+            counts = [int(self.hf_config.image_seq_length)] * (B * V)
+        else:
+            counts = self.tokens_per_view(grid)
+        text = self.tokenizer(list(instructions), add_special_tokens=False, truncation=True,
+                              max_length=self.cfg.max_instruction_tokens)["input_ids"]
+        start, end = self.ids[self.family.start_token], self.ids[self.family.end_token]
+        rows = []
+        for b in range(B):
+            row: list[int] = []
+            for v in range(V):
+                row += [start] + [self.image_token_id] * counts[b * V + v] + [end]
+            rows.append(row + list(text[b]))
+        length = max(len(r) for r in rows)
+        input_ids = torch.full((B, length), self.pad_token_id, dtype=torch.long)
+        attention = torch.zeros((B, length), dtype=torch.long)
+        for b, row in enumerate(rows):
+            sl = slice(length - len(row), length) if self.cfg.padding_side == "left" else slice(0, len(row))
+            input_ids[b, sl] = torch.tensor(row)
+            attention[b, sl] = 1
+        inputs = {"input_ids": input_ids, "attention_mask": attention, "pixel_values": enc["pixel_values"]}
+        if self.family.name == "internvl":
+            # the Qwen2 LM numbers positions from 0 at the first real token only if told so;
+            # without this, left padding would shift every position of a shorter row
+            inputs["position_ids"] = (attention.cumsum(1) - 1).clamp_min(0)
+        if grid is not None:
+            inputs["image_grid_thw"] = grid
+            # 1 marks image positions; required with image_grid_thw for multimodal RoPE
+            inputs["mm_token_type_ids"] = (input_ids == self.image_token_id).long()
+        return inputs
+
+    def view_masks(self, input_ids: torch.Tensor) -> torch.Tensor:
+        return view_token_masks(input_ids, self.image_token_id, len(self.cfg.views))
+
+    # ---- forward ----------------------------------------------------------------------------
+    def forward(self, inputs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        """One prefill; returns all hidden states (index 0 = embeddings, -1 = final layer)."""
+        dtype = next(self.vlm.parameters()).dtype
+        kwargs = dict(inputs)
+        kwargs["pixel_values"] = kwargs["pixel_values"].to(dtype)
+        out = self.vlm(**kwargs, output_hidden_states=True, use_cache=False, return_dict=True)
+        return out.hidden_states
+
+
+def _vision_tower(vlm: nn.Module) -> nn.Module:
+    for name in ("visual", "vision_tower"):
+        if hasattr(vlm, name):
+            return getattr(vlm, name)
+    raise AttributeError(f"{type(vlm).__name__} has no vision tower attribute")
+
+
+def save_random_backbone(family_name: str, arch: str, out_dir: str | Path, image_size: int = 64, seed: int = 0) -> Path:
+    """Write a random-weight backbone folder (model + tokenizer) loadable with `from_pretrained`.
+
+    Used by tests and by anyone who wants to try the weights-folder path without a download.
+    """
+    fam = family(family_name)
+    _, model_cls = fam.classes()
+    tokenizer = build_byte_tokenizer(["<|pad|>", *fam.special_tokens])
+    hf_config = build_hf_config(fam.name, arch, special_ids(tokenizer, fam.special_tokens), image_size)
+    torch.manual_seed(seed)
+    model = model_cls._from_config(hf_config)
+    out = Path(out_dir)
+    model.save_pretrained(str(out))
+    tokenizer.save_pretrained(str(out))
+    return out

@@ -1,0 +1,156 @@
+"""QwenGR00T: a VL backbone + a flow-matching action head, optionally with the THAW projector.
+
+Training: one backbone prefill gives hidden states; the head regresses eps - a at a random
+flow time; when `align.weight > 0` each view's image tokens at the aligned layer are
+mean-pooled, projected and compared to the cached teacher feature.
+Inference: one prefill, then `flow_steps` Euler steps from tau = 1 (noise) to 0 (actions).
+The projector exists only for training; `save_pretrained(..., deploy=True)` drops it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from harness.batch import Batch
+from harness.config import config_to_dict, from_dict
+from harness.config_schema import AlignConfig, ModelConfig
+from harness.errors import ConfigError
+from harness.models.action_head import FlowActionHead, flow_interpolant, sample_tau
+from harness.models.align import Projector, alignment_loss
+from harness.models.backbone import VLBackbone, resolve_layer
+from harness.models.spans import pool_views
+
+POLICY_FORMAT = "thaw-policy/1"
+PROJECTOR_PREFIX = "projector."
+
+
+class QwenGR00T(nn.Module):
+    def __init__(self, backbone: VLBackbone, cfg: ModelConfig, align: AlignConfig | None = None):
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = backbone
+        self.head = FlowActionHead(cfg.head, backbone.hidden_size)
+        self.head_layer = resolve_layer(cfg.head.layer, backbone.num_layers, "model.head.layer")
+        self.align_cfg = align if align is not None and align.weight > 0 else None
+        self.projector: Projector | None = None  # a true baseline has no projector at all
+        self.align_layer: int | None = None
+        if self.align_cfg is not None:
+            if self.align_cfg.teacher_dim is None:
+                raise ConfigError("align.teacher_dim is unset: give it, or a cache that states it, or align.weight=0")
+            self.align_layer = resolve_layer(self.align_cfg.layer, backbone.num_layers, "align.layer")
+            self.projector = Projector(backbone.hidden_size, self.align_cfg.teacher_dim,
+                                       self.align_cfg.projector_hidden)
+
+    @classmethod
+    def build(cls, model: ModelConfig, align: AlignConfig | None = None) -> QwenGR00T:
+        return cls(VLBackbone.build(model), model, align)
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.head.parameters()).device
+
+    # ---- training ---------------------------------------------------------------------------
+    def _inputs(self, images, instructions) -> dict[str, torch.Tensor]:
+        inputs = self.backbone.encode(images, instructions)
+        return {k: v.to(self.device) for k, v in inputs.items()}
+
+    def forward(self, batch: Batch, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        """Losses for one batch: `loss` = action_loss + lambda * align_loss."""
+        inputs = self._inputs(batch["images"], batch["instruction"])
+        hidden = self.backbone(inputs)
+        actions = batch["actions"].to(self.device, torch.float32)
+        state = batch["state"].to(self.device, torch.float32)
+        noise = torch.randn(actions.shape, generator=generator, device=self.device)
+        tau = sample_tau(self.cfg.head, actions.shape[0], generator, self.device)
+        context = self.head.encode_context(hidden[self.head_layer])
+        velocity = self.head(flow_interpolant(actions, noise, tau), tau, state, context, inputs["attention_mask"])
+        action_loss = (velocity - (noise - actions)).pow(2).mean()
+        out = {"action_loss": action_loss, "loss": action_loss}
+        if self.projector is not None:
+            if "teacher_features" not in batch:
+                raise ValueError("align.weight > 0 but the batch carries no teacher_features (is the cache joined?)")
+            pooled = pool_views(hidden[self.align_layer], self.backbone.view_masks(inputs["input_ids"]))
+            align = alignment_loss(self.projector(pooled), batch["teacher_features"].to(self.device))
+            out["align_loss"] = align
+            out["loss"] = action_loss + self.align_cfg.weight * align
+        return out
+
+    # ---- inference --------------------------------------------------------------------------
+    @torch.no_grad()
+    def predict_action(self, images, instructions: list[str], state: torch.Tensor,
+                       generator: torch.Generator | None = None, steps: int | None = None) -> torch.Tensor:
+        """Action chunk [B, K, action_dim]: one backbone prefill, then Euler steps tau 1 -> 0."""
+        steps = steps or self.cfg.head.flow_steps
+        inputs = self._inputs(images, instructions)
+        hidden = self.backbone(inputs)
+        context = self.head.encode_context(hidden[self.head_layer])
+        state = state.to(self.device, torch.float32)
+        B, K, A = state.shape[0], self.cfg.head.chunk, self.cfg.head.action_dim
+        x = torch.randn((B, K, A), generator=generator, device=self.device)
+        dt = 1.0 / steps
+        for i in range(steps):
+            tau = torch.full((B,), 1.0 - i * dt, device=self.device)
+            x = x - dt * self.head(x, tau, state, context, inputs["attention_mask"])
+        return x
+
+    # ---- persistence ------------------------------------------------------------------------
+    def deploy_state_dict(self) -> dict[str, torch.Tensor]:
+        """Weights of the deployable policy: everything but the projector."""
+        return {k: v for k, v in self.state_dict().items() if not k.startswith(PROJECTOR_PREFIX)}
+
+    def save_pretrained(self, folder: str | Path, deploy: bool = False, extra: dict[str, Any] | None = None) -> Path:
+        """Write policy.json, model.safetensors and backbone/ (HF config + tokenizer).
+
+        deploy=True drops the projector: the result is the baseline architecture exactly.
+        """
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        state = self.deploy_state_dict() if deploy else self.state_dict()
+        state = {k: v.detach().contiguous().cpu() for k, v in state.items()}
+        align = None if (deploy or self.align_cfg is None) else config_to_dict(self.align_cfg)
+        model_cfg = dataclasses.replace(self.cfg, backbone=dataclasses.replace(self.cfg.backbone, weights=None))
+        meta = {"format": POLICY_FORMAT, "model": config_to_dict(model_cfg), "align": align, **(extra or {})}
+        self.backbone.hf_config.save_pretrained(str(folder / "backbone"))
+        self.backbone.tokenizer.save_pretrained(str(folder / "backbone"))
+        tmp = folder / "model.safetensors.tmp"
+        save_file(state, str(tmp))
+        tmp.replace(folder / "model.safetensors")
+        tmp = folder / "policy.json.tmp"
+        tmp.write_text(json.dumps(meta, indent=2))
+        tmp.replace(folder / "policy.json")
+        return folder
+
+    @classmethod
+    def from_pretrained(cls, folder: str | Path, device: str | torch.device = "cpu") -> QwenGR00T:
+        folder = Path(folder)
+        meta_path = folder / "policy.json"
+        if not meta_path.is_file():
+            raise ConfigError(f"'{folder}' is not a policy folder (no policy.json); pass a folder written by thaw export")
+        meta = json.loads(meta_path.read_text())
+        if meta.get("format") != POLICY_FORMAT:
+            raise ConfigError(f"'{meta_path}' has format {meta.get('format')!r}, expected {POLICY_FORMAT!r}")
+        cfg = from_dict(ModelConfig, meta["model"], "model")
+        align = from_dict(AlignConfig, meta["align"], "align") if meta.get("align") else None
+        backbone = _backbone_from_folder(folder / "backbone", cfg)
+        policy = cls(backbone, cfg, align)
+        policy.load_state_dict(load_file(str(folder / "model.safetensors")), strict=True)
+        return policy.to(device).eval()
+
+
+def _backbone_from_folder(folder: Path, cfg: ModelConfig) -> VLBackbone:
+    from transformers import AutoTokenizer
+
+    from harness.models.architectures import family
+    from harness.models.backbone import DTYPES
+
+    config_cls, model_cls = family(cfg.backbone.family).classes()
+    hf_config = config_cls.from_pretrained(str(folder))
+    model = model_cls._from_config(hf_config, dtype=DTYPES[cfg.backbone.dtype])
+    return VLBackbone.from_hf(model, AutoTokenizer.from_pretrained(str(folder)), cfg)

@@ -1,0 +1,14 @@
+import os
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import pytest
+import torch
+from helpers import TINY_PRESETS
+
+torch.set_num_threads(min(2, os.cpu_count() or 1))
+
+
+@pytest.fixture(params=list(TINY_PRESETS), ids=list(TINY_PRESETS))
+def family_preset(request):
+    return TINY_PRESETS[request.param]

@@ -1,0 +1,40 @@
+"""Small builders shared by the tests: tiny configs, batches and models."""
+
+import torch
+
+from harness.config import load_config
+from harness.models.backbone import VLBackbone
+from harness.models.policy import QwenGR00T
+
+TINY_PRESETS = {"qwen3_vl": "tiny", "qwen3_5": "tiny-qwen35", "internvl": "tiny-internvl"}
+
+
+
+def make_batch(cfg, batch_size=3, seed=0, instructions=None):
+    """A batch in the harness format with random images/state/actions."""
+    g = torch.Generator().manual_seed(seed)
+    V, S, h = len(cfg.model.views), cfg.model.image_size, cfg.model.head
+    instructions = instructions or ["pick up the cube", "a", "stack the red block on the green block"][:batch_size]
+    batch = {
+        "images": torch.randint(0, 256, (batch_size, V, S, S, 3), dtype=torch.uint8, generator=g),
+        "instruction": list(instructions),
+        "state": torch.randn(batch_size, h.state_dim, generator=g),
+        "actions": torch.randn(batch_size, h.chunk, h.action_dim, generator=g).clamp(-1, 1),
+        "trajectory_id": torch.arange(batch_size),
+        "base_index": torch.zeros(batch_size, dtype=torch.long),
+    }
+    if cfg.align.teacher_dim:
+        batch["teacher_features"] = torch.randn(batch_size, V, cfg.align.teacher_dim, generator=g)
+    return batch
+
+
+def build_policy(preset="tiny", overrides=(), seed=0):
+    cfg = load_config(preset, overrides=list(overrides))
+    torch.manual_seed(seed)
+    return cfg, QwenGR00T.build(cfg.model, cfg.align)
+
+
+def build_backbone(preset="tiny", overrides=()):
+    cfg = load_config(preset, overrides=list(overrides))
+    torch.manual_seed(0)
+    return cfg, VLBackbone.build(cfg.model)
