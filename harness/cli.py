@@ -1,5 +1,8 @@
 """The `thaw` command: one verb per action.
 
+Verbs of `harness` are defined here; other packages (sweeps, analysis, paper_tables) add theirs
+through the `thaw.commands` entry-point group, each a `register(verbs)` function taking the
+argparse sub-parsers object, so `harness` never imports them.
 Errors a user can cause (bad config, missing folders) print one line and exit 2.
 """
 
@@ -9,6 +12,7 @@ import argparse
 import os
 import sys
 from collections.abc import Callable
+from importlib.metadata import entry_points
 
 import yaml
 
@@ -19,13 +23,14 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")  # weights come from local folders 
 Command = Callable[[argparse.Namespace], int]
 
 
-def _add_config_args(p: argparse.ArgumentParser, preset_default: str | None = "tiny") -> None:
+def add_config_args(p: argparse.ArgumentParser, preset_default: str | None = "tiny") -> None:
     p.add_argument("--preset", default=preset_default, help=f"named preset (see `thaw presets`; default {preset_default})")
     p.add_argument("--config", dest="config_file", help="YAML file layered over the preset")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="dotted overrides, e.g. train.steps=200")
 
 
-def _load(args: argparse.Namespace):
+def load_from_args(args: argparse.Namespace):
+    """The RunConfig named by `--preset`, `--config` and the overrides of `add_config_args`."""
     from harness.config import load_config
 
     return load_config(args.preset, args.config_file, args.overrides)
@@ -44,7 +49,7 @@ def cmd_presets(args: argparse.Namespace) -> int:
 def cmd_config(args: argparse.Namespace) -> int:
     from harness.config import config_to_dict
 
-    print(yaml.safe_dump(config_to_dict(_load(args)), sort_keys=False), end="")
+    print(yaml.safe_dump(config_to_dict(load_from_args(args)), sort_keys=False), end="")
     return 0
 
 
@@ -53,7 +58,7 @@ def cmd_init(args: argparse.Namespace) -> int:
 
     from harness.models.policy import QwenGR00T
 
-    cfg = _load(args)
+    cfg = load_from_args(args)
     torch.manual_seed(cfg.train.seed)
     policy = QwenGR00T.build(cfg.model, cfg.align)
     out = policy.save_pretrained(args.out)
@@ -121,11 +126,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_presets)
 
     p = verbs.add_parser("config", help="print the resolved config of a preset + overrides")
-    _add_config_args(p)
+    add_config_args(p)
     p.set_defaults(func=cmd_config)
 
     p = verbs.add_parser("init", help="write an untrained policy folder for a preset")
-    _add_config_args(p)
+    add_config_args(p)
     p.add_argument("--out", required=True, help="folder to write")
     p.set_defaults(func=cmd_init)
 
@@ -137,7 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = verbs.add_parser("bench", help="benchmarks that print figures")
     bench_verbs = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
     p = bench_verbs.add_parser("latency", help="predict_action latency and peak memory, distilled vs baseline")
-    _add_config_args(p)
+    add_config_args(p)
     p.add_argument("--random-weights", action="store_true", help="build the preset's architecture with random weights")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     p.add_argument("--iters", type=int, default=50, help="timed calls per variant (median reported)")
@@ -157,8 +162,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     for verb, what in NOT_BUILT.items():
         p = verbs.add_parser(verb, help=f"{what} (not built yet)")
-        _add_config_args(p)
+        add_config_args(p)
         p.set_defaults(func=cmd_not_built)
+
+    for entry in sorted(entry_points(group="thaw.commands"), key=lambda e: e.name):
+        entry.load()(verbs)
     return parser
 
 
