@@ -6,7 +6,7 @@ from harness.models.spans import pool_views, view_token_masks
 
 
 def test_view_masks_on_handmade_ids():
-    I, S, E, P = 9, 7, 8, 0  # image, start, end, pad
+    I, S, E, P = 9, 7, 8, 0  # image, start, end, pad  # noqa: E741
     ids = torch.tensor([
         [S, I, I, E, S, I, I, E, 5, 6, P, P],  # right padded
         [P, P, S, I, I, E, S, I, I, E, 5, 6],  # left padded

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from harness.config_schema import BackboneConfig, ModelConfig
+from harness.config_schema import ModelConfig
 from harness.errors import ConfigError
 from harness.models.architectures import Family, build_hf_config, family
 from harness.models.spans import view_token_masks
