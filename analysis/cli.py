@@ -1,0 +1,86 @@
+"""`thaw variance` and `thaw trials` (registered through the thaw.commands entry-point group)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from harness.errors import ThawError
+
+
+def _results(path: str):
+    from analysis.load import load_results
+
+    if not Path(path).exists():
+        raise ThawError(f"results folder '{path}' does not exist (pass --results DIR)")
+    return load_results(path)
+
+
+def cmd_variance(args: argparse.Namespace) -> int:
+    from analysis.variance_report import variance_report
+
+    print(variance_report(_results(args.results), checkpoint=args.checkpoint, gain=args.gain,
+                          power=args.power, alpha=args.alpha, where=tuple(args.where)), end="")
+    return 0
+
+
+def cmd_trials_add(args: argparse.Namespace) -> int:
+    from analysis.trials import add_trials
+
+    outcomes = [o for chunk in args.outcomes for o in chunk.replace(",", " ").split()]
+    if not outcomes:
+        raise ThawError("give at least one outcome, e.g. `thaw trials add ... 1 1 0 1`")
+    rows = add_trials(args.results, args.policy, args.task, args.platform, outcomes, note=args.note)
+    k = sum(r["success"] for r in rows)
+    print(f"recorded {len(rows)} trials ({k} successes) for {args.policy} / {args.task} / {args.platform}")
+    return 0
+
+
+def cmd_trials_import(args: argparse.Namespace) -> int:
+    from analysis.trials import import_csv
+
+    n = import_csv(args.results, args.csv)
+    print(f"imported {n} trials from {args.csv} into {args.results}")
+    return 0
+
+
+def cmd_trials_show(args: argparse.Namespace) -> int:
+    from analysis.trials import summarize_trials
+
+    summary = summarize_trials(_results(args.results).trials)
+    if summary.empty:
+        print("no trials recorded")
+        return 0
+    for r in summary.itertuples():
+        print(f"{r.policy:<20} {r.task:<10} {r.platform:<14} {r.rate:5.1f}%  {r.k}/{r.n}  "
+              f"95% Wilson CI [{r.ci_low:.1f}, {r.ci_high:.1f}]")
+    return 0
+
+
+def register(verbs) -> None:
+    p = verbs.add_parser("variance", help="seed/device variance of each checkpoint's runs and the power to detect a gain")
+    p.add_argument("--results", default="results", help="results store folder")
+    p.add_argument("--checkpoint", help="only this checkpoint id")
+    p.add_argument("--gain", type=float, default=3.0, help="gain to detect, in success-rate points (default 3)")
+    p.add_argument("--power", type=float, default=0.8)
+    p.add_argument("--alpha", type=float, default=0.05, help="two-sided significance level")
+    p.add_argument("--where", action="append", default=[], metavar="FILTER", help="run filter, e.g. benchmark=libero")
+    p.set_defaults(func=cmd_variance)
+
+    trials = verbs.add_parser("trials", help="record and summarize real-robot trials (Table III)")
+    tv = trials.add_subparsers(dest="trials_verb", required=True, metavar="ACTION")
+    p = tv.add_parser("add", help="append trial outcomes for one (policy, task, platform)")
+    p.add_argument("--results", default="results")
+    p.add_argument("--policy", required=True)
+    p.add_argument("--task", required=True)
+    p.add_argument("--platform", required=True)
+    p.add_argument("--note", default="")
+    p.add_argument("outcomes", nargs="+", help="1/0, yes/no or true/false per trial")
+    p.set_defaults(func=cmd_trials_add)
+    p = tv.add_parser("import", help="import a CSV with columns policy, task, platform, success[, trial, note]")
+    p.add_argument("--results", default="results")
+    p.add_argument("csv")
+    p.set_defaults(func=cmd_trials_import)
+    p = tv.add_parser("show", help="success %, k/n and Wilson 95%% CI per cell")
+    p.add_argument("--results", default="results")
+    p.set_defaults(func=cmd_trials_show)

@@ -1,0 +1,81 @@
+"""Row filters as short strings, shared by table specs and the CLI's `--where`.
+
+    "align.weight>0"   "align.weight=0"   "align.teacher=cosmos3-nano"
+    "tag.study in main,teacher"   "align.layer in 8,1/3"   "checkpoint.source!=released"
+
+`=`, `!=` and `in` compare as text (config values mix ints and strings, e.g. a layer is 8 or
+"1/3"); `<`, `<=`, `>`, `>=` compare as numbers. A key no run has is an error that names it.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import pandas as pd
+
+from harness.errors import ThawError
+
+_PATTERN = re.compile(r"^\s*([A-Za-z0-9_.\-]+)\s*(!=|>=|<=|=|>|<|\s+in\s+)\s*(.*?)\s*$")
+
+
+@dataclass(frozen=True)
+class Filter:
+    key: str
+    op: str
+    value: str
+
+    def __str__(self) -> str:
+        return f"{self.key} {self.op} {self.value}"
+
+
+def parse_filter(text: str) -> Filter:
+    m = _PATTERN.match(text)
+    if not m:
+        raise ThawError(f"filter '{text}' must look like key=value, key>number or 'key in a,b'")
+    key, op, value = m.group(1), m.group(2).strip(), m.group(3)
+    if op in ("<", "<=", ">", ">="):
+        try:
+            float(value)
+        except ValueError:
+            raise ThawError(f"filter '{text}': {op} needs a number, got '{value}'") from None
+    return Filter(key, op, value)
+
+
+def _text(col: pd.Series) -> pd.Series:
+    # Floats print as 0.5 / 0 (not 0.0) so "align.weight=0" matches a stored 0.0; None is "null".
+    def one(v):
+        if v is None or (isinstance(v, float) and v != v):
+            return "null"
+        if isinstance(v, bool):
+            return str(v).lower()
+        if isinstance(v, float) and v.is_integer():
+            return str(int(v))
+        return str(v)
+
+    return col.map(one)
+
+
+def mask(frame: pd.DataFrame, filters: list[Filter | str], what: str = "filter") -> pd.Series:
+    """Boolean mask of rows passing every filter; an unknown key raises ThawError naming it."""
+    keep = pd.Series(True, index=frame.index)
+    for f in filters:
+        f = parse_filter(f) if isinstance(f, str) else f
+        if f.key not in frame.columns:
+            if frame.empty:
+                return pd.Series(False, index=frame.index)
+            known = sorted(c for c in frame.columns if "." in c and not c.startswith("device."))
+            near = [c for c in known if c.split(".")[-1] == f.key.split(".")[-1]]
+            hint = f" (did you mean '{near[0]}'?)" if near else ""
+            raise ThawError(f"{what} '{f}' names key '{f.key}', which no run in the results has{hint}")
+        col = frame[f.key]
+        if f.op in ("=", "!="):
+            hit = _text(col) == f.value
+            keep &= hit if f.op == "=" else ~hit
+        elif f.op == "in":
+            keep &= _text(col).isin([v.strip() for v in f.value.split(",")])
+        else:
+            num = pd.to_numeric(col, errors="coerce")
+            x = float(f.value)
+            keep &= {"<": num < x, "<=": num <= x, ">": num > x, ">=": num >= x}[f.op].fillna(False)
+    return keep

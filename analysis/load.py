@@ -1,0 +1,109 @@
+"""Read a results store (harness.results) into pandas DataFrames.
+
+    res = load_results("results/")
+    res.runs      one row per run (train and eval): run_id, kind, every config key as a dotted
+                  column ("align.weight", "model.backbone.family"), tags as "tag.<name>",
+                  checkpoint fields as "checkpoint.<name>", and for eval runs the eval record
+                  (benchmark, eval_seed, device_slot, checkpoint_id, "device.<name>")
+    res.evals     the eval runs of `runs`
+    res.episodes  one row per episode: run_id, suite, task, episode, seed, success, steps, return, wall_s
+    res.trials    real-robot trials (analysis.trials)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from harness import results as store
+
+EPISODE_COLUMNS = ["run_id", *store.EPISODE_FIELDS]
+RUN_COLUMNS = ["run_id", "kind", "created", "benchmark", "eval_seed", "device_slot", "checkpoint_id"]
+
+
+def flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1}; lists become tuples so columns stay hashable."""
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flatten(value, f"{name}."))
+        elif isinstance(value, list):
+            out[name] = tuple(value)
+        else:
+            out[name] = value
+    return out
+
+
+@dataclass
+class Results:
+    root: Path | None
+    runs: pd.DataFrame
+    episodes: pd.DataFrame
+    trials: pd.DataFrame
+
+    @property
+    def evals(self) -> pd.DataFrame:
+        return self.runs[self.runs["kind"] == "eval"]
+
+    @property
+    def train(self) -> pd.DataFrame:
+        return self.runs[self.runs["kind"] == "train"]
+
+    @property
+    def empty(self) -> bool:
+        return self.runs.empty and self.trials.empty
+
+
+def run_row(run: store.RunRecord, ev: store.EvalRecord | None) -> dict[str, Any]:
+    row: dict[str, Any] = {"run_id": run.run_id, "kind": run.kind, "created": run.created}
+    row.update(flatten(run.config))
+    row.update(flatten(run.tags, "tag."))
+    row.update(flatten(run.checkpoint, "checkpoint."))
+    if ev is not None:
+        row.update(benchmark=ev.benchmark, eval_seed=ev.eval_seed, device_slot=ev.device_slot,
+                   checkpoint_id=ev.checkpoint_id, complete=ev.complete)
+        row.update(flatten(ev.device, "device."))
+    return row
+
+
+def frames(run_rows: list[dict[str, Any]], episode_rows: list[dict[str, Any]],
+           trial_rows: list[dict[str, Any]] | None = None, root: Path | None = None) -> Results:
+    """Build Results from plain rows (the loader and the test/benchmark fixtures share this)."""
+    from analysis.trials import TRIAL_COLUMNS
+
+    runs = pd.DataFrame(run_rows) if run_rows else pd.DataFrame(columns=RUN_COLUMNS)
+    for col in RUN_COLUMNS:
+        if col not in runs:
+            runs[col] = None
+    # a checkpoint is ours unless its record says it was released by others (harness.results)
+    runs["checkpoint.source"] = runs["checkpoint.source"].fillna("trained") if "checkpoint.source" in runs \
+        else "trained"
+    episodes = pd.DataFrame(episode_rows, columns=EPISODE_COLUMNS)
+    episodes["success"] = episodes["success"].astype(bool)
+    trials = pd.DataFrame(trial_rows or [], columns=TRIAL_COLUMNS)
+    return Results(root=root, runs=runs, episodes=episodes, trials=trials)
+
+
+def load_results(root: str | Path, include_incomplete: bool = False) -> Results:
+    """Every run under `root`. Eval runs whose record says incomplete are left out by default,
+    because a half-finished evaluation would bias its run's rate."""
+    from analysis.trials import read_trials
+
+    root = Path(root)
+    run_rows, episode_rows = [], []
+    for folder in store.iter_run_dirs(root):
+        run = store.read_run(folder)
+        ev = store.read_eval(folder) if run.kind == "eval" else None
+        if ev is not None and not ev.complete and not include_incomplete:
+            continue
+        run_rows.append(run_row(run, ev))
+        if ev is not None and (folder / store.EPISODES_FILE).is_file():
+            for ep in store.read_episodes(folder):
+                ep = dict(ep)
+                ep["run_id"] = run.run_id
+                episode_rows.append(ep)
+    return frames(run_rows, episode_rows, read_trials(root), root=root)

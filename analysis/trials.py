@@ -1,0 +1,112 @@
+"""Real-robot trials (Table III): one outcome per (policy, task, platform, trial), Wilson CIs.
+
+Trials live in `<results>/trials.jsonl` (harness.results). There is no simulator to re-run, so
+a trial is a person's record: `thaw trials add` appends outcomes, `thaw trials import` reads a
+CSV with the columns policy, task, platform, success (1/0, true/false, yes/no) and optionally
+trial and note.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from statistics import NormalDist
+from typing import Any
+
+from harness import results as store
+from harness.errors import ThawError
+
+TRIAL_COLUMNS = ["policy", "task", "platform", "trial", "success", "note"]
+_TRUE, _FALSE = {"1", "true", "yes", "y", "success", "s"}, {"0", "false", "no", "n", "fail", "failure", "f"}
+
+
+def parse_success(value: Any, where: str) -> bool:
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in _TRUE:
+        return True
+    if text in _FALSE:
+        return False
+    raise ThawError(f"{where}: success must be 1/0, true/false or yes/no, got {value!r}")
+
+
+def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval for k successes in n trials (stays inside [0, 1], sane at k=0 or n)."""
+    if n <= 0:
+        raise ValueError("wilson interval needs n >= 1")
+    z = NormalDist().inv_cdf(0.5 + confidence / 2)
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def read_trials(root: str | Path) -> list[dict[str, Any]]:
+    path = store.trials_path(root)
+    return store.read_jsonl(path) if path.is_file() else []
+
+
+def _check(row: dict[str, Any], where: str) -> dict[str, Any]:
+    for key in ("policy", "task", "platform"):
+        if not str(row.get(key) or "").strip():
+            raise ThawError(f"{where}: '{key}' is empty")
+    return {"policy": str(row["policy"]).strip(), "task": str(row["task"]).strip(),
+            "platform": str(row["platform"]).strip(), "success": parse_success(row.get("success"), where),
+            "trial": int(row["trial"]) if str(row.get("trial") or "").strip() else None,
+            "note": str(row.get("note") or "")}
+
+
+def add_trials(root: str | Path, policy: str, task: str, platform: str, outcomes: list[Any],
+               note: str = "") -> list[dict[str, Any]]:
+    """Append outcomes, numbering trials after those already recorded for the same cell."""
+    root = Path(root)
+    existing = read_trials(root)
+    start = sum(1 for r in existing if (r["policy"], r["task"], r["platform"]) == (policy, task, platform))
+    rows = [_check({"policy": policy, "task": task, "platform": platform, "success": o, "trial": start + i,
+                    "note": note}, f"outcome {i + 1}") for i, o in enumerate(outcomes)]
+    store.write_jsonl_atomic(store.trials_path(root), existing + rows)
+    return rows
+
+
+def import_csv(root: str | Path, csv_path: str | Path) -> int:
+    csv_path = Path(csv_path)
+    if not csv_path.is_file():
+        raise ThawError(f"trials CSV '{csv_path}' not found")
+    with open(csv_path, newline="", encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in ("policy", "task", "platform", "success") if c not in (reader.fieldnames or [])]
+        if missing:
+            raise ThawError(f"{csv_path}: missing column '{missing[0]}' (need policy, task, platform, success)")
+        rows = [_check(r, f"{csv_path}:{i}") for i, r in enumerate(reader, 2)]
+    # all rows are checked before anything is written, so a bad line leaves the store untouched
+    existing = read_trials(root)
+    counts: dict[tuple, int] = {}
+    for r in existing:
+        key = (r["policy"], r["task"], r["platform"])
+        counts[key] = counts.get(key, 0) + 1
+    for r in rows:
+        key = (r["policy"], r["task"], r["platform"])
+        if r["trial"] is None:
+            r["trial"] = counts.get(key, 0)
+        counts[key] = counts.get(key, 0) + 1
+    store.write_jsonl_atomic(store.trials_path(root), existing + rows)
+    return len(rows)
+
+
+def summarize_trials(trials) -> Any:
+    """Per (policy, task, platform): k, n, rate %, Wilson 95% CI in %."""
+    import pandas as pd
+
+    if trials.empty:
+        return pd.DataFrame(columns=["policy", "task", "platform", "k", "n", "rate", "ci_low", "ci_high"])
+    g = trials.groupby(["policy", "task", "platform"], sort=False)["success"]
+    out = g.agg(k="sum", n="count").reset_index()
+    out["k"] = out["k"].astype(int)
+    out["rate"] = 100.0 * out["k"] / out["n"]
+    ci = [wilson(k, n) for k, n in zip(out["k"], out["n"], strict=True)]
+    out["ci_low"] = [100 * lo for lo, _ in ci]
+    out["ci_high"] = [100 * hi for _, hi in ci]
+    return out

@@ -1,0 +1,62 @@
+"""The text `thaw variance` prints: per checkpoint, where its run-to-run spread comes from, and
+what that spread lets a comparison claim (episodes and protocol runs needed, smallest gain)."""
+
+from __future__ import annotations
+
+import math
+
+from analysis import stats
+from analysis.aggregate import run_scores, summarize
+from analysis.filters import mask
+from analysis.load import Results
+from harness.errors import ThawError
+
+
+def variance_report(res: Results, checkpoint: str | None = None, gain: float = 3.0, power: float = 0.8,
+                    alpha: float = 0.05, where: tuple[str, ...] = ()) -> str:
+    evals = res.evals
+    if evals.empty:
+        return "no evaluation runs in the results; nothing to analyse\n"
+    evals = evals[mask(evals, list(where), what="--where")]
+    if checkpoint is not None:
+        if checkpoint not in set(evals["checkpoint_id"]):
+            known = ", ".join(sorted(map(str, set(evals["checkpoint_id"]))))[:300]
+            raise ThawError(f"no eval runs of checkpoint '{checkpoint}'; checkpoints: {known}")
+        evals = evals[evals["checkpoint_id"] == checkpoint]
+    scores = run_scores(res.episodes, evals).join(evals.set_index("run_id")[["checkpoint_id", "benchmark",
+                                                                             "eval_seed", "device_slot"]])
+    lines = [f"power settings: alpha={alpha} two-sided, power={power}, gain to detect {gain:+.1f} points", ""]
+    for ckpt, runs in scores.groupby("checkpoint_id", sort=True):
+        s = summarize(runs["avg"])
+        eps = int(runs["episodes"].mean())
+        lines.append(f"checkpoint {ckpt} ({runs['benchmark'].iloc[0]}): {s.n} runs, {eps} episodes per run")
+        if s.mean is None:
+            lines += ["  no complete runs (a suite is missing)", ""]
+            continue
+        std = "n/a (one run)" if s.std is None else f"{s.std:.2f}"
+        lines.append(f"  success {s.mean:.1f}%, std {std} (ddof={s.ddof}, n={s.n})")
+        try:
+            c = stats.variance_components(runs.reset_index(), "avg", episodes=eps)
+            lines.append(f"  variance (points^2) from {c.n_seeds} seeds x {c.n_devices} device slots: "
+                         f"seed {c.seed:.3f}, device {c.device:.3f}, residual {c.residual:.3f}; "
+                         f"total {c.total:.3f}; episode sampling alone {c.binomial:.3f}")
+        except ThawError as exc:
+            lines.append(f"  variance decomposition skipped: {exc}")
+        p = s.mean / 100
+        if 0 < p < 1 and p + gain / 100 < 1:
+            n_ep = stats.episodes_per_arm(p, p + gain / 100, alpha, power)
+            lines.append(f"  to detect {gain:+.1f} points: {n_ep:,} episodes per arm (two-proportion test, "
+                         f"episode noise only)")
+        else:
+            lines.append(f"  to detect {gain:+.1f} points: impossible from {s.mean:.1f}% (rate would leave 0-100%)")
+        if s.std:
+            lines.append(f"  to detect {gain:+.1f} points: {stats.runs_per_arm(s.std, gain, alpha, power)} protocol "
+                         f"runs per arm (measured run std {s.std:.2f})")
+            lines.append(f"  smallest gain the current {s.n} runs per arm resolve: "
+                         f"{stats.smallest_gain_runs(s.std, s.n, alpha, power):.2f} points")
+        if 0 < p < 1:
+            g = stats.smallest_gain_episodes(p, eps * s.n, alpha, power)
+            txt = "none below 100%" if math.isnan(g) else f"{g:.2f} points"
+            lines.append(f"  smallest gain {eps * s.n:,} episodes per arm resolve (episode noise only): {txt}")
+        lines.append("")
+    return "\n".join(lines)

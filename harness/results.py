@@ -1,0 +1,296 @@
+"""The results store: the on-disk source of truth every table and figure is computed from.
+
+Layout (schema version 1)::
+
+    <root>/
+      <run_id>/
+        run.json          every run (train or eval): what it is and how it was configured
+        eval.json         eval runs only: the evaluation record (checkpoint, seed, device)
+        episodes.jsonl    eval runs only: one JSON object per line, one line per episode
+      trials.jsonl        real-robot trials (Table III), one JSON object per line
+
+run.json::
+
+    {"schema": 1, "run_id": "eval-3f2a...", "kind": "train" | "eval", "created": "2026-...Z",
+     "config": {...nested RunConfig dict...},
+     "tags": {"sweep": "paper-main", "cell": "c-1a2b", "study": "main", "trial": 3, ...},
+     "checkpoint": {"id": "ckpt-...", "path": "runs/x/step-30000", "step": 30000,
+                    "source": "trained" | "released"}}
+
+  `tags` are free-form labels a sweep attaches. Tables select runs by config keys and by the
+  `study` tag: "main" (the 2-seed x 2-device protocol runs of Tables I/II), "students" (IV),
+  "layer" (V), "teacher" (VI), "lambda". `checkpoint.source` is "released" for a published
+  checkpoint re-evaluated by us (the dagger row of Table II).
+
+eval.json::
+
+    {"schema": 1, "run_id": ..., "checkpoint_id": ..., "benchmark": "libero" | "robocasa-gr1" | ...,
+     "eval_seed": 0, "device_slot": "a100", "device": {"gpu": ..., "driver": ..., "cuda": ...,
+     "torch": ..., "cpu": ..., "mujoco_gl": ..., "renderer": ...},
+     "episodes_per_task": 50, "complete": true}
+
+episodes.jsonl, one line per episode::
+
+    {"task": "pick_up_the_black_bowl", "suite": "libero_spatial", "episode": 0, "seed": 1234,
+     "success": true, "steps": 143, "return": null, "wall_s": 4.2}
+
+Why JSON lines: an evaluation appends one finished episode at a time, so a killed evaluation
+keeps every finished episode and resumes after them. A line is written whole and flushed; a
+torn last line (the process died mid-write) is dropped by the reader, never half-parsed.
+Every other file is written atomically (temp file in the same folder, fsync, rename).
+This module needs only the standard library; `analysis` turns it into DataFrames.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+import uuid
+from collections.abc import Iterable, Iterator
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from harness.errors import ThawError
+
+SCHEMA = 1
+RUN_FILE, EVAL_FILE, EPISODES_FILE, TRIALS_FILE = "run.json", "eval.json", "episodes.jsonl", "trials.jsonl"
+KINDS = ("train", "eval")
+RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+# Episode fields: name -> accepted Python types (None allowed where listed).
+EPISODE_FIELDS: dict[str, tuple[type, ...]] = {
+    "task": (str,),
+    "suite": (str,),
+    "episode": (int,),
+    "seed": (int,),
+    "success": (bool,),
+    "steps": (int,),
+    "return": (int, float, type(None)),
+    "wall_s": (int, float, type(None)),
+}
+
+
+class ResultsError(ThawError):
+    """A results file is missing, malformed or inconsistent; the message names the file."""
+
+
+# --- atomic file writes ------------------------------------------------------------------------
+
+def write_atomic(path: str | Path, text: str) -> Path:
+    """Write `text` to `path` so a reader sees either the old file or the new one, never a part."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_json_atomic(path: str | Path, obj: Any) -> Path:
+    return write_atomic(path, json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n")
+
+
+def read_json(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise ResultsError(f"{path}: file not found")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ResultsError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(data, dict):
+        raise ResultsError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def write_jsonl_atomic(path: str | Path, rows: Iterable[dict[str, Any]]) -> Path:
+    return write_atomic(path, "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rows))
+
+
+def append_jsonl(path: str | Path, rows: Iterable[dict[str, Any]]) -> None:
+    """Append whole lines and flush them to disk (the resumable path of a running evaluation)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rows)
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
+    """Rows of a JSON-lines file; a torn final line (no newline, not JSON) is dropped."""
+    path = Path(path)
+    if not path.is_file():
+        raise ResultsError(f"{path}: file not found")
+    text = path.read_text(encoding="utf-8")
+    lines = text.split("\n")
+    rows = []
+    for i, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            if i == len(lines):  # last piece had no newline: a write that was cut off
+                break
+            raise ResultsError(f"{path}:{i}: not valid JSON") from None
+        if not isinstance(row, dict):
+            raise ResultsError(f"{path}:{i}: expected a JSON object per line")
+        rows.append(row)
+    return rows
+
+
+# --- records -----------------------------------------------------------------------------------
+
+def new_run_id(kind: str) -> str:
+    return f"{kind}-{datetime.now(UTC).strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:8]}"
+
+
+def _now() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    run_id: str
+    kind: str
+    config: dict[str, Any] = field(default_factory=dict)
+    tags: dict[str, Any] = field(default_factory=dict)
+    checkpoint: dict[str, Any] = field(default_factory=dict)
+    created: str = field(default_factory=_now)
+    schema: int = SCHEMA
+
+    def validate(self, where: str = "run.json") -> RunRecord:
+        if not isinstance(self.run_id, str) or not RUN_ID.match(self.run_id):
+            raise ResultsError(f"{where}: run_id {self.run_id!r} must be letters, digits, '.', '_' or '-'")
+        if self.kind not in KINDS:
+            raise ResultsError(f"{where}: kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
+        for name in ("config", "tags", "checkpoint"):
+            if not isinstance(getattr(self, name), dict):
+                raise ResultsError(f"{where}: {name} must be a JSON object")
+        if self.schema != SCHEMA:
+            raise ResultsError(f"{where}: schema {self.schema} is not the supported schema {SCHEMA}")
+        return self
+
+
+@dataclass(frozen=True)
+class EvalRecord:
+    run_id: str
+    checkpoint_id: str
+    benchmark: str
+    eval_seed: int
+    device_slot: str
+    device: dict[str, Any] = field(default_factory=dict)
+    episodes_per_task: int | None = None
+    complete: bool = True
+    schema: int = SCHEMA
+
+    def validate(self, where: str = "eval.json") -> EvalRecord:
+        for name in ("run_id", "checkpoint_id", "benchmark", "device_slot"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ResultsError(f"{where}: {name} must be a non-empty string, got {getattr(self, name)!r}")
+        if isinstance(self.eval_seed, bool) or not isinstance(self.eval_seed, int):
+            raise ResultsError(f"{where}: eval_seed must be an integer, got {self.eval_seed!r}")
+        if not isinstance(self.device, dict):
+            raise ResultsError(f"{where}: device must be a JSON object (the device fingerprint)")
+        return self
+
+
+def _from_dict(cls, data: dict[str, Any], where: str):
+    names = {f for f in cls.__dataclass_fields__}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ResultsError(f"{where}: unknown field '{unknown[0]}' (fields: {', '.join(sorted(names))})")
+    try:
+        return cls(**data).validate(where)
+    except TypeError as exc:  # a required field is missing
+        missing = str(exc).split("argument")[-1].strip(": ")
+        raise ResultsError(f"{where}: missing field {missing}") from None
+
+
+def check_episode(row: dict[str, Any], where: str) -> dict[str, Any]:
+    for name, types in EPISODE_FIELDS.items():
+        if name not in row:
+            raise ResultsError(f"{where}: episode is missing '{name}'")
+        value = row[name]
+        # bool is an int subclass; only `success` may be a bool
+        if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
+            raise ResultsError(f"{where}: episode field '{name}' has {value!r}, expected {types[0].__name__}")
+    return row
+
+
+# --- the store ---------------------------------------------------------------------------------
+
+def run_dir(root: str | Path, run_id: str) -> Path:
+    if not RUN_ID.match(run_id):
+        raise ResultsError(f"run_id {run_id!r} must be letters, digits, '.', '_' or '-'")
+    return Path(root) / run_id
+
+
+def write_run(root: str | Path, record: RunRecord) -> Path:
+    record.validate()
+    return write_json_atomic(run_dir(root, record.run_id) / RUN_FILE, asdict(record))
+
+
+def write_eval(root: str | Path, record: EvalRecord, episodes: Iterable[dict[str, Any]] | None = None) -> Path:
+    """Write an evaluation record; with `episodes`, also replace the whole episode file atomically.
+
+    Episodes are written first, so a record marked complete never points at missing episodes.
+    """
+    record.validate()
+    folder = run_dir(root, record.run_id)
+    if episodes is not None:
+        rows = [check_episode(dict(r), f"{folder / EPISODES_FILE}") for r in episodes]
+        write_jsonl_atomic(folder / EPISODES_FILE, rows)
+    return write_json_atomic(folder / EVAL_FILE, asdict(record))
+
+
+def append_episodes(root: str | Path, run_id: str, episodes: Iterable[dict[str, Any]]) -> None:
+    path = run_dir(root, run_id) / EPISODES_FILE
+    append_jsonl(path, [check_episode(dict(r), str(path)) for r in episodes])
+
+
+def read_run(folder: str | Path) -> RunRecord:
+    path = Path(folder) / RUN_FILE
+    return _from_dict(RunRecord, read_json(path), str(path))
+
+
+def read_eval(folder: str | Path) -> EvalRecord:
+    path = Path(folder) / EVAL_FILE
+    return _from_dict(EvalRecord, read_json(path), str(path))
+
+
+def read_episodes(folder: str | Path, check: bool = True) -> list[dict[str, Any]]:
+    """Episodes of one eval run; duplicates of an episode index (a re-run shard) keep the last."""
+    path = Path(folder) / EPISODES_FILE
+    rows = read_jsonl(path)
+    if check:
+        for i, row in enumerate(rows, 1):
+            check_episode(row, f"{path}:{i}")
+    latest = {(r["suite"], r["task"], r["episode"]): r for r in rows}
+    return list(latest.values()) if len(latest) != len(rows) else rows
+
+
+def iter_run_dirs(root: str | Path) -> Iterator[Path]:
+    """Folders under `root` holding a run.json, sorted by name; a missing root is an error."""
+    root = Path(root)
+    if not root.is_dir():
+        raise ResultsError(f"results root '{root}' is not a folder")
+    for child in sorted(root.iterdir()):
+        if child.is_dir() and (child / RUN_FILE).is_file():
+            yield child
+
+
+def trials_path(root: str | Path) -> Path:
+    return Path(root) / TRIALS_FILE

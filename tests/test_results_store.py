@@ -1,0 +1,86 @@
+"""harness.results: atomic records, torn-line tolerance, clear errors; analysis.load frames."""
+
+import json
+
+import pytest
+
+from analysis.load import load_results
+from harness import results as store
+from harness.errors import ThawError
+
+
+def _episode(i, ok=True, suite="s", task="t"):
+    return {"task": task, "suite": suite, "episode": i, "seed": 100 + i, "success": ok, "steps": 10,
+            "return": None, "wall_s": 0.5}
+
+
+def _eval_run(root, run_id="eval-a", episodes=None, complete=True):
+    store.write_run(root, store.RunRecord(run_id, "eval", config={"align": {"weight": 0.5}, "model": {"views": ["a", "b"]}},
+                                          tags={"study": "main"}, checkpoint={"id": "c1"}))
+    store.write_eval(root, store.EvalRecord(run_id, "c1", "libero", 0, "a100", device={"gpu": "A100"},
+                                            complete=complete), episodes)
+
+
+def test_round_trip_and_frames(tmp_path):
+    _eval_run(tmp_path, episodes=[_episode(0), _episode(1, False)])
+    store.write_run(tmp_path, store.RunRecord("train-a", "train", config={"train": {"steps": 5}}))
+    res = load_results(tmp_path)
+    assert sorted(res.runs["kind"]) == ["eval", "train"]
+    ev = res.evals.iloc[0]
+    assert ev["align.weight"] == 0.5 and ev["tag.study"] == "main" and ev["device.gpu"] == "A100"
+    assert ev["model.views"] == ("a", "b") and ev["checkpoint.source"] == "trained"
+    assert list(res.episodes["success"]) == [True, False]
+    assert not list(tmp_path.glob("**/*.tmp"))  # atomic writes leave no temp files
+
+
+def test_appended_episodes_survive_a_torn_last_line(tmp_path):
+    _eval_run(tmp_path, episodes=[])
+    store.append_episodes(tmp_path, "eval-a", [_episode(0), _episode(1)])
+    path = tmp_path / "eval-a" / store.EPISODES_FILE
+    with open(path, "a") as f:
+        f.write('{"task": "t", "suite"')  # the process died mid-write
+    assert [e["episode"] for e in store.read_episodes(tmp_path / "eval-a")] == [0, 1]
+    # a re-run shard repeating an episode does not count it twice
+    store.append_episodes(tmp_path, "eval-a", [_episode(1, ok=False)])
+    path.write_text(path.read_text().replace('{"task": "t", "suite"', ""))
+    eps = store.read_episodes(tmp_path / "eval-a")
+    assert len(eps) == 2 and eps[-1]["success"] is False
+
+
+def test_incomplete_eval_is_left_out(tmp_path):
+    _eval_run(tmp_path, episodes=[_episode(0)], complete=False)
+    assert load_results(tmp_path).evals.empty
+    assert len(load_results(tmp_path, include_incomplete=True).evals) == 1
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda d: d.update(kind="test"), "kind must be one of train, eval"),
+    (lambda d: d.pop("run_id"), "missing field"),
+    (lambda d: d.update(colour="red"), "unknown field 'colour'"),
+])
+def test_bad_run_json_names_file_and_field(tmp_path, mutate, message):
+    _eval_run(tmp_path, episodes=[])
+    path = tmp_path / "eval-a" / store.RUN_FILE
+    data = json.loads(path.read_text())
+    mutate(data)
+    path.write_text(json.dumps(data))
+    with pytest.raises(ThawError, match=message) as err:
+        load_results(tmp_path)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_bad_episode_row_is_refused_with_its_line(tmp_path):
+    _eval_run(tmp_path, episodes=[_episode(0)])
+    path = tmp_path / "eval-a" / store.EPISODES_FILE
+    path.write_text(path.read_text() + json.dumps({**_episode(1), "success": "yes"}) + "\n")
+    with pytest.raises(ThawError, match=r"episodes.jsonl:2: episode field 'success'"):
+        load_results(tmp_path)
+    with pytest.raises(ThawError, match="episode is missing 'steps'"):
+        store.write_eval(tmp_path, store.EvalRecord("eval-b", "c", "libero", 0, "a"), [{"task": "t", "suite": "s",
+                                                                                         "episode": 0, "seed": 0,
+                                                                                         "success": True}])
+
+
+def test_missing_root_is_one_line(tmp_path):
+    with pytest.raises(ThawError, match="is not a folder"):
+        load_results(tmp_path / "nope")
