@@ -9,6 +9,11 @@ Keys (B samples, V camera views in `model.views` order, K-step action chunks):
     base_index        int64  [B]                       frame index inside the episode
     teacher_features  float  [B, V, D_t]               (distillation only, joined from the cache
                                                         by (trajectory_id, base_index))
+    flow_noise        float  [B, K, action_dim]        (optional) training noise eps per sample
+    flow_tau          float  [B]                       (optional) training flow time per sample
+
+A dataset yields one sample at a time with the same keys minus the batch dimension
+(`instruction` a string, ids plain ints); `collate` stacks them.
 """
 
 from __future__ import annotations
@@ -26,3 +31,18 @@ class Batch(TypedDict, total=False):
     trajectory_id: torch.Tensor
     base_index: torch.Tensor
     teacher_features: torch.Tensor
+    flow_noise: torch.Tensor
+    flow_tau: torch.Tensor
+
+
+def collate(samples: list[dict]) -> Batch:
+    out: dict = {}
+    for key in samples[0]:
+        values = [s[key] for s in samples]
+        if key == "instruction":
+            out[key] = list(values)
+        elif torch.is_tensor(values[0]):
+            out[key] = torch.stack(values)
+        else:
+            out[key] = torch.as_tensor(values)
+    return out  # type: ignore[return-value]

@@ -78,6 +78,19 @@ class DataConfig:
     tasks: tuple[str, ...] = ()
     episodes_per_task: int = 50
     num_workers: int = 0
+    # generation (`thaw data generate`): seeds, rendering and storage of the demonstrations
+    seed: int = 0
+    workers: int = 1  # simulator processes while generating
+    camera_size: int = 64  # rendered frame size; the loader resizes to model.image_size
+    expert_noise: float = 0.05  # std of the Gaussian noise on the experts' translation commands
+    storage: Literal["video", "image"] = "video"
+    video_codec: Literal["libx264rgb", "h264"] = "libx264rgb"  # libx264rgb: lossless
+    # reading: feature keys, view -> dataset camera mapping ("wrist=wrist_image"), normalisation
+    state_key: str = "observation.state"
+    action_key: str = "action"
+    camera_keys: tuple[str, ...] = ()
+    state_norm: Literal["none", "mean_std", "min_max", "q01_q99"] = "mean_std"
+    action_norm: Literal["none", "mean_std", "min_max", "q01_q99"] = "min_max"
 
 
 @dataclass(frozen=True)
@@ -98,6 +111,19 @@ class TrainConfig:
     keep_last: int = 2
     device: str = "auto"
     precision: Literal["fp32", "bf16"] = "fp32"
+    log_every: int = 10
+    # stop with a clear message (keeping the last good checkpoint) on a NaN/inf loss
+    stop_on_nonfinite: bool = True
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """wandb mirrors the run folder; the folder is the source of truth."""
+
+    wandb: Literal["offline", "online", "disabled"] = "offline"
+    project: str = "thaw"
+    group: str | None = None  # the sweep cell, when run by a sweep
+    tags: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -119,3 +145,4 @@ class RunConfig:
     data: DataConfig = field(default_factory=DataConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    track: TrackConfig = field(default_factory=TrackConfig)

@@ -38,3 +38,29 @@ def build_backbone(preset="tiny", overrides=()):
     cfg = load_config(preset, overrides=list(overrides))
     torch.manual_seed(0)
     return cfg, VLBackbone.build(cfg.model)
+
+
+class SyntheticDataset:
+    """Fixed random samples in the dataset format (a stand-in where the sim is not needed)."""
+
+    def __init__(self, cfg, n=16, seed=0, episode_len=4):
+        g = torch.Generator().manual_seed(seed)
+        V, S, h = len(cfg.model.views), cfg.model.image_size, cfg.model.head
+        words = ["pick up the cube", "stack the blocks", "place the can in the bin"]
+        self.samples = [
+            {
+                "images": torch.randint(0, 256, (V, S, S, 3), dtype=torch.uint8, generator=g),
+                "instruction": words[i % len(words)],
+                "state": torch.randn(h.state_dim, generator=g),
+                "actions": torch.randn(h.chunk, h.action_dim, generator=g).clamp(-1, 1),
+                "trajectory_id": i // episode_len,
+                "base_index": i % episode_len,
+            }
+            for i in range(n)
+        ]
+
+    def __len__(self):
+        return len(self.samples)
+
+    def __getitem__(self, i):
+        return dict(self.samples[i])

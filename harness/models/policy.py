@@ -67,8 +67,12 @@ class QwenGR00T(nn.Module):
         hidden = self.backbone(inputs)
         actions = batch["actions"].to(self.device, torch.float32)
         state = batch["state"].to(self.device, torch.float32)
-        noise = torch.randn(actions.shape, generator=generator, device=self.device)
-        tau = sample_tau(self.cfg.head, actions.shape[0], generator, self.device)
+        if "flow_noise" in batch:  # drawn per sample by the trainer, independent of batch splits
+            noise = batch["flow_noise"].to(self.device, torch.float32)
+            tau = batch["flow_tau"].to(self.device, torch.float32)
+        else:
+            noise = torch.randn(actions.shape, generator=generator, device=self.device)
+            tau = sample_tau(self.cfg.head, actions.shape[0], generator, self.device)
         context = self.head.encode_context(hidden[self.head_layer])
         velocity = self.head(flow_interpolant(actions, noise, tau), tau, state, context, inputs["attention_mask"])
         action_loss = (velocity - (noise - actions)).pow(2).mean()

@@ -1,0 +1,82 @@
+"""Training checkpoints: one folder per step, written atomically, the last k kept.
+
+    step_00000120/
+        policy/          QwenGR00T.save_pretrained (safetensors + config), projector included
+        optimizer.pt     optimizer + scheduler state (tensors and plain containers only)
+        trainer.json     step, config fingerprint, wandb run id
+        rng_rank{r}.pt   torch / numpy / python RNG states of every process
+
+Everything is loaded with `weights_only=True`; nothing user-supplied is unpickled.
+"""
+
+from __future__ import annotations
+
+import io
+import random
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from harness.io import atomic_dir, atomic_write_json
+
+PREFIX = "step_"
+
+
+def checkpoint_dirs(root: Path) -> list[Path]:
+    """Complete checkpoints, oldest first (temporary folders start with '.')."""
+    if not root.is_dir():
+        return []
+    return sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith(PREFIX)
+                  and (p / "trainer.json").is_file())
+
+
+def latest(root: Path) -> Path | None:
+    dirs = checkpoint_dirs(root)
+    return dirs[-1] if dirs else None
+
+
+def rng_state() -> dict[str, Any]:
+    np_state = np.random.get_state()
+    state = {"torch": torch.get_rng_state(), "numpy_keys": torch.from_numpy(np_state[1].copy()),
+             "numpy_pos": np_state[2], "python": list(random.getstate()[1]), "python_version": random.getstate()[0]}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(("MT19937", state["numpy_keys"].numpy().astype(np.uint32), state["numpy_pos"], 0, 0.0))
+    random.setstate((state["python_version"], tuple(state["python"]), None))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def rng_state_bytes() -> bytes:
+    """This process's RNG state, serialized (bytes travel through all_gather_object on any backend)."""
+    buf = io.BytesIO()
+    torch.save(rng_state(), buf)
+    return buf.getvalue()
+
+
+def save(root: Path, step: int, policy, optimizer, scheduler, trainer: dict[str, Any],
+         rng_states: list[bytes], keep_last: int) -> Path:
+    final = root / f"{PREFIX}{step:08d}"
+    with atomic_dir(final) as tmp:
+        policy.save_pretrained(tmp / "policy")
+        torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()}, tmp / "optimizer.pt")
+        for rank, state in enumerate(rng_states):
+            (tmp / f"rng_rank{rank}.pt").write_bytes(state)
+        atomic_write_json(tmp / "trainer.json", {**trainer, "step": step})
+    for old in checkpoint_dirs(root)[:-keep_last] if keep_last > 0 else []:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def load_states(folder: Path, rank: int) -> tuple[dict, dict]:
+    opt = torch.load(folder / "optimizer.pt", weights_only=True, map_location="cpu")
+    rng = torch.load(folder / f"rng_rank{rank}.pt", weights_only=True)
+    return opt, rng

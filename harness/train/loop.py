@@ -1,0 +1,254 @@
+"""The training loop of one run: `train(cfg, run_dir)`.
+
+The run folder is self-describing and is the source of truth:
+
+    config.yaml      the resolved config (a resume with a different config is refused)
+    metrics.jsonl    one row per logged step
+    checkpoints/     see harness.train.checkpoint
+    done.json        written last; a finished run is not trained again
+
+Determinism: which samples a step sees and every sample's flow noise/time are functions of
+(seed, step) (harness.train.sampler), so a killed run resumed from its last checkpoint ends
+bit-identical to an uninterrupted one, and N processes equal one process with N× accumulation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+from safetensors.torch import load_file
+from tqdm import tqdm
+
+from harness.batch import collate
+from harness.config import config_to_dict, from_dict
+from harness.config_schema import RunConfig
+from harness.errors import ConfigError, ThawError
+from harness.io import atomic_write_json, atomic_write_text
+from harness.models.policy import QwenGR00T
+from harness.tracking import MetricsLog, WandbMirror
+from harness.train import checkpoint as ckpt
+from harness.train import distributed as dist_utils
+from harness.train.optim import build_optimizer
+from harness.train.sampler import StepSampler, flow_draws
+from harness.train.schedule import lr_factor
+
+# Keys that may change between a checkpoint and its resume without changing the result.
+RESUMABLE_CHANGES = ("track.", "train.device", "data.num_workers", "out_dir", "description")
+
+
+class TrainingDiverged(ThawError):
+    """The loss became NaN/inf; the last good checkpoint is kept."""
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def check_same_config(stored: dict[str, Any], current: dict[str, Any], where: Path) -> None:
+    a, b = _flatten(stored), _flatten(current)
+    for key in sorted(set(a) | set(b)):
+        if key.startswith(RESUMABLE_CHANGES):
+            continue
+        if a.get(key) != b.get(key):
+            raise ConfigError(
+                f"cannot resume {where}: config field {key} changed ({a.get(key)!r} -> {b.get(key)!r}); "
+                f"use a new run folder or restore the old value"
+            )
+
+
+def accumulation_steps(cfg: RunConfig, world: int) -> int:
+    per_step = cfg.train.per_device_batch * world
+    if cfg.train.batch_size % per_step:
+        raise ConfigError(
+            f"train.batch_size ({cfg.train.batch_size}) must be a multiple of train.per_device_batch x world size "
+            f"({cfg.train.per_device_batch} x {world})"
+        )
+    return cfg.train.batch_size // per_step
+
+
+def _open_cache(cfg: RunConfig, dataset):
+    """The teacher-feature cache for a distilled run (None for a baseline), checked against the run."""
+    if cfg.align.weight == 0:
+        return None, cfg
+    if cfg.align.cache is None:
+        raise ConfigError("align.weight > 0 needs align.cache: build one with `thaw cache build` (or set align.weight=0)")
+    from harness.cache import FeatureCache
+
+    cache = FeatureCache.open(cfg.align.cache)
+    expected: dict[str, Any] = {"views": list(cfg.model.views)}
+    if cfg.align.teacher:
+        expected["teacher"] = cfg.align.teacher
+    if getattr(dataset, "fingerprint", None):
+        expected["dataset"] = dataset.fingerprint
+    cache.check(expected)
+    if cfg.align.teacher_dim not in (None, cache.teacher_dim):
+        raise ConfigError(f"align.teacher_dim={cfg.align.teacher_dim} but the cache holds D_t={cache.teacher_dim}")
+    align = dataclasses.replace(cfg.align, teacher_dim=cache.teacher_dim)
+    return cache, dataclasses.replace(cfg, align=align)
+
+
+def _default_dataset(cfg: RunConfig):
+    try:
+        from harness.data import open_training_dataset
+    except ImportError:
+        raise ThawError("no dataset loader is available in this install (harness.data)") from None
+    return open_training_dataset(cfg)
+
+
+def train(cfg: RunConfig, run_dir: str | Path | None = None, dataset=None, progress: bool = True) -> dict[str, Any]:
+    """Train (or resume, or skip if finished) the run in `run_dir`; returns its summary."""
+    run_dir = Path(run_dir or Path(cfg.out_dir) / cfg.name)
+    done_file = run_dir / "done.json"
+    if done_file.is_file():
+        return json.loads(done_file.read_text())
+    info = dist_utils.setup(cfg.train.device)
+    try:
+        return _train(cfg, run_dir, dataset, progress, info)
+    finally:
+        dist_utils.teardown()
+
+
+def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_utils.DistInfo) -> dict[str, Any]:
+    accum = accumulation_steps(cfg, info.world)
+    cfg_dict = config_to_dict(cfg)
+    config_file = run_dir / "config.yaml"
+    if config_file.is_file():
+        check_same_config(yaml.safe_load(config_file.read_text()), cfg_dict, run_dir)
+    elif info.is_main:
+        atomic_write_text(config_file, yaml.safe_dump(cfg_dict, sort_keys=False))
+    dataset = dataset if dataset is not None else _default_dataset(cfg)
+    cache, cfg = _open_cache(cfg, dataset)
+
+    torch.manual_seed(cfg.train.seed)
+    policy = QwenGR00T.build(cfg.model, cfg.align).to(info.device)
+    policy.train()
+    optimizer = build_optimizer(policy, cfg.train)
+    t = cfg.train
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda s: lr_factor(s, t.steps, t.warmup_steps, t.min_lr_ratio))
+
+    ckpt_root = run_dir / "checkpoints"
+    metrics = MetricsLog(run_dir / "metrics.jsonl")
+    start = 0
+    wandb_id = None
+    last = ckpt.latest(ckpt_root)
+    if last is not None:
+        state = load_file(str(last / "policy" / "model.safetensors"))
+        policy.load_state_dict(state, strict=True)
+        opt_state, rng = ckpt.load_states(last, info.rank)
+        optimizer.load_state_dict(opt_state["optimizer"])
+        scheduler.load_state_dict(opt_state["scheduler"])
+        ckpt.set_rng_state(rng)
+        start = int(json.loads((last / "trainer.json").read_text())["step"])
+    if info.is_main:
+        metrics.truncate_after(start - 1)
+        tracker = WandbMirror(cfg.track, run_dir, cfg.name, cfg_dict)
+        wandb_id = (run_dir / "wandb_id.txt").read_text().strip() if (run_dir / "wandb_id.txt").is_file() else None
+    else:
+        tracker = None
+    dist_utils.barrier(info)
+
+    model = policy
+    if info.world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        model = DistributedDataParallel(policy, device_ids=[info.device.index] if info.device.type == "cuda" else None)
+    sampler = StepSampler(len(dataset), cfg.train.batch_size, cfg.train.seed)
+    autocast = (torch.autocast("cuda", dtype=torch.bfloat16)
+                if cfg.train.precision == "bf16" and info.device.type == "cuda" else nullcontext())
+    params = [p for p in policy.parameters() if p.requires_grad]
+    trainer_meta = {"wandb_id": wandb_id, "world_size": info.world, "accumulation": accum}
+
+    bar = tqdm(total=t.steps, initial=start, desc=f"train {cfg.name}", disable=not (progress and info.is_main),
+               dynamic_ncols=True)
+    window = {"t0": time.perf_counter(), "samples": 0}
+    for step in range(start, t.steps):
+        optimizer.zero_grad(set_to_none=True)
+        sums = {}
+        for m, positions in enumerate(sampler.micro_batches(step, info.rank, info.world, accum)):
+            batch = collate([dataset[sampler.index(p)] for p in positions])
+            batch["flow_noise"], batch["flow_tau"] = flow_draws(cfg.model.head, cfg.train.seed, positions)
+            if cache is not None:
+                feats = cache.lookup(batch["trajectory_id"].numpy(), batch["base_index"].numpy())
+                batch["teacher_features"] = torch.from_numpy(feats).float()
+            sync = model.no_sync() if info.world > 1 and m < accum - 1 else nullcontext()
+            with sync, autocast:
+                out = model(batch)
+                (out["loss"] / accum).backward()
+            for k, v in out.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach()) / accum
+        grad_norm = torch.nn.utils.clip_grad_norm_(params, t.grad_clip) if t.grad_clip > 0 else torch.tensor(0.0)
+        reduced = dist_utils.mean_across(torch.tensor([sums[k] for k in sorted(sums)] + [float(grad_norm)]), info)
+        losses = dict(zip(sorted(sums), reduced[:-1].tolist(), strict=True))
+        if t.stop_on_nonfinite and not all(math.isfinite(v) for v in reduced.tolist()):
+            bar.close()
+            kept = ckpt.latest(ckpt_root)
+            raise TrainingDiverged(
+                f"loss became non-finite at step {step} ({', '.join(f'{k}={v}' for k, v in losses.items())}); "
+                f"last good checkpoint: {kept if kept else 'none'}")
+        optimizer.step()
+        lrs = {g["name"]: g["lr"] for g in optimizer.param_groups if not g["name"].endswith("_no_decay")}
+        scheduler.step()
+        window["samples"] += cfg.train.batch_size
+        bar.update(1)
+        done = step + 1
+        if info.is_main and (step % t.log_every == 0 or done == t.steps):
+            elapsed = time.perf_counter() - window["t0"]
+            row = {"step": step, **losses, "grad_norm": float(reduced[-1]),
+                   **{f"lr/{k}": v for k, v in lrs.items()},
+                   "samples_per_s": window["samples"] / elapsed if elapsed > 0 else 0.0}
+            metrics.append(row)
+            tracker.log(row, step)
+            bar.set_postfix(loss=f"{losses['loss']:.4f}")
+            window = {"t0": time.perf_counter(), "samples": 0}
+        if done % t.checkpoint_every == 0 or done == t.steps:
+            rngs = dist_utils.gather_objects(ckpt.rng_state_bytes(), info)
+            if info.is_main:
+                ckpt.save(ckpt_root, done, policy, optimizer, scheduler, trainer_meta, rngs, t.keep_last)
+            dist_utils.barrier(info)
+    bar.close()
+    final = ckpt.latest(ckpt_root)
+    summary = {"run_dir": str(run_dir), "steps": t.steps, "final_checkpoint": str(final / "policy"),
+               "final_losses": metrics.read()[-1] if info.is_main and metrics.read() else {}}
+    if info.is_main:
+        tracker.finish()
+        atomic_write_json(run_dir / "done.json", summary)
+    return summary
+
+
+class TrainJob:
+    """A submitit-callable training job; `checkpoint()` requeues it after preemption/timeout."""
+
+    def __init__(self, config: dict[str, Any], run_dir: str):
+        self.config = config
+        self.run_dir = run_dir
+
+    def __call__(self) -> dict[str, Any]:
+        try:  # under submitit with several tasks, export the torch.distributed env
+            import submitit
+
+            if submitit.JobEnvironment().num_tasks > 1:
+                submitit.helpers.TorchDistributedEnvironment().export()
+        except (ImportError, RuntimeError):
+            pass
+        return train(from_dict(RunConfig, self.config), self.run_dir, progress=False)
+
+    def checkpoint(self, *args, **kwargs):
+        import submitit
+
+        # the run folder holds the latest checkpoint; the same job resumes from it
+        return submitit.helpers.DelayedSubmission(TrainJob(self.config, self.run_dir))

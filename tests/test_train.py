@@ -1,0 +1,162 @@
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from helpers import SyntheticDataset
+from safetensors.torch import load_file
+
+from harness.config import load_config
+from harness.errors import ConfigError
+from harness.train import TrainingDiverged, train
+from harness.train.sampler import StepSampler
+from harness.train.schedule import lr_factor
+
+WORKER = Path(__file__).with_name("train_worker.py")
+BASE = ["align.weight=0", "train.steps=24", "train.checkpoint_every=4", "train.log_every=1",
+        "train.batch_size=4", "train.per_device_batch=4", "track.wandb=disabled"]
+
+
+def tiny_cfg(*extra):
+    return load_config("tiny", overrides=[*BASE, *extra])
+
+
+def final_weights(run_dir: Path) -> dict[str, torch.Tensor]:
+    summary = json.loads((run_dir / "done.json").read_text())
+    return load_file(str(Path(summary["final_checkpoint"]) / "model.safetensors"))
+
+
+def assert_same_weights(a, b, exact=True):
+    assert list(a) == list(b)
+    for k in a:
+        if exact:
+            assert torch.equal(a[k], b[k]), k
+        else:
+            torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5, msg=k)
+
+
+def test_cosine_schedule_reaches_minimum_at_last_step():
+    steps, warmup, floor = 50, 5, 0.1
+    f = [lr_factor(s, steps, warmup, floor) for s in range(steps)]
+    assert f[:warmup] == sorted(f[:warmup]) and f[warmup - 1] == 1.0
+    assert f[warmup:] == sorted(f[warmup:], reverse=True)
+    assert f[-1] == pytest.approx(floor, abs=1e-12)
+
+
+def test_training_logs_schedule_and_skips_when_done(tmp_path):
+    cfg = tiny_cfg("train.steps=12", "train.warmup_steps=2", "train.min_lr_ratio=0.2", "train.lr=1e-3")
+    train(cfg, tmp_path, SyntheticDataset(cfg), progress=False)
+    rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == list(range(12))
+    assert rows[-1]["lr/head"] == pytest.approx(2e-4) and rows[1]["lr/head"] == pytest.approx(1e-3)
+    assert (tmp_path / "config.yaml").is_file()
+    stamp = (tmp_path / "metrics.jsonl").stat().st_mtime_ns
+    train(cfg, tmp_path, SyntheticDataset(cfg), progress=False)  # finished: nothing happens
+    assert (tmp_path / "metrics.jsonl").stat().st_mtime_ns == stamp
+
+
+def test_keeps_last_k_checkpoints(tmp_path):
+    cfg = tiny_cfg("train.steps=12", "train.keep_last=2")
+    train(cfg, tmp_path, SyntheticDataset(cfg), progress=False)
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["step_00000008", "step_00000012"]
+
+
+def _run_worker(run_dir, *overrides, env=None):
+    return subprocess.Popen([sys.executable, str(WORKER), str(run_dir), *BASE, *overrides],
+                            env={**os.environ, **(env or {})}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def test_sigkill_and_resume_is_bit_identical(tmp_path):
+    full = tmp_path / "full"
+    assert _run_worker(full).wait(timeout=300) == 0
+    killed = tmp_path / "killed"
+    proc = _run_worker(killed)
+    kill_after = random.Random().randint(5, 18)  # any step past the first checkpoint
+    deadline = time.time() + 240
+    metrics = killed / "metrics.jsonl"
+    while time.time() < deadline and proc.poll() is None:
+        if metrics.is_file() and len(metrics.read_text().splitlines()) >= kill_after:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (killed / "done.json").exists(), "the run finished before it could be killed"
+    assert _run_worker(killed).wait(timeout=300) == 0
+    assert_same_weights(final_weights(full), final_weights(killed), exact=True)
+    steps = [json.loads(x)["step"] for x in metrics.read_text().splitlines()]
+    assert steps == list(range(24))  # no step logged twice, none missing
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_process_gloo_equals_one_process_with_accumulation(tmp_path):
+    common = ["train.steps=6", "train.checkpoint_every=6", "train.batch_size=8", "train.per_device_batch=4"]
+    single = tmp_path / "single"
+    assert _run_worker(single, *common).wait(timeout=300) == 0  # accumulation 2
+    ddp = tmp_path / "ddp"
+    port = str(_free_port())
+    procs = [_run_worker(ddp, *common, env={"RANK": str(r), "LOCAL_RANK": str(r), "WORLD_SIZE": "2",
+                                            "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": port}) for r in range(2)]
+    codes = [p.wait(timeout=300) for p in procs]
+    assert codes == [0, 0], [p.stderr.read().decode()[-2000:] for p in procs]
+    meta = json.loads(next((ddp / "checkpoints").iterdir()).joinpath("trainer.json").read_text())
+    assert (meta["world_size"], meta["accumulation"]) == (2, 1)
+    assert_same_weights(final_weights(single), final_weights(ddp), exact=False)
+
+
+def test_nonfinite_loss_stops_and_keeps_last_good_checkpoint(tmp_path):
+    cfg = tiny_cfg("train.steps=20", "train.checkpoint_every=2")
+    data = SyntheticDataset(cfg, n=16)
+    bad = StepSampler(16, 4, cfg.train.seed).index(13)  # first seen at step 3, after a checkpoint
+    data.samples[bad]["actions"] = data.samples[bad]["actions"].clone()
+    data.samples[bad]["actions"][0, 0] = float("nan")  # one bad demonstration frame
+    with pytest.raises(TrainingDiverged, match=r"non-finite at step 3 .*last good checkpoint: .*step_00000002"):
+        train(cfg, tmp_path, data, progress=False)
+    kept = sorted((tmp_path / "checkpoints").iterdir())
+    assert kept and not (tmp_path / "done.json").exists()
+    for k in kept:
+        assert all(torch.isfinite(v).all() for v in load_file(str(k / "policy" / "model.safetensors")).values())
+
+
+def test_resume_with_changed_config_is_refused(tmp_path):
+    cfg = tiny_cfg("train.steps=4", "train.checkpoint_every=2")
+    data = SyntheticDataset(cfg)
+    (tmp_path / "config.yaml").parent.mkdir(exist_ok=True)
+    train(cfg, tmp_path, data, progress=False)
+    (tmp_path / "done.json").unlink()
+    with pytest.raises(ConfigError, match=r"config field train.lr changed"):
+        train(tiny_cfg("train.steps=4", "train.checkpoint_every=2", "train.lr=0.5"), tmp_path, data, progress=False)
+
+
+def test_wandb_offline_run_holds_config_and_metrics(tmp_path, monkeypatch):
+    pytest.importorskip("wandb")
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    cfg = load_config("tiny", overrides=[*BASE[:-1], "train.steps=3", "track.wandb=offline", "track.group=cell-x"])
+    train(cfg, tmp_path, SyntheticDataset(cfg), progress=False)
+    runs = list((tmp_path / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1
+    run_id = (tmp_path / "wandb_id.txt").read_text().strip()
+    assert runs[0].name.endswith(run_id)
+    (record,) = runs[0].glob("*.wandb")  # the offline record that `wandb sync` uploads
+    data = record.read_bytes()
+    assert b"per_device_batch" in data and b"cell-x" in data  # config and group
+    assert b"action_loss" in data and b"grad_norm" in data  # metrics
+
+
+def test_wandb_disabled_env_still_trains(tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+    cfg = load_config("tiny", overrides=[*BASE[:-1], "train.steps=2", "track.wandb=offline"])
+    train(cfg, tmp_path, SyntheticDataset(cfg), progress=False)
+    assert (tmp_path / "done.json").is_file() and not (tmp_path / "wandb").exists()
