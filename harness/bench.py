@@ -1,8 +1,9 @@
 """`thaw bench latency`: predict_action latency and peak memory, distilled vs baseline.
 
-Peak memory: each variant alone in its own process. Latency: both variants in one process with
-their calls interleaved, so the ratio is measured side by side. The distilled student is
-exported (projector dropped) before it is measured, as it would be deployed.
+Each variant is built as trained (the distilled one with its projector) and exported (projector
+dropped) in a process of its own; what is measured is the export loaded back, as deployed.
+Peak memory: each export alone in its own process. Latency: both exports in one process with
+their calls interleaved, so the ratio is measured side by side.
 """
 
 from __future__ import annotations
@@ -11,7 +12,9 @@ import dataclasses
 import multiprocessing as mp
 import resource
 import statistics
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -23,23 +26,30 @@ def _peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # ru_maxrss is KiB on Linux
 
 
-def _build(preset, overrides, variant, device):
-    from harness.export import deployable
+def _export(preset, overrides, variant, folder) -> dict[str, Any]:
+    """Build the variant as trained (distilled: with its projector) and write its deployable export."""
     from harness.models.policy import QwenGR00T
 
     cfg = load_config(preset, overrides=overrides)
     align = cfg.align if variant == "distilled" else dataclasses.replace(cfg.align, weight=0.0)
     torch.manual_seed(0)
     trained = QwenGR00T.build(cfg.model, align)
-    has_projector = trained.projector is not None
-    return cfg, deployable(trained).to(device), has_projector
+    trained.save_pretrained(folder, deploy=True)
+    return {"trained_with_projector": trained.projector is not None}
 
 
-def _inputs(cfg):
-    V, S = len(cfg.model.views), cfg.model.image_size
+def _load(folder, device):
+    from harness.models.policy import QwenGR00T
+
+    policy = QwenGR00T.from_pretrained(folder, device=device)
+    return policy.cfg, policy
+
+
+def _inputs(model_cfg):
+    V, S = len(model_cfg.views), model_cfg.image_size
     gen = torch.Generator().manual_seed(0)
     images = torch.randint(0, 255, (1, V, S, S, 3), dtype=torch.uint8, generator=gen)
-    state = torch.randn(1, cfg.model.head.state_dim, generator=gen)
+    state = torch.randn(1, model_cfg.head.state_dim, generator=gen)
     return images, ["pick up the red cube and place it in the bin"], state
 
 
@@ -54,27 +64,26 @@ def _timed_call(policy, inputs, device) -> float:
     return time.perf_counter() - t0
 
 
-def _memory(preset, overrides, variant, device, warmup) -> dict[str, Any]:
-    """Peak memory of one variant alone (own process), after a few calls."""
-    cfg, policy, has_projector = _build(preset, overrides, variant, device)
+def _memory(folder, device, warmup) -> dict[str, Any]:
+    """Peak memory of one exported policy alone (own process), after a few calls."""
+    cfg, policy = _load(folder, device)
     if device.startswith("cuda"):
         torch.cuda.reset_peak_memory_stats()
     inputs = _inputs(cfg)
     for _ in range(max(warmup, 1)):
         _timed_call(policy, inputs, device)
     peak = torch.cuda.max_memory_allocated() / 1e9 if device.startswith("cuda") else _peak_rss_gb()
-    return {"variant": variant, "trained_with_projector": has_projector,
-            "params": sum(p.numel() for p in policy.parameters()), "peak_gb": peak,
+    return {"params": sum(p.numel() for p in policy.parameters()), "peak_gb": peak,
             "peak_kind": "CUDA allocated" if device.startswith("cuda") else "process peak RSS"}
 
 
-def _latency(preset, overrides, device, iters, warmup) -> dict[str, list[float]]:
-    """Both variants in one process, calls interleaved, so drift hits them equally."""
-    built = {v: _build(preset, overrides, v, device) for v in ("baseline", "distilled")}
-    inputs = _inputs(built["baseline"][0])
-    times = {v: [] for v in built}
+def _latency(folders, device, iters, warmup) -> dict[str, list[float]]:
+    """Both exported policies in one process, calls interleaved, so drift hits them equally."""
+    loaded = {v: _load(f, device) for v, f in folders.items()}
+    inputs = _inputs(loaded["baseline"][0])
+    times = {v: [] for v in loaded}
     for i in range(warmup + iters):
-        for v, (_, policy, _) in built.items():
+        for v, (_, policy) in loaded.items():
             t = _timed_call(policy, inputs, device)
             if i >= warmup:
                 times[v].append(t)
@@ -107,8 +116,15 @@ def latency(preset: str | None, overrides: list[str], device: str = "cpu", iters
     cfg = load_config(preset, overrides=overrides)  # fail fast on bad input, in this process
     if cfg.align.weight == 0:
         overrides = [*overrides, "align.weight=0.5"]
-    results = [_in_process(_memory, threads, preset, overrides, v, device, warmup) for v in ("baseline", "distilled")]
-    times = _in_process(_latency, threads, preset, overrides, device, iters, warmup)
+    variants = ("baseline", "distilled")
+    with tempfile.TemporaryDirectory(prefix="thaw-bench-") as tmp:
+        folders = {v: str(Path(tmp) / v) for v in variants}
+        results = []
+        for v in variants:
+            r = {"variant": v, **_in_process(_export, threads, preset, overrides, v, folders[v])}
+            r.update(_in_process(_memory, threads, folders[v], device, warmup))
+            results.append(r)
+        times = _in_process(_latency, threads, folders, device, iters, warmup)
     for r in results:
         t = sorted(times[r["variant"]])
         r.update(median_ms=1000 * statistics.median(t), p90_ms=1000 * t[int(0.9 * (len(t) - 1))], iters=iters)
