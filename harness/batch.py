@@ -11,6 +11,8 @@ Keys (B samples, V camera views in `model.views` order, K-step action chunks):
                                                         by (trajectory_id, base_index))
     flow_noise        float  [B, K, action_dim]        (optional) training noise eps per sample
     flow_tau          float  [B]                       (optional) training flow time per sample
+    action_is_pad     bool   [B, K]                    (optional) chunk steps past the episode end,
+                                                        left out of the action loss
 
 A dataset yields one sample at a time with the same keys minus the batch dimension
 (`instruction` a string, ids plain ints); `collate` stacks them.
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 from typing import TypedDict
 
+import numpy as np
 import torch
 
 
@@ -33,6 +36,7 @@ class Batch(TypedDict, total=False):
     teacher_features: torch.Tensor
     flow_noise: torch.Tensor
     flow_tau: torch.Tensor
+    action_is_pad: torch.Tensor
 
 
 def collate(samples: list[dict]) -> Batch:
@@ -43,6 +47,8 @@ def collate(samples: list[dict]) -> Batch:
             out[key] = list(values)
         elif torch.is_tensor(values[0]):
             out[key] = torch.stack(values)
+        elif isinstance(values[0], np.ndarray):
+            out[key] = torch.from_numpy(np.stack(values))
         else:
             out[key] = torch.as_tensor(values)
     return out  # type: ignore[return-value]

@@ -115,3 +115,20 @@ def test_frozen_vision_gets_no_gradient():
     cfg, bb = build_backbone("tiny", ["model.backbone.freeze_vision=true"])
     assert not any(p.requires_grad for p in bb.vlm.visual.parameters())
     assert all(p.requires_grad for p in bb.vlm.language_model.parameters())
+
+
+def test_padded_chunk_steps_are_left_out_of_the_action_loss():
+    cfg, policy = build_policy("tiny", ["align.weight=0"])
+    batch = make_batch(cfg)
+    batch.pop("teacher_features")
+    pad = torch.zeros(3, cfg.model.head.chunk, dtype=torch.bool)
+    pad[:, -3:] = True
+    batch["action_is_pad"] = pad
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    a = policy(batch, g())["action_loss"]
+    batch["actions"] = batch["actions"].clone()
+    batch["actions"][:, -3:] = 100.0  # whatever sits in padded steps does not matter
+    b = policy(batch, g())["action_loss"]
+    assert torch.equal(a, b)
+    batch["actions"][:, 0] = 100.0
+    assert policy(batch, g())["action_loss"] > a

@@ -75,7 +75,12 @@ class QwenGR00T(nn.Module):
             tau = sample_tau(self.cfg.head, actions.shape[0], generator, self.device)
         context = self.head.encode_context(hidden[self.head_layer])
         velocity = self.head(flow_interpolant(actions, noise, tau), tau, state, context, inputs["attention_mask"])
-        action_loss = (velocity - (noise - actions)).pow(2).mean()
+        err = (velocity - (noise - actions)).pow(2)
+        if "action_is_pad" in batch:  # chunk steps past the episode end carry no target
+            keep = (~batch["action_is_pad"].to(self.device)).unsqueeze(-1).float()
+            action_loss = (err * keep).sum() / (keep.sum() * err.shape[-1]).clamp_min(1.0)
+        else:
+            action_loss = err.mean()
         out = {"action_loss": action_loss, "loss": action_loss}
         if self.projector is not None:
             if "teacher_features" not in batch:

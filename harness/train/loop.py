@@ -102,11 +102,9 @@ def _open_cache(cfg: RunConfig, dataset):
 
 
 def _default_dataset(cfg: RunConfig):
-    try:
-        from harness.data import open_training_dataset
-    except ImportError:
-        raise ThawError("no dataset loader is available in this install (harness.data)") from None
-    return open_training_dataset(cfg)
+    from harness.data.dataset import dataset_from_config
+
+    return dataset_from_config(cfg)
 
 
 def train(cfg: RunConfig, run_dir: str | Path | None = None, dataset=None, progress: bool = True) -> dict[str, Any]:
