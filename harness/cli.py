@@ -165,6 +165,10 @@ def build_parser() -> argparse.ArgumentParser:
         add_config_args(p)
         p.set_defaults(func=cmd_not_built)
 
+    from harness.data_cli import register as register_data
+
+    register_data(verbs)
+
     for entry in sorted(entry_points(group="thaw.commands"), key=lambda e: e.name):
         entry.load()(verbs)
     return parser

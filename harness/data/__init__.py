@@ -1,0 +1,1 @@
+"""Datasets: LeRobot-format write/read, normalisation statistics, the torch dataset, generation."""

@@ -1,0 +1,74 @@
+"""Figures for the suite: expert success rates, env steps/s with cameras, demos/min per worker count."""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from harness.data.collect import episode_seed, rollout
+from harness.sim.env import TabletopEnv
+from harness.sim.tasks import resolve_tasks
+
+
+def expert_success(tasks=(), episodes: int = 50, seed: int = 0, noise: float = 0.05, cameras: bool = False,
+                   progress: bool = True) -> list[dict]:
+    """Success of each expert on `episodes` seeded initial states (first attempts, no retries).
+    Cameras do not change the physics, so they are off by default (6x faster)."""
+    from tqdm import tqdm
+
+    rows = []
+    for spec in resolve_tasks(tasks):
+        env = TabletopEnv(spec.name, cameras=cameras)
+        ok, lengths = 0, []
+        for i in tqdm(range(episodes), desc=f"expert {spec.name}", disable=not progress, leave=False):
+            success, _, steps = rollout(env, episode_seed(seed, spec.name, i), noise, record=False)
+            ok += success
+            lengths.append(steps)
+        env.close()
+        rows.append({"task": spec.name, "episodes": episodes, "successes": ok, "rate": ok / episodes,
+                     "mean_steps": sum(lengths) / len(lengths), "max_steps": spec.max_steps})
+    return rows
+
+
+def env_steps_per_second(tasks=(), steps: int = 100, image_size: int = 64) -> list[dict]:
+    """Control steps/s of each task with both cameras rendering, the expert acting."""
+    from harness.sim.experts import make_expert
+
+    rows = []
+    for spec in resolve_tasks(tasks):
+        env = TabletopEnv(spec.name, image_size=image_size)
+        env.reset(0)
+        env.step(env.robosuite.action_spec[0] * 0)  # first render builds the GL context: untimed
+        done, start, seed = 0, time.perf_counter(), 0
+        while done < steps:
+            env.reset(seed)
+            expert = make_expert(spec.name, env, seed)
+            while done < steps:
+                _, _, term, trunc, _ = env.step(expert.act(env.raw_obs))
+                done += 1
+                if term or trunc:
+                    break
+            seed += 1
+        rows.append({"task": spec.name, "steps": done, "steps_per_s": done / (time.perf_counter() - start)})
+        env.close()
+    return rows
+
+
+def demos_per_minute(cfg_spec, workers_list=(1, 2), progress: bool = True) -> list[dict]:
+    """Time `thaw data generate` of the same small spec with each worker count (env start-up included)."""
+    from harness.data.generate import generate
+
+    rows = []
+    for workers in workers_list:
+        tmp = Path(tempfile.mkdtemp(prefix="thaw-bench-"))
+        try:
+            start = time.perf_counter()
+            summary = generate(tmp / "ds", cfg_spec, workers=workers, progress=progress)
+            total = time.perf_counter() - start
+            rows.append({"workers": workers, "demos": summary["episodes"], "seconds": total,
+                         "demos_per_min": 60 * summary["episodes"] / total})
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return rows

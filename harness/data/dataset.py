@@ -1,0 +1,98 @@
+"""A PyTorch dataset over a LeRobot dataset that yields the harness batch (`harness.batch`).
+
+One sample is one frame t of one episode: the model views' images at t, the state at t, the
+instruction, and the action chunk a[t : t+K]. Past the episode end the chunk repeats the last
+action (LeRobot's convention) and `action_is_pad` marks those steps so a loss can skip them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from PIL import Image
+from torch.utils.data import DataLoader, Dataset
+
+from harness.data.lerobot_read import LeRobotDataset
+from harness.data.stats import Normalizer
+from harness.errors import ThawError
+
+
+def parse_camera_map(entries: tuple[str, ...] | list[str]) -> dict[str, str]:
+    """["agentview=image", "wrist=wrist_image"] -> {"agentview": "image", "wrist": "wrist_image"}."""
+    out = {}
+    for e in entries:
+        view, sep, cam = e.partition("=")
+        if not sep or not view or not cam:
+            raise ThawError(f"data.camera_keys entry '{e}' must look like VIEW=CAMERA, e.g. wrist=wrist_image")
+        out[view] = cam
+    return out
+
+
+class FrameDataset(Dataset):
+    def __init__(self, source: LeRobotDataset, views: tuple[str, ...], chunk: int, image_size: int | None = None,
+                 camera_map: dict[str, str] | None = None, state_norm: str = "none", action_norm: str = "none"):
+        self.source = source
+        self.views = tuple(views)
+        self.camera_keys = [source.resolve_camera(v, camera_map) for v in self.views]
+        self.chunk, self.image_size = chunk, image_size
+        stats = source.stats()
+        self.state_normalizer = Normalizer(stats[source.state_key], state_norm)
+        self.action_normalizer = Normalizer(stats[source.action_key], action_norm)
+        lengths = np.array([e.length for e in source.episodes])
+        self._episode = np.repeat(np.arange(len(lengths)), lengths)
+        self._frame = np.concatenate([np.arange(n) for n in lengths]) if len(lengths) else np.zeros(0, int)
+
+    def __len__(self) -> int:
+        return len(self._episode)
+
+    def _image(self, frame: np.ndarray) -> np.ndarray:
+        s = self.image_size
+        if s is None or frame.shape[:2] == (s, s):
+            return frame
+        return np.asarray(Image.fromarray(frame).resize((s, s), Image.BILINEAR))
+
+    def __getitem__(self, i: int) -> dict:
+        e, t = int(self._episode[i]), int(self._frame[i])
+        ep = self.source.episodes[e]
+        steps = np.arange(t, t + self.chunk)
+        pad = steps >= ep.length
+        actions = ep.action[np.minimum(steps, ep.length - 1)]
+        return {
+            "images": np.stack([self._image(self.source.frames(e, k)[t]) for k in self.camera_keys]),
+            "instruction": ep.instructions[t],
+            "state": self.state_normalizer.normalize(ep.state[t]),
+            "actions": self.action_normalizer.normalize(actions),
+            "action_is_pad": pad,
+            "trajectory_id": ep.index,
+            "base_index": int(ep.frame_index[t]),
+        }
+
+
+def collate(samples: list[dict]) -> dict:
+    return {
+        "images": torch.from_numpy(np.stack([s["images"] for s in samples])),
+        "instruction": [s["instruction"] for s in samples],
+        "state": torch.from_numpy(np.stack([s["state"] for s in samples])).float(),
+        "actions": torch.from_numpy(np.stack([s["actions"] for s in samples])).float(),
+        "action_is_pad": torch.from_numpy(np.stack([s["action_is_pad"] for s in samples])),
+        "trajectory_id": torch.tensor([s["trajectory_id"] for s in samples], dtype=torch.int64),
+        "base_index": torch.tensor([s["base_index"] for s in samples], dtype=torch.int64),
+    }
+
+
+def make_loader(dataset: FrameDataset, batch_size: int, seed: int = 0, shuffle: bool = True, drop_last: bool = False,
+                num_workers: int = 0) -> DataLoader:
+    """Order depends only on `seed` (and how many epochs were drawn): the shuffle uses its own generator."""
+    g = torch.Generator().manual_seed(seed)
+    return DataLoader(dataset, batch_size=batch_size, shuffle=shuffle, drop_last=drop_last, collate_fn=collate,
+                      generator=g, num_workers=num_workers, persistent_workers=num_workers > 0)
+
+
+def dataset_from_config(cfg, root: str | None = None) -> FrameDataset:
+    """The FrameDataset a RunConfig describes: data.* for the source, model.* for views/sizes."""
+    root = root or cfg.data.dataset
+    if root is None:
+        raise ThawError("no dataset folder: set data.dataset=PATH (make one with `thaw data generate`)")
+    source = LeRobotDataset(root, state_key=cfg.data.state_key, action_key=cfg.data.action_key)
+    return FrameDataset(source, cfg.model.views, cfg.model.head.chunk, cfg.model.image_size,
+                        parse_camera_map(cfg.data.camera_keys), cfg.data.state_norm, cfg.data.action_norm)

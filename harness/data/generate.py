@@ -1,0 +1,140 @@
+"""`thaw data generate`: scripted demonstrations -> a LeRobot v3.0 dataset, resumable.
+
+Each finished demonstration is written at once, atomically, as one .npz in a staging folder
+beside the output (`.<name>.staging/<task>/<index>.npz`); a kill loses at most the episodes
+in flight and never leaves half of one. When all are staged they are packed, in a fixed
+order (task order, then index), into `.<name>.building/`, which is renamed to the output in
+one step. Every episode depends only on (seed, task, index), so a resumed run ends with the
+same dataset as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from harness.data.atomic import write_json
+from harness.data.episode import Episode
+from harness.errors import ThawError
+from harness.sim.tasks import ACTION_NAMES, CONTROL_HZ, STATE_NAMES, check_views, resolve_tasks
+
+MANIFEST = "thaw_generate.json"
+
+
+@dataclass(frozen=True)
+class GenerateSpec:
+    tasks: tuple[str, ...]
+    episodes_per_task: int
+    seed: int = 0
+    camera_size: int = 64
+    views: tuple[str, ...] = ("agentview", "wrist")
+    noise: float = 0.05
+    storage: str = "video"
+    codec: str = "libx264rgb"
+
+    def as_json(self) -> dict:
+        return json.loads(json.dumps(asdict(self)))
+
+    @classmethod
+    def from_config(cls, cfg, tasks=None, episodes=None, seed=None) -> GenerateSpec:
+        d = cfg.data
+        names = tuple(t.name for t in resolve_tasks(tuple(tasks or d.tasks)))
+        check_views(cfg.model.views)
+        return cls(names, episodes if episodes is not None else d.episodes_per_task, d.seed if seed is None else seed,
+                   d.camera_size, tuple(cfg.model.views), d.expert_noise, d.storage, d.video_codec)
+
+
+def _paths(out: Path) -> tuple[Path, Path]:
+    return out.parent / f".{out.name}.staging", out.parent / f".{out.name}.building"
+
+
+def staged_path(staging: Path, task: str, index: int) -> Path:
+    return staging / task / f"{index:06d}.npz"
+
+
+# --- worker processes ------------------------------------------------------------------------
+_ENVS: dict = {}
+
+
+def _run_job(job: tuple[dict, str, int, str]) -> tuple[str, int, int]:
+    """In a worker: make (or reuse) the task's env, collect one demo, stage it. Returns its length."""
+    from harness.data.collect import collect_demo
+    from harness.sim.env import TabletopEnv
+
+    spec_json, task, index, staging = job
+    spec = GenerateSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec_json.items()})
+    env = _ENVS.get(task)
+    if env is None:
+        env = _ENVS[task] = TabletopEnv(task, image_size=spec.camera_size, views=spec.views)
+    ep = collect_demo(env, spec.seed, index, spec.noise)
+    ep.save(staged_path(Path(staging), task, index))
+    return task, index, len(ep)
+
+
+# --- driver -------------------------------------------------------------------------------------
+def _is_complete(out: Path, spec: GenerateSpec) -> bool:
+    info, manifest = out / "meta/info.json", out / "meta" / MANIFEST
+    if not info.is_file():
+        return False
+    if not manifest.is_file() or json.loads(manifest.read_text()) != spec.as_json():
+        raise ThawError(f"'{out}' already holds a dataset made with other settings; choose another --out or delete it")
+    return True
+
+
+def generate(out: str | Path, spec: GenerateSpec, workers: int = 1, progress: bool = True) -> dict:
+    """Make the dataset at `out` (or finish a killed run). Returns a summary with timings."""
+    out = Path(out)
+    if _is_complete(out, spec):
+        return {"out": str(out), "episodes": 0, "already_complete": True, "seconds": 0.0}
+    if out.exists() and any(out.iterdir()):
+        raise ThawError(f"'{out}' exists and is not a dataset made by `thaw data generate`; choose another --out")
+    staging, building = _paths(out)
+    staging.mkdir(parents=True, exist_ok=True)
+    manifest = staging / MANIFEST
+    if manifest.is_file() and json.loads(manifest.read_text()) != spec.as_json():
+        raise ThawError(f"'{staging}' holds a killed run with other settings; rerun with those or delete the folder")
+    write_json(manifest, spec.as_json())
+
+    todo = [(t, i) for i in range(spec.episodes_per_task) for t in spec.tasks
+            if not staged_path(staging, t, i).is_file()]
+    jobs = [(spec.as_json(), t, i, str(staging)) for t, i in todo]
+    start, frames = time.perf_counter(), 0
+    if jobs:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), desc=f"demos -> {out.name}", unit="demo", disable=not progress)
+        if workers <= 1:
+            for _, _, n in map(_run_job, jobs):
+                frames += n
+                bar.update()
+        else:
+            # spawn, not fork: a forked MuJoCo/EGL context is not safe to reuse
+            with mp.get_context("spawn").Pool(workers) as pool:
+                for _, _, n in pool.imap_unordered(_run_job, jobs):
+                    frames += n
+                    bar.update()
+        bar.close()
+    seconds = time.perf_counter() - start
+    _finalize(out, spec, staging, building)
+    return {"out": str(out), "episodes": len(jobs), "frames": frames, "seconds": seconds,
+            "demos_per_min": 60 * len(jobs) / seconds if jobs and seconds > 0 else None, "already_complete": False}
+
+
+def _finalize(out: Path, spec: GenerateSpec, staging: Path, building: Path) -> None:
+    from harness.data.lerobot_write import write_lerobot_v3
+
+    if building.exists():
+        shutil.rmtree(building)  # a killed finalize: start it over
+    order = [staged_path(staging, t, i) for t in spec.tasks for i in range(spec.episodes_per_task)]
+    episodes = (Episode.load(p) for p in order)
+    write_lerobot_v3(building, episodes, fps=CONTROL_HZ, robot_type="panda", state_names=STATE_NAMES,
+                     action_names=ACTION_NAMES, storage=spec.storage, codec=spec.codec)
+    write_json(building / "meta" / MANIFEST, spec.as_json())
+    if out.exists():
+        out.rmdir()  # empty (checked in generate)
+    building.rename(out)  # the one step that makes the dataset appear
+    shutil.rmtree(staging)

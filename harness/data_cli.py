@@ -1,0 +1,128 @@
+"""`thaw data ...`: generate demonstrations, check experts, inspect and benchmark datasets."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def _config(args):
+    from harness.cli import load_from_args
+
+    return load_from_args(args)
+
+
+def _tasks(text: str | None) -> tuple[str, ...]:
+    return tuple(t.strip() for t in text.split(",") if t.strip()) if text else ()
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    from harness.data.generate import GenerateSpec, generate
+
+    cfg = _config(args)
+    spec = GenerateSpec.from_config(cfg, _tasks(args.tasks), args.episodes, args.seed)
+    out = args.out or cfg.data.dataset or f"data/{cfg.data.benchmark}"
+    workers = args.workers or cfg.data.workers
+    s = generate(out, spec, workers=workers)
+    if s["already_complete"]:
+        print(f"{out}: already complete ({len(spec.tasks)} tasks x {spec.episodes_per_task} episodes); nothing to do")
+        return 0
+    rate = f", {s['demos_per_min']:.1f} demos/min with {workers} worker(s)" if s["demos_per_min"] else ""
+    print(f"wrote {out}: {len(spec.tasks)} tasks x {spec.episodes_per_task} episodes "
+          f"({s['episodes']} generated now, {s['seconds']:.1f} s{rate})")
+    return 0
+
+
+def cmd_experts(args: argparse.Namespace) -> int:
+    from harness.data.bench import expert_success
+
+    rows = expert_success(_tasks(args.tasks), args.episodes, args.seed, cameras=args.cameras)
+    print(f"{'task':<12} {'success':>9} {'rate':>7} {'mean steps':>11} {'limit':>6}")
+    for r in rows:
+        print(f"{r['task']:<12} {r['successes']:>4}/{r['episodes']:<4} {r['rate']:>7.1%} {r['mean_steps']:>11.1f} "
+              f"{r['max_steps']:>6}")
+    return 0 if all(r["rate"] >= args.min_rate for r in rows) else 1
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from harness.data.dataset import parse_camera_map
+    from harness.data.lerobot_read import LeRobotDataset
+    from harness.data.show import save_strip
+
+    ds = LeRobotDataset(args.dataset)
+    views = _tasks(args.views)
+    out = args.out or f"{ds.root.name}-episode{args.episode}.png"
+    path = save_strip(ds, out, episode=args.episode, frames=args.frames, views=views,
+                      camera_map=parse_camera_map(_tasks(args.camera_keys)))
+    print(ds.describe())
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from harness.data.lerobot_read import LeRobotDataset
+
+    ds = LeRobotDataset(args.dataset)
+    print(ds.describe())
+    for i, text in sorted(ds.tasks.items()):
+        print(f"  task {i}: {text}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from harness.data.bench import demos_per_minute, env_steps_per_second
+    from harness.data.generate import GenerateSpec
+
+    cfg = _config(args)
+    tasks = _tasks(args.tasks)
+    for r in env_steps_per_second(tasks, args.steps, cfg.data.camera_size):
+        print(f"env steps/s with 2 cameras at {cfg.data.camera_size}px  {r['task']:<12} {r['steps_per_s']:6.1f}")
+    spec = GenerateSpec.from_config(cfg, tasks, args.episodes)
+    for r in demos_per_minute(spec, [int(w) for w in args.workers.split(",")]):
+        print(f"generate {r['demos']} demos with {r['workers']} worker(s): {r['seconds']:.1f} s, "
+              f"{r['demos_per_min']:.1f} demos/min")
+    return 0
+
+
+def register(verbs) -> None:
+    from harness.cli import add_config_args
+
+    data = verbs.add_parser("data", help="demonstrations and datasets (tabletop-mini suite, LeRobot format)")
+    sub = data.add_subparsers(dest="data", required=True, metavar="ACTION")
+
+    p = sub.add_parser("generate", help="collect scripted demonstrations into a LeRobot v3.0 dataset (resumable)")
+    add_config_args(p)
+    p.add_argument("--out", help="dataset folder (default: data.dataset or data/<benchmark>)")
+    p.add_argument("--tasks", help="comma-separated task names (default: data.tasks, else all)")
+    p.add_argument("--episodes", type=int, help="episodes per task (default: data.episodes_per_task)")
+    p.add_argument("--workers", type=int, help="simulator processes (default: data.workers)")
+    p.add_argument("--seed", type=int, help="generation seed (default: data.seed)")
+    p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("experts", help="print each scripted expert's success rate over seeded episodes")
+    p.add_argument("--tasks", help="comma-separated task names (default: all)")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cameras", action="store_true", help="render cameras too (same physics, slower)")
+    p.add_argument("--min-rate", type=float, default=0.95, help="exit 1 if any task is below this rate")
+    p.set_defaults(func=cmd_experts)
+
+    p = sub.add_parser("show", help="write a PNG strip of one episode's camera views")
+    p.add_argument("dataset", help="LeRobot dataset folder")
+    p.add_argument("--episode", type=int, default=0)
+    p.add_argument("--frames", type=int, default=8, help="frames sampled across the episode")
+    p.add_argument("--views", help="comma-separated camera names (default: all cameras)")
+    p.add_argument("--camera-keys", help="VIEW=CAMERA pairs, comma-separated")
+    p.add_argument("--out", help="PNG path (default: <dataset>-episode<N>.png)")
+    p.set_defaults(func=cmd_show)
+
+    p = sub.add_parser("info", help="print a dataset's version, size, cameras, dims and tasks")
+    p.add_argument("dataset", help="LeRobot dataset folder")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("bench", help="print env steps/s with cameras and demos/min with 1 and 2 workers")
+    add_config_args(p)
+    p.add_argument("--tasks", help="comma-separated task names (default: all)")
+    p.add_argument("--steps", type=int, default=200, help="timed env steps per task")
+    p.add_argument("--episodes", type=int, default=4, help="episodes per task for the demos/min runs")
+    p.add_argument("--workers", default="1,2", help="comma-separated worker counts")
+    p.set_defaults(func=cmd_bench)

@@ -1,0 +1,86 @@
+"""A gymnasium-style wrapper over one robosuite task: reset(seed) / step(action) / close().
+
+Observations are what a policy sees: {"images": {view: uint8 HxWx3}, "state": float32[9],
+"instruction": str}. The wrapped robosuite env stays reachable as `.robosuite` for the
+scripted experts, which read object poses a policy never gets.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from harness.sim import render
+from harness.sim.tasks import ACTION_DIM, CONTROL_HZ, VIEW_CAMERAS, VIEWS, check_views, get_task
+
+
+class TabletopEnv:
+    def __init__(self, task: str, image_size: int = 64, views: tuple[str, ...] = VIEWS, cameras: bool = True,
+                 max_steps: int | None = None):
+        self.spec = get_task(task)
+        check_views(views)
+        self.views = tuple(views) if cameras else ()
+        self.image_size = image_size
+        self.max_steps = max_steps or self.spec.max_steps
+        self.control_hz = CONTROL_HZ
+        self.action_dim = ACTION_DIM
+        render.use_cheap_rendering()
+        import robosuite
+        from robosuite.controllers import load_composite_controller_config
+
+        cams = [VIEW_CAMERAS[v] for v in self.views]
+        self.robosuite = robosuite.make(
+            self.spec.env_name,
+            robots="Panda",
+            controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"),
+            has_renderer=False,
+            has_offscreen_renderer=bool(cams),
+            use_camera_obs=bool(cams),
+            camera_names=cams or "agentview",
+            camera_heights=image_size,
+            camera_widths=image_size,
+            control_freq=CONTROL_HZ,
+            # the wrapper owns the step limit; robosuite's horizon only must not end first
+            horizon=self.max_steps + 10,
+            ignore_done=True,
+            hard_reset=False,  # 78 ms instead of 1.8 s per reset; same physics
+            reward_shaping=False,
+            # the model itself is randomised once at build (Lift's cube size comes from env.rng):
+            # a fixed build seed makes every process, and every restart, build the same scene
+            seed=0,
+            **self.spec.env_kwargs,
+        )
+        self.instruction = self.spec.instructions[0]
+        self.raw_obs: dict[str, Any] = {}
+        self.t = 0
+
+    def reset(self, seed: int, instruction: int | None = None) -> tuple[dict, dict]:
+        """Seeded initial state (object placement, joint noise) and instruction phrasing."""
+        rng = np.random.default_rng(seed)
+        # robosuite's placement samplers and robot reset all hold a reference to env.rng:
+        # re-seeding that one Generator in place re-seeds every source of initial randomness.
+        self.robosuite.rng.bit_generator.state = np.random.default_rng(rng.integers(2**63)).bit_generator.state
+        k = int(rng.integers(len(self.spec.instructions))) if instruction is None else instruction
+        self.instruction = self.spec.instructions[k]
+        self.raw_obs = self.robosuite.reset()
+        self.t = 0
+        return self._obs(), {"success": False, "seed": seed}
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        self.raw_obs, _, _, _ = self.robosuite.step(action)
+        self.t += 1
+        success = bool(self.robosuite._check_success())
+        truncated = not success and self.t >= self.max_steps
+        return self._obs(), float(success), success, truncated, {"success": success}
+
+    def close(self) -> None:
+        self.robosuite.close()
+
+    def _obs(self) -> dict:
+        o = self.raw_obs
+        state = np.concatenate([o["robot0_eef_pos"], o["robot0_eef_quat"], o["robot0_gripper_qpos"]])
+        # robosuite renders in OpenGL convention (bottom row first); flip to the usual top-first
+        images = {v: np.ascontiguousarray(o[f"{VIEW_CAMERAS[v]}_image"][::-1]) for v in self.views}
+        return {"images": images, "state": state.astype(np.float32), "instruction": self.instruction}

@@ -1,0 +1,46 @@
+"""Cheap, identical offscreen rendering for every robosuite env the harness builds.
+
+On a CPU (Mesa llvmpipe) most of a step's cost is rendering; multisampling and the table's
+reflection pass roughly triple it. Both are switched off here, once per process, before any
+render context exists, so data collection and evaluation see the very same pixels.
+"""
+
+from __future__ import annotations
+
+import os
+
+# MuJoCo picks its GL backend at import time; EGL works headless with Mesa, osmesa is the
+# fallback a user can choose by exporting MUJOCO_GL themselves.
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+_PATCHED = False
+
+
+def use_cheap_rendering() -> None:
+    """Patch robosuite's render context: no MSAA, no reflection, own GL context. Idempotent."""
+    global _PATCHED
+    if _PATCHED:
+        return
+    import mujoco
+    from robosuite.utils import binding_utils
+
+    original = binding_utils.MjRenderContext._set_mujoco_context_and_buffers
+
+    def cheap(self):
+        self.model._model.vis.quality.offsamples = 0  # must precede the GL context creation
+        original(self)
+        self.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+
+    render = binding_utils.MjRenderContext.render
+
+    def render_current(self, *args, **kwargs):
+        # robosuite renders into whichever GL context is current: with two envs in one process
+        # (a worker serving two tasks, a test) the second env's context would receive the first
+        # env's draw calls and read back garbage. Make this env's own context current first.
+        self.gl_ctx.make_current()
+        return render(self, *args, **kwargs)
+
+    binding_utils.MjRenderContext._set_mujoco_context_and_buffers = cheap
+    binding_utils.MjRenderContext.render = render_current
+    _PATCHED = True

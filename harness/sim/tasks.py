@@ -1,0 +1,89 @@
+"""The `tabletop-mini` suite: which robosuite env each task is, its instructions and step limit.
+
+A task is data (`TaskSpec`); `harness.sim.env.TabletopEnv` turns one into a running env and
+`harness.sim.experts` holds the scripted demonstrator for each. Adding a task is one entry here
+plus one expert.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field
+
+from harness.errors import ThawError
+
+SUITE = "tabletop-mini"
+CONTROL_HZ = 20
+# Model view name -> robosuite camera. "wrist" is the eye-in-hand camera on the Panda hand.
+VIEW_CAMERAS = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
+VIEWS = tuple(VIEW_CAMERAS)
+# state = end-effector position (3) + quaternion xyzw (4) + the two finger joint positions (2)
+STATE_NAMES = ("eef_x", "eef_y", "eef_z", "eef_qx", "eef_qy", "eef_qz", "eef_qw", "finger_left", "finger_right")
+# action = OSC_POSE deltas in the robot base frame (scaled to 5 cm / 0.5 rad per step) + gripper
+ACTION_NAMES = ("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper")
+STATE_DIM, ACTION_DIM = len(STATE_NAMES), len(ACTION_NAMES)
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    name: str
+    env_name: str  # robosuite environment class
+    difficulty: int  # 1 easiest; used only for ordering and reports
+    instructions: tuple[str, ...]  # several phrasings; a seeded reset picks one
+    max_steps: int  # step limit at CONTROL_HZ; about twice the expert's mean length
+    env_kwargs: dict = field(default_factory=dict)
+
+
+TASKS: dict[str, TaskSpec] = {
+    spec.name: spec
+    for spec in (
+        TaskSpec(
+            "lift",
+            "Lift",
+            1,
+            ("pick up the red cube", "lift the red block off the table", "grab the cube and raise it"),
+            max_steps=120,
+        ),
+        TaskSpec(
+            "stack",
+            "Stack",
+            2,
+            (
+                "stack the red cube on the green cube",
+                "put the red block on top of the green block",
+                "place the red cube onto the green one",
+            ),
+            max_steps=240,
+        ),
+        TaskSpec(
+            "can-to-bin",
+            "PickPlaceCan",
+            3,
+            (
+                "put the can in its bin",
+                "move the soda can into the matching bin",
+                "pick up the can and drop it in the right bin",
+            ),
+            max_steps=360,
+        ),
+    )
+}
+
+
+def get_task(name: str) -> TaskSpec:
+    if name not in TASKS:
+        near = difflib.get_close_matches(name, TASKS, n=1)
+        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        raise ThawError(f"unknown task '{name}' in suite {SUITE}{hint}; valid tasks: {', '.join(TASKS)}")
+    return TASKS[name]
+
+
+def resolve_tasks(names: tuple[str, ...] | list[str] = ()) -> list[TaskSpec]:
+    """The named tasks (all of the suite when empty), validated, in the order given."""
+    return [get_task(n) for n in names] if names else list(TASKS.values())
+
+
+def check_views(views: tuple[str, ...] | list[str]) -> None:
+    unknown = [v for v in views if v not in VIEW_CAMERAS]
+    if unknown:
+        raise ThawError(f"suite {SUITE} has no camera view '{unknown[0]}'; views: {', '.join(VIEWS)}")

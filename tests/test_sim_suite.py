@@ -1,0 +1,127 @@
+"""The tabletop-mini suite on real robosuite: each task steps, seeds reproduce, generation
+round-trips and resumes. Kept short for the default run; the 50-episode checks are `slow`."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from harness.data.collect import collect_demo
+from harness.data.episode import Episode
+from harness.data.generate import GenerateSpec, generate, staged_path
+from harness.data.lerobot_read import LeRobotDataset
+from harness.errors import ThawError
+from harness.sim import TASKS, get_task
+from harness.sim.env import TabletopEnv
+
+pytest.importorskip("robosuite")
+
+
+def test_unknown_task_lists_valid_ones():
+    with pytest.raises(ThawError, match="valid tasks: lift, stack, can-to-bin"):
+        get_task("lfit")
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_each_task_steps_with_two_views_and_seeded_resets(task):
+    env = TabletopEnv(task, image_size=32)
+    try:
+        obs, _ = env.reset(seed=3)
+        assert obs["instruction"] in TASKS[task].instructions
+        assert obs["state"].shape == (9,) and obs["state"].dtype == np.float32
+        assert set(obs["images"]) == {"agentview", "wrist"}
+        for img in obs["images"].values():
+            assert img.shape == (32, 32, 3) and img.dtype == np.uint8 and img.std() > 1
+        for _ in range(3):
+            obs, reward, terminated, truncated, info = env.step(np.zeros(7))
+        assert not terminated and not truncated and reward == 0.0
+        first = env.robosuite.sim.get_state().flatten().copy()
+        # the same seed gives the same initial state, even after other episodes ran
+        env.reset(seed=4)
+        again, _ = env.reset(seed=3)
+        np.testing.assert_array_equal(env.robosuite.sim.get_state().flatten()[1:], _initial(task, 3)[1:])
+        assert not np.array_equal(first, env.robosuite.sim.get_state().flatten())  # 3 steps moved it
+        np.testing.assert_array_equal(again["images"]["agentview"], env.reset(seed=3)[0]["images"]["agentview"])
+    finally:
+        env.close()
+
+
+_INITIAL: dict = {}
+
+
+def _initial(task, seed):
+    """Initial sim state from a fresh env with the same settings: what a reused env must match.
+    (Camera settings are part of the env: with cameras off the cube starts ~1 mm lower.)"""
+    if (task, seed) not in _INITIAL:
+        env = TabletopEnv(task, image_size=32)
+        env.reset(seed)
+        _INITIAL[task, seed] = env.robosuite.sim.get_state().flatten().copy()
+        env.close()
+    return _INITIAL[task, seed]
+
+
+def _assert_same_dataset(a: LeRobotDataset, b: LeRobotDataset):
+    assert len(a) == len(b) and a.tasks == b.tasks
+    for i in range(len(a)):
+        ea, eb = a.episodes[i], b.episodes[i]
+        assert ea.index == eb.index and ea.instructions == eb.instructions
+        np.testing.assert_array_equal(ea.action, eb.action)
+        np.testing.assert_array_equal(ea.state, eb.state)
+        for key in a.cameras.values():
+            np.testing.assert_array_equal(a.frames(i, key), b.frames(i, key))
+
+
+def test_generate_round_trip_and_resume(tmp_path):
+    spec = GenerateSpec(tasks=("lift",), episodes_per_task=2, seed=7, camera_size=32)
+    summary = generate(tmp_path / "ds", spec, workers=1, progress=False)
+    assert summary["episodes"] == 2
+    ds = LeRobotDataset(tmp_path / "ds")
+    assert ds.version == "v3.0" and len(ds) == 2 and not (tmp_path / ".ds.staging").exists()
+
+    # every frame, action and instruction equals an independent collection of the same demo
+    env = TabletopEnv("lift", image_size=32)
+    demo = collect_demo(env, spec.seed, 1, spec.noise)
+    env.close()
+    rec = ds.episodes[1]
+    np.testing.assert_array_equal(rec.action, demo.action)
+    np.testing.assert_array_equal(rec.state, demo.state)
+    assert rec.instructions == [demo.instruction] * len(demo)
+    for view in ("agentview", "wrist"):
+        np.testing.assert_array_equal(ds.frames(1, ds.resolve_camera(view)), demo.images[view])
+
+    # a killed run: episode 1 finished, episode 0 died mid-write (a stray temp file)
+    staging = tmp_path / ".resumed.staging"
+    demo.meta.update(index=1, attempt=0)
+    demo.save(staged_path(staging, "lift", 1))
+    (staging / "lift" / ".000000.npz.abc.tmp").write_bytes(b"half an episode")
+    summary = generate(tmp_path / "resumed", spec, workers=1, progress=False)
+    assert summary["episodes"] == 1  # only the missing one was collected
+    _assert_same_dataset(LeRobotDataset(tmp_path / "resumed"), ds)
+    # re-running a finished dataset does nothing; other settings are refused
+    assert generate(tmp_path / "ds", spec, progress=False)["already_complete"]
+    with pytest.raises(ThawError, match="other settings"):
+        generate(tmp_path / "ds", GenerateSpec(("lift",), 3, seed=7, camera_size=32), progress=False)
+
+
+@pytest.mark.sim
+def test_killed_generate_subprocess_resumes_to_the_same_dataset(tmp_path):
+    args = [sys.executable, "-m", "harness.cli", "data", "generate", "--tasks", "lift", "--episodes", "4",
+            "--seed", "1", "data.camera_size=32"]
+    subprocess.run([*args, "--out", str(tmp_path / "clean")], check=True, capture_output=True)
+    proc = subprocess.Popen([*args, "--out", str(tmp_path / "killed")], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    staged = tmp_path / ".killed.staging" / "lift"
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list(staged.glob("*.npz"))) < 2:
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (tmp_path / "killed").exists() and 2 <= len(list(staged.glob("*.npz"))) < 4
+    for p in staged.glob("*.npz"):
+        Episode.load(p)  # every staged file is whole
+    subprocess.run([*args, "--out", str(tmp_path / "killed")], check=True, capture_output=True)
+    _assert_same_dataset(LeRobotDataset(tmp_path / "killed"), LeRobotDataset(tmp_path / "clean"))
