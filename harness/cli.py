@@ -94,6 +94,20 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_train_step(args: argparse.Namespace) -> int:
+    import torch
+
+    from harness import bench_train
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cfg = load_from_args(args)
+    rows = bench_train.step_time(cfg, bench_train.RandomFrames(cfg), steps=args.steps, warmup=args.warmup,
+                                 online_teacher=not args.no_online_teacher)
+    print(bench_train.format_step_time(rows, f"{args.preset} on cpu"))
+    return 0
+
+
 def cmd_backbone_init(args: argparse.Namespace) -> int:
     from harness.models.backbone import save_random_backbone
 
@@ -102,15 +116,25 @@ def cmd_backbone_init(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from harness.train import train
+
+    cfg = load_from_args(args)
+    summary = train(cfg, args.run_dir)
+    losses = {k: round(v, 5) for k, v in summary.get("final_losses", {}).items() if k.endswith("loss")}
+    print(f"run {summary['run_dir']}: {summary['steps']} steps, final {losses}, checkpoint {summary['final_checkpoint']}")
+    return 0
+
+
 NOT_BUILT = {
-    "train": "the resumable training loop",
     "reproduce": "the end-to-end recipe (data -> teacher -> cache -> train -> eval -> tables)",
 }
 
 
 def cmd_not_built(args: argparse.Namespace) -> int:
     print(f"thaw {args.verb}: {NOT_BUILT[args.verb]} is not built yet. Available now: "
-          "`thaw presets`, `thaw config`, `thaw init`, `thaw export`, `thaw bench latency`, `thaw backbone init`.")
+          "`thaw presets`, `thaw config`, `thaw train`, `thaw init`, `thaw export`, `thaw bench latency`, "
+          "`thaw backbone init`, `thaw data ...`.")
     if args.verb == "reproduce":
         # what exists today, on the default preset: build, export and time the tiny student
         return cmd_bench(argparse.Namespace(preset=args.preset, overrides=[], random_weights=False, device="cpu",
@@ -139,6 +163,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", help="folder to write")
     p.set_defaults(func=cmd_export)
 
+    p = verbs.add_parser("train", help="train a student (resumes a killed run in the same folder)")
+    add_config_args(p)
+    p.add_argument("--run-dir", default=None, help="run folder (default: OUT_DIR/NAME from the config)")
+    p.set_defaults(func=cmd_train)
+
     bench = verbs.add_parser("bench", help="benchmarks that print figures")
     bench_verbs = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
     p = bench_verbs.add_parser("latency", help="predict_action latency and peak memory, distilled vs baseline")
@@ -149,6 +178,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup", type=int, default=3, help="untimed calls first")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.set_defaults(func=cmd_bench)
+
+    p = bench_verbs.add_parser("train-step", help="training step time: baseline vs distilled (cache) vs online teacher")
+    add_config_args(p)
+    p.add_argument("--steps", type=int, default=30, help="timed steps per variant (median reported)")
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--no-online-teacher", action="store_true", help="skip the online-teacher variant")
+    p.set_defaults(func=cmd_bench_train_step)
 
     backbone = verbs.add_parser("backbone", help="backbone utilities")
     backbone_verbs = backbone.add_subparsers(dest="backbone", required=True, metavar="ACTION")

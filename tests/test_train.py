@@ -160,3 +160,45 @@ def test_wandb_disabled_env_still_trains(tmp_path, monkeypatch):
     cfg = load_config("tiny", overrides=[*BASE[:-1], "train.steps=2", "track.wandb=offline"])
     train(cfg, tmp_path, SyntheticDataset(cfg), progress=False)
     assert (tmp_path / "done.json").is_file() and not (tmp_path / "wandb").exists()
+
+
+def _cache_for(data, path, dim=32, views=("agentview", "wrist"), teacher="wm-tiny"):
+    from harness.cache import write_cache
+
+    keys = [[s["trajectory_id"], s["base_index"]] for s in data.samples]
+    feats = torch.randn(len(keys), len(views), dim, generator=torch.Generator().manual_seed(9)).numpy()
+    return write_cache(path, keys, feats, {"teacher": teacher, "views": list(views), "layer": "final"})
+
+
+def test_distilled_run_reads_teacher_rows_by_key(tmp_path):
+    cfg = tiny_cfg("train.steps=6", "align.weight=0.5", "align.teacher_dim=null", "align.teacher=wm-tiny",
+                   f"align.cache={tmp_path / 'cache'}")
+    data = SyntheticDataset(cfg)
+    _cache_for(data, tmp_path / "cache", dim=24)
+    train(cfg, tmp_path / "run", data, progress=False)
+    rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert all(0 <= r["align_loss"] <= 2 for r in rows)
+    assert rows[0]["loss"] == pytest.approx(rows[0]["action_loss"] + 0.5 * rows[0]["align_loss"], rel=1e-5)
+    ckpt_policy = Path(json.loads((tmp_path / "run" / "done.json").read_text())["final_checkpoint"])
+    state = load_file(str(ckpt_policy / "model.safetensors"))
+    assert state["projector.net.2.weight"].shape[0] == 24  # D_t sized from the cache
+
+
+def test_cache_for_another_teacher_is_refused(tmp_path):
+    from harness.errors import ThawError
+
+    cfg = tiny_cfg("align.weight=0.5", "align.teacher=cosmos3-nano", f"align.cache={tmp_path / 'cache'}")
+    data = SyntheticDataset(cfg)
+    _cache_for(data, tmp_path / "cache", teacher="wm-tiny")
+    with pytest.raises(ThawError, match="built with teacher='wm-tiny', but this run asks for teacher='cosmos3-nano'"):
+        train(cfg, tmp_path / "run", data, progress=False)
+
+
+def test_baseline_step_time_ratio_is_printed_by_a_benchmark():
+    """The benchmark exists and reports a ratio (its figures are for people, not asserted)."""
+    from harness.bench_train import step_time
+
+    cfg = tiny_cfg()
+    rows = step_time(cfg, SyntheticDataset(cfg), steps=2, warmup=1, online_teacher=False)
+    assert {r["variant"] for r in rows} == {"baseline", "distilled (cache)"}
+    assert all(r["median_ms"] > 0 for r in rows)
