@@ -17,8 +17,11 @@ def _results(path: str):
 
 
 def cmd_variance(args: argparse.Namespace) -> int:
-    from analysis.variance_report import variance_report
+    from analysis.variance_report import compare_report, variance_report
 
+    if args.compare:
+        print(compare_report(_results(args.results), *args.compare), end="")
+        return 0
     print(variance_report(_results(args.results), checkpoint=args.checkpoint, gain=args.gain,
                           power=args.power, alpha=args.alpha, where=tuple(args.where)), end="")
     return 0
@@ -65,6 +68,8 @@ def register(verbs) -> None:
     p.add_argument("--power", type=float, default=0.8)
     p.add_argument("--alpha", type=float, default=0.05, help="two-sided significance level")
     p.add_argument("--where", action="append", default=[], metavar="FILTER", help="run filter, e.g. benchmark=libero")
+    p.add_argument("--compare", nargs=2, metavar=("A", "B"),
+                   help="instead: paired bootstrap CI of checkpoint B minus A on the episodes both saw")
     p.set_defaults(func=cmd_variance)
 
     trials = verbs.add_parser("trials", help="record and summarize real-robot trials (Table III)")

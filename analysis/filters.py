@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import difflib
 import re
 from dataclasses import dataclass
 
@@ -26,7 +27,7 @@ class Filter:
     value: str
 
     def __str__(self) -> str:
-        return f"{self.key} {self.op} {self.value}"
+        return f"{self.key} in {self.value}" if self.op == "in" else f"{self.key}{self.op}{self.value}"
 
 
 def parse_filter(text: str) -> Filter:
@@ -59,13 +60,13 @@ def _text(col: pd.Series) -> pd.Series:
 def mask(frame: pd.DataFrame, filters: list[Filter | str], what: str = "filter") -> pd.Series:
     """Boolean mask of rows passing every filter; an unknown key raises ThawError naming it."""
     keep = pd.Series(True, index=frame.index)
-    for f in filters:
-        f = parse_filter(f) if isinstance(f, str) else f
+    parsed = [parse_filter(f) if isinstance(f, str) else f for f in filters]  # bad syntax fails even on no rows
+    for f in parsed:
         if f.key not in frame.columns:
             if frame.empty:
                 return pd.Series(False, index=frame.index)
-            known = sorted(c for c in frame.columns if "." in c and not c.startswith("device."))
-            near = [c for c in known if c.split(".")[-1] == f.key.split(".")[-1]]
+            known = sorted(str(c) for c in frame.columns if not str(c).startswith("device."))
+            near = difflib.get_close_matches(f.key, known, n=1, cutoff=0.6)
             hint = f" (did you mean '{near[0]}'?)" if near else ""
             raise ThawError(f"{what} '{f}' names key '{f.key}', which no run in the results has{hint}")
         col = frame[f.key]

@@ -60,3 +60,18 @@ def variance_report(res: Results, checkpoint: str | None = None, gain: float = 3
             lines.append(f"  smallest gain {eps * s.n:,} episodes per arm resolve (episode noise only): {txt}")
         lines.append("")
     return "\n".join(lines)
+
+
+def compare_report(res: Results, a: str, b: str, n_boot: int = 2000, confidence: float = 0.95) -> str:
+    """Paired bootstrap of checkpoint B minus A over the episodes both saw (same seeds, devices)."""
+    evals = res.evals.set_index("run_id")[["checkpoint_id", "eval_seed", "device_slot"]]
+    eps = res.episodes.join(evals, on="run_id")
+    known = sorted(map(str, set(evals["checkpoint_id"])))
+    for ck in (a, b):
+        if ck not in known:
+            raise ThawError(f"no eval runs of checkpoint '{ck}'; checkpoints: {', '.join(known)[:300]}")
+    d = stats.paired_bootstrap(eps[eps["checkpoint_id"] == a], eps[eps["checkpoint_id"] == b], n_boot=n_boot,
+                               confidence=confidence)
+    return (f"{b} - {a}: {d.diff:+.2f} points, {100 * d.confidence:.0f}% paired bootstrap CI "
+            f"[{d.low:+.2f}, {d.high:+.2f}] (se {d.se:.2f}; {d.pairs} seed x device pairs, {d.tasks} tasks, "
+            f"{d.episodes:,} matched episodes, stratified by task, {n_boot} resamples)\n")

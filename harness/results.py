@@ -17,10 +17,12 @@ run.json::
      "checkpoint": {"id": "ckpt-...", "path": "runs/x/step-30000", "step": 30000,
                     "source": "trained" | "released"}}
 
+  For an eval run, `config` is the resolved config of the checkpoint it evaluates (so a table
+  can select "align.weight>0" on eval runs directly), and `checkpoint` names that checkpoint.
   `tags` are free-form labels a sweep attaches. Tables select runs by config keys and by the
   `study` tag: "main" (the 2-seed x 2-device protocol runs of Tables I/II), "students" (IV),
   "layer" (V), "teacher" (VI), "lambda". `checkpoint.source` is "released" for a published
-  checkpoint re-evaluated by us (the dagger row of Table II).
+  checkpoint re-evaluated by us (the dagger row of Table II); absent means "trained".
 
 eval.json::
 

@@ -1,0 +1,111 @@
+"""Plots of results, PNG and PDF (matplotlib, Agg backend: no display needed).
+
+Each function takes DataFrames from analysis.load/aggregate and a path stem; it writes
+`<stem>.png` and `<stem>.pdf` atomically and returns both paths. An empty input still draws
+a labelled, empty figure, so a figure set regenerates from any store.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from analysis.aggregate import summarize, task_rates  # noqa: E402
+from analysis.trials import wilson  # noqa: E402
+
+
+def save(fig, stem: str | Path) -> list[Path]:
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    out = []
+    for ext in ("png", "pdf"):
+        final = stem.with_suffix(f".{ext}")
+        fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=f".{ext}", dir=final.parent)
+        os.close(fd)
+        try:
+            fig.savefig(tmp, format=ext, dpi=150, bbox_inches="tight")
+            os.replace(tmp, final)
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+        out.append(final)
+    plt.close(fig)
+    return out
+
+
+def _empty(ax, what: str) -> None:
+    ax.text(0.5, 0.5, f"no {what} in the results", ha="center", va="center", transform=ax.transAxes)
+
+
+def per_task_bars(episodes: pd.DataFrame, stem, title: str = "Per-task success") -> list[Path]:
+    """Success per task pooled over the given runs' episodes, with Wilson 95% intervals."""
+    fig, ax = plt.subplots(figsize=(max(4, 0.3 * episodes["task"].nunique() + 2), 3))
+    if episodes.empty:
+        _empty(ax, "episodes")
+    else:
+        g = episodes.groupby("task", sort=True)["success"].agg(["sum", "count"])
+        rate = 100 * g["sum"] / g["count"]
+        ci = [wilson(int(k), int(n)) for k, n in zip(g["sum"], g["count"], strict=True)]
+        err = [[r - 100 * lo for r, (lo, _) in zip(rate, ci, strict=True)],
+               [100 * hi - r for r, (_, hi) in zip(rate, ci, strict=True)]]
+        ax.bar(range(len(g)), rate, yerr=err, capsize=2, color="#4c72b0")
+        ax.set_xticks(range(len(g)), g.index, rotation=90, fontsize=6)
+        ax.set_ylim(0, 105)
+    ax.set_ylabel("success (%)")
+    ax.set_title(title, fontsize=9)
+    return save(fig, stem)
+
+
+def seed_device_spread(scores: pd.DataFrame, stem, metric: str = "avg") -> list[Path]:
+    """Each checkpoint's protocol runs: one marker per (eval seed, device slot)."""
+    fig, ax = plt.subplots(figsize=(5, 3))
+    if scores.empty:
+        _empty(ax, "eval runs")
+    else:
+        ckpts = sorted(scores["checkpoint_id"].astype(str).unique())
+        slots = sorted(scores["device_slot"].astype(str).unique())
+        markers, colours = "osD^v<>", plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        for i, ck in enumerate(ckpts):
+            sel = scores[scores["checkpoint_id"].astype(str) == ck]
+            for j, slot in enumerate(slots):
+                s = sel[sel["device_slot"].astype(str) == slot]
+                ax.scatter([i + 0.08 * (j - (len(slots) - 1) / 2)] * len(s), s[metric], marker=markers[j % 7],
+                           color=colours[j % len(colours)], label=slot if i == 0 else None, s=18)
+                for seed, v in zip(s["eval_seed"], s[metric], strict=True):
+                    ax.annotate(str(seed), (i + 0.08 * (j - (len(slots) - 1) / 2), v), fontsize=5,
+                                xytext=(3, 0), textcoords="offset points")
+        ax.set_xticks(range(len(ckpts)), ckpts, rotation=30, ha="right", fontsize=6)
+        ax.legend(title="device slot (label: seed)", fontsize=6, title_fontsize=6)
+    ax.set_ylabel("success (%)")
+    ax.set_title("Seed x device spread of each checkpoint", fontsize=9)
+    return save(fig, stem)
+
+
+def success_vs(scores: pd.DataFrame, key: str, stem, label: str | None = None, order=None) -> list[Path]:
+    """Mean +- std (ddof=1) of run scores against a config key (aligned layer, lambda)."""
+    fig, ax = plt.subplots(figsize=(4, 3))
+    if scores.empty or key not in scores:
+        _empty(ax, f"runs with {key}")
+    else:
+        groups = {str(k): summarize(g["avg"]) for k, g in scores.groupby(scores[key].astype(str))}
+        names = [o for o in (order or sorted(groups)) if o in groups]
+        xs = range(len(names))
+        ax.errorbar(xs, [groups[n].mean for n in names], yerr=[groups[n].std or 0 for n in names], fmt="o-",
+                    capsize=3)
+        for x, n in zip(xs, names, strict=True):
+            ax.annotate(f"n={groups[n].n}", (x, groups[n].mean), fontsize=6, xytext=(4, -8), textcoords="offset points")
+        ax.set_xticks(list(xs), names)
+    ax.set_xlabel(label or key)
+    ax.set_ylabel("success (%)")
+    return save(fig, stem)
+
+
+def task_table(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per-task rates, for a caller that wants the numbers behind per_task_bars."""
+    return task_rates(episodes)
