@@ -206,6 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_data(verbs)
 
+    from harness.teachers.cli import register as register_teacher_and_cache
+
+    register_teacher_and_cache(verbs)  # `thaw teacher ...`, `thaw cache ...`
+
     for entry in sorted(entry_points(group="thaw.commands"), key=lambda e: e.name):
         entry.load()(verbs)
     return parser

@@ -130,7 +130,7 @@ class FeatureCache:
 
     def lookup(self, trajectory_ids, base_indices, dtype=None) -> np.ndarray:
         """Features [B, V, D_t] for B keys, in the cache's dtype unless `dtype` is given."""
-        out = self.features[self.rows(trajectory_ids, base_indices)]
+        out = np.asarray(self.features[self.rows(trajectory_ids, base_indices)])
         return out if dtype is None else out.astype(dtype, copy=False)
 
     def verify(self) -> None:

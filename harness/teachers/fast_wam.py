@@ -1,0 +1,77 @@
+"""Fast-WAM teacher: a Wan2.2-style video DiT (diffusers `WanTransformer3DModel` + `AutoencoderKLWan`),
+the hidden state of the frame-0 tokens after block `layer`, mean-pooled per view (paper: Wan2.2-TI2V-5B,
+layer 15 of 30, D_t = 3072).
+
+Folder layout (diffusers): `<weights>/transformer/` and `<weights>/vae/`. Each view's current frame
+is encoded by the VAE (the posterior mode, so no sampling) into one latent frame, normalised by the
+VAE's latents mean/std, and run through the DiT at timestep 0 (the TI2V convention: the conditioning
+frame is clean). Deviation, stated: the text context is a single zero token, not a umT5 encoding of
+the instruction (no text encoder is loaded); Fast-WAM's action expert is not part of `diffusers`
+and is not read (the paper reads the video expert).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from harness.errors import ThawError
+from harness.teachers.base import Teacher, TeacherInfo, as_tensor, weights_digest
+
+
+class FastWAMTeacher(Teacher):
+    def __init__(self, transformer, vae, layer: int, digest: str, name: str = "fast-wam"):
+        self.transformer, self.vae = transformer.eval(), vae.eval()
+        n = len(transformer.blocks)
+        if not 1 <= layer <= n:
+            raise ThawError(f"teacher.layer={layer} is out of range: this DiT has {n} blocks (use 1..{n})")
+        self.layer = layer
+        cfg = transformer.config
+        self.info = TeacherInfo(name=name, layer=layer, dim=int(cfg.num_attention_heads * cfg.attention_head_dim),
+                                weights=digest)
+
+    @classmethod
+    def from_pretrained(cls, folder: str | Path, layer: int | str = 15) -> FastWAMTeacher:
+        try:
+            from diffusers import AutoencoderKLWan, WanTransformer3DModel
+        except ImportError:
+            raise ThawError("the fast-wam teacher needs diffusers: pip install -e '.[teachers]'") from None
+        folder = Path(folder).expanduser()
+        for sub in ("transformer", "vae"):
+            if not (folder / sub / "config.json").is_file():
+                raise ThawError(f"'{folder}' is not a Wan folder: expected {sub}/config.json (diffusers layout)")
+        if not isinstance(layer, int):
+            raise ThawError(f"fast-wam reads a block index (1..num_layers), got layer '{layer}'")
+        transformer = WanTransformer3DModel.from_pretrained(str(folder / "transformer"))
+        vae = AutoencoderKLWan.from_pretrained(str(folder / "vae"))
+        return cls(transformer, vae, layer, weights_digest(folder))
+
+    def latents(self, images: torch.Tensor) -> torch.Tensor:
+        """uint8 [N, H, W, 3] -> normalised latents [N, z, 1, h, w]."""
+        x = images.float().div(127.5).sub(1.0).movedim(-1, 1).unsqueeze(2)  # [N, 3, 1, H, W] in [-1, 1]
+        z = self.vae.encode(x).latent_dist.mode()
+        mean = torch.tensor(self.vae.config.latents_mean).view(1, -1, 1, 1, 1)
+        std = torch.tensor(self.vae.config.latents_std).view(1, -1, 1, 1, 1)
+        return (z - mean) / std
+
+    def _features(self, batch):
+        images = as_tensor(batch["images"])
+        B, V = images.shape[:2]
+        z = self.latents(images.flatten(0, 1))
+        p_t, p_h, p_w = self.transformer.config.patch_size
+        if z.shape[-2] % p_h or z.shape[-1] % p_w:
+            raise ThawError(f"frames of {tuple(images.shape[2:4])} give a latent grid {tuple(z.shape[-2:])} "
+                            f"not divisible by the DiT patch {p_h}x{p_w}")
+        frame0_tokens = (z.shape[-2] // p_h) * (z.shape[-1] // p_w)
+        text = torch.zeros(z.shape[0], 1, self.transformer.config.text_dim)
+        captured = []
+        block = self.transformer.blocks[self.layer - 1]
+        hook = block.register_forward_hook(lambda mod, args, out: captured.append(out))
+        try:
+            self.transformer(hidden_states=z, timestep=torch.zeros(z.shape[0], dtype=torch.long),
+                             encoder_hidden_states=text, return_dict=False)
+        finally:
+            hook.remove()
+        hidden = captured[0]  # [N, frames * h * w, D], tokens in (frame, h, w) order
+        return hidden[:, :frame0_tokens].float().mean(dim=1).view(B, V, -1)

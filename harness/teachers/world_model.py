@@ -1,0 +1,258 @@
+"""A small action-conditioned world model the harness trains itself, and its control twin.
+
+`FrameModel`: a conv encoder maps each view's current frame to a latent f (the teacher
+feature, D_t = `dim`); a decoder maps (f, embedded actions a[t : t+S], view embedding) to a
+low-resolution frame.
+  - world model (horizon k > 0): the decoder predicts frame t+k as a change on top of the
+    current frame, so the latent must carry what the actions will do to the scene;
+  - control (horizon 0): the same architecture, parameter for parameter, reconstructs the
+    current frame from the latent (an autoencoder). No future target is ever seen. (With the
+    residual path a present-frame target would be trivially zero, so the control has none.)
+A sweep comparing the two asks whether a gain comes from the future-prediction objective or
+from any frozen representation of the frames.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from harness.errors import ThawError
+from harness.teachers.base import Teacher, TeacherInfo, as_tensor, weights_digest
+
+CONFIG_FILE, WEIGHTS_FILE = "teacher.json", "model.safetensors"
+
+
+@dataclass(frozen=True)
+class WorldModelConfig:
+    views: tuple[str, ...] = ("agentview", "wrist")
+    image_size: int = 64
+    channels: tuple[int, ...] = (16, 32, 64, 64)  # one stride-2 conv each: 64 px -> a 4x4 grid
+    latent_channels: int = 4  # D_t = latent_channels * grid**2 (64 for the defaults)
+    action_dim: int = 7
+    action_steps: int = 4  # S: actions fed to the decoder (same for world model and control)
+    horizon: int = 4  # k frames ahead; 0 = control teacher (reconstruct the present)
+    target_size: int = 32
+
+    @property
+    def kind(self) -> str:
+        return "control" if self.horizon == 0 else "world"
+
+    @property
+    def grid(self) -> int:
+        return self.image_size // 2 ** len(self.channels)
+
+    @property
+    def dim(self) -> int:
+        return self.latent_channels * self.grid**2
+
+
+class FrameModel(nn.Module):
+    """The latent is a small spatial map (latent_channels x grid x grid), flattened into the
+    feature: a spatial bottleneck keeps where things are, which is what dynamics move."""
+
+    def __init__(self, cfg: WorldModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        if cfg.grid < 1 or cfg.target_size % cfg.grid or cfg.target_size < cfg.grid:
+            raise ThawError(f"image_size {cfg.image_size} / {len(cfg.channels)} stride-2 convs gives grid {cfg.grid}; "
+                            f"target_size {cfg.target_size} must be a multiple of it")
+        layers, c_in = [], 3
+        for c in cfg.channels:
+            layers += [nn.Conv2d(c_in, c, 4, stride=2, padding=1), nn.GELU()]
+            c_in = c
+        self.encoder = nn.Sequential(*layers, nn.Conv2d(c_in, cfg.latent_channels, 1))
+        cond = 16
+        self.action_embed = nn.Linear(cfg.action_steps * cfg.action_dim, cond)
+        self.view_embed = nn.Embedding(len(cfg.views), cond)
+        dec, c = [nn.Conv2d(cfg.latent_channels + cond, 64, 3, padding=1), nn.GELU()], 64
+        for _ in range(int(np.log2(cfg.target_size // cfg.grid))):
+            dec += [nn.ConvTranspose2d(c, max(c // 2, 16), 4, 2, 1), nn.GELU()]
+            c = max(c // 2, 16)
+        self.decoder = nn.Sequential(*dec, nn.Conv2d(c, 3, 3, padding=1))
+        # zero output at init: the world model starts exactly at "copy the present" and can only
+        # improve on it by learning what the actions do
+        nn.init.zeros_(self.decoder[-1].weight)
+        nn.init.zeros_(self.decoder[-1].bias)
+
+    @staticmethod
+    def to_unit(frames: torch.Tensor) -> torch.Tensor:
+        """uint8 [..., H, W, 3] -> float [..., 3, H, W] in [0, 1]."""
+        return frames.float().div(255.0).movedim(-1, -3)
+
+    def latent_map(self, frames: torch.Tensor) -> torch.Tensor:
+        """uint8 [B, V, H, W, 3] -> [B*V, latent_channels, grid, grid]."""
+        return self.encoder(self.to_unit(frames).flatten(0, 1) * 2 - 1)
+
+    def encode(self, frames: torch.Tensor) -> torch.Tensor:
+        """uint8 [B, V, H, W, 3] -> the teacher feature [B, V, dim]."""
+        B, V = frames.shape[:2]
+        return self.latent_map(frames).reshape(B, V, -1)
+
+    def small(self, frames: torch.Tensor) -> torch.Tensor:
+        """The decoder's target space: [B, V, 3, s, s] in [0, 1]."""
+        B, V = frames.shape[:2]
+        x = self.to_unit(frames).flatten(0, 1)
+        s = self.cfg.target_size
+        return F.interpolate(x, size=(s, s), mode="area").view(B, V, 3, s, s)
+
+    def forward(self, frames: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Predicted target frame [B, V, 3, s, s]: frame t+k (world) or frame t (control)."""
+        B, V = frames.shape[:2]
+        z = self.latent_map(frames)
+        g = self.cfg.grid
+        cond = self.action_embed(actions.flatten(1).float()).unsqueeze(1) + self.view_embed.weight.unsqueeze(0)
+        cond = cond.flatten(0, 1)[:, :, None, None].expand(-1, -1, g, g)
+        s = self.cfg.target_size
+        out = self.decoder(torch.cat([z, cond], dim=1)).view(B, V, 3, s, s)
+        if self.cfg.horizon > 0:
+            out = out + self.small(frames)  # predict the change the actions cause
+        return out
+
+
+@dataclass
+class Transitions:
+    """Training tuples in memory: frames [N, V, H, W, 3] uint8, targets (frame t+k) alike,
+    actions [N, S, A] float, episode [N] (held-out split is by episode)."""
+
+    frames: np.ndarray
+    future: np.ndarray
+    actions: np.ndarray
+    episode: np.ndarray
+
+
+def transitions_from_dataset(ds, horizon: int, action_steps: int, stride: int = 1) -> Transitions:
+    """From a `harness.data.FrameDataset`: every `stride`-th frame, its frame t+k (clamped to the
+    episode end) and the actions a[t : t+S] (padded with the last action)."""
+    frames, future, actions, episode = [], [], [], []
+    src = ds.source
+    for e, ep in enumerate(src.episodes):
+        views = [np.stack([ds._image(f) for f in src.frames(e, k)]) for k in ds.camera_keys]  # V x [T, H, W, 3]
+        clip = np.stack(views, axis=1)  # [T, V, H, W, 3]
+        T = len(clip)
+        act = ds.action_normalizer.normalize(ep.action).astype(np.float32)
+        for t in range(0, T, stride):
+            frames.append(clip[t])
+            future.append(clip[min(t + horizon, T - 1)])
+            actions.append(act[np.minimum(np.arange(t, t + action_steps), T - 1)])
+            episode.append(ep.index)
+    if not frames:
+        raise ThawError("the dataset has no frames to train a world model on")
+    return Transitions(np.stack(frames), np.stack(future), np.stack(actions), np.asarray(episode))
+
+
+def split_episodes(episode: np.ndarray, holdout: float) -> tuple[np.ndarray, np.ndarray]:
+    ids = np.unique(episode)
+    n_hold = max(1, int(round(len(ids) * holdout))) if len(ids) > 1 else 0
+    held = set(ids[len(ids) - n_hold:].tolist())
+    mask = np.array([e in held for e in episode])
+    return np.flatnonzero(~mask), np.flatnonzero(mask)
+
+
+def _loss(model: FrameModel, tr: Transitions, idx: np.ndarray) -> torch.Tensor:
+    frames = torch.from_numpy(tr.frames[idx])
+    target_frames = frames if model.cfg.horizon == 0 else torch.from_numpy(tr.future[idx])
+    pred = model(frames, torch.from_numpy(tr.actions[idx]))
+    return F.mse_loss(pred, model.small(target_frames))
+
+
+@torch.no_grad()
+def evaluate(model: FrameModel, tr: Transitions, idx: np.ndarray, batch: int = 256) -> dict[str, float]:
+    """Held-out MSE (pixels in [0, 1] at target_size) of the model's target, and of copying the present
+    frame as the prediction of frame t+k."""
+    model.eval()
+    tot, copy, future_pred, n = 0.0, 0.0, 0.0, 0
+    for i in range(0, len(idx), batch):
+        sel = idx[i:i + batch]
+        frames, fut = torch.from_numpy(tr.frames[sel]), torch.from_numpy(tr.future[sel])
+        pred = model(frames, torch.from_numpy(tr.actions[sel]))
+        now, later = model.small(frames), model.small(fut)
+        target = now if model.cfg.horizon == 0 else later
+        w = len(sel)
+        tot += F.mse_loss(pred, target).item() * w
+        copy += F.mse_loss(now, later).item() * w
+        future_pred += F.mse_loss(pred, later).item() * w
+        n += w
+    model.train()
+    return {"heldout_loss": tot / n, "heldout_copy_present": copy / n, "heldout_future_mse": future_pred / n}
+
+
+def train_world_model(tr: Transitions, cfg: WorldModelConfig, steps: int = 500, batch_size: int = 32,
+                      lr: float = 2e-3, seed: int = 0, holdout: float = 0.2, progress: bool = False) -> tuple[FrameModel, dict]:
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    model = FrameModel(cfg)
+    train_idx, held_idx = split_episodes(tr.episode, holdout)
+    if len(held_idx) == 0:
+        held_idx = train_idx
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps, eta_min=lr * 0.1)
+    from tqdm import tqdm
+
+    bar = tqdm(range(steps), desc=f"train {cfg.kind} teacher", disable=not progress)
+    loss = torch.zeros(())
+    for _ in bar:
+        loss = _loss(model, tr, rng.choice(train_idx, size=min(batch_size, len(train_idx)), replace=False))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        bar.set_postfix(loss=f"{loss.item():.4f}")
+    metrics = {"kind": cfg.kind, "steps": steps, "train_loss_last": loss.item(), "train_frames": int(len(train_idx)),
+               "heldout_frames": int(len(held_idx)), **evaluate(model, tr, held_idx)}
+    return model.eval(), metrics
+
+
+def save_world_model(model: FrameModel, folder: str | Path, metrics: dict | None = None) -> Path:
+    from safetensors.torch import save_file
+
+    from harness.cache.format import atomic_write_json
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f".{WEIGHTS_FILE}.tmp"
+    save_file(model.state_dict(), str(tmp))
+    tmp.replace(folder / WEIGHTS_FILE)
+    atomic_write_json(folder / CONFIG_FILE, {"config": asdict(model.cfg), "kind": model.cfg.kind, "metrics": metrics or {}})
+    return folder
+
+
+def load_world_model(folder: str | Path) -> FrameModel:
+    from safetensors.torch import load_file
+
+    folder = Path(folder).expanduser()
+    if not (folder / CONFIG_FILE).is_file():
+        raise ThawError(f"'{folder}' is not a harness world-model folder (no {CONFIG_FILE}; train one with `thaw teacher train`)")
+    raw = json.loads((folder / CONFIG_FILE).read_text())["config"]
+    cfg = WorldModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
+    model = FrameModel(cfg)
+    model.load_state_dict(load_file(str(folder / WEIGHTS_FILE)))
+    return model.eval()
+
+
+class WorldModelTeacher(Teacher):
+    """The frozen encoder latent of a harness-trained `FrameModel`, per view."""
+
+    def __init__(self, model: FrameModel, digest: str = ""):
+        self.model = model.eval()
+        name = "thaw-control" if model.cfg.kind == "control" else "thaw-wm"
+        self.info = TeacherInfo(name=name, layer="latent", dim=model.cfg.dim, weights=digest)
+
+    @classmethod
+    def from_pretrained(cls, folder: str | Path) -> WorldModelTeacher:
+        return cls(load_world_model(folder), weights_digest(folder))
+
+    def _features(self, batch):
+        images = as_tensor(batch["images"])
+        if images.shape[1] != len(self.model.cfg.views):
+            raise ThawError(f"teacher {self.info.name} was trained on {len(self.model.cfg.views)} views, got {images.shape[1]}")
+        size = self.model.cfg.image_size
+        if tuple(images.shape[2:4]) != (size, size):
+            raise ThawError(f"teacher {self.info.name} was trained on {size}x{size} frames, got {tuple(images.shape[2:4])}")
+        return self.model.encode(images)
