@@ -48,7 +48,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 import uuid
 from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
@@ -57,6 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import ThawError
+from harness.io import atomic_write_json, atomic_write_text
 
 SCHEMA = 1
 RUN_FILE, EVAL_FILE, EPISODES_FILE, TRIALS_FILE = "run.json", "eval.json", "episodes.jsonl", "trials.jsonl"
@@ -81,27 +81,6 @@ class ResultsError(ThawError):
 
 # --- atomic file writes ------------------------------------------------------------------------
 
-def write_atomic(path: str | Path, text: str) -> Path:
-    """Write `text` to `path` so a reader sees either the old file or the new one, never a part."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def write_json_atomic(path: str | Path, obj: Any) -> Path:
-    return write_atomic(path, json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n")
-
-
 def read_json(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
@@ -116,7 +95,7 @@ def read_json(path: str | Path) -> dict[str, Any]:
 
 
 def write_jsonl_atomic(path: str | Path, rows: Iterable[dict[str, Any]]) -> Path:
-    return write_atomic(path, "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rows))
+    return atomic_write_text(path, "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rows))
 
 
 def append_jsonl(path: str | Path, rows: Iterable[dict[str, Any]]) -> None:
@@ -242,7 +221,7 @@ def run_dir(root: str | Path, run_id: str) -> Path:
 
 def write_run(root: str | Path, record: RunRecord) -> Path:
     record.validate()
-    return write_json_atomic(run_dir(root, record.run_id) / RUN_FILE, asdict(record))
+    return atomic_write_json(run_dir(root, record.run_id) / RUN_FILE, asdict(record))
 
 
 def write_eval(root: str | Path, record: EvalRecord, episodes: Iterable[dict[str, Any]] | None = None) -> Path:
@@ -255,7 +234,7 @@ def write_eval(root: str | Path, record: EvalRecord, episodes: Iterable[dict[str
     if episodes is not None:
         rows = [check_episode(dict(r), f"{folder / EPISODES_FILE}") for r in episodes]
         write_jsonl_atomic(folder / EPISODES_FILE, rows)
-    return write_json_atomic(folder / EVAL_FILE, asdict(record))
+    return atomic_write_json(folder / EVAL_FILE, asdict(record))
 
 
 def append_episodes(root: str | Path, run_id: str, episodes: Iterable[dict[str, Any]]) -> None:

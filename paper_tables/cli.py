@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from harness.errors import ThawError
-from harness.results import write_atomic
+from harness.io import atomic_write_text
 
 FORMATS = {"latex": "tex", "md": "md", "csv": "csv"}
 
@@ -43,8 +43,8 @@ def write_tables(res, out: Path, tables, formats, where=()) -> list[Path]:
                     "csv": lambda f: render.to_csv(render.csv_rows(f))}[fmt](ft)
             repro = {"latex": render.reproduced_latex, "md": render.reproduced_markdown,
                      "csv": render.reproduced_csv}[fmt](ft)
-            written.append(write_atomic(out / f"table_{spec.id}.{FORMATS[fmt]}", main))
-            written.append(write_atomic(out / f"table_{spec.id}_reproduced.{FORMATS[fmt]}", repro))
+            written.append(atomic_write_text(out / f"table_{spec.id}.{FORMATS[fmt]}", main))
+            written.append(atomic_write_text(out / f"table_{spec.id}_reproduced.{FORMATS[fmt]}", repro))
     return written
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.data.atomic import atomic_write
+from harness.io import atomic_write
 
 
 @dataclass

@@ -17,9 +17,9 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from harness.data.atomic import write_json
 from harness.data.episode import Episode
 from harness.errors import ThawError
+from harness.io import atomic_write_json as write_json
 from harness.sim.tasks import ACTION_NAMES, CONTROL_HZ, STATE_NAMES, check_views, resolve_tasks
 
 MANIFEST = "thaw_generate.json"

@@ -23,10 +23,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
-from harness.data.atomic import write_json
 from harness.data.episode import Episode
 from harness.data.stats import compute_stats
 from harness.data.video import CODECS, VideoWriter
+from harness.io import atomic_write_json as write_json
 
 CHUNKS_SIZE = 1000  # files per chunk folder, as LeRobot
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"

@@ -32,7 +32,7 @@ def episode_strip(ds: LeRobotDataset, episode: int = 0, frames: int = 8, views: 
 
 
 def save_strip(ds: LeRobotDataset, out: str | Path, **kwargs) -> Path:
-    from harness.data.atomic import atomic_write
+    from harness.io import atomic_write
 
     img = episode_strip(ds, **kwargs)
     return atomic_write(out, lambda tmp: img.save(tmp, format="PNG"))
