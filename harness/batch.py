@@ -48,7 +48,9 @@ def collate(samples: list[dict]) -> Batch:
         elif torch.is_tensor(values[0]):
             out[key] = torch.stack(values)
         elif isinstance(values[0], np.ndarray):
-            out[key] = torch.from_numpy(np.stack(values))
+            stacked = np.stack(values)
+            # float64 from normalisation statistics becomes the float32 the model trains in
+            out[key] = torch.from_numpy(stacked.astype(np.float32) if stacked.dtype == np.float64 else stacked)
         else:
             out[key] = torch.as_tensor(values)
     return out  # type: ignore[return-value]

@@ -12,6 +12,7 @@ import torch
 from PIL import Image
 from torch.utils.data import DataLoader, Dataset
 
+from harness.batch import collate
 from harness.data.lerobot_read import LeRobotDataset
 from harness.data.stats import Normalizer
 from harness.errors import ThawError
@@ -66,18 +67,6 @@ class FrameDataset(Dataset):
             "trajectory_id": ep.index,
             "base_index": int(ep.frame_index[t]),
         }
-
-
-def collate(samples: list[dict]) -> dict:
-    return {
-        "images": torch.from_numpy(np.stack([s["images"] for s in samples])),
-        "instruction": [s["instruction"] for s in samples],
-        "state": torch.from_numpy(np.stack([s["state"] for s in samples])).float(),
-        "actions": torch.from_numpy(np.stack([s["actions"] for s in samples])).float(),
-        "action_is_pad": torch.from_numpy(np.stack([s["action_is_pad"] for s in samples])),
-        "trajectory_id": torch.tensor([s["trajectory_id"] for s in samples], dtype=torch.int64),
-        "base_index": torch.tensor([s["base_index"] for s in samples], dtype=torch.int64),
-    }
 
 
 def make_loader(dataset: FrameDataset, batch_size: int, seed: int = 0, shuffle: bool = True, drop_last: bool = False,
