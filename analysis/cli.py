@@ -1,4 +1,4 @@
-"""`thaw variance` and `thaw trials` (registered through the thaw.commands entry-point group)."""
+"""`thaw variance`, `thaw trials` and `thaw curves` (registered through the thaw.commands entry-point group)."""
 
 from __future__ import annotations
 
@@ -60,7 +60,20 @@ def cmd_trials_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_curves(args: argparse.Namespace) -> int:
+    from analysis.curves import plot_curves
+
+    for path in plot_curves(args.runs, args.out):
+        print(f"wrote {path}")
+    return 0
+
+
 def register(verbs) -> None:
+    p = verbs.add_parser("curves", help="plot training losses of run folders (PNG + PDF)")
+    p.add_argument("runs", nargs="+", help="training run folders (with metrics.jsonl)")
+    p.add_argument("--out", default="figures/training_curves", help="output path stem")
+    p.set_defaults(func=cmd_curves)
+
     p = verbs.add_parser("variance", help="seed/device variance of each checkpoint's runs and the power to detect a gain")
     p.add_argument("--results", default="results", help="results store folder")
     p.add_argument("--checkpoint", help="only this checkpoint id")

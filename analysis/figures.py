@@ -7,8 +7,6 @@ a labelled, empty figure, so a figure set regenerates from any store.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -19,22 +17,14 @@ import pandas as pd  # noqa: E402
 
 from analysis.aggregate import summarize, task_rates  # noqa: E402
 from analysis.trials import wilson  # noqa: E402
+from harness.io import atomic_write  # noqa: E402
 
 
 def save(fig, stem: str | Path) -> list[Path]:
     stem = Path(stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    out = []
-    for ext in ("png", "pdf"):
-        final = stem.with_suffix(f".{ext}")
-        fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=f".{ext}", dir=final.parent)
-        os.close(fd)
-        try:
-            fig.savefig(tmp, format=ext, dpi=150, bbox_inches="tight")
-            os.replace(tmp, final)
-        finally:
-            Path(tmp).unlink(missing_ok=True)
-        out.append(final)
+    out = [atomic_write(stem.with_suffix(f".{ext}"),
+                        lambda tmp, ext=ext: fig.savefig(tmp, format=ext, dpi=150, bbox_inches="tight"))
+           for ext in ("png", "pdf")]
     plt.close(fig)
     return out
 

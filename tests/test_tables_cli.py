@@ -139,3 +139,19 @@ def test_a_spec_filter_on_a_key_no_run_has_is_named(tmp_path):
     spec = dataclasses.replace(TABLES["IV"], filters=("tag.stduy=students",))
     with pytest.raises(ThawError, match=r"table IV 'tag.stduy=students' names key 'tag.stduy'.*did you mean 'tag.study'"):
         fill(spec, load_results(tmp_path))
+
+
+def test_training_curves_from_a_run_folder(tmp_path, capsys):
+    from harness.cli import main
+    from harness.tracking import MetricsLog
+
+    run = tmp_path / "run"
+    run.mkdir()
+    log = MetricsLog(run / "metrics.jsonl")
+    for step in range(20):
+        log.append({"step": step, "action_loss": 1.0 / (step + 1), "align_loss": 0.5, "loss": 1.0})
+    assert main(["curves", str(run), "--out", str(tmp_path / "fig" / "curves")]) == 0
+    png = tmp_path / "fig" / "curves.png"
+    assert png.stat().st_size > 5000 and (tmp_path / "fig" / "curves.pdf").is_file()
+    assert main(["curves", str(tmp_path / "nothing")]) == 2
+    assert "is not a training run folder" in capsys.readouterr().err
