@@ -23,6 +23,7 @@ class FeatureCache:
         self.meta = meta
         self._keys = keys  # packed, sorted int64 [rows]
         self._features: np.memmap | None = None
+        self._starts: np.ndarray | None = None  # built on first lookup
 
     # ---- opening ----------------------------------------------------------------------------
     @classmethod
@@ -110,16 +111,42 @@ class FeatureCache:
         return (self._keys[pos] == keys) if len(self._keys) else np.zeros(keys.shape, bool)
 
     # ---- reads ------------------------------------------------------------------------------
+    def _trajectory_starts(self) -> np.ndarray | None:
+        """Row of each trajectory's first key, indexed by trajectory id (None if ids are too sparse).
+
+        Datasets number frames 0..n-1 inside each episode, so row = start[trajectory] + base index
+        nearly always; a direct offset beats a binary search over all keys, whose scattered
+        probes evict the cache lines the feature gather needs next.
+        """
+        if self._starts is None:
+            traj = self._keys >> 32
+            top = int(traj[-1]) + 1 if len(traj) else 0
+            if top > 4 * len(traj) + 1024:
+                self._starts = np.zeros(0, np.int64)
+            else:
+                self._starts = np.searchsorted(self._keys, np.arange(top, dtype=np.int64) << 32)
+        return self._starts if len(self._starts) else None
+
     def rows(self, trajectory_ids, base_indices) -> np.ndarray:
         """Row numbers of the given keys; ThawError naming the first key that is not cached."""
         keys = pack_keys(trajectory_ids, base_indices)
-        if len(self._keys) == 0:
+        n = len(self._keys)
+        if n == 0:
             pos = np.zeros(keys.shape, np.int64)
             missing = np.ones(keys.shape, bool)
         else:
-            pos = np.searchsorted(self._keys, keys)
-            np.minimum(pos, len(self._keys) - 1, out=pos)
-            missing = self._keys[pos] != keys
+            starts = self._trajectory_starts()
+            if starts is not None:
+                traj = keys >> 32
+                pos = starts[np.minimum(traj, len(starts) - 1)] + (keys & 0xFFFFFFFF)
+                np.minimum(pos, n - 1, out=pos)
+                missing = self._keys[pos] != keys
+                if missing.any():  # a key not at its offset (gaps in base indices): search for it
+                    pos[missing] = np.minimum(np.searchsorted(self._keys, keys[missing]), n - 1)
+                    missing = self._keys[pos] != keys
+            else:
+                pos = np.minimum(np.searchsorted(self._keys, keys), n - 1)
+                missing = self._keys[pos] != keys
         if missing.any():
             t, b = unpack_key(keys[np.argmax(missing)])
             raise ThawError(

@@ -187,8 +187,10 @@ def cmd_cache_verify(args) -> int:
 def cmd_cache_bench(args) -> int:
     from harness.cache.bench import read_throughput
 
-    print(read_throughput(rows=args.rows, views=args.views, dim=args.dim, batch_size=args.batch_size,
-                          lookups=args.lookups, folder=args.folder))
+    # default: the paper's teacher widths, Cosmos3-Nano (4096) and V-JEPA2-AC (1024)
+    for dim in args.dim or (4096, 1024):
+        print(read_throughput(rows=args.rows, views=args.views, dim=dim, batch_size=args.batch_size,
+                              lookups=args.lookups, folder=args.folder))
     return 0
 
 
@@ -269,9 +271,9 @@ def register(verbs) -> None:
     p.set_defaults(func=cmd_cache_info)
 
     p = cv.add_parser("bench", help="lookup throughput vs reading the same rows from a raw numpy.memmap")
-    p.add_argument("--rows", type=int, default=200_000)
+    p.add_argument("--rows", type=int, default=50_000)
     p.add_argument("--views", type=int, default=2)
-    p.add_argument("--dim", type=int, default=1024)
+    p.add_argument("--dim", type=int, action="append", help="D_t (repeatable; default 4096 and 1024)")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--lookups", type=int, default=100_000, help="random keys read in total")
     p.add_argument("--folder", help="where to write the benchmark cache (default: a temp folder)")
