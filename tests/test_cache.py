@@ -131,3 +131,19 @@ def test_cache_pickles_for_dataloader_workers(tmp_path):
     cache.lookup(keys[:2, 0], keys[:2, 1])  # memmap opened
     clone = pickle.loads(pickle.dumps(cache))
     np.testing.assert_array_equal(clone.lookup(keys[:5, 0], keys[:5, 1]), cache.lookup(keys[:5, 0], keys[:5, 1]))
+
+
+def test_lookup_with_gaps_in_base_indices_and_sparse_trajectories(tmp_path):
+    """Keys off the per-trajectory offset (frame gaps, huge ids) still find their rows."""
+    for name, last in (("dense", 9), ("sparse", 2**30)):  # offsets table / binary-search fallback
+        keys = np.array([[0, 0], [0, 2], [0, 5], [3, 1], [3, 2], [7, 0], [last, 4]], dtype=np.int64)
+        feats = np.arange(len(keys) * 2 * 3, dtype=np.float32).reshape(len(keys), 2, 3)
+        cache = FeatureCache.open(write_cache(tmp_path / name, keys, feats, {"views": ["a", "b"]}, dtype="float32"))
+        order = np.array([6, 2, 0, 4, 5, 1, 3])
+        assert np.array_equal(cache.lookup(keys[order, 0], keys[order, 1]), feats[order]), name
+        with pytest.raises(ThawError, match="no row for trajectory 0, base index 1"):
+            cache.lookup([0], [1])
+        with pytest.raises(ThawError, match="no row for trajectory 5, base index 0"):
+            cache.lookup([5], [0])
+        with pytest.raises(ThawError, match="no row for trajectory 12, base index 0"):
+            cache.lookup([12], [0])
