@@ -12,7 +12,8 @@ from paper_tables import render
 from paper_tables.fill import fill, scores_for
 from paper_tables.specs import TABLES
 
-PAPER = Path(__file__).resolve().parents[2] / "shared" / "paper" / "thaw-vla.tex"
+# the paper the tables are checked against, kept in the repository so the test never skips
+PAPER = Path(__file__).resolve().parents[1] / "docs" / "paper" / "thaw-vla.tex"
 
 
 def tabular_rows(tex: str, label: str | None = None) -> list[list[str]]:
@@ -46,8 +47,6 @@ def paper_store(tmp_path_factory):
 
 @pytest.mark.parametrize("table", ["I", "II"])
 def test_rendered_table_equals_the_paper_cell_for_cell(paper_store, table):
-    if not PAPER.is_file():
-        pytest.skip(f"paper source not found at {PAPER}")
     res, scores = paper_store
     spec = TABLES[table]
     ours = tabular_rows(render.latex(fill(spec, res, scores)))
@@ -76,8 +75,6 @@ def test_our_cells_have_four_runs_and_the_papers_values(paper_store):
 
 def test_quoted_rows_match_the_paper_for_every_table():
     """Every quoted number and citation key of Tables I-VI, cell for cell, with no results at all."""
-    if not PAPER.is_file():
-        pytest.skip(f"paper source not found at {PAPER}")
     from analysis.load import frames
 
     empty = frames([], [])
