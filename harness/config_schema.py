@@ -112,6 +112,11 @@ class TrainConfig:
     device: str = "auto"
     precision: Literal["fp32", "bf16"] = "fp32"
     log_every: int = 10
+    # held-out validation: a seeded fraction of trajectories never trained on; every val_every
+    # steps the sampled action chunks of up to val_samples of their frames are scored (MSE)
+    val_fraction: float = 0.0
+    val_every: int = 0
+    val_samples: int = 64
     # stop with a clear message (keeping the last good checkpoint) on a NaN/inf loss
     stop_on_nonfinite: bool = True
 
@@ -133,6 +138,16 @@ class EvalConfig:
     episodes_per_task: int = 10
     replan_every: int = 4
     max_steps: int | None = None
+    tasks: tuple[str, ...] = ()  # empty: data.tasks, else every task of the benchmark
+    # parallelism: env worker processes (0 = envs in the evaluating process) and episode shards
+    workers: int = 0
+    shards: int = 1
+    shard: int = 0  # which slice of the (task, episode) list this job runs, 0 <= shard < shards
+    max_batch: int = 16  # the policy answers up to this many worker requests at once
+    max_wait_ms: float = 5.0  # ... waiting at most this long for a batch to fill
+    perturbation: str = "none"  # none | camera | lighting | distractor (see harness.eval.perturb)
+    video_episodes: int = 0  # write an mp4 of the first N episodes per task
+    device: str = "auto"  # torch device of the policy: auto = cuda when available, else cpu
 
 
 @dataclass(frozen=True)

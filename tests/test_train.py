@@ -202,3 +202,21 @@ def test_baseline_step_time_ratio_is_printed_by_a_benchmark():
     rows = step_time(cfg, SyntheticDataset(cfg), steps=2, warmup=1, online_teacher=False)
     assert {r["variant"] for r in rows} == {"baseline", "distilled (cache)"}
     assert all(r["median_ms"] > 0 for r in rows)
+
+
+def test_validation_holds_out_trajectories_and_can_stop_a_run(tmp_path):
+    from harness.train.validation import split
+
+    cfg = tiny_cfg("train.steps=12", "train.val_fraction=0.25", "train.val_every=3", "train.val_samples=6")
+    data = SyntheticDataset(cfg, n=32, episode_len=4)  # 8 trajectories, 2 held out
+    train_idx, val_idx = split(data, 0.25, cfg.train.seed)
+    traj = lambda idx: {data.samples[i]["trajectory_id"] for i in idx}  # noqa: E731
+    assert len(traj(val_idx)) == 2 and not traj(val_idx) & traj(train_idx)
+    seen = []
+    summary = train(cfg, tmp_path, data, progress=False,
+                    on_validation=lambda step, v: seen.append((step, v)) or step >= 6)
+    assert [s for s, _ in seen] == [3, 6] and all(v > 0 for _, v in seen)
+    assert summary["stopped_early"] and summary["steps"] == 6 and summary["planned_steps"] == 12
+    rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert max(r["step"] for r in rows) == 5  # nothing trained past the stop
+    assert [r["val_action_mse"] for r in rows if "val_action_mse" in r] == [v for _, v in seen]

@@ -46,6 +46,11 @@ class FrameDataset(Dataset):
     def __len__(self) -> int:
         return len(self._episode)
 
+    def trajectory_ids(self) -> np.ndarray:
+        """Trajectory id of every sample, without decoding any frame (for held-out splits)."""
+        index = np.array([e.index for e in self.source.episodes], dtype=np.int64)
+        return index[self._episode]
+
     def _image(self, frame: np.ndarray) -> np.ndarray:
         s = self.image_size
         if s is None or frame.shape[:2] == (s, s):

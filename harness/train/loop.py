@@ -22,6 +22,7 @@ from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import yaml
 from safetensors.torch import load_file
@@ -36,6 +37,7 @@ from harness.models.policy import QwenGR00T
 from harness.tracking import MetricsLog, WandbMirror
 from harness.train import checkpoint as ckpt
 from harness.train import distributed as dist_utils
+from harness.train import validation
 from harness.train.optim import build_optimizer
 from harness.train.sampler import StepSampler, flow_draws
 from harness.train.schedule import lr_factor
@@ -107,20 +109,26 @@ def _default_dataset(cfg: RunConfig):
     return dataset_from_config(cfg)
 
 
-def train(cfg: RunConfig, run_dir: str | Path | None = None, dataset=None, progress: bool = True) -> dict[str, Any]:
-    """Train (or resume, or skip if finished) the run in `run_dir`; returns its summary."""
+def train(cfg: RunConfig, run_dir: str | Path | None = None, dataset=None, progress: bool = True,
+          on_validation=None) -> dict[str, Any]:
+    """Train (or resume, or skip if finished) the run in `run_dir`; returns its summary.
+
+    `on_validation(step, val_action_mse) -> bool` is called after each validation (rank 0);
+    returning True stops the run there (checkpointed, `stopped_early` in the summary).
+    """
     run_dir = Path(run_dir or Path(cfg.out_dir) / cfg.name)
     done_file = run_dir / "done.json"
     if done_file.is_file():
         return json.loads(done_file.read_text())
     info = dist_utils.setup(cfg.train.device)
     try:
-        return _train(cfg, run_dir, dataset, progress, info)
+        return _train(cfg, run_dir, dataset, progress, info, on_validation)
     finally:
         dist_utils.teardown()
 
 
-def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_utils.DistInfo) -> dict[str, Any]:
+def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_utils.DistInfo,
+           on_validation=None) -> dict[str, Any]:
     accum = accumulation_steps(cfg, info.world)
     cfg_dict = config_to_dict(cfg)
     config_file = run_dir / "config.yaml"
@@ -129,6 +137,10 @@ def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_ut
     elif info.is_main:
         atomic_write_text(config_file, yaml.safe_dump(cfg_dict, sort_keys=False))
     dataset = dataset if dataset is not None else _default_dataset(cfg)
+    if info.is_main and hasattr(dataset, "action_normalizer"):  # evaluation un-normalises with these
+        atomic_write_json(run_dir / "normalization.json", {
+            "state": {"mode": dataset.state_normalizer.mode, "stats": dataset.source.stats()[dataset.source.state_key]},
+            "action": {"mode": dataset.action_normalizer.mode, "stats": dataset.source.stats()[dataset.source.action_key]}})
     cache, cfg = _open_cache(cfg, dataset)
 
     torch.manual_seed(cfg.train.seed)
@@ -165,7 +177,10 @@ def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_ut
         from torch.nn.parallel import DistributedDataParallel
 
         model = DistributedDataParallel(policy, device_ids=[info.device.index] if info.device.type == "cuda" else None)
-    sampler = StepSampler(len(dataset), cfg.train.batch_size, cfg.train.seed)
+    train_idx, val_idx = validation.split(dataset, t.val_fraction, t.seed)
+    train_data = validation.Subset(dataset, train_idx) if len(val_idx) else dataset
+    val_pick = np.random.default_rng(t.seed).permutation(val_idx)[:t.val_samples]
+    sampler = StepSampler(len(train_data), cfg.train.batch_size, cfg.train.seed)
     autocast = (torch.autocast("cuda", dtype=torch.bfloat16)
                 if cfg.train.precision == "bf16" and info.device.type == "cuda" else nullcontext())
     params = [p for p in policy.parameters() if p.requires_grad]
@@ -174,11 +189,12 @@ def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_ut
     bar = tqdm(total=t.steps, initial=start, desc=f"train {cfg.name}", disable=not (progress and info.is_main),
                dynamic_ncols=True)
     window = {"t0": time.perf_counter(), "samples": 0}
+    stop = False
     for step in range(start, t.steps):
         optimizer.zero_grad(set_to_none=True)
         sums = {}
         for m, positions in enumerate(sampler.micro_batches(step, info.rank, info.world, accum)):
-            batch = collate([dataset[sampler.index(p)] for p in positions])
+            batch = collate([train_data[sampler.index(p)] for p in positions])
             batch["flow_noise"], batch["flow_tau"] = flow_draws(cfg.model.head, cfg.train.seed, positions)
             if cache is not None:
                 feats = cache.lookup(batch["trajectory_id"].numpy(), batch["base_index"].numpy())
@@ -213,15 +229,31 @@ def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_ut
             tracker.log(row, step)
             bar.set_postfix(loss=f"{losses['loss']:.4f}")
             window = {"t0": time.perf_counter(), "samples": 0}
-        if done % t.checkpoint_every == 0 or done == t.steps:
+        stop = False
+        if t.val_every and len(val_pick) and (done % t.val_every == 0 or done == t.steps):
+            value = validation.sampled_action_error(policy, dataset, val_pick, t.per_device_batch, t.seed)
+            if info.is_main:
+                metrics.append({"step": step, "val_action_mse": value})
+                tracker.log({"val_action_mse": value}, step)
+                stop = bool(on_validation(done, value)) if on_validation is not None else False
+            stop = bool(dist_utils.mean_across(torch.tensor([float(stop)]), info)[0] > 0)  # rank 0 decides
+        if done % t.checkpoint_every == 0 or done == t.steps or stop:
             rngs = dist_utils.gather_objects(ckpt.rng_state_bytes(), info)
             if info.is_main:
                 ckpt.save(ckpt_root, done, policy, optimizer, scheduler, trainer_meta, rngs, t.keep_last)
             dist_utils.barrier(info)
+        if stop:  # e.g. a pruned search trial: keep what was trained, say where it stopped
+            break
     bar.close()
     final = ckpt.latest(ckpt_root)
-    summary = {"run_dir": str(run_dir), "steps": t.steps, "final_checkpoint": str(final / "policy"),
-               "final_losses": metrics.read()[-1] if info.is_main and metrics.read() else {}}
+    rows = metrics.read() if info.is_main else []
+    train_rows = [r for r in rows if "loss" in r]
+    summary = {"run_dir": str(run_dir), "steps": int(json.loads((final / "trainer.json").read_text())["step"]),
+               "planned_steps": t.steps, "stopped_early": stop, "final_checkpoint": str(final / "policy"),
+               "final_losses": train_rows[-1] if train_rows else {}}
+    val_rows = [r for r in rows if "val_action_mse" in r]
+    if val_rows:
+        summary["val_action_mse"] = val_rows[-1]["val_action_mse"]
     if info.is_main:
         tracker.finish()
         atomic_write_json(run_dir / "done.json", summary)
