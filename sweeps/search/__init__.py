@@ -1,0 +1,1 @@
+"""Hyperparameter search with Optuna, its trials dispatched like sweep jobs (`thaw search`)."""

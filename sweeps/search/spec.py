@@ -1,0 +1,173 @@
+"""Search specs: YAML naming a base preset, a search space over config keys, and an objective.
+
+    name: tiny-lambda
+    preset: tiny
+    overrides: [train.steps=60]
+    space:
+      align.weight: {type: float, low: 0.05, high: 2.0, log: true}
+      align.projector_hidden: {type: categorical, choices: [32, 64, 128]}
+      train.warmup_steps: {type: int, low: 0, high: 20}
+    objective: {metric: val_action_mse, direction: minimize}
+    trials: 8
+    workers: 2
+    sampler: tpe          # tpe | random | grid (grid needs categorical/step-ed ranges)
+    pruner: median        # median | none
+    storage: auto         # auto | sqlite | journal | an RDB URL (postgresql://...)
+    seed: 0
+
+Every key of the space and of overrides is checked against the config schema before
+anything runs, with the same messages as `thaw config`.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from harness.config import apply_overrides, from_dict, load_config, preset_dict
+from harness.config_schema import RunConfig
+from harness.errors import ConfigError, ThawError
+
+SPEC_DIR = Path(__file__).parent / "specs"
+TYPES = ("float", "int", "categorical")
+METRICS = {"val_action_mse": "minimize"}
+SAMPLERS = ("tpe", "random", "grid")
+PRUNERS = ("median", "none")
+SPEC_KEYS = ("name", "description", "preset", "overrides", "space", "objective", "trials", "workers", "sampler",
+             "pruner", "storage", "seed", "max_failures")
+
+
+class SearchSpecError(ThawError):
+    pass
+
+
+@dataclass(frozen=True)
+class Param:
+    key: str
+    type: str
+    low: float | None = None
+    high: float | None = None
+    log: bool = False
+    step: float | None = None
+    choices: tuple = ()
+
+
+@dataclass(frozen=True)
+class SearchSpec:
+    name: str
+    preset: str
+    path: str
+    space: tuple[Param, ...]
+    overrides: tuple[str, ...] = ()
+    metric: str = "val_action_mse"
+    direction: str = "minimize"
+    trials: int = 8
+    workers: int = 2
+    sampler: str = "tpe"
+    pruner: str = "median"
+    storage: str = "auto"
+    seed: int = 0
+    max_failures: int = 3
+    description: str = ""
+
+    def trial_overrides(self, params: dict[str, Any]) -> list[str]:
+        return [*self.overrides, *(f"{k}={yaml.safe_dump(v, default_flow_style=True).strip().removesuffix('...').strip()}"
+                                   for k, v in params.items())]
+
+    def trial_config(self, params: dict[str, Any], name: str) -> RunConfig:
+        return load_config(self.preset, overrides=[*self.trial_overrides(params), f"name={name}"])
+
+    def grid(self) -> dict[str, list]:
+        out = {}
+        for p in self.space:
+            if p.type == "categorical":
+                out[p.key] = list(p.choices)
+            elif p.step is not None:
+                n = int(round((p.high - p.low) / p.step)) + 1
+                out[p.key] = [p.low + i * p.step if p.type == "float" else int(p.low + i * p.step) for i in range(n)]
+            else:
+                raise SearchSpecError(f"sampler grid needs 'step' or 'choices' for {p.key}")
+        return out
+
+
+def _one_of(value, options, where) -> str:
+    if value not in options:
+        near = difflib.get_close_matches(str(value), options, n=1)
+        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        raise SearchSpecError(f"{where} must be one of {', '.join(options)}, got {value!r}{hint}")
+    return value
+
+
+def _param(key: str, body: Any, where: str) -> Param:
+    if not isinstance(body, dict):
+        raise SearchSpecError(f"{where}: space.{key} must be a mapping like {{type: float, low: 0.1, high: 1}}")
+    bad = [k for k in body if k not in ("type", "low", "high", "log", "step", "choices")]
+    if bad:
+        raise SearchSpecError(f"{where}: space.{key} has unknown field '{bad[0]}' (type, low, high, log, step, choices)")
+    kind = _one_of(body.get("type"), TYPES, f"{where}: space.{key}.type")
+    if kind == "categorical":
+        choices = body.get("choices")
+        if not isinstance(choices, list) or not choices:
+            raise SearchSpecError(f"{where}: space.{key} needs a non-empty list of choices")
+        return Param(key, kind, choices=tuple(choices))
+    low, high = body.get("low"), body.get("high")
+    if not isinstance(low, int | float) or not isinstance(high, int | float) or low > high:
+        raise SearchSpecError(f"{where}: space.{key} needs numbers low <= high, got low={low!r} high={high!r}")
+    log = bool(body.get("log", False))
+    if log and low <= 0:
+        raise SearchSpecError(f"{where}: space.{key} is log-scale, so low must be > 0 (got {low})")
+    return Param(key, kind, float(low) if kind == "float" else int(low), float(high) if kind == "float" else int(high),
+                 log, body.get("step"))
+
+
+def _check_keys(spec: SearchSpec) -> None:
+    """Resolve the config at one point of the space: unknown keys and bad types fail here."""
+    probe = {p.key: (p.choices[0] if p.type == "categorical" else p.low) for p in spec.space}
+    try:
+        from_dict(RunConfig, apply_overrides(preset_dict(spec.preset), spec.trial_overrides(probe)))
+    except ConfigError as exc:
+        raise SearchSpecError(f"{spec.path}: {exc}") from None
+
+
+def load_search_spec(name_or_path: str | Path) -> SearchSpec:
+    p = Path(name_or_path)
+    if not p.is_file():
+        known = {q.stem: q for q in sorted(SPEC_DIR.glob("*.yaml"))}
+        if str(name_or_path) not in known:
+            raise SearchSpecError(f"no search spec '{name_or_path}' (shipped: {', '.join(known)}; or give a YAML path)")
+        p = known[str(name_or_path)]
+    data = yaml.safe_load(p.read_text()) or {}
+    where = str(p)
+    if not isinstance(data, dict):
+        raise SearchSpecError(f"{where}: a search spec must be a mapping")
+    for k in data:
+        if k not in SPEC_KEYS:
+            near = difflib.get_close_matches(k, SPEC_KEYS, n=1)
+            raise SearchSpecError(f"{where}: unknown key '{k}'" + (f" (did you mean '{near[0]}'?)" if near else ""))
+    space = data.get("space") or {}
+    if not isinstance(space, dict) or not space:
+        raise SearchSpecError(f"{where}: space must name at least one config key to search")
+    objective = data.get("objective") or {}
+    metric = _one_of(objective.get("metric", "val_action_mse"), list(METRICS), f"{where}: objective.metric")
+    spec = SearchSpec(
+        name=str(data.get("name", p.stem)), preset=str(data.get("preset", "tiny")), path=where,
+        space=tuple(_param(k, v, where) for k, v in space.items()),
+        overrides=tuple(data.get("overrides") or ()), metric=metric,
+        direction=_one_of(objective.get("direction", METRICS[metric]), ["minimize", "maximize"],
+                          f"{where}: objective.direction"),
+        trials=int(data.get("trials", 8)), workers=int(data.get("workers", 2)),
+        sampler=_one_of(data.get("sampler", "tpe"), SAMPLERS, f"{where}: sampler"),
+        pruner=_one_of(data.get("pruner", "median"), PRUNERS, f"{where}: pruner"),
+        storage=str(data.get("storage", "auto")), seed=int(data.get("seed", 0)),
+        max_failures=int(data.get("max_failures", 3)), description=str(data.get("description", "")),
+    )
+    if spec.trials < 1 or spec.workers < 1:
+        raise SearchSpecError(f"{where}: trials and workers must be >= 1")
+    _check_keys(spec)
+    if spec.sampler == "grid":
+        spec.grid()
+    return spec
