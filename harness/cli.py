@@ -211,7 +211,12 @@ def build_parser() -> argparse.ArgumentParser:
     register_teacher_and_cache(verbs)  # `thaw teacher ...`, `thaw cache ...`
 
     for entry in sorted(entry_points(group="thaw.commands"), key=lambda e: e.name):
-        entry.load()(verbs)
+        try:
+            register = entry.load()
+        except ImportError as exc:  # one broken or missing package must not take every verb down
+            print(f"thaw: warning: verbs of '{entry.name}' unavailable ({exc})", file=sys.stderr)
+            continue
+        register(verbs)
     return parser
 
 
