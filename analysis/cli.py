@@ -68,7 +68,47 @@ def cmd_curves(args: argparse.Namespace) -> int:
     return 0
 
 
+def _group(text: str):
+    from analysis.report import Group
+
+    label, sep, filters = text.partition(":")
+    if not sep or not label.strip():
+        raise ThawError(f"--group '{text}' must look like LABEL:FILTER[,FILTER...], e.g. baseline:align.weight=0")
+    return Group(label.strip(), tuple(f.strip() for f in filters.split(",") if f.strip()))
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    import json
+
+    from analysis.report import recipe_report
+
+    groups = [_group(g) for g in args.group]
+    if not groups:
+        raise ThawError("give at least one --group LABEL:FILTER (the first is the reference)")
+    times = json.loads(Path(args.stage_times).read_text()) if args.stage_times else []
+    figures = []
+    for f in args.figure:
+        path, _, caption = f.partition(":")
+        figures.append((Path(path), caption or Path(path).stem.replace("_", " ")))
+    rep = recipe_report(_results(args.results), groups, args.title, stage_times=[tuple(t) for t in times],
+                        figures=figures, notes=args.note)
+    for path in rep.write(args.out):
+        print(f"wrote {path}")
+    return 0
+
+
 def register(verbs) -> None:
+    p = verbs.add_parser("report", help="one-page report (Markdown + standalone HTML): success per group, CIs, verdict")
+    p.add_argument("--results", default="results", help="results store folder")
+    p.add_argument("--out", default="report", help="folder for report.md and report.html")
+    p.add_argument("--group", action="append", default=[], metavar="LABEL:FILTERS",
+                   help="a policy group, e.g. 'baseline:align.weight=0' (repeatable; the first is the reference)")
+    p.add_argument("--title", default="THAW recipe report")
+    p.add_argument("--stage-times", help="JSON list of [stage, seconds]")
+    p.add_argument("--figure", action="append", default=[], metavar="PATH[:CAPTION]")
+    p.add_argument("--note", action="append", default=[], help="a paragraph placed first (repeatable)")
+    p.set_defaults(func=cmd_report)
+
     p = verbs.add_parser("curves", help="plot training losses of run folders (PNG + PDF)")
     p.add_argument("runs", nargs="+", help="training run folders (with metrics.jsonl)")
     p.add_argument("--out", default="figures/training_curves", help="output path stem")

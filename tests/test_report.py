@@ -51,3 +51,15 @@ def test_report_writes_markdown_and_standalone_html(tmp_path):
     assert "![a line](fig.png)" in md.read_text()
     text = page.read_text()
     assert "data:image/png;base64," in text and len(text) > fig_path.stat().st_size
+
+
+def test_report_command(tmp_path, capsys):
+    from harness.cli import main
+
+    _store(tmp_path / "s", base_k=[10, 15, 20], dist_k=[40, 45, 48])
+    argv = ["report", "--results", str(tmp_path / "s"), "--out", str(tmp_path / "out"),
+            "--group", "baseline:align.weight=0", "--group", "distilled:align.teacher=thaw-wm"]
+    assert main(argv) == 0
+    assert "resolved: better" in (tmp_path / "out" / "report.md").read_text()
+    assert main([*argv[:-4], "--group", "nolabel"]) == 2
+    assert "must look like LABEL:FILTER" in capsys.readouterr().err
