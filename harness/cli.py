@@ -210,6 +210,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_teacher_and_cache(verbs)  # `thaw teacher ...`, `thaw cache ...`
 
+    from harness.eval.cli import register as register_eval
+
+    register_eval(verbs, bench_verbs)  # `thaw eval`, `thaw serve`, `thaw bench eval|policy|serve`
+
     for entry in sorted(entry_points(group="thaw.commands"), key=lambda e: e.name):
         try:
             register = entry.load()

@@ -19,5 +19,9 @@ def deployable(policy: QwenGR00T) -> QwenGR00T:
 
 def export_policy(source: str | Path, out: str | Path) -> Path:
     """Read a training checkpoint folder, write the deployable policy (projector dropped)."""
+    from harness.eval.normalization import copy_normalization
+
     policy = QwenGR00T.from_pretrained(source)
-    return policy.save_pretrained(out, deploy=True, extra={"exported_from": str(Path(source).resolve())})
+    folder = policy.save_pretrained(out, deploy=True, extra={"exported_from": str(Path(source).resolve())})
+    copy_normalization(source, folder)  # the deployed policy un-normalises its actions with these
+    return folder

@@ -94,15 +94,21 @@ class QwenGR00T(nn.Module):
     # ---- inference --------------------------------------------------------------------------
     @torch.no_grad()
     def predict_action(self, images, instructions: list[str], state: torch.Tensor,
-                       generator: torch.Generator | None = None, steps: int | None = None) -> torch.Tensor:
-        """Action chunk [B, K, action_dim]: one backbone prefill, then Euler steps tau 1 -> 0."""
+                       generator: torch.Generator | None = None, steps: int | None = None,
+                       noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Action chunk [B, K, action_dim]: one backbone prefill, then Euler steps tau 1 -> 0.
+
+        `noise` [B, K, A] is the starting point at tau = 1; evaluation draws it per request so a
+        request's actions do not depend on which other requests share its batch.
+        """
         steps = steps or self.cfg.head.flow_steps
         inputs = self._inputs(images, instructions)
         hidden = self.backbone(inputs)
         context = self.head.encode_context(hidden[self.head_layer])
         state = state.to(self.device, torch.float32)
         B, K, A = state.shape[0], self.cfg.head.chunk, self.cfg.head.action_dim
-        x = torch.randn((B, K, A), generator=generator, device=self.device)
+        x = (noise.to(self.device, torch.float32) if noise is not None
+             else torch.randn((B, K, A), generator=generator, device=self.device))
         dt = 1.0 / steps
         for i in range(steps):
             tau = torch.full((B,), 1.0 - i * dt, device=self.device)

@@ -1,0 +1,161 @@
+"""`thaw eval`, `thaw serve` and the evaluation benchmarks (`thaw bench eval|policy|serve`)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from harness.cli import add_config_args, load_from_args
+
+
+def _summary(out_dir: Path, run_id: str, seconds: float | None = None) -> str:
+    from harness import results
+
+    rows = results.read_episodes(out_dir / run_id)
+    by_task: dict[str, list[bool]] = {}
+    for r in rows:
+        by_task.setdefault(r["task"], []).append(r["success"])
+    tasks = ", ".join(f"{t} {100 * sum(v) / len(v):.0f}%" for t, v in by_task.items())
+    rate = 100 * sum(r["success"] for r in rows) / max(len(rows), 1)
+    speed = f", {60 * len(rows) / seconds:.1f} episodes/min" if seconds else ""
+    return f"{run_id}: success {rate:.1f}% over {len(rows)} episodes ({tasks}){speed} -> {out_dir / run_id}"
+
+
+def _eval_config(args: argparse.Namespace):
+    """Without --preset/--config, a training checkpoint is evaluated under its own run's config.yaml
+    (so run.json records the config that produced it); anything else starts from the tiny preset."""
+    if args.preset is None and args.config_file is None:
+        folder = Path(args.checkpoint).resolve()
+        found = next((d / "config.yaml" for d in [folder, *folder.parents][:4] if (d / "config.yaml").is_file()), None)
+        args = argparse.Namespace(**{**vars(args), "preset": None if found else "tiny",
+                                     "config_file": str(found) if found else None})
+    return load_from_args(args)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    import time
+
+    from harness.eval.protocol import protocol_runs
+    from harness.eval.runner import evaluate
+
+    cfg = _eval_config(args)
+    out_dir = Path(args.out or Path(cfg.out_dir) / "eval")
+    if args.merge:
+        from harness.eval.runner import _policy_meta, base_run_id, eval_spec
+        from harness.eval.shards import merge_shards
+        from harness.sim import resolve_tasks
+
+        tasks = [t.name for t in resolve_tasks(tuple(cfg.eval.tasks) or tuple(cfg.data.tasks))]
+        seed, slot = args.seed if args.seed is not None else cfg.eval.seeds[0], args.slot or cfg.eval.device_slots[0]
+        base = base_run_id(eval_spec(cfg, _policy_meta(args.checkpoint), tasks, seed), slot)
+        n = cfg.eval.shards
+        run_id = merge_shards(out_dir, [f"{base}-shard{i}of{n}" for i in range(n)])
+        print(f"merged {n} shards: " + _summary(out_dir, run_id))
+        return 0
+    if args.protocol:
+        runs = protocol_runs(cfg)
+    else:
+        runs = [(args.seed if args.seed is not None else cfg.eval.seeds[0], args.slot or cfg.eval.device_slots[0])]
+    tags = dict(t.split("=", 1) for t in args.tag)
+    for seed, slot in runs:
+        t0 = time.perf_counter()
+        run_id = evaluate(cfg, args.checkpoint, seed, slot, out_dir, tags={"eval_seed": seed, "device_slot": slot,
+                                                                             **tags}, progress=not args.quiet)
+        print(_summary(out_dir, run_id, time.perf_counter() - t0))
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from harness.eval.policies import PolicyRunner, resolve_checkpoint
+    from harness.eval.runner import resolve_device
+    from harness.eval.server import PolicyServer
+
+    runner = PolicyRunner(resolve_checkpoint(args.checkpoint), resolve_device(args.device))
+    server = PolicyServer(runner, args.host, args.port, seed=args.seed)
+    meta = runner.metadata()
+    print(f"serving {args.checkpoint} on ws://{args.host}:{args.port} (chunk {meta['chunk']}, action_dim "
+          f"{meta['action_dim']}, views {', '.join(meta['views'])}); health: http://{args.host}:{args.port}/healthz",
+          flush=True)
+    server.serve_forever()
+    return 0
+
+
+def cmd_bench_eval(args: argparse.Namespace) -> int:
+    from harness.eval import bench
+
+    cfg = load_from_args(args)
+    rows = bench.episodes_per_minute(cfg, args.checkpoint, args.workers)
+    print(bench.format_episodes(rows, f"{args.checkpoint}, {cfg.eval.episodes_per_task} episodes/task, "
+                                      f"max_steps {cfg.eval.max_steps}"))
+    return 0
+
+
+def _runner(args):
+    import torch
+
+    from harness.eval.policies import PolicyRunner, resolve_checkpoint
+    from harness.eval.runner import resolve_device
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = resolve_device(args.device)
+    return PolicyRunner(resolve_checkpoint(args.checkpoint), device), device
+
+
+def cmd_bench_policy(args: argparse.Namespace) -> int:
+    from harness.eval import bench
+
+    runner, device = _runner(args)
+    print(bench.format_throughput(bench.policy_throughput(runner, args.batch, args.iters), f"{args.checkpoint} on {device}"))
+    return 0
+
+
+def cmd_bench_serve(args: argparse.Namespace) -> int:
+    from harness.eval import bench
+
+    runner, device = _runner(args)
+    print(bench.format_latency(bench.serve_latency(runner, args.requests), f"{args.checkpoint} on {device}"))
+    return 0
+
+
+def register(verbs, bench_verbs) -> None:
+    p = verbs.add_parser("eval", help="roll a checkpoint out on the benchmark; one record per run, one row per episode")
+    p.add_argument("checkpoint", help="policy folder, training run folder, or scripted:expert / scripted:random")
+    add_config_args(p, preset_default=None)  # None: the checkpoint's run config.yaml, else tiny
+    p.add_argument("--out", default=None, help="results store (default OUT_DIR/eval)")
+    p.add_argument("--seed", type=int, default=None, help="eval seed (default: the first of eval.seeds)")
+    p.add_argument("--slot", default=None, help="device slot label (default: the first of eval.device_slots)")
+    p.add_argument("--protocol", action="store_true", help="run every eval.seeds x eval.device_slots pair here")
+    p.add_argument("--merge", action="store_true", help="merge the eval.shards shard runs of this evaluation")
+    p.add_argument("--tag", action="append", default=[], metavar="KEY=VALUE", help="label stored in run.json")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_eval)
+
+    p = verbs.add_parser("serve", help="serve a policy over websocket + msgpack (handshake, timing, /healthz)")
+    p.add_argument("checkpoint", help="policy folder or training run folder")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N]")
+    p.add_argument("--seed", type=int, default=0, help="seeds the flow noise of requests that bring none")
+    p.set_defaults(func=cmd_serve)
+
+    p = bench_verbs.add_parser("eval", help="evaluation episodes/minute against the number of env workers")
+    p.add_argument("checkpoint")
+    add_config_args(p)
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    p.set_defaults(func=cmd_bench_eval)
+    for name, func, what in (("policy", cmd_bench_policy, "policy observations/s against batch size"),
+                             ("serve", cmd_bench_serve, "policy server latency vs in-process")):
+        p = bench_verbs.add_parser(name, help=what)
+        p.add_argument("checkpoint")
+        p.add_argument("--device", default="cpu")
+        p.add_argument("--threads", type=int, default=None)
+        if name == "policy":
+            p.add_argument("--batch", type=int, nargs="+", default=[1, 4, 16])
+            p.add_argument("--iters", type=int, default=10)
+        else:
+            p.add_argument("--requests", type=int, default=50)
+        p.set_defaults(func=func)
+
+
+__all__ = ["register"]

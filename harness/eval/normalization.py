@@ -1,0 +1,56 @@
+"""The state/action statistics a policy was trained with, kept beside it as normalization.json.
+
+The policy predicts normalised actions and expects a normalised state, so evaluation must use
+the very statistics of its training dataset. Training writes the file into the run folder,
+export copies it next to policy.json; the lookup walks from the policy folder up to the run
+folder (RUN/checkpoints/step_N/policy -> RUN), so a training checkpoint finds its run's file.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from harness.data.stats import Normalizer
+from harness.errors import ThawError
+from harness.io import atomic_write_json
+
+FILE = "normalization.json"
+SEARCH_DEPTH = 3  # policy/ -> step_N/ -> checkpoints/ -> RUN/
+
+
+def find_normalization(folder: str | Path) -> Path | None:
+    folder = Path(folder).resolve()
+    for candidate in [folder, *folder.parents][: SEARCH_DEPTH + 1]:
+        if (candidate / FILE).is_file():
+            return candidate / FILE
+    return None
+
+
+def write_normalization(folder: str | Path, state: dict, action: dict) -> Path:
+    """`state`/`action`: {"mode": one of harness.data.stats.MODES, "stats": {mean, std, min, ...}}."""
+    return atomic_write_json(Path(folder) / FILE, {"state": state, "action": action})
+
+
+def load_normalization(folder: str | Path) -> tuple[Normalizer, Normalizer, Path]:
+    path = find_normalization(folder)
+    if path is None:
+        raise ThawError(f"no {FILE} in '{folder}' or its run folder: evaluation needs the training dataset's "
+                        "state/action statistics (thaw train writes them; thaw export copies them)")
+    data = json.loads(path.read_text())
+    try:
+        return (Normalizer(data["state"]["stats"], data["state"]["mode"]),
+                Normalizer(data["action"]["stats"], data["action"]["mode"]), path)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ThawError(f"{path}: malformed normalisation statistics ({exc})") from None
+
+
+def copy_normalization(source: str | Path, dest: str | Path) -> Path | None:
+    path = find_normalization(source)
+    if path is None:
+        return None
+    target = Path(dest) / FILE
+    if path.resolve() != target.resolve():
+        shutil.copyfile(path, target)
+    return target

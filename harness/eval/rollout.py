@@ -1,0 +1,45 @@
+"""One episode: reset from a seed, execute action chunks with a replan interval, report the outcome.
+
+Chunked execution as in GR00T/pi0 evaluation: the actor returns K actions, the first
+`replan_every` (at most K) are executed open-loop, then the actor is asked again from the
+current observation. replan_every = 1 is fully closed-loop.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+
+import numpy as np
+
+
+def run_episode(env, actor, seed: int, replan_every: int, video_view: str | None = None) -> tuple[dict, list]:
+    """-> ({"success", "steps", "return", "wall_s", "queries", "actions_sha"}, frames of `video_view` if asked)."""
+    if replan_every < 1:
+        raise ValueError(f"replan_every must be >= 1, got {replan_every}")
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed)
+    frames = [obs["images"][video_view]] if video_view else []
+    queue: list[np.ndarray] = []
+    digest = hashlib.sha256()  # of every executed action: equal digests mean equal trajectories
+    steps, total, success, queries = 0, 0.0, False, 0
+    while True:
+        if not queue:
+            chunk = np.asarray(actor.next_chunk(obs, env), dtype=np.float64)
+            if chunk.ndim != 2 or chunk.shape[1] != env.action_dim:
+                raise ValueError(f"actor returned actions of shape {chunk.shape}, expected [K, {env.action_dim}]")
+            queries += 1
+            queue = list(chunk[:replan_every])
+        action = queue.pop(0)
+        digest.update(np.ascontiguousarray(action, dtype=np.float64).tobytes())
+        obs, reward, terminated, truncated, info = env.step(action)
+        steps += 1
+        total += float(reward)
+        if video_view:
+            frames.append(obs["images"][video_view])
+        if terminated or truncated:
+            success = bool(info["success"])
+            break
+    row = {"success": success, "steps": steps, "return": total, "wall_s": round(time.perf_counter() - t0, 4),
+           "queries": queries, "actions_sha": digest.hexdigest()[:16]}
+    return row, frames

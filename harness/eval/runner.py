@@ -1,0 +1,182 @@
+"""`evaluate`: one checkpoint x one eval seed x one device slot (x one shard) -> one run folder.
+
+Idempotent (a complete record is not run again) and resumable (finished episodes are kept and
+skipped). Outcomes are a function of (checkpoint, spec, eval seed, device): not of the number
+of workers, the batching, the shard split or how often the run was interrupted.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+from harness import results
+from harness.config import config_to_dict
+from harness.config_schema import RunConfig
+from harness.errors import ThawError
+from harness.eval import records
+from harness.eval.episodes import episode_list, shard_items
+from harness.eval.executor import EpisodeExecutor, EpisodeSpec
+from harness.eval.fingerprint import device_fingerprint
+from harness.eval.perturb import check_perturbation
+from harness.eval.policies import SCRIPTED, PolicyRunner, checkpoint_id, resolve_checkpoint
+
+# Benchmarks this process can roll out itself. LIBERO and RoboCasa-GR1 need their own Python
+# environments: they reach a policy through `thaw serve` (harness.eval.server).
+BENCHMARKS = ("tabletop-mini",)
+SLOT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,40}$")
+
+
+def resolve_device(name: str) -> str:
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ThawError(f"eval.device={name} but torch sees no CUDA device; use eval.device=cpu or auto")
+    return name
+
+
+def _check_benchmark(cfg: RunConfig) -> list[str]:
+    from harness.sim import resolve_tasks
+
+    if cfg.data.benchmark not in BENCHMARKS:
+        raise ThawError(f"unknown benchmark '{cfg.data.benchmark}' for in-process evaluation; valid: "
+                        f"{', '.join(BENCHMARKS)} (libero and robocasa-gr1 connect to `thaw serve`)")
+    return [t.name for t in resolve_tasks(tuple(cfg.eval.tasks) or tuple(cfg.data.tasks))]
+
+
+def _policy_meta(checkpoint: str) -> dict[str, Any]:
+    """Identity and interface of what is evaluated, read without loading any weights."""
+    if checkpoint in SCRIPTED:
+        return {"kind": SCRIPTED[checkpoint], "id": checkpoint.replace(":", "-"), "path": checkpoint}
+    folder = resolve_checkpoint(checkpoint)
+    meta = json.loads((folder / "policy.json").read_text())
+    head = meta["model"]["head"]
+    step = re.search(r"step_(\d+)", str(folder))
+    return {"kind": "model", "id": checkpoint_id(folder), "path": str(folder), "folder": folder,
+            "step": int(step.group(1)) if step else None, "action_dim": head["action_dim"],
+            "state_dim": head["state_dim"], "chunk": head["chunk"], "views": tuple(meta["model"]["views"]),
+            "image_size": meta["model"]["image_size"]}
+
+
+def _check_interface(meta: dict[str, Any], benchmark: str) -> None:
+    from harness.sim import ACTION_DIM, STATE_DIM
+    from harness.sim.tasks import check_views
+
+    if meta["kind"] != "model":
+        return
+    if meta["action_dim"] != ACTION_DIM:
+        raise ThawError(f"checkpoint {meta['path']} predicts {meta['action_dim']}-dim actions but benchmark "
+                        f"{benchmark} takes {ACTION_DIM}-dim actions")
+    if meta["state_dim"] != STATE_DIM:
+        raise ThawError(f"checkpoint {meta['path']} expects a {meta['state_dim']}-dim state but benchmark "
+                        f"{benchmark} gives {STATE_DIM}")
+    check_views(meta["views"])
+
+
+def eval_spec(cfg: RunConfig, meta: dict[str, Any], tasks: list[str], eval_seed: int) -> dict[str, Any]:
+    e = cfg.eval
+    return {"checkpoint_id": meta["id"], "benchmark": cfg.data.benchmark, "tasks": tasks,
+            "episodes_per_task": e.episodes_per_task, "replan_every": e.replan_every, "max_steps": e.max_steps,
+            "perturbation": e.perturbation, "eval_seed": eval_seed, "shards": e.shards, "shard": e.shard}
+
+
+def base_run_id(spec: dict[str, Any], device_slot: str) -> str:
+    """Deterministic, so a re-run finds (and resumes or skips) its folder; shards share the base."""
+    key = {k: v for k, v in spec.items() if k not in ("shard", "shards")}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:8]
+    variant = "" if spec["perturbation"] == "none" else f"-{spec['perturbation']}"
+    return f"eval-{spec['checkpoint_id']}{variant}-s{spec['eval_seed']}-{device_slot}-{digest}"
+
+
+def shard_run_id(base: str, shard: int, shards: int) -> str:
+    return base if shards == 1 else f"{base}-shard{shard}of{shards}"
+
+
+def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, out_dir: str | Path,
+             tags: dict[str, Any] | None = None, progress: bool = False, stats: dict | None = None) -> str:
+    e = cfg.eval
+    if not SLOT.match(device_slot):
+        raise ThawError(f"device slot {device_slot!r} must be letters, digits, '.', '_' or '-'")
+    if e.episodes_per_task < 1 or e.replan_every < 1 or e.workers < 0 or e.max_batch < 1:
+        raise ThawError("eval.episodes_per_task, eval.replan_every and eval.max_batch must be >= 1, eval.workers >= 0")
+    tasks = _check_benchmark(cfg)
+    check_perturbation(e.perturbation)
+    meta = _policy_meta(checkpoint)
+    _check_interface(meta, cfg.data.benchmark)
+    spec = eval_spec(cfg, meta, tasks, eval_seed)
+    items = shard_items(episode_list(tasks, e.episodes_per_task), e.shard, e.shards)
+    run_id = shard_run_id(base_run_id(spec, device_slot), e.shard, e.shards)
+    out_dir = Path(out_dir)
+    folder = results.run_dir(out_dir, run_id)
+    if records.is_complete(folder):
+        return run_id
+
+    device = resolve_device(e.device)
+    run = results.RunRecord(run_id=run_id, kind="eval", config=config_to_dict(cfg), tags=dict(tags or {}),
+                            checkpoint={"id": meta["id"], "path": meta["path"], "step": meta.get("step"),
+                                        "source": "scripted" if meta["kind"] != "model" else "trained"})
+    record = results.EvalRecord(run_id=run_id, checkpoint_id=meta["id"], benchmark=cfg.data.benchmark,
+                                eval_seed=eval_seed, device_slot=device_slot, device=device_fingerprint(device),
+                                episodes_per_task=e.episodes_per_task, complete=False)
+    done = records.open_run(out_dir, run, record, spec)
+    todo = [item for item in items if item not in done]
+
+    runner = PolicyRunner(meta["folder"], device) if meta["kind"] == "model" else None
+    exec_spec = EpisodeSpec(
+        kind=meta["kind"], benchmark=cfg.data.benchmark, eval_seed=eval_seed, replan_every=e.replan_every,
+        max_steps=e.max_steps, perturbation=e.perturbation,
+        image_size=meta.get("image_size", cfg.data.camera_size), views=meta.get("views", ("agentview",)),
+        chunk=meta.get("chunk", cfg.model.head.chunk), action_dim=cfg.model.head.action_dim,
+        video_episodes=e.video_episodes)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(items), initial=len(items) - len(todo), desc=f"eval {run_id[:40]}", dynamic_ncols=True)
+
+    def on_episode(item, row, frames):
+        if frames:
+            _write_video(folder / "videos" / f"{item[0]}-ep{item[1]:03d}.mp4", frames)
+        records.append(out_dir, run_id, row)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(success=row["success"])
+
+    try:
+        if e.workers == 0:
+            executor = EpisodeExecutor(exec_spec)
+            ask = (lambda request: runner.infer([request])[0]) if runner else None
+            try:
+                for item in todo:
+                    on_episode(item, *executor.run(item[0], item[1], ask))
+            finally:
+                executor.close()
+        elif todo:
+            from harness.eval.workers import run_in_workers
+
+            run_in_workers(exec_spec, todo, min(e.workers, len(todo)), runner.infer if runner else None, on_episode,
+                           max_batch=e.max_batch, max_wait_s=e.max_wait_ms / 1000, stats=stats)
+    finally:
+        if bar is not None:
+            bar.close()
+    records.finish(out_dir, record, items)
+    return run_id
+
+
+def _write_video(path: Path, frames: list) -> None:
+    from harness.data.video import VideoWriter
+    from harness.io import atomic_write
+    from harness.sim import CONTROL_HZ
+
+    def write(tmp: Path) -> None:
+        h, w = frames[0].shape[:2]
+        writer = VideoWriter(tmp, CONTROL_HZ, h, w, codec="h264")
+        writer.write(frames)
+        writer.close()
+
+    atomic_write(path, write)

@@ -1,0 +1,203 @@
+"""Evaluation on real robosuite rollouts: determinism, resume, protocol, shards, workers, bad input.
+
+Episodes are kept short (a few steps) so the default run stays fast; the long checks (expert
+>= 95% over many episodes) are marked slow.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from eval_fixtures import eval_cfg, save_tiny_policy, strip_time
+
+from harness import results
+from harness.config import config_to_dict, load_config
+from harness.errors import ThawError
+from harness.eval import EvalJob, evaluate, protocol_runs
+from harness.eval.episodes import episode_list, shard_items
+from harness.eval.shards import merge_shards
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def policy_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("policy")
+    save_tiny_policy(folder)
+    return str(folder)
+
+
+def _episodes(out, run_id):
+    return results.read_episodes(Path(out) / run_id)
+
+
+def test_protocol_runs_cross_seeds_and_slots():
+    cfg = load_config("tiny")
+    assert protocol_runs(cfg) == [(0, "local-a"), (0, "local-b"), (1, "local-a"), (1, "local-b")]
+    with pytest.raises(ThawError, match="repeated"):
+        protocol_runs(eval_cfg(seeds=(0, 0)))
+
+
+def test_shard_slices_partition_the_episode_list():
+    items = episode_list(["lift", "stack"], 5)
+    parts = [shard_items(items, i, 4) for i in range(4)]
+    assert sorted(sum(parts, [])) == sorted(items) and len(set(sum(parts, []))) == len(items)
+    with pytest.raises(ThawError, match="shard"):
+        shard_items(items, 4, 4)
+
+
+def test_same_checkpoint_seed_device_gives_identical_episodes(policy_dir, tmp_path):
+    cfg = eval_cfg(tasks=("lift",), episodes_per_task=2, max_steps=6, replan_every=4)
+    a = evaluate(cfg, policy_dir, 0, "local-a", tmp_path / "a")
+    b = evaluate(cfg, policy_dir, 0, "local-a", tmp_path / "b")
+    assert a == b  # the run id is a function of what is evaluated
+    rows_a, rows_b = _episodes(tmp_path / "a", a), _episodes(tmp_path / "b", b)
+    assert len(rows_a) == 2 and strip_time(rows_a) == strip_time(rows_b)
+    assert all(r["steps"] == 6 and r["queries"] == 2 for r in rows_a)  # 6 steps, a new chunk every 4
+    assert rows_a[0]["actions_sha"] != rows_a[1]["actions_sha"]
+    # another eval seed samples other flow noise: other actions from the same initial states
+    c = evaluate(cfg, policy_dir, 1, "local-a", tmp_path / "c")
+    rows_c = _episodes(tmp_path / "c", c)
+    assert [r["seed"] for r in rows_c] == [r["seed"] for r in rows_a]
+    assert [r["actions_sha"] for r in rows_c] != [r["actions_sha"] for r in rows_a]
+    rec = results.read_eval(tmp_path / "a" / a)
+    assert rec.complete and rec.eval_seed == 0 and rec.device_slot == "local-a"
+    for key in ("gpu", "driver", "cuda", "torch", "cpu", "mujoco_gl", "renderer"):
+        assert key in rec.device
+    assert rec.device["mujoco_gl"] and "unavailable" not in rec.device["renderer"]
+    run = results.read_run(tmp_path / "a" / a)
+    assert run.kind == "eval" and run.checkpoint["id"] == rec.checkpoint_id
+
+
+def test_killed_evaluation_resumes_without_duplicates(policy_dir, tmp_path):
+    cfg = eval_cfg(tasks=("lift",), episodes_per_task=4, max_steps=8)
+    ref = evaluate(cfg, policy_dir, 0, "local-a", tmp_path / "ref")
+    job = EvalJob(config_to_dict(cfg), policy_dir, 0, "local-a", str(tmp_path / "run"))
+    code = ("import pickle, sys; job = pickle.loads(bytes.fromhex(sys.argv[1])); job()")
+    import pickle
+
+    proc = subprocess.Popen([sys.executable, "-c", code, pickle.dumps(job).hex()], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    episodes = tmp_path / "run" / ref / "episodes.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (episodes.is_file() and episodes.read_text().count("\n") >= 1):
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = episodes.read_text().count("\n")
+    assert 1 <= done_before < 4, "the kill should land mid-evaluation"
+    assert not results.read_eval(tmp_path / "run" / ref).complete
+    with open(episodes, "a") as f:  # and the process died in the middle of writing a line
+        f.write('{"task": "lift", "epis')
+    assert job() == ref
+    lines = episodes.read_text().splitlines()
+    assert len(lines) == 4 and len({json.loads(x)["episode"] for x in lines}) == 4
+    assert strip_time(_episodes(tmp_path / "run", ref)) == strip_time(_episodes(tmp_path / "ref", ref))
+    before = episodes.stat().st_mtime_ns
+    assert job() == ref and episodes.stat().st_mtime_ns == before  # complete: nothing is redone
+
+
+def test_protocol_expands_to_four_tagged_records(tmp_path):
+    cfg = eval_cfg(tasks=("lift",), episodes_per_task=1, max_steps=5)
+    ids = [EvalJob(config_to_dict(cfg), "scripted:random", seed, slot, str(tmp_path), tags={"study": "main"})()
+           for seed, slot in protocol_runs(cfg)]
+    assert len(set(ids)) == 4
+    got = set()
+    for run_id in ids:
+        rec, run = results.read_eval(tmp_path / run_id), results.read_run(tmp_path / run_id)
+        assert rec.complete and run.tags["study"] == "main"
+        assert (run.tags["eval_seed"], run.tags["device_slot"]) == (rec.eval_seed, rec.device_slot)
+        got.add((rec.eval_seed, rec.device_slot))
+    assert got == {(0, "local-a"), (0, "local-b"), (1, "local-a"), (1, "local-b")}
+
+
+def test_four_shards_merged_equal_one_unsharded_run(tmp_path):
+    cfg = eval_cfg(tasks=("lift", "stack"), episodes_per_task=3, max_steps=10)
+    whole = evaluate(cfg, "scripted:random", 0, "local-a", tmp_path / "whole")
+    ids = [evaluate(eval_cfg(cfg, shards=4, shard=i), "scripted:random", 0, "local-a", tmp_path / "sharded")
+           for i in range(4)]
+    assert len(set(ids)) == 4
+    with pytest.raises(ThawError, match="shard3of4"):  # a missing shard is named, to be re-run alone
+        merge_shards(tmp_path / "sharded", ids[:3])
+    merged = merge_shards(tmp_path / "sharded", ids)
+    assert merged == whole
+    assert strip_time(_episodes(tmp_path / "sharded", merged)) == strip_time(_episodes(tmp_path / "whole", whole))
+    assert results.read_eval(tmp_path / "sharded" / merged).complete
+
+
+def test_random_policy_scores_about_zero(tmp_path):
+    cfg = eval_cfg(tasks=("lift",), episodes_per_task=4)
+    rows = _episodes(tmp_path, evaluate(cfg, "scripted:random", 0, "local-a", tmp_path))
+    assert sum(r["success"] for r in rows) == 0 and all(r["steps"] == 120 for r in rows)
+
+
+def test_expert_through_the_same_path_succeeds(tmp_path):
+    cfg = eval_cfg(tasks=("lift",), episodes_per_task=2)
+    rows = _episodes(tmp_path, evaluate(cfg, "scripted:expert", 0, "local-a", tmp_path))
+    assert all(r["success"] for r in rows) and all(r["steps"] < 120 for r in rows)
+
+
+@pytest.mark.slow
+def test_expert_scores_at_least_95_percent_and_random_zero(tmp_path):
+    cfg = eval_cfg(episodes_per_task=20, workers=2)
+    rows = _episodes(tmp_path, evaluate(cfg, "scripted:expert", 0, "local-a", tmp_path))
+    assert len(rows) == 60 and sum(r["success"] for r in rows) / 60 >= 0.95
+    rows = _episodes(tmp_path, evaluate(eval_cfg(episodes_per_task=5, workers=2), "scripted:random", 0, "local-a",
+                                        tmp_path))
+    assert sum(r["success"] for r in rows) == 0
+
+
+def test_workers_and_batching_give_the_in_process_episodes(policy_dir, tmp_path):
+    cfg = eval_cfg(tasks=("lift", "stack"), episodes_per_task=2, max_steps=6)
+    one = evaluate(cfg, policy_dir, 0, "local-a", tmp_path / "one")
+    ref = strip_time(_episodes(tmp_path / "one", one))
+    # unbatched workers: bit-identical actions (the worker path changes nothing)
+    two = evaluate(eval_cfg(cfg, workers=2, max_batch=1), policy_dir, 0, "local-a", tmp_path / "two")
+    assert strip_time(_episodes(tmp_path / "two", two)) == ref
+    # batched: two workers' requests answered in one forward. Batched matmuls round differently
+    # from single ones (float, not batch-invariant), so only the outcomes are compared here.
+    stats = {}
+    three = evaluate(eval_cfg(cfg, workers=2, max_batch=2, max_wait_ms=1500.0), policy_dir, 0, "local-a",
+                     tmp_path / "three", stats=stats)
+    assert max(stats["batch_sizes"]) == 2
+    outcome = [(r["task"], r["episode"], r["success"], r["steps"]) for r in ref]
+    assert [(r["task"], r["episode"], r["success"], r["steps"]) for r in _episodes(tmp_path / "three", three)] == outcome
+
+
+def test_bad_inputs_are_refused_with_one_clear_line(tmp_path):
+    folder = tmp_path / "six"
+    save_tiny_policy(folder, ["model.head.action_dim=6"])
+    cfg = eval_cfg(tasks=("lift",), episodes_per_task=1, max_steps=2)
+    with pytest.raises(ThawError, match=r"6-dim actions .* 7-dim"):
+        evaluate(cfg, str(folder), 0, "local-a", tmp_path / "out")
+    with pytest.raises(ThawError, match="valid tasks: lift, stack, can-to-bin"):
+        evaluate(eval_cfg(tasks=("lfit",)), "scripted:random", 0, "local-a", tmp_path / "out")
+    with pytest.raises(ThawError, match="valid: tabletop-mini"):
+        from dataclasses import replace
+
+        evaluate(replace(cfg, data=replace(cfg.data, benchmark="libero")), "scripted:random", 0, "a", tmp_path)
+    with pytest.raises(ThawError, match="valid: none, camera, lighting, distractor"):
+        evaluate(eval_cfg(cfg, perturbation="fog"), "scripted:random", 0, "local-a", tmp_path / "out")
+    with pytest.raises(ThawError, match="does not exist"):
+        evaluate(cfg, str(tmp_path / "nope"), 0, "local-a", tmp_path / "out")
+    bare = tmp_path / "bare"
+    save_tiny_policy(bare, normalization=False)
+    with pytest.raises(ThawError, match="normalization.json"):
+        evaluate(cfg, str(bare), 0, "local-a", tmp_path / "out")
+
+
+def test_cli_eval_prints_a_summary_and_bad_input_is_one_line(tmp_path, capsys):
+    from harness.cli import main
+
+    assert main(["eval", "scripted:expert", "eval.tasks=[lift]", "eval.episodes_per_task=1", "--out",
+                 str(tmp_path), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "success 100.0% over 1 episodes (lift 100%)" in out
+    assert main(["eval", "scripted:random", "eval.tasks=[lfit]", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "did you mean 'lift'" in err[0] and "valid tasks: lift, stack, can-to-bin" in err[0]
