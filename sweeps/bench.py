@@ -1,0 +1,58 @@
+"""Benchmark (not a test): time to plan a large grid and write its manifest.
+
+`thaw sweep bench-plan --cells 10000` crosses four axes of a tiny-preset spec into N cells
+(2 seeds x 2 slots each), then times: spec parse, cell expansion + config validation + ids,
+graph building, manifest writing (atomic), and manifest reading + node states (what `status`
+and a re-`launch` pay). Prints the figures and the manifest's size.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from pathlib import Path
+
+from sweeps.cells import plan_cells
+from sweeps.graph import STANDIN_TARGETS, build_graph, sweep_paths
+from sweeps.manifest import new_manifest, read_manifest, write_manifest
+from sweeps.profiles import load_profile
+from sweeps.spec import parse_spec
+from sweeps.state import node_states
+
+
+def synthetic_spec(cells: int) -> dict:
+    side = max(2, round(cells ** 0.25))
+    a = max(1, math.ceil(cells / side ** 3))
+    return {"name": f"bench-{cells}", "base": "tiny", "set": {"align.teacher": "cosmos3-nano"},
+            "axes": {"train.lr": [1e-4 * (1 + i) for i in range(side)], "train.seed": list(range(side)),
+                     "align.weight": [0.1 * (1 + i) for i in range(side)], "train.steps": [100 + i for i in range(a)]},
+            "protocol": {"seeds": [0, 1], "device_slots": ["a100", "rtx5090"]},
+            "teachers": {"cosmos3-nano": {"weights": "weights/tiny-cosmos3-nano"}}}
+
+
+def bench_plan(cells: int = 10_000, root: str | None = None) -> str:
+    root_dir = Path(root) if root else Path(tempfile.mkdtemp(prefix="thaw-bench-plan-"))
+    t = [time.perf_counter()]
+    spec = parse_spec(synthetic_spec(cells), "<bench>")
+    t.append(time.perf_counter())
+    planned = plan_cells(spec)
+    t.append(time.perf_counter())
+    graph = build_graph(spec, planned, load_profile("local"), root_dir, STANDIN_TARGETS)
+    t.append(time.perf_counter())
+    manifest = new_manifest(spec, planned, load_profile("local"), graph)
+    path = sweep_paths(root_dir, spec.name)["manifest"]
+    write_manifest(path, manifest)
+    t.append(time.perf_counter())
+    states = node_states(read_manifest(path), root_dir)
+    t.append(time.perf_counter())
+    d = [b - a for a, b in zip(t, t[1:], strict=False)]
+    lines = [f"plan + manifest for {len(planned):,} cells ({len(graph.nodes):,} jobs: "
+             f"{sum(n.stage == 'eval' for n in graph.nodes.values()):,} eval) on this machine:",
+             f"  parse spec            {d[0] * 1e3:9.1f} ms",
+             f"  cells (validate, id)  {d[1]:9.2f} s   ({d[1] / len(planned) * 1e6:.0f} us/cell)",
+             f"  graph                 {d[2]:9.2f} s",
+             f"  write manifest        {d[3]:9.2f} s   ({path.stat().st_size / 2**20:.1f} MiB, atomic)",
+             f"  read + node states    {d[4]:9.2f} s   ({len(states):,} nodes)",
+             f"  total                 {sum(d):9.2f} s"]
+    return "\n".join(lines)

@@ -1,0 +1,195 @@
+"""Cells: a spec's axes crossed (and zipped, included, excluded) into resolved, validated configs.
+
+A cell's id is a hash of its resolved config, leaving out what does not change the result
+(name, description, out_dir, tracking, and the cache path the sweep injects), so the same
+config planned by two sweeps is the same cell, and editing an unrelated axis never renames one.
+Its name is for people: the axis labels, e.g. `student=internvl-1b,weight=0.5`.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+from dataclasses import dataclass
+from typing import Any
+
+from harness.config import config_to_dict, from_dict, preset_dict, validate
+from harness.config_schema import RunConfig
+from harness.errors import ConfigError
+from sweeps.spec import SpecError, SweepSpec
+
+# left out of the cell id: labels and where things go, not what is computed
+ID_EXCLUDED = ("name", "description", "out_dir", "track", "align.cache")
+
+
+@dataclass(frozen=True)
+class CacheKey:
+    """What one teacher cache is built from; cells sharing it share one cache job."""
+
+    id: str
+    teacher: str
+    weights: str
+    layer: Any
+    clip_frames: int
+    image_size: int
+    dtype: str
+    dataset: str | None
+    views: tuple[str, ...]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"id": self.id, "teacher": self.teacher, "weights": self.weights, "layer": self.layer,
+                "clip_frames": self.clip_frames, "image_size": self.image_size, "dtype": self.dtype,
+                "dataset": self.dataset, "views": list(self.views)}
+
+
+@dataclass(frozen=True)
+class Cell:
+    id: str
+    name: str
+    labels: dict[str, str]
+    config: dict[str, Any]  # resolved RunConfig as a plain dict
+    cache: CacheKey | None
+    protocol: tuple[tuple[int, str], ...]  # (eval seed, device slot) runs
+
+    def get(self, dotted: str) -> Any:
+        node: Any = self.config
+        for part in dotted.split("."):
+            node = node[part]
+        return node
+
+
+def digest(obj: Any, n: int = 10) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:n]
+
+
+def _drop(d: dict[str, Any], dotted: str) -> None:
+    *head, last = dotted.split(".")
+    for part in head:
+        d = d.get(part, {})
+        if not isinstance(d, dict):
+            return
+    d.pop(last, None)
+
+
+def cell_id(config: dict[str, Any]) -> str:
+    kept = copy.deepcopy(config)
+    for key in ID_EXCLUDED:
+        _drop(kept, key)
+    return "c" + digest(kept)
+
+
+def _set(data: dict[str, Any], dotted: str, value: Any) -> None:
+    node = data
+    parts = dotted.split(".")
+    for i, part in enumerate(parts[:-1]):
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+        if not isinstance(child, dict):
+            raise ConfigError(f"config key '{'.'.join(parts[: i + 1])}' is a value, not a section, "
+                              f"so '{dotted}' does not exist")
+        node = child
+    node[parts[-1]] = value
+
+
+class _Presets:
+    """Preset mappings read once per plan (a 10,000-cell plan must not re-read YAML per cell)."""
+
+    def __init__(self):
+        self._cache: dict[str, dict[str, Any]] = {}
+
+    def get(self, name: str) -> dict[str, Any]:
+        if name not in self._cache:
+            data = preset_dict(name)
+            data.pop("base", None)
+            self._cache[name] = data
+        return copy.deepcopy(self._cache[name])
+
+
+def _protocol(cfg: RunConfig) -> tuple[tuple[int, str], ...]:
+    try:  # the evaluation package owns the protocol once it exists
+        from harness.eval import protocol_runs  # type: ignore[attr-defined]
+    except ImportError:
+        return tuple(itertools.product(cfg.eval.seeds, cfg.eval.device_slots))
+    return tuple((int(s), str(d)) for s, d in protocol_runs(cfg))
+
+
+def _cache_key(spec: SweepSpec, cfg: RunConfig, where: str) -> CacheKey | None:
+    """The teacher cache a distilled cell needs; None for a baseline or an explicit align.cache."""
+    if cfg.align.weight == 0 or cfg.align.cache is not None:
+        return None
+    teacher = cfg.align.teacher
+    if teacher is None:
+        raise SpecError(f"{where}: align.weight > 0 but align.teacher is not set (name the teacher to cache)")
+    if teacher not in spec.teachers:
+        listed = ", ".join(spec.teachers) or "none"
+        raise SpecError(f"{where}: needs teacher '{teacher}', but the spec's teachers: lists {listed}")
+    t = spec.teachers[teacher]
+    body = {"teacher": teacher, "weights": t["weights"], "layer": t.get("layer"),
+            "clip_frames": int(t.get("clip_frames", 1)), "image_size": int(t.get("image_size", cfg.model.image_size)),
+            "dtype": str(t.get("dtype", "float16")), "dataset": cfg.data.dataset, "views": list(cfg.model.views),
+            "benchmark": cfg.data.benchmark}
+    return CacheKey(id="k" + digest(body), teacher=teacher, weights=t["weights"], layer=t.get("layer"),
+                    clip_frames=body["clip_frames"], image_size=body["image_size"], dtype=body["dtype"],
+                    dataset=cfg.data.dataset, views=tuple(cfg.model.views))
+
+
+def _matches(settings: dict[str, Any], rule: dict[str, Any]) -> bool:
+    return all(k in settings and settings[k] == v for k, v in rule.items())
+
+
+def expand(spec: SweepSpec) -> list[tuple[str, dict[str, str], dict[str, Any]]]:
+    """(name, labels, settings) per cell, before configs are resolved: the crossed axes, then includes."""
+    rows = []
+    for combo in itertools.product(*[range(len(a.values)) for a in spec.axes]):
+        settings: dict[str, Any] = {}
+        labels: dict[str, str] = {}
+        for ax, i in zip(spec.axes, combo, strict=True):
+            settings.update(zip(ax.keys, ax.values[i], strict=True))
+            labels[ax.name.split(".")[-1]] = ax.labels[i]
+        rows.append((settings, labels))
+    rows = [r for r in rows if not any(_matches(r[0], rule) for rule in spec.exclude)]
+    for rule in spec.include:
+        rows.append((dict(rule), {k.split(".")[-1]: json.dumps(v) if isinstance(v, list | dict) else
+                                  (f"{v:g}" if isinstance(v, float) else str(v)) for k, v in rule.items()}))
+    out = []
+    for settings, labels in rows:
+        name = ",".join(f"{k}={v}" for k, v in labels.items()) or "base"
+        out.append((name, labels, settings))
+    return out
+
+
+def plan_cells(spec: SweepSpec) -> list[Cell]:
+    """Every cell of `spec`, resolved and validated; a bad key or value fails naming spec and cell."""
+    presets = _Presets()
+    cells: dict[str, Cell] = {}
+    for name, labels, settings in expand(spec):
+        where = f"{spec.path}: cell {name}"
+        merged = {**spec.set, **settings}
+        try:
+            data = presets.get(str(merged.pop("preset", spec.base)))
+            data["name"] = f"{spec.name}.{name}"
+            if spec.seeds is not None:
+                _set(data, "eval.seeds", list(spec.seeds))
+            if spec.device_slots is not None:
+                _set(data, "eval.device_slots", list(spec.device_slots))
+            for key, value in merged.items():
+                _set(data, str(key), value)
+            cfg = from_dict(RunConfig, data)
+            validate(cfg)
+            protocol = _protocol(cfg)
+        except ConfigError as exc:
+            raise SpecError(f"{where}: {exc}") from None
+        config = config_to_dict(cfg)
+        cid = cell_id(config)
+        if cid in cells:  # an include that repeats a crossed cell
+            continue
+        # tracking labels every run of the cell (wandb group, results-store tags)
+        config["track"]["group"] = cid
+        config["track"]["tags"] = [f"sweep={spec.name}", f"cell={cid}"] + ([f"study={spec.study}"] if spec.study else [])
+        cells[cid] = Cell(cid, name, labels, config, _cache_key(spec, cfg, where), protocol)
+    if not cells:
+        raise SpecError(f"{spec.path}: the spec plans no cells (every cell was excluded)")
+    return list(cells.values())

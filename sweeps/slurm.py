@@ -1,0 +1,115 @@
+"""SLURM backend: submit-and-exit through submitit.
+
+Siblings (same stage, resources and parents) go out as one job array (`executor.batch()`);
+stages are chained with `--dependency=afterok:<parent ids>` plus `--kill-on-invalid-dep=yes`,
+so the children of a failed job leave the queue instead of pending forever. A parent that is
+already done adds no dependency; a parent that failed keeps its children unsubmitted (blocked).
+Training is requeued on preemption/timeout through StageCall.checkpoint (submitit's hook).
+Each array is recorded in the manifest right after sbatch returns, with SIGINT/SIGTERM/SIGHUP
+held off in between, so killing the launching shell cannot lose a submitted job.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from sweeps.graph import Node, sweep_paths
+from sweeps.manifest import nodes, write_manifest
+from sweeps.stages import StageCall
+
+RANK = {"cache": 0, "train": 1, "eval": 2, "aggregate": 3}
+
+
+@contextmanager
+def signals_held():
+    sigs = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def executor_params(res: dict[str, Any], name: str, dep_ids: list[str]) -> dict[str, Any]:
+    params: dict[str, Any] = {"timeout_min": int(res.get("time_min", 60)), "cpus_per_task": int(res.get("cpus", 1)),
+                              "slurm_job_name": name, "slurm_signal_delay_s": 30}
+    if res.get("partition"):
+        params["slurm_partition"] = res["partition"]
+    if res.get("constraint"):
+        params["slurm_constraint"] = res["constraint"]
+    if res.get("gres"):
+        params["slurm_gres"] = res["gres"]
+    elif res.get("gpus"):
+        params["gpus_per_node"] = int(res["gpus"])
+    if res.get("mem_gb"):
+        params["slurm_mem"] = f"{int(float(res['mem_gb']) * 1024)}M"
+    if res.get("account"):
+        params["slurm_account"] = res["account"]
+    if res.get("qos"):
+        params["slurm_qos"] = res["qos"]
+    extra: dict[str, Any] = {}
+    if dep_ids:
+        extra["dependency"] = "afterok:" + ":".join(dep_ids)
+        extra["kill-on-invalid-dep"] = "yes"
+    if extra:
+        params["slurm_additional_parameters"] = extra
+    return params
+
+
+def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
+           states: dict[str, dict[str, Any]]) -> list[str]:
+    """Submit every node not yet submitted whose parents are not failed; returns the submitted keys."""
+    import submitit
+
+    folder = str(sweep_paths(root, manifest["sweep"])["logs"] / "%j")
+    # failed nodes stay failed until `retry` clears them: launch never resubmits on its own
+    todo = [n for n in nodes(manifest) if states[n.key]["state"] == "not-submitted"]
+    groups: dict[str, list[Node]] = {}
+    for n in sorted(todo, key=lambda n: (RANK[n.stage], n.group, n.key)):
+        groups.setdefault(n.group, []).append(n)
+    submitted: list[str] = []
+    for group, members in sorted(groups.items(), key=lambda g: (RANK[g[1][0].stage], g[0])):
+        deps: list[str] = []
+        ok = True
+        for d in members[0].deps:  # siblings share their parents (the group key includes them)
+            st = states[d]["state"]
+            if st == "done":
+                continue
+            if st in ("pending", "running") and states[d]["job_id"]:
+                deps.append(str(states[d]["job_id"]))
+            else:
+                ok = False  # a failed/blocked parent: do not submit, status shows blocked
+        if not ok:
+            continue
+        ex = submitit.AutoExecutor(folder=folder, cluster="slurm")
+        ex.update_parameters(**executor_params(members[0].resources, f"thaw-{manifest['sweep']}-{group}", deps))
+        for n in members:
+            Path(n.done_file).parent.mkdir(parents=True, exist_ok=True)
+        with signals_held():
+            with ex.batch():
+                jobs = [ex.submit(StageCall(n.key, n.target, n.kwargs, n.done_file, int(n.resources.get("cpus", 1))))
+                        for n in members]
+            now = time.time()
+            for n, job in zip(members, jobs, strict=True):
+                old = manifest["jobs"].get(n.key)
+                if old:
+                    manifest["history"].append({"key": n.key, **old})
+                manifest["jobs"][n.key] = {"backend": "slurm", "job_id": job.job_id, "folder": folder,
+                                           "submitted": now, "attempt": (old or {}).get("attempt", 0) + 1}
+                states[n.key] = {"state": "pending", "job_id": job.job_id, "log": None}
+                submitted.append(n.key)
+            write_manifest(manifest_path, manifest)
+    return submitted
+
+
+def cancel(manifest: dict[str, Any], states: dict[str, dict[str, Any]]) -> list[str]:
+    import subprocess
+
+    ids = [str(s["job_id"]) for s in states.values() if s["state"] in ("pending", "running") and s["job_id"]]
+    if ids:
+        subprocess.run(["scancel", *ids], check=False, timeout=60)
+    return ids

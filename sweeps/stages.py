@@ -1,0 +1,185 @@
+"""What each stage job runs. Every job is a `StageCall`: an import path and JSON kwargs (so the
+manifest describes jobs as data and any backend can rebuild them), which runs the target and
+then writes a done marker atomically. The marker, not the scheduler, is what says "done", so
+status works from any shell and a re-launch skips finished work on every backend.
+
+Targets (all idempotent, so a requeue or a retry simply runs them again):
+  CacheStage      build one teacher cache (harness.teachers), shared by every cell that needs it
+  TrainStage      harness.train.TrainJob; resumable from its run folder, requeued on preemption
+  EvalStage       resolve the trained checkpoint, call the evaluation job (injected by import path)
+  AggregateStage  read the cell's evaluation records through harness.results, write a summary
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import socket
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from harness.errors import ThawError
+from harness.io import atomic_write_json
+from harness.results import iter_run_dirs, read_episodes, read_eval, read_run
+
+EVAL_TARGET = "harness.eval:EvalJob"  # the real evaluation job, once harness/eval lands
+STANDIN_EVAL_TARGET = "sweeps.standins:StandInEval"
+
+
+def import_target(path: str):
+    module, _, attr = path.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ThawError(f"stage target '{path}' cannot be imported: {exc}") from None
+
+
+def where_am_i() -> dict[str, Any]:
+    return {"node": os.environ.get("SLURMD_NODENAME") or socket.gethostname(), "host": socket.gethostname(),
+            "job_id": os.environ.get("SLURM_JOB_ID") or os.environ.get("SUBMITIT_LOCAL_JOB_ID"),
+            "array_task": os.environ.get("SLURM_ARRAY_TASK_ID"),
+            "restart_count": int(os.environ.get("SLURM_RESTART_COUNT", "0") or 0)}
+
+
+class StageCall:
+    """A submitit-callable stage: run `target(**kwargs)()`, then write `done_file`."""
+
+    def __init__(self, key: str, target: str, kwargs: dict[str, Any], done_file: str, threads: int = 1):
+        self.key, self.target, self.kwargs, self.done_file, self.threads = key, target, kwargs, done_file, threads
+        self._job = None
+
+    def __call__(self) -> dict[str, Any]:
+        done = Path(self.done_file)
+        if done.is_file():  # a finished stage run again (retry, duplicate submit) does nothing
+            return json.loads(done.read_text())
+        # one thread per allotted CPU: stable timing, and the same float sums on every backend.
+        # torch reads OMP_NUM_THREADS when first imported (the stages import it lazily, after this)
+        os.environ["OMP_NUM_THREADS"] = str(self.threads)
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(self.threads)
+        started = time.time()
+        attempt = {"started": started, **where_am_i()}
+        self._job = import_target(self.target)(**self.kwargs)
+        if hasattr(self._job, "before"):
+            attempt.update(self._job.before())
+        with open(done.with_suffix(".attempts.jsonl"), "a") as f:  # one line per (re)start
+            f.write(json.dumps(attempt) + "\n")
+        result = self._job()
+        atomic_write_json(done, {"key": self.key, "result": _jsonable(result), "wall_s": time.time() - started,
+                                 **where_am_i()})
+        return result
+
+    def checkpoint(self, *args, **kwargs):
+        """submitit's preemption/timeout hook: requeue this same stage; it resumes from disk."""
+        import submitit
+
+        return submitit.helpers.DelayedSubmission(StageCall(self.key, self.target, self.kwargs, self.done_file,
+                                                            self.threads))
+
+
+def _jsonable(obj: Any) -> Any:
+    try:
+        json.dumps(obj)
+        return obj
+    except TypeError:
+        return str(obj)
+
+
+class CacheStage:
+    def __init__(self, config: dict[str, Any], out: str, teacher: str, weights: str, layer=None,
+                 clip_frames: int = 1, image_size: int | None = None, dtype: str = "float16"):
+        self.config, self.out, self.teacher, self.weights = config, out, teacher, weights
+        self.layer, self.clip_frames, self.image_size, self.dtype = layer, clip_frames, image_size, dtype
+
+    def __call__(self) -> dict[str, Any]:
+        import dataclasses
+
+        from harness.config import from_dict
+        from harness.config_schema import RunConfig
+        from harness.data.dataset import dataset_from_config
+        from harness.teachers.extract import build_cache, dataset_identity, with_clips
+        from harness.teachers.registry import load_teacher
+
+        cfg = from_dict(RunConfig, self.config)
+        if self.image_size:
+            cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, image_size=self.image_size))
+        ds = dataset_from_config(cfg)
+        teacher = load_teacher(self.teacher, self.weights, cfg.model.views, layer=self.layer,
+                               clip_frames=self.clip_frames)
+        name, version = dataset_identity(cfg.data.dataset)
+        build_cache(self.out, teacher, with_clips(ds, teacher.info.clip_frames), cfg.model.views, dataset=name,
+                    dataset_version=version, dtype=self.dtype, progress=False)
+        return {"cache": self.out}
+
+
+class TrainStage:
+    def __init__(self, config: dict[str, Any], run_dir: str):
+        self.config, self.run_dir = config, run_dir
+
+    def before(self) -> dict[str, Any]:
+        """Which checkpoint this attempt starts from (0 = from scratch): evidence of a resume."""
+        from harness.train import checkpoint as ckpt
+
+        last = ckpt.latest(Path(self.run_dir) / "checkpoints")
+        step = json.loads((last / "trainer.json").read_text())["step"] if last is not None else 0
+        return {"resume_step": int(step)}
+
+    def __call__(self) -> dict[str, Any]:
+        from harness.train.loop import TrainJob
+
+        return TrainJob(self.config, self.run_dir)()
+
+
+def final_checkpoint(train_run_dir: str | Path) -> str:
+    done = Path(train_run_dir) / "done.json"
+    if not done.is_file():
+        raise ThawError(f"no finished training in {train_run_dir} (done.json missing)")
+    return json.loads(done.read_text())["final_checkpoint"]
+
+
+class EvalStage:
+    def __init__(self, impl: str, config: dict[str, Any], train_run_dir: str, eval_seed: int, device_slot: str,
+                 out_dir: str):
+        self.impl, self.config, self.train_run_dir = impl, config, train_run_dir
+        self.eval_seed, self.device_slot, self.out_dir = eval_seed, device_slot, out_dir
+
+    def __call__(self):
+        # the results store selects runs by these tags (sweep, cell, study; see harness/results.py)
+        tags = dict(t.split("=", 1) for t in self.config["track"].get("tags", []) if "=" in t)
+        job = import_target(self.impl)(self.config, final_checkpoint(self.train_run_dir), self.eval_seed,
+                                       self.device_slot, self.out_dir, tags)
+        return job()
+
+
+def cell_eval_runs(results_root: str | Path, cell: str) -> list[Path]:
+    root = Path(results_root)
+    if not root.is_dir():
+        return []
+    return [d for d in iter_run_dirs(root) if read_run(d).kind == "eval" and read_run(d).tags.get("cell") == cell]
+
+
+class AggregateStage:
+    """Per-cell summary: success rate of each protocol run, mean and std (ddof=1) over them."""
+
+    def __init__(self, results_root: str, cell: str, expected_runs: int, out: str):
+        self.results_root, self.cell, self.expected_runs, self.out = results_root, cell, expected_runs, out
+
+    def __call__(self) -> dict[str, Any]:
+        runs = []
+        for d in cell_eval_runs(self.results_root, self.cell):
+            ev, eps = read_eval(d), read_episodes(d)
+            runs.append({"run_id": ev.run_id, "eval_seed": ev.eval_seed, "device_slot": ev.device_slot,
+                         "node": ev.device.get("node"), "episodes": len(eps),
+                         "success_rate": 100.0 * sum(e["success"] for e in eps) / max(len(eps), 1)})
+        if len(runs) != self.expected_runs:
+            raise ThawError(f"cell {self.cell}: {len(runs)} evaluation runs in {self.results_root}, "
+                            f"expected {self.expected_runs}")
+        rates = [r["success_rate"] for r in runs]
+        summary = {"cell": self.cell, "runs": sorted(runs, key=lambda r: (r["eval_seed"], r["device_slot"])),
+                   "mean": statistics.fmean(rates), "std": statistics.stdev(rates) if len(rates) > 1 else None}
+        atomic_write_json(self.out, summary)
+        return summary

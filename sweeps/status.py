@@ -1,0 +1,56 @@
+"""Tables for people: the plan (cells) and the status (cell x stage), with failures' log paths."""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows, strict=True)]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    return "\n".join([fmt.format(*header), fmt.format(*("-" * w for w in widths))]
+                     + [fmt.format(*map(str, r)) for r in rows])
+
+
+def plan_table(spec, cells, graph) -> str:
+    rows = [[c.id, c.name, c.cache.id if c.cache else "-", f"{c.get('align.weight'):g}",
+             c.get("model.backbone.family"), str(c.get("align.layer")), str(c.get("train.steps")),
+             f"{len(c.protocol)} ({'x'.join(map(str, (len(set(s for s, _ in c.protocol)), len(set(d for _, d in c.protocol)))))})"]
+            for c in cells]
+    stages = Counter(n.stage for n in graph.nodes.values())
+    head = (f"sweep {spec.name} (table {spec.table or '-'}, study {spec.study or '-'}): {len(cells)} cells, "
+            f"jobs: " + ", ".join(f"{stages[s]} {s}" for s in ("cache", "train", "eval", "aggregate")))
+    return head + "\n" + _table(["cell", "name", "cache", "lambda", "backbone", "align.layer", "steps",
+                                 "eval runs (seeds x slots)"], rows)
+
+
+def _summary(states: list[str]) -> str:
+    if not states:
+        return "-"
+    c = Counter(states)
+    if len(c) == 1:
+        s = states[0]
+        return s if len(states) == 1 else f"{s} {len(states)}/{len(states)}"
+    order = ("done", "running", "pending", "failed", "blocked", "cancelled", "not-submitted")
+    return ", ".join(f"{c[s]} {s}" for s in order if c[s])
+
+
+def status_table(manifest: dict[str, Any], states: dict[str, dict[str, Any]]) -> str:
+    by_cell: dict[str, dict[str, list[str]]] = {c: {s: [] for s in ("cache", "train", "eval", "aggregate")}
+                                                for c in manifest["cells"]}
+    for key, node in manifest["nodes"].items():
+        for c in node["cells"]:
+            by_cell[c][node["stage"]].append(states[key]["state"])
+    rows = [[cid, info["name"], *(_summary(by_cell[cid][s]) for s in ("cache", "train", "eval", "aggregate"))]
+            for cid, info in manifest["cells"].items()]
+    total = Counter(s["state"] for s in states.values())
+    lines = [f"sweep {manifest['sweep']} ({manifest['profile']['name']} profile, {manifest['profile']['backend']}): "
+             + ", ".join(f"{n} {s}" for s, n in sorted(total.items())),
+             _table(["cell", "name", "cache", "train", "eval", "aggregate"], rows)]
+    failed = [(k, s) for k, s in states.items() if s["state"] == "failed"]
+    for key, s in failed:
+        lines.append(f"FAILED {key} (job {s['job_id']}): log {s['log']}")
+    if failed:
+        lines.append("`thaw sweep retry` resubmits the failed stages and what they block")
+    return "\n".join(lines)

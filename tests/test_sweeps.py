@@ -1,0 +1,200 @@
+"""Sweep engine: specs, cells, the graph, the local bounded pool, manifest idempotence, retry."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from sweep_fixtures import wait_all, write_profile, write_spec
+
+from harness.cli import main as thaw
+from harness.results import iter_run_dirs, read_eval, read_run
+from sweeps.cells import plan_cells
+from sweeps.graph import STANDIN_TARGETS
+from sweeps.launch import launch, plan, retry
+from sweeps.spec import load_spec
+
+# (cells, distinct teacher caches, evaluation runs) each paper grid implies
+PAPER_GRIDS = {
+    "main": (4, 2, 16),      # Tables I/II: {LIBERO, GR1} x {w/o, with}, 2 seeds x 2 GPUs
+    "students": (6, 1, 6),   # Table IV: 3 students x {w/o, with}, one A100 run; one cache for all three
+    "layer": (4, 1, 4),      # Table V: 1/3, 1/2, 2/3, final at a quarter schedule, one A100 run
+    "teacher": (3, 3, 12),   # Table VI: 3 teachers, 3 caches, 4-run protocol
+    "lambda": (6, 1, 24),    # lambda in {0, .1, .25, .5, 1, 2}, 4-run protocol
+}
+
+
+@pytest.mark.parametrize("scale", ["paper", "tiny"])
+@pytest.mark.parametrize("grid", sorted(PAPER_GRIDS))
+def test_paper_grid_counts(grid, scale):
+    spec = load_spec(f"{scale}-{grid}")
+    cells = plan_cells(spec)
+    n_cells, n_caches, n_evals = PAPER_GRIDS[grid]
+    assert len(cells) == n_cells
+    assert len({c.cache.id for c in cells if c.cache}) == n_caches
+    assert sum(len(c.protocol) for c in cells) == n_evals
+    assert len({c.id for c in cells}) == n_cells and len({c.name for c in cells}) == n_cells
+
+
+def test_paper_grids_say_what_the_tables_need():
+    layer = plan_cells(load_spec("paper-layer"))
+    assert {c.get("train.steps") for c in layer} == {30000 // 4}  # a quarter of the full schedule
+    assert sorted(map(str, (c.get("align.layer") for c in layer))) == ["1/2", "1/3", "2/3", "final"]
+    students = plan_cells(load_spec("paper-students"))
+    assert {(c.get("model.backbone.family"), c.get("align.weight")) for c in students} == {
+        (f, w) for f in ("qwen3_5", "internvl", "qwen3_vl") for w in (0.0, 0.5)}
+    assert all(c.protocol == ((0, "a100"),) for c in students)
+    teacher = plan_cells(load_spec("paper-teacher"))
+    assert {c.get("align.teacher") for c in teacher} == {"cosmos3-nano", "fast-wam", "vjepa2-ac"}
+    assert all(set(c.protocol) == {(s, d) for s in (0, 1) for d in ("a100", "rtx5090")} for c in teacher)
+    # the teacher table's Cosmos3-Nano cell IS the main table's distilled LIBERO cell
+    main = {c.id for c in plan_cells(load_spec("paper-main"))}
+    assert len(main & {c.id for c in teacher}) == 1
+
+
+def test_cell_ids_are_stable_hashes_of_the_resolved_config(tmp_path):
+    a = plan_cells(load_spec(write_spec(tmp_path)))
+    # reordering axes and renaming the sweep changes names, never ids
+    spec = yaml.safe_load((tmp_path / "t4.yaml").read_text())
+    spec["axes"] = dict(reversed(list(spec["axes"].items())))
+    spec["name"] = "other"
+    (tmp_path / "other.yaml").write_text(yaml.safe_dump(spec))
+    b = plan_cells(load_spec(tmp_path / "other.yaml"))
+    assert {c.id for c in a} == {c.id for c in b}
+    # a change that alters the result changes the id
+    spec["set"]["train.lr"] = 1e-3
+    (tmp_path / "lr.yaml").write_text(yaml.safe_dump(spec))
+    assert not {c.id for c in a} & {c.id for c in plan_cells(load_spec(tmp_path / "lr.yaml"))}
+    assert all(c.config["track"]["group"] == c.id for c in a)
+
+
+def test_zip_include_exclude(tmp_path):
+    p = tmp_path / "z.yaml"
+    p.write_text(yaml.safe_dump({
+        "name": "z", "base": "tiny", "set": {"align.weight": 0.0},
+        "axes": {"pair": {"train.lr": [1e-4, 3e-4], "train.seed": [1, 2], "labels": ["slow", "fast"]},
+                 "train.steps": [10, 20]},
+        "exclude": [{"train.seed": 2, "train.steps": 20}], "include": [{"train.steps": 99}]}))
+    cells = plan_cells(load_spec(p))
+    got = {(c.get("train.lr"), c.get("train.seed"), c.get("train.steps")) for c in cells}
+    assert got == {(1e-4, 1, 10), (1e-4, 1, 20), (3e-4, 2, 10), (3e-4, 0, 99)}
+    assert "pair=slow,steps=10" in {c.name for c in cells}
+
+
+def _one_line_error(capsys, argv):
+    rc = thaw(argv)
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1, err
+    return err
+
+
+def test_bad_input_is_refused_before_submission(tmp_path, capsys):
+    root = tmp_path / "root"
+    spec = yaml.safe_load(write_spec(tmp_path).read_text())
+    cases = {
+        "key": ({**spec, "axes": {"train.stepz": [1, 2]}}, "unknown config key 'train.stepz' (did you mean 'train.steps'?)"),
+        "empty": ({**spec, "axes": {"align.weight": []}}, "axis 'align.weight' is empty"),
+        "slot": ({**spec, "protocol": {"seeds": [0], "device_slots": ["h100"]}},
+                 "device slot 'h100' is not in cluster profile 'local'"),
+        "value": ({**spec, "axes": {"train.steps": ["many"]}}, "train.steps must be an integer"),
+        "teacher": ({**spec, "teachers": {}}, "needs teacher 'cosmos3-nano'"),
+    }
+    for name, (body, message) in cases.items():
+        path = tmp_path / f"bad-{name}.yaml"
+        path.write_text(yaml.safe_dump(body))
+        err = _one_line_error(capsys, ["sweep", "launch", str(path), "--root", str(root), "--eval-stand-in"])
+        assert message in err, (name, err)
+        assert not root.exists(), f"{name}: something was written before the input was checked"
+    err = _one_line_error(capsys, ["sweep", "launch", str(tmp_path / "t4.yaml"), "--root", str(root),
+                                   "--target", "eval=no_such_module:EvalJob"])
+    assert "stage target 'no_such_module:EvalJob' cannot be imported" in err
+    assert not root.exists()
+
+
+STANDINS = dict(STANDIN_TARGETS)
+
+
+def _overlap(state_dir: Path) -> int:
+    """Most jobs alive at one moment, from each job's start (attempts) and end (done marker mtime)."""
+    spans = []
+    for done in state_dir.glob("*.done.json"):
+        start = json.loads(done.with_suffix(".attempts.jsonl").read_text().splitlines()[0])["started"]
+        spans.append((start, done.stat().st_mtime))
+    return max(sum(1 for a, b in spans if a <= t < b) for t, _ in spans)
+
+
+def test_local_sweep_bounded_pool_idempotent_launch_and_records(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "0.6")
+    root = tmp_path / "root"
+    spec, profile = write_spec(tmp_path), write_profile(tmp_path, max_parallel=2)
+    r = launch(spec, profile, root, STANDINS)
+    assert r["runner_pid"] and len(r["submitted"]) == 1 + 4 + 16 + 4
+    again = launch(spec, profile, root, STANDINS)  # while it runs: nothing new, no second runner
+    assert again["submitted"] == [] and again["runner_pid"] is None
+    states = wait_all("t4", root, timeout=120)
+    assert {s["state"] for s in states.values()} == {"done"}
+    assert _overlap(root.resolve() / "t4" / "state") <= 2
+    third = launch(spec, profile, root, STANDINS)
+    assert third["submitted"] == [] and third["runner_pid"] is None and third["before"] == {"done": 25}
+    # records through the results store: 4 cells x 4 protocol runs, aggregated per cell
+    runs = list(iter_run_dirs(root / "results"))
+    assert len(runs) == 16
+    assert {(read_eval(d).eval_seed, read_eval(d).device_slot) for d in runs} == {
+        (s, d) for s in (0, 1) for d in ("a100", "rtx5090")}
+    assert all(read_run(d).tags["sweep"] == "t4" for d in runs)
+    cells = list((root / "t4" / "cells").glob("*.json"))
+    assert len(cells) == 4 and all(len(json.loads(c.read_text())["runs"]) == 4 for c in cells)
+    assert thaw(["sweep", "status", "t4", "--root", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert "done 4/4" in out and "25 done" in out
+
+
+def test_failure_shows_log_blocks_children_and_retry_runs_only_them(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "0")
+    root = tmp_path / "root"
+    spec, profile = write_spec(tmp_path, name="tf"), write_profile(tmp_path, max_parallel=2)
+    _, cells, _, graph = plan(spec, profile, root, STANDINS)
+    victim = cells[1].id
+    fail = Path(graph.nodes[f"train/{victim}"].kwargs["run_dir"]) / "FAIL"
+    fail.parent.mkdir(parents=True)
+    fail.write_text("")
+    launch(spec, profile, root, STANDINS)
+    states = wait_all("tf", root, timeout=120)
+    assert states[f"train/{victim}"]["state"] == "failed"
+    log = states[f"train/{victim}"]["log"]
+    assert log and "told to fail" in Path(log).read_text()
+    assert all(states[k]["state"] == "blocked" for k in states if k.startswith(("eval/" + victim, "aggregate/" + victim)))
+    assert sum(s["state"] == "done" for s in states.values()) == 25 - 6
+    assert thaw(["sweep", "status", "tf", "--root", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert f"FAILED train/{victim}" in out and log in out
+    done_before = {p: p.stat().st_mtime for p in (root / "tf" / "state").glob("*.done.json")}
+    fail.unlink()
+    r = retry("tf", root)
+    assert sorted(r["retried"]) == sorted([f"train/{victim}", f"aggregate/{victim}"]
+                                          + [k for k in states if k.startswith("eval/" + victim)])
+    states = wait_all("tf", root, timeout=120)
+    assert {s["state"] for s in states.values()} == {"done"}
+    assert all(p.stat().st_mtime == m for p, m in done_before.items())  # finished work was not redone
+
+
+def test_killing_the_launching_shell_loses_nothing(tmp_path):
+    root = tmp_path / "root"
+    spec, profile = write_spec(tmp_path, name="tk"), write_profile(tmp_path)
+    env = {**os.environ, "THAW_STANDIN_SLEEP": "0.3"}
+    shell = subprocess.Popen(["bash", "-c", f"{Path(sys.executable).parent / 'thaw'} sweep launch {spec} --profile {profile} "
+                              f"--root {root} --target train={STANDINS['train']} --target cache={STANDINS['cache']} "
+                              f"--eval-stand-in; sleep 30"], env=env, start_new_session=True,
+                             stdout=subprocess.PIPE, text=True)
+    line = shell.stdout.readline()
+    assert "submitted 25" in line, line
+    time.sleep(0.5)
+    os.killpg(shell.pid, signal.SIGKILL)  # the shell and everything in its session
+    shell.wait(10)
+    states = wait_all("tk", root, timeout=120)
+    assert {s["state"] for s in states.values()} == {"done"}
