@@ -173,7 +173,8 @@ class AggregateStage:
         for d in cell_eval_runs(self.results_root, self.cell):
             ev, eps = read_eval(d), read_episodes(d)
             runs.append({"run_id": ev.run_id, "eval_seed": ev.eval_seed, "device_slot": ev.device_slot,
-                         "node": ev.device.get("node"), "episodes": len(eps),
+                         # the stand-in records SLURMD_NODENAME as "node"; harness.eval's fingerprint has "host" only
+                         "node": ev.device.get("node") or ev.device.get("host"), "episodes": len(eps),
                          "success_rate": 100.0 * sum(e["success"] for e in eps) / max(len(eps), 1)})
         if len(runs) != self.expected_runs:
             raise ThawError(f"cell {self.cell}: {len(runs)} evaluation runs in {self.results_root}, "
