@@ -90,8 +90,14 @@ def cmd_report(args: argparse.Namespace) -> int:
     for f in args.figure:
         path, _, caption = f.partition(":")
         figures.append((Path(path), caption or Path(path).stem.replace("_", " ")))
+    compare = []
+    for c in args.compare:
+        other, sep, ref = c.partition(":")
+        if not sep:
+            raise ThawError(f"--compare '{c}' must look like GROUP:REFERENCE (two group labels)")
+        compare.append((other, ref))
     rep = recipe_report(_results(args.results), groups, args.title, stage_times=[tuple(t) for t in times],
-                        figures=figures, notes=args.note)
+                        figures=figures, notes=args.note, compare=compare)
     for path in rep.write(args.out):
         print(f"wrote {path}")
     return 0
@@ -107,6 +113,8 @@ def register(verbs) -> None:
     p.add_argument("--stage-times", help="JSON list of [stage, seconds]")
     p.add_argument("--figure", action="append", default=[], metavar="PATH[:CAPTION]")
     p.add_argument("--note", action="append", default=[], help="a paragraph placed first (repeatable)")
+    p.add_argument("--compare", action="append", default=[], metavar="GROUP:REFERENCE",
+                   help="paired comparison of two groups (repeatable; default: each group vs the first)")
     p.set_defaults(func=cmd_report)
 
     p = verbs.add_parser("curves", help="plot training losses of run folders (PNG + PDF)")

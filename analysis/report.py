@@ -18,6 +18,7 @@ from analysis import stats
 from analysis.aggregate import run_scores, summarize, task_rates
 from analysis.filters import mask
 from analysis.load import Results
+from harness.errors import ThawError
 from harness.io import atomic_write_text
 
 
@@ -141,8 +142,12 @@ def comparison(res: Results, base: Group, other: Group, confidence: float = 0.95
 
 
 def recipe_report(res: Results, groups: list[Group], title: str, stage_times: list[tuple[str, float]] = (),
-                  figures: list[tuple[Path, str]] = (), notes: list[str] = ()) -> Report:
-    """Success per group (mean ± std over protocol runs, n, ddof), per-task rates, paired CIs vs the first group."""
+                  figures: list[tuple[Path, str]] = (), notes: list[str] = (),
+                  compare: list[tuple[str, str]] = ()) -> Report:
+    """Success per group (mean ± std over protocol runs, n, ddof), per-task rates, paired CIs.
+
+    `compare` lists (group, reference group) labels; by default every group against the first.
+    """
     rep = Report(title)
     for note in notes:
         rep.text(note)
@@ -167,10 +172,15 @@ def recipe_report(res: Results, groups: list[Group], title: str, stage_times: li
         rep.heading("Per-task success (%)")
         table = pd.concat(per_task, axis=1).round(1).reset_index()
         rep.table(table)
-    if len(groups) > 1:
+    by_label = {g.label: g for g in groups}
+    pairs = list(compare) or [(g.label, groups[0].label) for g in groups[1:]]
+    for other, ref in pairs:
+        if other not in by_label or ref not in by_label:
+            raise ThawError(f"compare '{other}' against '{ref}': both must be group labels ({', '.join(by_label)})")
+    if pairs:
         rep.heading("Does the evidence resolve the difference?")
-        for g in groups[1:]:
-            rep.text(comparison(res, groups[0], g)["text"])
+        for other, ref in pairs:
+            rep.text(comparison(res, by_label[ref], by_label[other])["text"])
     if figures:
         rep.heading("Figures")
         for path, caption in figures:

@@ -126,22 +126,6 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-NOT_BUILT = {
-    "reproduce": "the end-to-end recipe (data -> teacher -> cache -> train -> eval -> tables)",
-}
-
-
-def cmd_not_built(args: argparse.Namespace) -> int:
-    print(f"thaw {args.verb}: {NOT_BUILT[args.verb]} is not built yet. Available now: "
-          "`thaw presets`, `thaw config`, `thaw train`, `thaw init`, `thaw export`, `thaw bench latency`, "
-          "`thaw backbone init`, `thaw data ...`.")
-    if args.verb == "reproduce":
-        # what exists today, on the default preset: build, export and time the tiny student
-        return cmd_bench(argparse.Namespace(preset=args.preset, overrides=[], random_weights=False, device="cpu",
-                                            iters=10, warmup=2, threads=None))
-    return 0
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="thaw", description="THAW harness: world-model alignment for VLA students")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
@@ -196,11 +180,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("out", help="folder to write")
     p.set_defaults(func=cmd_backbone_init)
-
-    for verb, what in NOT_BUILT.items():
-        p = verbs.add_parser(verb, help=f"{what} (not built yet)")
-        add_config_args(p)
-        p.set_defaults(func=cmd_not_built)
 
     from harness.data_cli import register as register_data
 

@@ -7,6 +7,7 @@ scripted experts, which read object poses a policy never gets.
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import numpy as np
@@ -28,6 +29,9 @@ class TabletopEnv:
         render.use_cheap_rendering()
         import robosuite
         from robosuite.controllers import load_composite_controller_config
+
+        # robosuite logs every controller part it skips at each env build; only errors matter here
+        logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
 
         cams = [VIEW_CAMERAS[v] for v in self.views]
         self.robosuite = robosuite.make(

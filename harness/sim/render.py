@@ -13,6 +13,10 @@ import os
 # fallback a user can choose by exporting MUJOCO_GL themselves.
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+# robosuite's EGL context picks its device from CUDA_VISIBLE_DEVICES and cannot parse an empty
+# value, which job launchers (submitit, SLURM without GPUs) set; render on the first device then.
+if os.environ.get("CUDA_VISIBLE_DEVICES") == "" and "MUJOCO_EGL_DEVICE_ID" not in os.environ:
+    os.environ["MUJOCO_EGL_DEVICE_ID"] = "0"
 
 _PATCHED = False
 

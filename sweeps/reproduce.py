@@ -1,0 +1,243 @@
+"""`thaw reproduce`: the whole recipe on a laptop, as a sweep through the engine's local profile.
+
+Stages (each idempotent; `stages.json` records which finished and how long they took, so an
+interrupted run resumes at the first unfinished one and `--fresh` starts over):
+
+    demos        scripted demonstrations in robosuite (`thaw data generate`)
+    teachers     the world model and the same-size control teacher (`thaw teacher train`)
+    sweep        teacher caches -> baseline / distilled-WM / distilled-control students x training
+                 seeds -> the 2-seed x device-slot protocol -> per-cell aggregates, all as one
+                 sweep spec launched on the local profile (the path a SLURM run takes)
+    perturbed    every checkpoint evaluated once more under a perturbation (same EvalJob)
+    analysis     tables, figures, training curves and the one-page report (Markdown + HTML)
+
+Every verb is called through `harness.cli.main`, the same entry a user types, so reproduce
+adds orchestration only. The analysis verbs come from their packages' CLI plugins.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+from tqdm import tqdm
+
+from harness.errors import ThawError
+from harness.io import atomic_write_json, atomic_write_text
+
+STAGES = ("demos", "teachers", "sweep", "perturbed", "analysis")
+VARIANTS = {  # label -> (align.weight, teacher); the report compares each to the first
+    "baseline": (0.0, None),
+    "distilled-wm": (0.5, "thaw-wm"),
+    "distilled-control": (0.5, "thaw-control"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+    """How much of everything a reproduce preset runs."""
+
+    tasks: tuple[str, ...]
+    demos_per_task: int
+    demo_workers: int
+    teacher_steps: int
+    student_steps: int
+    train_seeds: tuple[int, ...]
+    eval_seeds: tuple[int, ...]
+    device_slots: tuple[str, ...]
+    episodes_per_task: int
+    max_steps: int | None
+    perturbation: str = "camera"
+    description: str = ""
+
+
+BUDGETS = {
+    "tiny": Budget(tasks=("lift",), demos_per_task=12, demo_workers=2, teacher_steps=300, student_steps=300,
+                   train_seeds=(0, 1), eval_seeds=(0, 1), device_slots=("local-a", "local-b"), episodes_per_task=3,
+                   max_steps=None, description="the default: about 15-20 minutes on 2 CPU cores"),
+    "quick": Budget(tasks=("lift",), demos_per_task=3, demo_workers=2, teacher_steps=20, student_steps=8,
+                    train_seeds=(0,), eval_seeds=(0, 1), device_slots=("local-a",), episodes_per_task=1,
+                    max_steps=12, description="a smoke run of every stage, a few minutes (the test suite runs it)"),
+}
+
+
+def _cli(argv: list[str]) -> None:
+    from harness.cli import main
+
+    code = main(argv)
+    if code != 0:
+        raise ThawError(f"`thaw {' '.join(argv)}` failed (exit {code})")
+
+
+class Reproduction:
+    def __init__(self, budget_name: str, out: str | Path):
+        if budget_name not in BUDGETS:
+            raise ThawError(f"unknown reproduce preset '{budget_name}'; choose one of {', '.join(BUDGETS)}")
+        self.name, self.b = budget_name, BUDGETS[budget_name]
+        self.out = Path(out).resolve()
+        self.data = self.out / "data" / "tabletop-mini"
+        self.teachers = {"thaw-wm": self.out / "teachers" / "world-model",
+                         "thaw-control": self.out / "teachers" / "control"}
+        self.sweeps = self.out / "sweeps"
+        self.sweep_name = f"reproduce-{budget_name}"
+        self.results = self.sweeps / "results"  # the store every sweep under this root shares
+        self.state_file = self.out / "stages.json"
+
+    # ---- stages -------------------------------------------------------------------------------
+    def demos(self) -> None:
+        _cli(["data", "generate", "--out", str(self.data), "--tasks", ",".join(self.b.tasks),
+              "--episodes", str(self.b.demos_per_task), "--workers", str(self.b.demo_workers)])
+
+    def teachers_stage(self) -> None:
+        for name, folder in self.teachers.items():
+            if (folder / "config.json").is_file() or (folder / "model.safetensors").is_file():
+                continue  # trained by an earlier, interrupted run
+            kind = "world" if name == "thaw-wm" else "control"
+            _cli(["teacher", "train", "--out", str(folder), "--dataset", str(self.data), "--kind", kind,
+                  "--steps", str(self.b.teacher_steps)])
+
+    def spec(self) -> dict[str, Any]:
+        b = self.b
+        return {
+            "name": self.sweep_name,
+            "description": f"thaw reproduce --preset {self.name}: baseline vs world-model vs control teacher",
+            "study": "reproduce",
+            "base": "tiny",
+            "set": {"data.benchmark": "tabletop-mini", "data.dataset": str(self.data), "train.steps": b.student_steps,
+                    "train.checkpoint_every": max(b.student_steps // 2, 1), "align.teacher_dim": 64,
+                    "eval.episodes_per_task": b.episodes_per_task, "eval.max_steps": b.max_steps,
+                    "eval.tasks": list(b.tasks), "track.wandb": "disabled"},
+            "axes": {
+                "variant": {"align.weight": [w for w, _ in VARIANTS.values()],
+                            "align.teacher": [t for _, t in VARIANTS.values()], "labels": list(VARIANTS)},
+                "train.seed": list(b.train_seeds),
+            },
+            "protocol": {"seeds": list(b.eval_seeds), "device_slots": list(b.device_slots)},
+            "teachers": {name: {"weights": str(folder)} for name, folder in self.teachers.items()},
+        }
+
+    def sweep(self, progress: bool) -> None:
+        from sweeps.launch import find_manifest, launch, retry
+        from sweeps.state import node_states
+
+        spec_path = atomic_write_text(self.out / "sweep.yaml", yaml.safe_dump(self.spec(), sort_keys=False))
+        launch(str(spec_path), "local", str(self.sweeps))
+        _, manifest = find_manifest(self.sweep_name, self.sweeps)
+        if any(s["state"] == "failed" for s in node_states(manifest, self.sweeps).values()):
+            retry(self.sweep_name, str(self.sweeps))  # this re-run is the user's retry of what failed before
+        bar = tqdm(desc="  sweep jobs", unit="job", disable=not progress, dynamic_ncols=True, leave=False)
+        while True:
+            _, manifest = find_manifest(self.sweep_name, self.sweeps)
+            states = node_states(manifest, self.sweeps)
+            done = sum(s["state"] == "done" for s in states.values())
+            bar.total = len(states)
+            bar.n = done
+            bar.refresh()
+            failed = [(k, s) for k, s in states.items() if s["state"] == "failed"]
+            if failed:
+                key, s = failed[0]
+                raise ThawError(f"sweep job {key} failed (log: {s.get('log', '?')}); fix and re-run `thaw reproduce`")
+            if done == len(states):
+                break
+            if not any(s["state"] in ("running", "pending", "not-submitted") for s in states.values()):
+                raise ThawError(f"sweep {self.sweep_name} stalled: {sorted({s['state'] for s in states.values()})}")
+            time.sleep(1.0)
+        bar.close()
+
+    def trained_runs(self) -> list[tuple[dict[str, Any], Path]]:
+        """(config, run folder) of every trained student of the sweep."""
+        from sweeps.launch import find_manifest
+
+        _, manifest = find_manifest(self.sweep_name, self.sweeps)
+        out = []
+        for node in manifest["nodes"].values():
+            if node["stage"] == "train":
+                out.append((node["kwargs"]["config"], Path(node["kwargs"]["run_dir"])))
+        return out
+
+    def perturbed(self) -> None:
+        from harness.eval import EvalJob
+
+        seed, slot = self.b.eval_seeds[0], self.b.device_slots[0]
+        for config, run_dir in self.trained_runs():
+            cfg = json.loads(json.dumps(config))
+            cfg["eval"]["perturbation"] = self.b.perturbation
+            tags = {"study": "reproduce", "perturbation": self.b.perturbation}
+            EvalJob(cfg, str(run_dir), seed, slot, str(self.results), tags)()
+
+    def analysis(self) -> None:
+        reports = self.out / "report"
+        figures = reports / "figures"
+        _cli(["tables", "--results", str(self.results), "--out", str(reports / "tables")])
+        _cli(["figures", "--results", str(self.results), "--out", str(figures)])
+        runs = [str(d) for _, d in sorted(self.trained_runs(), key=lambda x: str(x[1]))]
+        _cli(["curves", *runs, "--out", str(figures / "training_curves")])
+        state = self.state()
+        times = [(k, state[k]["seconds"]) for k in STAGES if "seconds" in state.get(k, {})]
+        atomic_write_json(reports / "stage_times.json", times)
+        groups = [f"{label}:align.weight={w:g},eval.perturbation=none" + (f",align.teacher={t}" if t else "")
+                  for label, (w, t) in VARIANTS.items()]
+        groups += [f"{label} ({self.b.perturbation}):align.weight={w:g},eval.perturbation={self.b.perturbation}"
+                   + (f",align.teacher={t}" if t else "") for label, (w, t) in VARIANTS.items()]
+        b = self.b
+        note = (f"thaw reproduce --preset {self.name}: {len(b.tasks)} task(s) ({', '.join(b.tasks)}), "
+                f"{b.demos_per_task} scripted demonstrations per task, teachers trained {b.teacher_steps} steps, "
+                f"students {b.student_steps} steps x {len(b.train_seeds)} training seed(s), evaluated with "
+                f"{b.episodes_per_task} episode(s) per task under {len(b.eval_seeds)} eval seed(s) x "
+                f"{len(b.device_slots)} device slot(s), and once under the '{b.perturbation}' perturbation.")
+        argv = ["report", "--results", str(self.results), "--out", str(reports), "--title",
+                f"THAW reproduction ({self.name})", "--stage-times", str(reports / "stage_times.json"),
+                "--note", note]
+        for g in groups:
+            argv += ["--group", g]
+        for label in list(VARIANTS)[1:]:
+            argv += ["--compare", f"{label}:baseline",
+                     "--compare", f"{label} ({self.b.perturbation}):baseline ({self.b.perturbation})"]
+        for png, caption in ((figures / "training_curves.png", "training losses of every student"),):
+            argv += ["--figure", f"{png}:{caption}"]
+        spread = figures / "seed_device_spread.png"
+        if spread.is_file():
+            argv += ["--figure", f"{spread}:success of every protocol run, by eval seed and device slot"]
+        _cli(argv)
+
+    # ---- bookkeeping ----------------------------------------------------------------------------
+    def state(self) -> dict[str, dict[str, Any]]:
+        return json.loads(self.state_file.read_text()) if self.state_file.is_file() else {}
+
+    def run(self, fresh: bool = False, progress: bool = True, log=print) -> dict[str, Any]:
+        if fresh and self.out.exists():
+            from sweeps.launch import cancel
+
+            try:
+                cancel(self.sweep_name, str(self.sweeps))
+            except ThawError:
+                pass  # nothing launched yet
+            shutil.rmtree(self.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        stages = [("demos", self.demos), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
+                  ("perturbed", self.perturbed), ("analysis", self.analysis)]
+        log(f"thaw reproduce --preset {self.name} -> {self.out} ({self.b.description})")
+        bar = tqdm(total=len(stages), desc="reproduce", unit="stage", disable=not progress, dynamic_ncols=True)
+        for i, (name, fn) in enumerate(stages, 1):
+            state = self.state()
+            if state.get(name, {}).get("done"):
+                log(f"[{i}/{len(stages)}] {name}: already done ({state[name]['seconds']:.1f} s earlier)")
+                bar.update(1)
+                continue
+            t0 = time.perf_counter()
+            fn()
+            seconds = time.perf_counter() - t0
+            state = self.state()
+            state[name] = {"done": True, "seconds": seconds}
+            atomic_write_json(self.state_file, state)
+            log(f"[{i}/{len(stages)}] {name}: done in {seconds:.1f} s")
+            bar.update(1)
+        bar.close()
+        total = sum(v["seconds"] for v in self.state().values())
+        log(f"report: {self.out / 'report' / 'report.md'} (and report.html); stages took {total:.1f} s in all")
+        return {"out": str(self.out), "report": str(self.out / "report" / "report.md"), "stages": self.state()}

@@ -1,0 +1,27 @@
+"""`thaw reproduce` (registered through the thaw.commands entry-point group)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from sweeps.reproduce import Reproduction
+
+    preset = "quick" if args.quick else args.preset
+    out = args.out or f"runs/reproduce-{preset}"
+    Reproduction(preset, out).run(fresh=args.fresh, progress=not args.no_progress)
+    return 0
+
+
+def register(verbs) -> None:
+    from sweeps.reproduce import BUDGETS
+
+    p = verbs.add_parser("reproduce", help="the whole recipe end to end on this machine (resumable)")
+    p.add_argument("--preset", default="tiny", choices=list(BUDGETS),
+                   help="; ".join(f"{k}: {v.description}" for k, v in BUDGETS.items()))
+    p.add_argument("--quick", action="store_true", help="same as --preset quick")
+    p.add_argument("--out", help="output folder (default runs/reproduce-PRESET)")
+    p.add_argument("--fresh", action="store_true", help="delete the output folder and start over")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars (one line per stage still)")
+    p.set_defaults(func=cmd_reproduce)
