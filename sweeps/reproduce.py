@@ -209,7 +209,22 @@ class Reproduction:
     def state(self) -> dict[str, dict[str, Any]]:
         return json.loads(self.state_file.read_text()) if self.state_file.is_file() else {}
 
-    def run(self, fresh: bool = False, progress: bool = True, log=print) -> dict[str, Any]:
+    def publish(self, folder: Path) -> None:
+        """Copy the report (Markdown, HTML, PNG figures, stage times, tables) to e.g. docs/."""
+        src = self.out / "report"
+        files = [*src.glob("report.*"), src / "stage_times.json", *(src / "figures").glob("*.png"),
+                 *(src / "tables").glob("*.md")]
+        tmp = folder.with_name(f".{folder.name}.tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        for f in files:
+            dest = tmp / f.relative_to(src)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(f, dest)
+        shutil.rmtree(folder, ignore_errors=True)
+        tmp.rename(folder)
+
+    def run(self, fresh: bool = False, progress: bool = True, log=print, publish: str | Path | None = None
+            ) -> dict[str, Any]:
         if fresh and self.out.exists():
             from sweeps.launch import cancel
 
@@ -238,6 +253,8 @@ class Reproduction:
             log(f"[{i}/{len(stages)}] {name}: done in {seconds:.1f} s")
             bar.update(1)
         bar.close()
+        if publish is not None:
+            self.publish(Path(publish))
         total = sum(v["seconds"] for v in self.state().values())
         log(f"report: {self.out / 'report' / 'report.md'} (and report.html); stages took {total:.1f} s in all")
         return {"out": str(self.out), "report": str(self.out / "report" / "report.md"), "stages": self.state()}

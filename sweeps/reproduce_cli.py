@@ -10,7 +10,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     preset = "quick" if args.quick else args.preset
     out = args.out or f"runs/reproduce-{preset}"
-    Reproduction(preset, out).run(fresh=args.fresh, progress=not args.no_progress)
+    Reproduction(preset, out).run(fresh=args.fresh, progress=not args.no_progress, publish=args.publish)
     return 0
 
 
@@ -23,5 +23,6 @@ def register(verbs) -> None:
     p.add_argument("--quick", action="store_true", help="same as --preset quick")
     p.add_argument("--out", help="output folder (default runs/reproduce-PRESET)")
     p.add_argument("--fresh", action="store_true", help="delete the output folder and start over")
+    p.add_argument("--publish", metavar="DIR", help="also copy the finished report (md, html, figures) to DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bars (one line per stage still)")
     p.set_defaults(func=cmd_reproduce)
