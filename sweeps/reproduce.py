@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -234,6 +235,8 @@ class Reproduction:
                 pass  # nothing launched yet
             shutil.rmtree(self.out)
         self.out.mkdir(parents=True, exist_ok=True)
+        if not progress:  # the stages' own bars too (tqdm reads this), in this process and the jobs it starts
+            os.environ["TQDM_DISABLE"] = "1"
         stages = [("demos", self.demos), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
                   ("perturbed", self.perturbed), ("analysis", self.analysis)]
         log(f"thaw reproduce --preset {self.name} -> {self.out} ({self.b.description})")
