@@ -37,3 +37,28 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     again = capsys.readouterr().out
     assert again.count("already done") == 5
+
+
+@pytest.mark.slow
+def test_reproduce_killed_during_training_resumes_without_repeating_stages(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "repro"
+    cmd = [sys.executable, "-m", "harness.cli", "reproduce", "--quick", "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.time() + 600
+    while time.time() < deadline and not list(out.glob("sweeps/*/runs/*/train/checkpoints/step_*")):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # reproduce, its sweep runner and the training jobs
+    proc.wait()
+    before = json.loads((out / "stages.json").read_text())
+    assert set(before) == {"demos", "teachers"}
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0, again.stdout[-3000:]
+    assert "[1/5] demos: already done" in again.stdout and "[2/5] teachers: already done" in again.stdout
+    after = json.loads((out / "stages.json").read_text())
+    assert {k: after[k] for k in before} == before  # finished stages were not run again
