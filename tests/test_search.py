@@ -23,17 +23,20 @@ from sweeps.search.report import load_study, report  # noqa: E402
 from sweeps.search.spec import load_search_spec  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
+def make_dataset(root):
     """8 short episodes in LeRobot v3.0 (images stored in parquet), dims of the tiny preset."""
     rng = np.random.default_rng(0)
     eps = [Episode(instruction=f"pick up cube {i % 2}", state=rng.normal(size=(6, 9)).astype(np.float32),
                    action=rng.uniform(-1, 1, size=(6, 7)).astype(np.float32),
                    images={c: rng.integers(0, 256, (6, 64, 64, 3), dtype=np.uint8) for c in ("agentview", "wrist")})
            for i in range(8)]
-    root = tmp_path_factory.mktemp("data") / "ds"
     write_lerobot_v3(root, eps, fps=20, storage="image")
     return root
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return make_dataset(tmp_path_factory.mktemp("data") / "ds")
 
 
 def write_spec(tmp_path, dataset, trials=4, workers=2, extra="", space=None):
@@ -84,6 +87,7 @@ def test_study_with_two_workers_pruning_and_results(tmp_path, dataset):
         else:
             assert summary["steps"] == 8 and t.value == pytest.approx(summary["val_action_mse"])
         assert t.intermediate_values  # reported from inside the trial process
+        assert t.user_attrs["slurm_job_id"] is None and t.user_attrs["run_dir"] == str(run)
         rec = json.loads((root / "results" / f"train-t-trial-{t.number:04d}" / "run.json").read_text())
         assert rec["tags"] == {"study": "t", "trial": t.number, "search": "t"}
     text = report(root)

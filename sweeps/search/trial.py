@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import os
+import socket
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +43,10 @@ class TrialJob:
             fcntl.flock(lock, fcntl.LOCK_EX)  # released when this process ends, however it ends
             study = optuna.load_study(study_name=self.study, storage=open_storage(self.storage))
             trial = optuna.trial.Trial(study, self.trial_id)
+            # where the trial ran, for the report and for checking a cluster really ran it
+            trial.set_user_attr("host", socket.gethostname())
+            trial.set_user_attr("slurm_job_id", os.environ.get("SLURM_JOB_ID"))
+            trial.set_user_attr("run_dir", str(run))
             cfg = spec.trial_config(self.params, f"{self.study}-trial-{self.number}")
             cfg = dataclasses.replace(cfg, track=dataclasses.replace(
                 cfg.track, group=self.study, tags=(*cfg.track.tags, f"trial-{self.number}")))
