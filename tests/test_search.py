@@ -12,7 +12,6 @@ import pytest
 
 pytest.importorskip("optuna")
 pytest.importorskip("submitit")
-pytest.importorskip("sweeps.profiles")  # the sweep engine's cluster profiles
 
 from harness.data.episode import Episode  # noqa: E402
 from harness.data.lerobot_write import write_lerobot_v3  # noqa: E402
