@@ -213,7 +213,8 @@ class Reproduction:
     def publish(self, folder: Path) -> None:
         """Copy the report (Markdown, HTML, PNG figures, stage times, tables) to e.g. docs/."""
         src = self.out / "report"
-        files = [*src.glob("report.*"), src / "stage_times.json", *(src / "figures").glob("*.png"),
+        figures = [src / "figures" / f"{n}.png" for n in ("training_curves", "seed_device_spread")]
+        files = [*src.glob("report.*"), src / "stage_times.json", *(f for f in figures if f.is_file()),
                  *(src / "tables").glob("*.md")]
         tmp = folder.with_name(f".{folder.name}.tmp")
         shutil.rmtree(tmp, ignore_errors=True)
