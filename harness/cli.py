@@ -193,6 +193,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_eval(verbs, bench_verbs)  # `thaw eval`, `thaw serve`, `thaw bench eval|policy|serve`
 
+    from harness.libero.cli import register as register_env
+
+    register_env(verbs)  # `thaw env libero`
+
     for entry in sorted(entry_points(group="thaw.commands"), key=lambda e: e.name):
         try:
             register = entry.load()

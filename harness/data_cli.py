@@ -35,10 +35,10 @@ def cmd_generate(args: argparse.Namespace) -> int:
 def cmd_experts(args: argparse.Namespace) -> int:
     from harness.data.bench import expert_success
 
-    rows = expert_success(_tasks(args.tasks), args.episodes, args.seed, cameras=args.cameras)
-    print(f"{'task':<12} {'success':>9} {'rate':>7} {'mean steps':>11} {'limit':>6}")
+    rows = expert_success(_tasks(args.tasks), args.episodes, args.seed, cameras=args.cameras, benchmark=args.benchmark)
+    print(f"{'task':<16} {'success':>9} {'rate':>7} {'mean steps':>11} {'limit':>6}")
     for r in rows:
-        print(f"{r['task']:<12} {r['successes']:>4}/{r['episodes']:<4} {r['rate']:>7.1%} {r['mean_steps']:>11.1f} "
+        print(f"{r['task']:<16} {r['successes']:>4}/{r['episodes']:<4} {r['rate']:>7.1%} {r['mean_steps']:>11.1f} "
               f"{r['max_steps']:>6}")
     return 0 if all(r["rate"] >= args.min_rate for r in rows) else 1
 
@@ -74,8 +74,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     cfg = _config(args)
     tasks = _tasks(args.tasks)
-    for r in env_steps_per_second(tasks, args.steps, cfg.data.camera_size):
-        print(f"env steps/s with 2 cameras at {cfg.data.camera_size}px  {r['task']:<12} {r['steps_per_s']:6.1f}")
+    for r in env_steps_per_second(tasks, args.steps, cfg.data.camera_size, cfg.data.benchmark):
+        print(f"env steps/s ({cfg.data.benchmark}, cameras at {cfg.data.camera_size}px)  {r['task']:<16} "
+              f"{r['steps_per_s']:6.1f}")
     spec = GenerateSpec.from_config(cfg, tasks, args.episodes)
     for r in demos_per_minute(spec, [int(w) for w in args.workers.split(",")]):
         print(f"generate {r['demos']} demos with {r['workers']} worker(s): {r['seconds']:.1f} s, "
@@ -103,6 +104,7 @@ def register(verbs) -> None:
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cameras", action="store_true", help="render cameras too (same physics, slower)")
+    p.add_argument("--benchmark", default="tabletop-mini", help="simulated suite: tabletop-mini or gr1-tabletop")
     p.add_argument("--min-rate", type=float, default=0.95, help="exit 1 if any task is below this rate")
     p.set_defaults(func=cmd_experts)
 

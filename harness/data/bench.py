@@ -8,19 +8,19 @@ import time
 from pathlib import Path
 
 from harness.data.collect import episode_seed, rollout
-from harness.sim.env import TabletopEnv
-from harness.sim.tasks import resolve_tasks
+from harness.sim.benchmarks import get_benchmark
 
 
 def expert_success(tasks=(), episodes: int = 50, seed: int = 0, noise: float = 0.05, cameras: bool = False,
-                   progress: bool = True) -> list[dict]:
+                   progress: bool = True, benchmark: str = "tabletop-mini") -> list[dict]:
     """Success of each expert on `episodes` seeded initial states (first attempts, no retries).
     Cameras do not change the physics, so they are off by default (6x faster)."""
     from tqdm import tqdm
 
+    bench = get_benchmark(benchmark)
     rows = []
-    for spec in resolve_tasks(tasks):
-        env = TabletopEnv(spec.name, cameras=cameras)
+    for spec in bench.resolve_tasks(tasks):
+        env = bench.make_env(spec.name, cameras=cameras)
         ok, lengths = 0, []
         for i in tqdm(range(episodes), desc=f"expert {spec.name}", disable=not progress, leave=False):
             success, _, steps = rollout(env, episode_seed(seed, spec.name, i), noise, record=False)
@@ -32,13 +32,13 @@ def expert_success(tasks=(), episodes: int = 50, seed: int = 0, noise: float = 0
     return rows
 
 
-def env_steps_per_second(tasks=(), steps: int = 100, image_size: int = 64) -> list[dict]:
-    """Control steps/s of each task with both cameras rendering, the expert acting."""
-    from harness.sim.experts import make_expert
-
+def env_steps_per_second(tasks=(), steps: int = 100, image_size: int = 64, benchmark: str = "tabletop-mini") -> list[dict]:
+    """Control steps/s of each task with all its cameras rendering, the expert acting."""
+    bench = get_benchmark(benchmark)
+    make_expert = bench.make_expert
     rows = []
-    for spec in resolve_tasks(tasks):
-        env = TabletopEnv(spec.name, image_size=image_size)
+    for spec in bench.resolve_tasks(tasks):
+        env = bench.make_env(spec.name, image_size=image_size)
         env.reset(0)
         env.step(env.robosuite.action_spec[0] * 0)  # first render builds the GL context: untimed
         done, start, seed = 0, time.perf_counter(), 0

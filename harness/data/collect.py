@@ -7,8 +7,8 @@ import zlib
 import numpy as np
 
 from harness.data.episode import Episode
+from harness.sim.benchmarks import benchmark_of
 from harness.sim.env import TabletopEnv
-from harness.sim.experts import make_expert
 
 MAX_ATTEMPTS = 10  # an expert failure is retried from the next seed of that episode
 
@@ -22,7 +22,7 @@ def episode_seed(base_seed: int, task: str, index: int, attempt: int = 0) -> int
 def rollout(env: TabletopEnv, seed: int, noise: float, record: bool = True) -> tuple[bool, Episode | None, int]:
     """One expert episode from `env.reset(seed)`; returns (success, episode or None, steps)."""
     obs, _ = env.reset(seed)
-    expert = make_expert(env.spec.name, env, seed, noise)
+    expert = benchmark_of(env).make_expert(env.spec.name, env, seed, noise)
     states, actions, frames = [], [], {v: [] for v in env.views}
     success = False
     while True:

@@ -20,7 +20,7 @@ from pathlib import Path
 from harness.data.episode import Episode
 from harness.errors import ThawError
 from harness.io import atomic_write_json as write_json
-from harness.sim.tasks import ACTION_NAMES, CONTROL_HZ, STATE_NAMES, check_views, resolve_tasks
+from harness.sim.benchmarks import get_benchmark
 
 MANIFEST = "thaw_generate.json"
 
@@ -35,17 +35,22 @@ class GenerateSpec:
     noise: float = 0.05
     storage: str = "video"
     codec: str = "libx264rgb"
+    benchmark: str = "tabletop-mini"
 
     def as_json(self) -> dict:
-        return json.loads(json.dumps(asdict(self)))
+        d = json.loads(json.dumps(asdict(self)))
+        if d["benchmark"] == "tabletop-mini":
+            del d["benchmark"]  # manifests written before GR1 existed stay valid
+        return d
 
     @classmethod
     def from_config(cls, cfg, tasks=None, episodes=None, seed=None) -> GenerateSpec:
         d = cfg.data
-        names = tuple(t.name for t in resolve_tasks(tuple(tasks or d.tasks)))
-        check_views(cfg.model.views)
+        bench = get_benchmark(d.benchmark)
+        names = tuple(t.name for t in bench.resolve_tasks(tuple(tasks or d.tasks)))
+        bench.check_views(cfg.model.views)
         return cls(names, episodes if episodes is not None else d.episodes_per_task, d.seed if seed is None else seed,
-                   d.camera_size, tuple(cfg.model.views), d.expert_noise, d.storage, d.video_codec)
+                   d.camera_size, tuple(cfg.model.views), d.expert_noise, d.storage, d.video_codec, d.benchmark)
 
 
 def _paths(out: Path) -> tuple[Path, Path]:
@@ -63,13 +68,13 @@ _ENVS: dict = {}
 def _run_job(job: tuple[dict, str, int, str]) -> tuple[str, int, int]:
     """In a worker: make (or reuse) the task's env, collect one demo, stage it. Returns its length."""
     from harness.data.collect import collect_demo
-    from harness.sim.env import TabletopEnv
 
     spec_json, task, index, staging = job
     spec = GenerateSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec_json.items()})
     env = _ENVS.get(task)
     if env is None:
-        env = _ENVS[task] = TabletopEnv(task, image_size=spec.camera_size, views=spec.views)
+        bench = get_benchmark(spec.benchmark)
+        env = _ENVS[task] = bench.make_env(task, image_size=spec.camera_size, views=spec.views)
     ep = collect_demo(env, spec.seed, index, spec.noise)
     ep.save(staged_path(Path(staging), task, index))
     return task, index, len(ep)
@@ -131,8 +136,10 @@ def _finalize(out: Path, spec: GenerateSpec, staging: Path, building: Path) -> N
         shutil.rmtree(building)  # a killed finalize: start it over
     order = [staged_path(staging, t, i) for t in spec.tasks for i in range(spec.episodes_per_task)]
     episodes = (Episode.load(p) for p in order)
-    write_lerobot_v3(building, episodes, fps=CONTROL_HZ, robot_type="panda", state_names=STATE_NAMES,
-                     action_names=ACTION_NAMES, storage=spec.storage, codec=spec.codec)
+    bench = get_benchmark(spec.benchmark)
+    write_lerobot_v3(building, episodes, fps=bench.control_hz, robot_type=bench.robot_type,
+                     state_names=bench.state_names, action_names=bench.action_names, storage=spec.storage,
+                     codec=spec.codec)
     write_json(building / "meta" / MANIFEST, spec.as_json())
     if out.exists():
         out.rmdir()  # empty (checked in generate)

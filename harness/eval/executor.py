@@ -46,7 +46,7 @@ class EpisodeExecutor:
             cameras = s.kind == "model" or s.video_episodes > 0
             views = s.views if s.kind == "model" else (s.video_view,)
             self.envs[task] = make_env(task, s.perturbation, image_size=s.image_size, views=views,
-                                       cameras=cameras, max_steps=s.max_steps)
+                                       cameras=cameras, max_steps=s.max_steps, benchmark=s.benchmark)
         return self.envs[task]
 
     def run(self, task: str, episode: int, ask=None) -> tuple[dict, list]:

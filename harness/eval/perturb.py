@@ -62,12 +62,22 @@ def _distractors_in_model(env_name: str):
         cls._load_model = original
 
 
-def make_env(task: str, perturbation: str = "none", **kwargs):
-    """A TabletopEnv of `task` with the perturbation applied (the model edits persist over resets)."""
+def make_env(task: str, perturbation: str = "none", benchmark: str = "tabletop-mini", **kwargs):
+    """A TabletopEnv of `task` with the perturbation applied (the model edits persist over resets).
+    Other simulated suites (gr1-tabletop) have no perturbation variants: only "none"."""
     from harness.sim.env import TabletopEnv
     from harness.sim.tasks import get_task
 
     check_perturbation(perturbation)
+    if benchmark != "tabletop-mini":
+        from harness.sim.benchmarks import get_benchmark
+
+        if perturbation != "none":
+            raise ThawError(f"eval.perturbation={perturbation} exists only for tabletop-mini, not {benchmark}")
+        bench = get_benchmark(benchmark)
+        if kwargs.get("views") and not set(kwargs["views"]) <= set(bench.views):
+            kwargs["views"] = bench.views[:1]  # a scripted actor's video view: the suite's first camera
+        return bench.make_env(task, **kwargs)
     spec = get_task(task)
     with _distractors_in_model(spec.env_name) if perturbation == "distractor" else contextlib.nullcontext():
         env = TabletopEnv(task, **kwargs)

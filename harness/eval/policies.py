@@ -118,9 +118,9 @@ class ExpertActor:
     chunk = 1
 
     def __init__(self, task: str, env, seed: int, noise: float = 0.05):
-        from harness.sim.experts import make_expert
+        from harness.sim.benchmarks import benchmark_of
 
-        self.expert = make_expert(task, env, seed, noise)
+        self.expert = benchmark_of(env).make_expert(task, env, seed, noise)
 
     def next_chunk(self, obs: dict, env) -> np.ndarray:
         return self.expert.act(env.raw_obs)[None]

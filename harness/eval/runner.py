@@ -23,10 +23,12 @@ from harness.eval.executor import EpisodeExecutor, EpisodeSpec
 from harness.eval.fingerprint import device_fingerprint
 from harness.eval.perturb import check_perturbation
 from harness.eval.policies import SCRIPTED, PolicyRunner, checkpoint_id, resolve_checkpoint
+from harness.sim.benchmarks import BENCHMARKS as SIM_BENCHMARKS
+from harness.sim.benchmarks import get_benchmark
 
-# Benchmarks this process can roll out itself. LIBERO and RoboCasa-GR1 need their own Python
-# environments: they reach a policy through `thaw serve` (harness.eval.server).
-BENCHMARKS = ("tabletop-mini",)
+# Benchmarks this process can roll out itself (harness.sim.benchmarks). LIBERO and RoboCasa-GR1
+# need their own Python environments: they reach a policy through `thaw serve` (harness.eval.server).
+BENCHMARKS = tuple(SIM_BENCHMARKS)
 SLOT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,40}$")
 
 
@@ -41,12 +43,11 @@ def resolve_device(name: str) -> str:
 
 
 def _check_benchmark(cfg: RunConfig) -> list[str]:
-    from harness.sim import resolve_tasks
-
     if cfg.data.benchmark not in BENCHMARKS:
         raise ThawError(f"unknown benchmark '{cfg.data.benchmark}' for in-process evaluation; valid: "
                         f"{', '.join(BENCHMARKS)} (libero and robocasa-gr1 connect to `thaw serve`)")
-    return [t.name for t in resolve_tasks(tuple(cfg.eval.tasks) or tuple(cfg.data.tasks))]
+    bench = get_benchmark(cfg.data.benchmark)
+    return [t.name for t in bench.resolve_tasks(tuple(cfg.eval.tasks) or tuple(cfg.data.tasks))]
 
 
 def _policy_meta(checkpoint: str) -> dict[str, Any]:
@@ -64,9 +65,9 @@ def _policy_meta(checkpoint: str) -> dict[str, Any]:
 
 
 def _check_interface(meta: dict[str, Any], benchmark: str) -> None:
-    from harness.sim import ACTION_DIM, STATE_DIM
-    from harness.sim.tasks import check_views
-
+    bench = get_benchmark(benchmark)
+    ACTION_DIM, STATE_DIM = len(bench.action_names), len(bench.state_names)  # noqa: N806
+    check_views = bench.check_views
     if meta["kind"] != "model":
         return
     if meta["action_dim"] != ACTION_DIM:

@@ -1,0 +1,10 @@
+description: "Paper RoboCasa-GR1 run: Qwen3.5 0.8B student, one ego view, 58-D state, 29-D action, 24 envs x 20 episodes"
+base: paper-qwen35-0.8b
+model:
+  head: {hidden: 1024, layers: 16, heads: 16, chunk: 16, action_dim: 29, state_dim: 58, flow_steps: 4}
+  views: [ego]
+data:
+  benchmark: robocasa-gr1
+  camera_keys: [ego=ego_view]
+eval:
+  episodes_per_task: 20

@@ -1,0 +1,168 @@
+"""The `gr1-tabletop` suite: the GR1 humanoid (arms only, Fourier hands) on robosuite 1.5.
+
+The embedded stand-in for RoboCasa-GR1 (not on PyPI; see `harness.sim.robocasa` for the
+adapter used when it is installed). Same shape as `tabletop-mini`: tasks are data, `GR1Env`
+runs one, `harness.sim.gr1_experts` demonstrates it. One ego camera on the robot's head.
+
+Action (24) = [right arm OSC_POSE delta (6), left arm (6), right hand (6), left hand (6)], all in
+[-1, 1]: arm deltas scale to 5 cm / 0.5 rad per step in the robot base frame (robosuite's BASIC
+composite controller; GR1's default mink IK controller is missing from the wheel); hand values
+drive the six actuated finger joints, -1 open, +1 closed.
+State (36) = right/left hand site position (3) + quaternion xyzw (4), then the 11 finger joint
+positions of each hand.
+"""
+
+from __future__ import annotations
+
+import difflib
+import logging
+from typing import Any
+
+import numpy as np
+
+from harness.errors import ThawError
+from harness.sim import render
+from harness.sim.tasks import TaskSpec
+
+SUITE = "gr1-tabletop"
+ROBOT = "GR1ArmsOnly"
+CONTROL_HZ = 20
+VIEW_CAMERAS = {"ego": "robot0_robotview"}  # a head-mounted camera looking down at the table
+VIEWS = tuple(VIEW_CAMERAS)
+_ARM = ("dx", "dy", "dz", "droll", "dpitch", "dyaw")
+_HAND = ("thumb_yaw", "thumb_bend", "index", "middle", "ring", "pinky")
+ACTION_NAMES = tuple(f"{s}_{n}" for s in ("right", "left") for n in _ARM) + tuple(
+    f"{s}_hand_{n}" for s in ("right", "left") for n in _HAND)
+STATE_NAMES = tuple(f"{s}_eef_{n}" for s in ("right", "left") for n in ("x", "y", "z", "qx", "qy", "qz", "qw")) + tuple(
+    f"{s}_finger_q{i}" for s in ("right", "left") for i in range(11))
+STATE_DIM, ACTION_DIM = len(STATE_NAMES), len(ACTION_NAMES)
+# action slices, for experts and tests
+RIGHT_ARM, LEFT_ARM, RIGHT_HAND, LEFT_HAND = slice(0, 6), slice(6, 12), slice(12, 18), slice(18, 24)
+
+TASKS: dict[str, TaskSpec] = {
+    spec.name: spec
+    for spec in (
+        TaskSpec(
+            "pick-cube-right",
+            "GR1Lift",
+            1,
+            ("pick up the red cube with your right hand", "lift the red block with the right hand",
+             "grab the cube on the right and raise it"),
+            max_steps=160,
+            env_kwargs={"side": "right"},
+        ),
+        TaskSpec(
+            "pick-cube-left",
+            "GR1Lift",
+            1,
+            ("pick up the red cube with your left hand", "lift the red block with the left hand",
+             "grab the cube on the left and raise it"),
+            max_steps=160,
+            env_kwargs={"side": "left"},
+        ),
+        TaskSpec(
+            "stack-cube",
+            "GR1Stack",
+            2,
+            ("stack the red cube on the green cube", "put the red block on top of the green block",
+             "place the red cube onto the green one"),
+            max_steps=300,
+        ),
+    )
+}
+
+
+def get_task(name: str) -> TaskSpec:
+    if name not in TASKS:
+        near = difflib.get_close_matches(name, TASKS, n=1)
+        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        raise ThawError(f"unknown task '{name}' in suite {SUITE}{hint}; valid tasks: {', '.join(TASKS)}")
+    return TASKS[name]
+
+
+def resolve_tasks(names: tuple[str, ...] | list[str] = ()) -> list[TaskSpec]:
+    return [get_task(n) for n in names] if names else list(TASKS.values())
+
+
+def check_views(views: tuple[str, ...] | list[str]) -> None:
+    unknown = [v for v in views if v not in VIEW_CAMERAS]
+    if unknown:
+        raise ThawError(f"suite {SUITE} has no camera view '{unknown[0]}'; views: {', '.join(VIEWS)}")
+
+
+class GR1Env:
+    """reset(seed) / step(action) / close() over one GR1 task; the same interface as TabletopEnv."""
+
+    benchmark = SUITE
+
+    def __init__(self, task: str, image_size: int = 64, views: tuple[str, ...] = VIEWS, cameras: bool = True,
+                 max_steps: int | None = None):
+        self.spec = get_task(task)
+        check_views(views)
+        self.views = tuple(views) if cameras else ()
+        self.image_size = image_size
+        self.max_steps = max_steps or self.spec.max_steps
+        self.control_hz = CONTROL_HZ
+        self.action_dim = ACTION_DIM
+        render.use_cheap_rendering()
+        import robosuite
+        from robosuite.controllers import load_composite_controller_config
+
+        import harness.sim.gr1_envs  # noqa: F401  (registers GR1Lift/GR1Stack with robosuite)
+
+        # GR1's BASIC config names torso/head/legs/base parts the arms-only robot lacks: robosuite
+        # warns about each at every build; only errors matter here
+        logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+
+        cams = [VIEW_CAMERAS[v] for v in self.views]
+        self.robosuite = robosuite.make(
+            self.spec.env_name,
+            robots=ROBOT,
+            controller_configs=load_composite_controller_config(controller="BASIC", robot=ROBOT),
+            has_renderer=False,
+            has_offscreen_renderer=bool(cams),
+            use_camera_obs=bool(cams),
+            camera_names=cams or "frontview",
+            camera_heights=image_size,
+            camera_widths=image_size,
+            control_freq=CONTROL_HZ,
+            horizon=self.max_steps + 10,  # the wrapper owns the step limit
+            ignore_done=True,
+            hard_reset=False,
+            reward_shaping=False,
+            seed=0,  # the same built scene in every process (cube sizes come from env.rng)
+            **self.spec.env_kwargs,
+        )
+        if self.robosuite.action_dim != ACTION_DIM:  # a robosuite upgrade that changes GR1 must fail loudly
+            raise ThawError(f"{ROBOT} takes {self.robosuite.action_dim}-dim actions; {SUITE} expects {ACTION_DIM}")
+        self.instruction = self.spec.instructions[0]
+        self.raw_obs: dict[str, Any] = {}
+        self.t = 0
+
+    def reset(self, seed: int, instruction: int | None = None) -> tuple[dict, dict]:
+        rng = np.random.default_rng(seed)
+        # every placement sampler holds env.rng: re-seeding it in place re-seeds the scene
+        self.robosuite.rng.bit_generator.state = np.random.default_rng(rng.integers(2**63)).bit_generator.state
+        k = int(rng.integers(len(self.spec.instructions))) if instruction is None else instruction
+        self.instruction = self.spec.instructions[k]
+        self.raw_obs = self.robosuite.reset()
+        self.t = 0
+        return self._obs(), {"success": False, "seed": seed}
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        self.raw_obs, _, _, _ = self.robosuite.step(action)
+        self.t += 1
+        success = bool(self.robosuite._check_success())
+        truncated = not success and self.t >= self.max_steps
+        return self._obs(), float(success), success, truncated, {"success": success}
+
+    def close(self) -> None:
+        self.robosuite.close()
+
+    def _obs(self) -> dict:
+        o = self.raw_obs
+        state = np.concatenate([o["robot0_right_eef_pos"], o["robot0_right_eef_quat"], o["robot0_left_eef_pos"],
+                                o["robot0_left_eef_quat"], o["robot0_right_gripper_qpos"], o["robot0_left_gripper_qpos"]])
+        images = {v: np.ascontiguousarray(o[f"{VIEW_CAMERAS[v]}_image"][::-1]) for v in self.views}
+        return {"images": images, "state": state.astype(np.float32), "instruction": self.instruction}
