@@ -1,5 +1,5 @@
 name: tiny-lambda
-description: "How sensitive is the tiny recipe to lambda, projector width and warm-up? (validation action error)"
+description: "Tiny student: learning rate, warm-up and action-head width against held-out action error (lambda=0, no cache needed)"
 preset: tiny
 overrides:
   - align.weight=0
