@@ -41,11 +41,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     cfg = _eval_config(args)
     out_dir = Path(args.out or Path(cfg.out_dir) / "eval")
     if args.merge:
-        from harness.eval.runner import _policy_meta, base_run_id, eval_spec
+        from harness.eval.runner import _check_benchmark, _policy_meta, base_run_id, eval_spec
         from harness.eval.shards import merge_shards
-        from harness.sim import resolve_tasks
 
-        tasks = [t.name for t in resolve_tasks(tuple(cfg.eval.tasks) or tuple(cfg.data.tasks))]
+        tasks = _check_benchmark(cfg)  # the tasks of cfg.data.benchmark, as the shards resolved them
         seed, slot = args.seed if args.seed is not None else cfg.eval.seeds[0], args.slot or cfg.eval.device_slots[0]
         base = base_run_id(eval_spec(cfg, _policy_meta(args.checkpoint), tasks, seed), slot)
         n = cfg.eval.shards
