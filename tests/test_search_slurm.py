@@ -28,14 +28,14 @@ def dataset(tmp_path_factory):
 
 
 def test_study_on_slurm(cluster, dataset, tmp_path):
-    spec = load_search_spec(write_spec(tmp_path, dataset, trials=3, workers=2, extra="pruner: none"))
+    spec = load_search_spec(write_spec(tmp_path, dataset, trials=8, workers=2, extra="pruner: none"))
     root = tmp_path / "root"
     run_search(spec, root, load_profile("slurm"), poll_s=1.0, timeout_s=800, log=lambda *_: None)
     study = load_study(root)
-    assert [t.state.name for t in study.trials] == ["COMPLETE"] * 3
+    assert [t.state.name for t in study.trials] == ["COMPLETE"] * 8
     for t in study.trials:
         summary = json.loads((root / "trials" / f"trial-{t.number:04d}" / "done.json").read_text())
         assert t.value == pytest.approx(summary["val_action_mse"])
     job_ids = [t.user_attrs.get("slurm_job_id") for t in study.trials]
-    assert all(job_ids) and len(set(job_ids)) == 3  # each trial was its own SLURM job
+    assert all(job_ids) and len(set(job_ids)) == 8  # each trial was its own SLURM job
     assert "best trial" in report(root, figure=False)

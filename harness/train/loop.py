@@ -248,8 +248,10 @@ def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_ut
     final = ckpt.latest(ckpt_root)
     rows = metrics.read() if info.is_main else []
     train_rows = [r for r in rows if "loss" in r]
-    summary = {"run_dir": str(run_dir), "steps": int(json.loads((final / "trainer.json").read_text())["step"]),
-               "planned_steps": t.steps, "stopped_early": stop, "final_checkpoint": str(final / "policy"),
+    steps_done = int(json.loads((final / "trainer.json").read_text())["step"])
+    # a stop asked for at the last step changes nothing: the run is complete
+    summary = {"run_dir": str(run_dir), "steps": steps_done, "planned_steps": t.steps,
+               "stopped_early": steps_done < t.steps, "final_checkpoint": str(final / "policy"),
                "final_losses": train_rows[-1] if train_rows else {}}
     val_rows = [r for r in rows if "val_action_mse" in r]
     if val_rows:

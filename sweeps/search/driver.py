@@ -17,29 +17,12 @@ from typing import Any
 
 from harness.errors import ThawError
 from harness.io import atomic_write_json
+from sweeps.search.algorithms import pruner, sampler
 from sweeps.search.spec import SearchSpec
 from sweeps.search.storage import open_storage, storage_url
 from sweeps.search.trial import TrialJob
 
 MANIFEST = "search.json"
-
-
-def _sampler(spec: SearchSpec):
-    import optuna
-
-    if spec.sampler == "grid":
-        return optuna.samplers.GridSampler(spec.grid(), seed=spec.seed)
-    if spec.sampler == "random":
-        return optuna.samplers.RandomSampler(seed=spec.seed)
-    return optuna.samplers.TPESampler(seed=spec.seed, n_startup_trials=min(4, spec.trials))
-
-
-def _pruner(spec: SearchSpec):
-    import optuna
-
-    if spec.pruner == "none":
-        return optuna.pruners.NopPruner()
-    return optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0)
 
 
 def _suggest(trial, spec: SearchSpec) -> dict[str, Any]:
@@ -74,8 +57,8 @@ def open_study(spec: SearchSpec, root: Path):
     url = storage_url(spec.storage, root)
     if not manifest.is_file():
         atomic_write_json(manifest, {"spec": spec.path, "study": spec.name, "storage": url})
-    study = optuna.create_study(study_name=spec.name, storage=open_storage(url), sampler=_sampler(spec),
-                                pruner=_pruner(spec), direction=spec.direction, load_if_exists=True)
+    study = optuna.create_study(study_name=spec.name, storage=open_storage(url), sampler=sampler(spec),
+                                pruner=pruner(spec), direction=spec.direction, load_if_exists=True)
     return study, url
 
 

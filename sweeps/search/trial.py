@@ -19,6 +19,7 @@ from typing import Any
 from harness import results
 from harness.config import config_to_dict
 from harness.train import train
+from sweeps.search.algorithms import pruner, sampler
 from sweeps.search.spec import load_search_spec
 from sweeps.search.storage import open_storage
 
@@ -41,7 +42,8 @@ class TrialJob:
         run.mkdir(parents=True, exist_ok=True)
         with open(run / ".lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)  # released when this process ends, however it ends
-            study = optuna.load_study(study_name=self.study, storage=open_storage(self.storage))
+            study = optuna.load_study(study_name=self.study, storage=open_storage(self.storage),
+                                      sampler=sampler(spec), pruner=pruner(spec))
             trial = optuna.trial.Trial(study, self.trial_id)
             # where the trial ran, for the report and for checking a cluster really ran it
             trial.set_user_attr("host", socket.gethostname())
