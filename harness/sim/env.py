@@ -16,7 +16,41 @@ from harness.sim import render
 from harness.sim.tasks import ACTION_DIM, CONTROL_HZ, VIEW_CAMERAS, VIEWS, check_views, get_task
 
 
-class TabletopEnv:
+class SeededRobosuiteEnv:
+    """reset(seed) / step / close over a built robosuite env; subclasses build it and define _obs.
+
+    Subclasses set self.robosuite, self.spec (instructions), self.max_steps, self.instruction,
+    self.raw_obs and self.t in their constructor.
+    """
+
+    def reset(self, seed: int, instruction: int | None = None) -> tuple[dict, dict]:
+        """Seeded initial state (object placement, joint noise) and instruction phrasing."""
+        rng = np.random.default_rng(seed)
+        # robosuite's placement samplers and robot reset all hold a reference to env.rng:
+        # re-seeding that one Generator in place re-seeds every source of initial randomness.
+        self.robosuite.rng.bit_generator.state = np.random.default_rng(rng.integers(2**63)).bit_generator.state
+        k = int(rng.integers(len(self.spec.instructions))) if instruction is None else instruction
+        self.instruction = self.spec.instructions[k]
+        self.raw_obs = self.robosuite.reset()
+        self.t = 0
+        return self._obs(), {"success": False, "seed": seed}
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        self.raw_obs, _, _, _ = self.robosuite.step(action)
+        self.t += 1
+        success = bool(self.robosuite._check_success())
+        truncated = not success and self.t >= self.max_steps
+        return self._obs(), float(success), success, truncated, {"success": success}
+
+    def close(self) -> None:
+        self.robosuite.close()
+
+    def _obs(self) -> dict:
+        raise NotImplementedError
+
+
+class TabletopEnv(SeededRobosuiteEnv):
     def __init__(self, task: str, image_size: int = 64, views: tuple[str, ...] = VIEWS, cameras: bool = True,
                  max_steps: int | None = None):
         self.spec = get_task(task)
@@ -58,29 +92,6 @@ class TabletopEnv:
         self.instruction = self.spec.instructions[0]
         self.raw_obs: dict[str, Any] = {}
         self.t = 0
-
-    def reset(self, seed: int, instruction: int | None = None) -> tuple[dict, dict]:
-        """Seeded initial state (object placement, joint noise) and instruction phrasing."""
-        rng = np.random.default_rng(seed)
-        # robosuite's placement samplers and robot reset all hold a reference to env.rng:
-        # re-seeding that one Generator in place re-seeds every source of initial randomness.
-        self.robosuite.rng.bit_generator.state = np.random.default_rng(rng.integers(2**63)).bit_generator.state
-        k = int(rng.integers(len(self.spec.instructions))) if instruction is None else instruction
-        self.instruction = self.spec.instructions[k]
-        self.raw_obs = self.robosuite.reset()
-        self.t = 0
-        return self._obs(), {"success": False, "seed": seed}
-
-    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
-        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        self.raw_obs, _, _, _ = self.robosuite.step(action)
-        self.t += 1
-        success = bool(self.robosuite._check_success())
-        truncated = not success and self.t >= self.max_steps
-        return self._obs(), float(success), success, truncated, {"success": success}
-
-    def close(self) -> None:
-        self.robosuite.close()
 
     def _obs(self) -> dict:
         o = self.raw_obs

@@ -22,6 +22,7 @@ import numpy as np
 
 from harness.errors import ThawError
 from harness.sim import render
+from harness.sim.env import SeededRobosuiteEnv
 from harness.sim.tasks import TaskSpec
 
 SUITE = "gr1-tabletop"
@@ -90,7 +91,7 @@ def check_views(views: tuple[str, ...] | list[str]) -> None:
         raise ThawError(f"suite {SUITE} has no camera view '{unknown[0]}'; views: {', '.join(VIEWS)}")
 
 
-class GR1Env:
+class GR1Env(SeededRobosuiteEnv):
     """reset(seed) / step(action) / close() over one GR1 task; the same interface as TabletopEnv."""
 
     benchmark = SUITE
@@ -138,27 +139,6 @@ class GR1Env:
         self.instruction = self.spec.instructions[0]
         self.raw_obs: dict[str, Any] = {}
         self.t = 0
-
-    def reset(self, seed: int, instruction: int | None = None) -> tuple[dict, dict]:
-        rng = np.random.default_rng(seed)
-        # every placement sampler holds env.rng: re-seeding it in place re-seeds the scene
-        self.robosuite.rng.bit_generator.state = np.random.default_rng(rng.integers(2**63)).bit_generator.state
-        k = int(rng.integers(len(self.spec.instructions))) if instruction is None else instruction
-        self.instruction = self.spec.instructions[k]
-        self.raw_obs = self.robosuite.reset()
-        self.t = 0
-        return self._obs(), {"success": False, "seed": seed}
-
-    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
-        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        self.raw_obs, _, _, _ = self.robosuite.step(action)
-        self.t += 1
-        success = bool(self.robosuite._check_success())
-        truncated = not success and self.t >= self.max_steps
-        return self._obs(), float(success), success, truncated, {"success": success}
-
-    def close(self) -> None:
-        self.robosuite.close()
 
     def _obs(self) -> dict:
         o = self.raw_obs
