@@ -14,7 +14,6 @@ positions of each hand.
 
 from __future__ import annotations
 
-import difflib
 import logging
 from typing import Any
 
@@ -23,7 +22,7 @@ import numpy as np
 from harness.errors import ThawError
 from harness.sim import render
 from harness.sim.env import SeededRobosuiteEnv
-from harness.sim.tasks import TaskSpec
+from harness.sim.tasks import TaskSpec, check_suite_views, lookup_task
 
 SUITE = "gr1-tabletop"
 ROBOT = "GR1ArmsOnly"
@@ -74,11 +73,7 @@ TASKS: dict[str, TaskSpec] = {
 
 
 def get_task(name: str) -> TaskSpec:
-    if name not in TASKS:
-        near = difflib.get_close_matches(name, TASKS, n=1)
-        hint = f" (did you mean '{near[0]}'?)" if near else ""
-        raise ThawError(f"unknown task '{name}' in suite {SUITE}{hint}; valid tasks: {', '.join(TASKS)}")
-    return TASKS[name]
+    return lookup_task(SUITE, TASKS, name)
 
 
 def resolve_tasks(names: tuple[str, ...] | list[str] = ()) -> list[TaskSpec]:
@@ -86,9 +81,7 @@ def resolve_tasks(names: tuple[str, ...] | list[str] = ()) -> list[TaskSpec]:
 
 
 def check_views(views: tuple[str, ...] | list[str]) -> None:
-    unknown = [v for v in views if v not in VIEW_CAMERAS]
-    if unknown:
-        raise ThawError(f"suite {SUITE} has no camera view '{unknown[0]}'; views: {', '.join(VIEWS)}")
+    check_suite_views(SUITE, VIEW_CAMERAS, views)
 
 
 class GR1Env(SeededRobosuiteEnv):

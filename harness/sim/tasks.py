@@ -70,12 +70,23 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 
-def get_task(name: str) -> TaskSpec:
-    if name not in TASKS:
-        near = difflib.get_close_matches(name, TASKS, n=1)
+def lookup_task(suite: str, tasks: dict[str, TaskSpec], name: str) -> TaskSpec:
+    """A task of `suite` by name; an unknown name lists the valid ones (shared by every suite)."""
+    if name not in tasks:
+        near = difflib.get_close_matches(name, tasks, n=1)
         hint = f" (did you mean '{near[0]}'?)" if near else ""
-        raise ThawError(f"unknown task '{name}' in suite {SUITE}{hint}; valid tasks: {', '.join(TASKS)}")
-    return TASKS[name]
+        raise ThawError(f"unknown task '{name}' in suite {suite}{hint}; valid tasks: {', '.join(tasks)}")
+    return tasks[name]
+
+
+def check_suite_views(suite: str, view_cameras: dict[str, str], views) -> None:
+    unknown = [v for v in views if v not in view_cameras]
+    if unknown:
+        raise ThawError(f"suite {suite} has no camera view '{unknown[0]}'; views: {', '.join(view_cameras)}")
+
+
+def get_task(name: str) -> TaskSpec:
+    return lookup_task(SUITE, TASKS, name)
 
 
 def resolve_tasks(names: tuple[str, ...] | list[str] = ()) -> list[TaskSpec]:
@@ -84,6 +95,4 @@ def resolve_tasks(names: tuple[str, ...] | list[str] = ()) -> list[TaskSpec]:
 
 
 def check_views(views: tuple[str, ...] | list[str]) -> None:
-    unknown = [v for v in views if v not in VIEW_CAMERAS]
-    if unknown:
-        raise ThawError(f"suite {SUITE} has no camera view '{unknown[0]}'; views: {', '.join(VIEWS)}")
+    check_suite_views(SUITE, VIEW_CAMERAS, views)
