@@ -12,7 +12,7 @@ import pytest
 
 from harness.errors import ThawError
 from harness.libero import registry
-from harness.libero.client import observation
+from harness.libero.client import episode_plan, observation
 from harness.libero.setup import DEFAULT_ENV, assets_problem
 
 ENV_PYTHON = Path(os.environ.get("THAW_LIBERO_PYTHON", DEFAULT_ENV / "bin" / "python"))
@@ -24,8 +24,29 @@ def test_registry_matches_the_paper_protocol():
         "libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
     assert all(s.n_tasks == 10 for s in registry.SUITES.values()) and registry.EPISODES_PER_TASK == 50
     assert registry.STATE_DIM == 8 and registry.ACTION_DIM == 7 and registry.VIEWS == ("agentview", "wrist")
+    assert sum(len(s.tasks) for s in registry.SUITES.values()) == len(
+        {t for s in registry.SUITES.values() for t in s.tasks}) == 40  # names are unique across suites
     with pytest.raises(ThawError, match="did you mean 'libero_goal'"):
         registry.get_suite("libero_gaol")
+
+
+def test_tasks_are_picked_by_index_or_name_and_bad_ones_are_named():
+    goal = registry.get_suite("libero_goal")
+    assert goal.task_index("7") == goal.task_index("turn_on_the_stove") == 7
+    with pytest.raises(ThawError, match="out of range for libero_goal: 0..9"):
+        goal.task_index("10")
+    with pytest.raises(ThawError, match="did you mean 'turn_on_the_stove'"):
+        goal.task_index("turn_on_the_stoev")
+    plan = episode_plan(registry.resolve_suites(["libero_spatial", "libero_10"]), ["0", "3"], 2)
+    assert len(plan) == 8 and plan[0][:2] == (registry.SUITES["libero_spatial"], 0) and plan[-1][3] == 1
+
+
+def test_bad_client_arguments_fail_in_one_line_before_any_libero_import(tmp_path, capsys):
+    from harness.libero.client import main
+
+    assert main(["--out", str(tmp_path), "--checkpoint-id", "x", "--suites", "libero_gaol"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "did you mean 'libero_goal'" in err
 
 
 def test_client_observation_flips_images_and_builds_the_8d_state():
@@ -52,40 +73,94 @@ def _libero_env() -> Path:
 
 @pytest.mark.libero
 def test_registry_matches_libero_package():
+    """Task names and order, and at least 50 init states per task, as LIBERO's own registry has them."""
     code = ("import json; from harness.libero.setup import ensure_libero_config; ensure_libero_config();"
-            "from libero.libero import benchmark; d = benchmark.get_benchmark_dict();"
-            "print(json.dumps({k: d[k]().n_tasks for k in " + repr(list(registry.SUITES)) + "}))")
+            "from libero.libero import benchmark; d = benchmark.get_benchmark_dict(); s = {k: d[k]() for k in "
+            + repr(list(registry.SUITES)) + "};"
+            "print(json.dumps({k: [[v.get_task(i).name, len(v.get_task_init_states(i))] for i in range(v.n_tasks)]"
+            " for k, v in s.items()}))")
     out = subprocess.run([str(_libero_env()), "-c", code], capture_output=True, text=True, timeout=300,
                          stdin=subprocess.DEVNULL)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == {s.name: s.n_tasks for s in registry.SUITES.values()}
+    package = json.loads(out.stdout.strip().splitlines()[-1])
+    assert {k: [name for name, _ in v] for k, v in package.items()} == {
+        s.name: list(s.tasks) for s in registry.SUITES.values()}
+    assert all(n >= registry.EPISODES_PER_TASK for v in package.values() for _, n in v)
 
 
-@pytest.mark.libero
-def test_client_evaluates_a_served_tiny_policy_on_each_suite(tmp_path):
+def _served_tiny_policy(tmp_path):
+    from eval_fixtures import save_tiny_policy
+
+    from harness.eval.policies import PolicyRunner
+    from harness.eval.server import PolicyServer
+
+    save_tiny_policy(tmp_path / "policy", preset="libero-tiny")
+    server = PolicyServer(PolicyRunner(tmp_path / "policy"), "127.0.0.1", 0)
+    return server, server.start_in_thread()
+
+
+def _client(python, port, store, *args):
+    return [str(python), "-m", "harness.libero.client", "--url", f"ws://127.0.0.1:{port}", "--out", str(store),
+            "--checkpoint-id", "tiny", "--image-size", "64", *args]
+
+
+def _libero_ready() -> Path:
     python = _libero_env()
     problem = subprocess.run([str(python), "-c", "from harness.libero.setup import assets_problem as a; print(a() or '')"],
                              capture_output=True, text=True, timeout=120).stdout.strip()
     if problem:
         pytest.skip(problem)
-    from eval_fixtures import save_tiny_policy
+    return python
 
+
+@pytest.mark.libero
+def test_client_evaluates_a_served_tiny_policy_on_each_suite(tmp_path):
     from harness import results
-    from harness.eval.policies import PolicyRunner
-    from harness.eval.server import PolicyServer
 
-    save_tiny_policy(tmp_path / "policy", overrides=["model.head.state_dim=8"], normalization=False)
-    server = PolicyServer(PolicyRunner(tmp_path / "policy"), "127.0.0.1", 0)
-    port = server.start_in_thread()
+    python = _libero_ready()
+    server, port = _served_tiny_policy(tmp_path)
     try:
-        out = subprocess.run([str(python), "-m", "harness.libero.client", "--url", f"ws://127.0.0.1:{port}",
-                              "--out", str(tmp_path / "store"), "--checkpoint-id", "tiny", "--tasks", "0",
-                              "--episodes", "2", "--image-size", "64", "--run-id", "eval-libero-test"],
-                             capture_output=True, text=True, timeout=1800)
+        out = subprocess.run(_client(python, port, tmp_path / "store", "--tasks", "0", "--episodes", "2",
+                                     "--run-id", "eval-libero-test"), capture_output=True, text=True, timeout=1800)
     finally:
         server.stop()
     assert out.returncode == 0, out.stderr[-3000:]
-    rows = results.read_episodes(tmp_path / "store" / "eval-libero-test")
+    folder = tmp_path / "store" / "eval-libero-test"
+    rows = results.read_episodes(folder)
     assert sorted({r["suite"] for r in rows}) == sorted(registry.SUITES) and len(rows) == 8
+    assert {r["task"] for r in rows} == {s.tasks[0] for s in registry.SUITES.values()}
     assert all(r["steps"] <= registry.SUITES[r["suite"]].max_steps for r in rows)
-    assert results.read_eval(tmp_path / "store" / "eval-libero-test").complete
+    record = results.read_eval(folder)
+    assert record.complete and record.benchmark == "libero" and record.episodes_per_task == 2
+
+
+@pytest.mark.libero
+def test_a_killed_client_resumes_without_repeating_episodes(tmp_path):
+    import signal
+
+    from harness import results
+
+    python = _libero_ready()
+    server, port = _served_tiny_policy(tmp_path)
+    store = tmp_path / "store"
+    cmd = _client(python, port, store, "--suites", "libero_spatial", "--tasks", "0", "--episodes", "2")
+    try:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        first = proc.stdout.readline()  # printed after episode 0 is on disk
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        assert "episode 0" in first
+        (folder,) = [p for p in store.iterdir() if p.is_dir()]
+        assert not results.read_eval(folder).complete and len(results.read_episodes(folder)) == 1
+        again = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+        assert again.returncode == 0, again.stderr[-3000:]
+        assert "episode 0" not in again.stdout and "episode 1" in again.stdout
+        rows = results.read_episodes(folder)
+        assert [r["episode"] for r in rows] == [0, 1] and results.read_eval(folder).complete
+        # a third run of the same command finds the finished record and writes nothing
+        stamps = {p.name: p.stat().st_mtime_ns for p in folder.iterdir()}
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0 and done.stdout.strip() == folder.name
+        assert {p.name: p.stat().st_mtime_ns for p in folder.iterdir()} == stamps
+    finally:
+        server.stop()

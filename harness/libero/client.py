@@ -6,23 +6,27 @@
 Needs only numpy, msgpack, websockets and pyyaml from the harness side (the project is installed
 there with --no-deps by `thaw env libero`), plus hf-libero. Episode e of a task starts from
 LIBERO's fixed init state e (mod their number), so every checkpoint and seed faces the same
-scenes; the evaluation seed only drives the policy's sampling noise. One eval record per run,
-one line per finished episode (a killed run keeps them), the same schema as `thaw eval`.
+scenes; the evaluation seed only drives the policy's sampling noise. The run folder is written
+by harness.eval.records, as `thaw eval` writes its own: one line per finished episode, and the
+same command run again after a kill resumes where it stopped.
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import json
 import os
+import socket
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from harness.errors import ThawError
 from harness.libero import registry
-from harness.libero.setup import assets_problem, ensure_libero_config
+from harness.libero.setup import assets_problem
 
 
 def _seed(*parts: object) -> int:
@@ -62,52 +66,88 @@ def run_episode(env, policy, init_state, instruction: str, max_steps: int, views
     return {"success": success, "steps": steps, "return": None, "wall_s": time.perf_counter() - t0}
 
 
+def episode_plan(suites: list[registry.LiberoSuite], picked: list[str] | None, episodes: int):
+    """(suite, task index, task name, episode) in run order; task names are unique across suites."""
+    return [(suite, t, suite.tasks[t], e) for suite in suites
+            for t in ([suite.task_index(p) for p in picked] if picked else range(suite.n_tasks))
+            for e in range(episodes)]
+
+
+def eval_spec(args: argparse.Namespace, plan) -> dict:
+    """What fixes the outcomes; a re-run into the same folder must match it (harness.eval.records)."""
+    return {"checkpoint_id": args.checkpoint_id, "benchmark": registry.BENCHMARK,
+            "tasks": sorted({f"{suite.name}/{name}" for suite, _, name, _ in plan}),
+            "episodes_per_task": args.episodes, "replan_every": args.replan,
+            "max_steps": {suite.name: suite.max_steps for suite, *_ in plan}, "image_size": args.image_size,
+            "eval_seed": args.seed}
+
+
+def default_run_id(spec: dict, slot: str) -> str:
+    """Deterministic, like `thaw eval`'s: running the same command again resumes the same folder."""
+    digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:8]
+    return f"eval-{spec['checkpoint_id']}-libero-s{spec['eval_seed']}-{slot}-{digest}"
+
+
 def evaluate(args: argparse.Namespace) -> str:
     from harness import results
-    from harness.eval.client import PolicyClient
+    from harness.eval import records
 
-    ensure_libero_config()
-    problem = assets_problem()
+    if args.episodes < 1 or args.replan < 1:
+        raise ThawError("--episodes and --replan must be >= 1")
+    suites = registry.resolve_suites(args.suites.split(",") if args.suites else ())
+    plan = episode_plan(suites, args.tasks.split(",") if args.tasks else None, args.episodes)
+    spec = eval_spec(args, plan)
+    run_id = args.run_id or default_run_id(spec, args.slot)
+    out = Path(args.out)
+    if records.is_complete(results.run_dir(out, run_id)):
+        return run_id
+    problem = assets_problem()  # also writes LIBERO's config, so its import asks nothing
     if problem:
-        raise SystemExit(problem)
+        raise ThawError(problem)
     from libero.libero import benchmark, get_libero_path
     from libero.libero.envs import OffScreenRenderEnv
 
-    suites = registry.resolve_suites(args.suites.split(",") if args.suites else ())
-    tasks = [int(t) for t in args.tasks.split(",")] if args.tasks else list(range(registry.TASKS_PER_SUITE))
-    out = Path(args.out)
-    run_id = args.run_id or results.new_run_id("eval")
+    from harness.eval.client import PolicyClient
+
     with PolicyClient(args.url) as policy:
         meta = policy.metadata
         views = tuple(v for v in meta.get("views", registry.VIEWS) if v in registry.VIEW_KEYS) or registry.VIEWS
-        results.write_run(out, results.RunRecord(run_id, "eval", config=meta.get("config", {}),
-                                                 tags={"benchmark": registry.BENCHMARK, **dict(args.tag)},
-                                                 checkpoint={"id": args.checkpoint_id}))
+        run = results.RunRecord(run_id, "eval", config=meta.get("config", {}),
+                                tags={"benchmark": registry.BENCHMARK, **dict(args.tag)},
+                                checkpoint={"id": args.checkpoint_id})
         record = results.EvalRecord(run_id, args.checkpoint_id, registry.BENCHMARK, args.seed, args.slot,
-                                    device={"client": "harness.libero.client", "mujoco_gl": os.environ.get("MUJOCO_GL")},
+                                    device={"client": "harness.libero.client", "host": socket.gethostname(),
+                                            "mujoco_gl": os.environ.get("MUJOCO_GL")},
                                     episodes_per_task=args.episodes, complete=False)
-        results.write_eval(out, record)
-        bench = benchmark.get_benchmark_dict()
-        for suite in suites:
-            s = bench[suite.name]()
-            for t in tasks:
-                task = s.get_task(t)
-                init_states = s.get_task_init_states(t)
-                bddl = os.path.join(get_libero_path("bddl_files"), task.problem_folder, task.bddl_file)
-                env = OffScreenRenderEnv(bddl_file_name=bddl, camera_heights=args.image_size,
-                                         camera_widths=args.image_size)
-                env.seed(0)
-                try:
-                    for e in range(args.episodes):
-                        row = run_episode(env, policy, init_states[e % len(init_states)], task.language,
-                                          suite.max_steps, views, args.replan, _seed("policy", args.seed, task.name, e))
-                        results.append_episodes(out, run_id, [{"task": task.name, "suite": suite.name, "episode": e,
-                                                               "seed": e, **row}])
-                        print(f"{suite.name} task {t} episode {e}: {'success' if row['success'] else 'failure'} "
-                              f"in {row['steps']} steps", flush=True)
-                finally:
-                    env.close()
-        results.write_eval(out, results.EvalRecord(**{**record.__dict__, "complete": True}))
+        done = records.open_run(out, run, record, spec)
+        bench, env, env_key = benchmark.get_benchmark_dict(), None, None
+        try:
+            for suite, t, name, e in plan:
+                if (name, e) in done:
+                    continue
+                if env_key != (suite.name, t):
+                    if env is not None:
+                        env.close()
+                    s = bench[suite.name]()
+                    task = s.get_task(t)
+                    if task.name != name:  # another LIBERO release: its numbers are not the paper's
+                        raise ThawError(f"LIBERO's {suite.name} task {t} is '{task.name}', the registry says "
+                                        f"'{name}': this LIBERO is not the release the protocol is defined on")
+                    init_states = s.get_task_init_states(t)
+                    bddl = os.path.join(get_libero_path("bddl_files"), task.problem_folder, task.bddl_file)
+                    env = OffScreenRenderEnv(bddl_file_name=bddl, camera_heights=args.image_size,
+                                             camera_widths=args.image_size)
+                    env.seed(0)
+                    env_key = (suite.name, t)
+                row = run_episode(env, policy, init_states[e % len(init_states)], task.language, suite.max_steps,
+                                  views, args.replan, _seed("policy", args.seed, name, e))
+                records.append(out, run_id, {"task": name, "suite": suite.name, "episode": e, "seed": e, **row})
+                print(f"{suite.name} task {t} episode {e}: {'success' if row['success'] else 'failure'} "
+                      f"in {row['steps']} steps", flush=True)
+        finally:
+            if env is not None:
+                env.close()
+        records.finish(out, record, [(name, e) for _, _, name, e in plan])
     return run_id
 
 
@@ -117,16 +157,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="results store root")
     p.add_argument("--checkpoint-id", required=True)
     p.add_argument("--suites", help=f"comma-separated (default: all of {', '.join(registry.SUITES)})")
-    p.add_argument("--tasks", help="comma-separated task indices in each suite (default: all 10)")
+    p.add_argument("--tasks", help="comma-separated task indices or names in each suite (default: all 10)")
     p.add_argument("--episodes", type=int, default=registry.EPISODES_PER_TASK)
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (policy sampling)")
     p.add_argument("--slot", default="local", help="device slot recorded with the run")
     p.add_argument("--replan", type=int, default=5, help="actions executed per policy call")
     p.add_argument("--image-size", type=int, default=256)
-    p.add_argument("--run-id")
+    p.add_argument("--run-id", help="results folder name (default: derived from the arguments, so a re-run resumes)")
     p.add_argument("--tag", action="append", default=[], type=lambda s: tuple(s.split("=", 1)))
     args = p.parse_args(argv)
-    print(evaluate(args))
+    try:
+        print(evaluate(args))
+    except ThawError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 
