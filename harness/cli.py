@@ -193,9 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_eval(verbs, bench_verbs)  # `thaw eval`, `thaw serve`, `thaw bench eval|policy|serve`
 
-    from harness.libero.cli import register as register_env
+    from harness.env_cli import register as register_env
 
-    register_env(verbs)  # `thaw env libero`
+    register_env(verbs)  # `thaw env libero|robocasa-gr1`
 
     for entry in sorted(entry_points(group="thaw.commands"), key=lambda e: e.name):
         try:

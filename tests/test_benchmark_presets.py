@@ -5,7 +5,7 @@ import pytest
 from harness.config import load_config
 from harness.errors import ThawError
 from harness.libero import registry as libero
-from harness.sim import robocasa
+from harness.robocasa import registry as robocasa
 
 
 @pytest.mark.parametrize("preset,benchmark,state,action,views", [
@@ -32,5 +32,5 @@ def test_robocasa_gr1_has_the_24_paper_environments():
 def test_robocasa_missing_says_what_to_do():
     if robocasa.available():
         pytest.skip("robocasa is installed here")
-    with pytest.raises(ThawError, match="not on PyPI"):
+    with pytest.raises(ThawError, match="thaw env robocasa-gr1"):
         robocasa.require()

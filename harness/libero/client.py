@@ -14,10 +14,7 @@ same command run again after a kill resumes where it stopped.
 from __future__ import annotations
 
 import argparse
-import hashlib
-import json
 import os
-import socket
 import sys
 import time
 from pathlib import Path
@@ -25,12 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from harness.errors import ThawError
+from harness.eval import bench_client
 from harness.libero import registry
 from harness.libero.setup import assets_problem
-
-
-def _seed(*parts: object) -> int:
-    return int.from_bytes(hashlib.sha256("/".join(map(str, parts)).encode()).digest()[:4], "little") >> 1
 
 
 def _axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
@@ -82,24 +76,16 @@ def eval_spec(args: argparse.Namespace, plan) -> dict:
             "eval_seed": args.seed}
 
 
-def default_run_id(spec: dict, slot: str) -> str:
-    """Deterministic, like `thaw eval`'s: running the same command again resumes the same folder."""
-    digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:8]
-    return f"eval-{spec['checkpoint_id']}-libero-s{spec['eval_seed']}-{slot}-{digest}"
-
-
 def evaluate(args: argparse.Namespace) -> str:
-    from harness import results
     from harness.eval import records
 
-    if args.episodes < 1 or args.replan < 1:
-        raise ThawError("--episodes and --replan must be >= 1")
+    bench_client.check_counts(args)
     suites = registry.resolve_suites(args.suites.split(",") if args.suites else ())
     plan = episode_plan(suites, args.tasks.split(",") if args.tasks else None, args.episodes)
     spec = eval_spec(args, plan)
-    run_id = args.run_id or default_run_id(spec, args.slot)
+    run_id = args.run_id or bench_client.default_run_id(spec, "libero", args.slot)
     out = Path(args.out)
-    if records.is_complete(results.run_dir(out, run_id)):
+    if bench_client.is_complete(args, run_id):
         return run_id
     problem = assets_problem()  # also writes LIBERO's config, so its import asks nothing
     if problem:
@@ -112,14 +98,7 @@ def evaluate(args: argparse.Namespace) -> str:
     with PolicyClient(args.url) as policy:
         meta = policy.metadata
         views = tuple(v for v in meta.get("views", registry.VIEWS) if v in registry.VIEW_KEYS) or registry.VIEWS
-        run = results.RunRecord(run_id, "eval", config=meta.get("config", {}),
-                                tags={"benchmark": registry.BENCHMARK, **dict(args.tag)},
-                                checkpoint={"id": args.checkpoint_id})
-        record = results.EvalRecord(run_id, args.checkpoint_id, registry.BENCHMARK, args.seed, args.slot,
-                                    device={"client": "harness.libero.client", "host": socket.gethostname(),
-                                            "mujoco_gl": os.environ.get("MUJOCO_GL")},
-                                    episodes_per_task=args.episodes, complete=False)
-        done = records.open_run(out, run, record, spec)
+        record, done = bench_client.open_run(args, run_id, registry.BENCHMARK, "harness.libero.client", meta, spec)
         bench, env, env_key = benchmark.get_benchmark_dict(), None, None
         try:
             for suite, t, name, e in plan:
@@ -140,7 +119,7 @@ def evaluate(args: argparse.Namespace) -> str:
                     env.seed(0)
                     env_key = (suite.name, t)
                 row = run_episode(env, policy, init_states[e % len(init_states)], task.language, suite.max_steps,
-                                  views, args.replan, _seed("policy", args.seed, name, e))
+                                  views, args.replan, bench_client.stable_seed("policy", args.seed, name, e))
                 records.append(out, run_id, {"task": name, "suite": suite.name, "episode": e, "seed": e, **row})
                 print(f"{suite.name} task {t} episode {e}: {'success' if row['success'] else 'failure'} "
                       f"in {row['steps']} steps", flush=True)
@@ -153,25 +132,11 @@ def evaluate(args: argparse.Namespace) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m harness.libero.client", description=__doc__.split("\n")[0])
-    p.add_argument("--url", default="ws://127.0.0.1:8000")
-    p.add_argument("--out", required=True, help="results store root")
-    p.add_argument("--checkpoint-id", required=True)
+    bench_client.add_arguments(p, registry.EPISODES_PER_TASK, 5)
     p.add_argument("--suites", help=f"comma-separated (default: all of {', '.join(registry.SUITES)})")
     p.add_argument("--tasks", help="comma-separated task indices or names in each suite (default: all 10)")
-    p.add_argument("--episodes", type=int, default=registry.EPISODES_PER_TASK)
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (policy sampling)")
-    p.add_argument("--slot", default="local", help="device slot recorded with the run")
-    p.add_argument("--replan", type=int, default=5, help="actions executed per policy call")
     p.add_argument("--image-size", type=int, default=256)
-    p.add_argument("--run-id", help="results folder name (default: derived from the arguments, so a re-run resumes)")
-    p.add_argument("--tag", action="append", default=[], type=lambda s: tuple(s.split("=", 1)))
-    args = p.parse_args(argv)
-    try:
-        print(evaluate(args))
-    except ThawError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    return bench_client.run_cli(evaluate, p, argv)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,82 @@
+"""What the benchmark clients share: the LIBERO and RoboCasa-GR1 clients run in their benchmark's
+own environment and ask `thaw serve` for actions, and both write their run folder the way
+`thaw eval` does (harness.eval.records).
+
+Only the standard library, numpy and harness modules of the same weight are imported here,
+because these clients run where the harness's own dependencies are not installed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import socket
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from harness.errors import ThawError
+
+
+def stable_seed(*parts: object) -> int:
+    """A 31-bit seed fixed by its parts (the same on every machine and Python)."""
+    return int.from_bytes(hashlib.sha256("/".join(map(str, parts)).encode()).digest()[:4], "little") >> 1
+
+
+def default_run_id(spec: dict, short: str, slot: str) -> str:
+    """Deterministic, like `thaw eval`'s: running the same command again resumes the same folder."""
+    digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:8]
+    return f"eval-{spec['checkpoint_id']}-{short}-s{spec['eval_seed']}-{slot}-{digest}"
+
+
+def add_arguments(p: argparse.ArgumentParser, episodes: int, replan: int) -> None:
+    p.add_argument("--url", default="ws://127.0.0.1:8000")
+    p.add_argument("--out", required=True, help="results store root")
+    p.add_argument("--checkpoint-id", required=True)
+    p.add_argument("--episodes", type=int, default=episodes, help=f"per task (default {episodes})")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (policy sampling)")
+    p.add_argument("--slot", default="local", help="device slot recorded with the run")
+    p.add_argument("--replan", type=int, default=replan, help=f"actions executed per policy call (default {replan})")
+    p.add_argument("--run-id", help="results folder name (default: derived from the arguments, so a re-run resumes)")
+    p.add_argument("--tag", action="append", default=[], type=lambda s: tuple(s.split("=", 1)),
+                   help="KEY=VALUE recorded with the run (repeatable)")
+
+
+def check_counts(args: argparse.Namespace) -> None:
+    if args.episodes < 1 or args.replan < 1:
+        raise ThawError("--episodes and --replan must be >= 1")
+
+
+def is_complete(args: argparse.Namespace, run_id: str) -> bool:
+    from harness import results
+    from harness.eval import records
+
+    return records.is_complete(results.run_dir(Path(args.out), run_id))
+
+
+def open_run(args: argparse.Namespace, run_id: str, benchmark: str, client: str, meta: dict, spec: dict,
+             **device: object):
+    """Create or reopen the run folder -> (its EvalRecord, the (task, episode) keys already finished)."""
+    from harness import results
+    from harness.eval import records
+
+    run = results.RunRecord(run_id, "eval", config=meta.get("config", {}), tags={"benchmark": benchmark,
+                            **dict(args.tag)}, checkpoint={"id": args.checkpoint_id})
+    record = results.EvalRecord(run_id, args.checkpoint_id, benchmark, args.seed, args.slot,
+                                device={"client": client, "host": socket.gethostname(),
+                                        "mujoco_gl": os.environ.get("MUJOCO_GL"), **device},
+                                episodes_per_task=args.episodes, complete=False)
+    return record, records.open_run(Path(args.out), run, record, spec)
+
+
+def run_cli(evaluate: Callable[[argparse.Namespace], str], p: argparse.ArgumentParser, argv) -> int:
+    """Parse, evaluate, print the run id; a user's mistake is one line on stderr and exit code 2."""
+    args = p.parse_args(argv)
+    try:
+        print(evaluate(args))
+    except ThawError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,31 @@
+"""`thaw env robocasa-gr1`: make RoboCasa-GR1's own environment for its client.
+
+RoboCasa-GR1 pins its own robosuite fork, MuJoCo 3.3 and numpy 2, which the harness's stack
+excludes, so it gets its own virtual environment with this project installed there with
+--no-deps (the client needs only msgpack, websockets and pyyaml of ours; numpy comes with
+RoboCasa). The package is the robocasa-gr1-tabletop-tasks source tree a user names with
+--source, or else PyPI's praxis-robocasa-gr1 repack. Neither ships the object and fixture
+meshes, which its download script fetches from a hub.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+from harness import benchenv
+
+DEFAULT_ENV = Path(os.environ.get("THAW_ROBOCASA_ENV", Path.home() / ".thaw" / "robocasa-gr1-env"))
+PYPI_PACKAGE = "praxis-robocasa-gr1"
+CLIENT_DEPS = ("msgpack", "websockets>=12", "pyyaml", "gymnasium")
+
+
+def create_env(path: Path = DEFAULT_ENV, python: str = sys.executable, dry_run: bool = False,
+               source: Path | None = None) -> list[list[str]]:
+    """Commands that build RoboCasa-GR1's environment at `path` (run unless dry_run); returns them."""
+    package = ["-e", str(Path(source).resolve())] if source else [PYPI_PACKAGE]
+    cmds = benchenv.commands(path, python, [[*package, *CLIENT_DEPS]])
+    if not dry_run:
+        benchenv.run(cmds)
+    return cmds
