@@ -9,13 +9,12 @@
 
 from __future__ import annotations
 
-import difflib
 import re
 from dataclasses import dataclass
 
 import pandas as pd
 
-from harness.errors import ThawError
+from harness.errors import ThawError, did_you_mean
 
 _PATTERN = re.compile(r"^\s*([A-Za-z0-9_.\-]+)\s*(!=|>=|<=|=|>|<|\s+in\s+)\s*(.*?)\s*$")
 
@@ -66,8 +65,7 @@ def mask(frame: pd.DataFrame, filters: list[Filter | str], what: str = "filter")
             if frame.empty:
                 return pd.Series(False, index=frame.index)
             known = sorted(str(c) for c in frame.columns if not str(c).startswith("device."))
-            near = difflib.get_close_matches(f.key, known, n=1, cutoff=0.6)
-            hint = f" (did you mean '{near[0]}'?)" if near else ""
+            hint = did_you_mean(f.key, known)
             raise ThawError(f"{what} '{f}' names key '{f.key}', which no run in the results has{hint}")
         col = frame[f.key]
         if f.op in ("=", "!="):

@@ -18,7 +18,7 @@ from typing import Any, Literal, Union
 import yaml
 
 from harness.config_schema import RunConfig
-from harness.errors import ConfigError
+from harness.errors import ConfigError, did_you_mean
 
 PRESET_DIR = Path(__file__).parent / "presets"
 
@@ -71,8 +71,7 @@ def preset_dict(name: str, _seen: tuple[str, ...] = ()) -> dict[str, Any]:
     """A preset as a raw mapping, with its `base:` chain merged in (base first)."""
     files = _preset_files()
     if name not in files:
-        near = difflib.get_close_matches(name, files, n=1)
-        hint = f" (did you mean '{near[0]}'?)" if near else f"; known presets: {', '.join(files)}"
+        hint = did_you_mean(name, files, f"; known presets: {', '.join(files)}")
         raise ConfigError(f"unknown preset '{name}'{hint}")
     if name in _seen:
         raise ConfigError(f"preset '{name}' inherits from itself through {' -> '.join(_seen)}")
@@ -146,8 +145,7 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     if origin is Literal:
         choices = typing.get_args(tp)
         if value not in choices:
-            near = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1)
-            hint = f" (did you mean '{near[0]}'?)" if near else ""
+            hint = did_you_mean(str(value), [str(c) for c in choices])
             raise ConfigError(f"{where} must be one of {', '.join(map(repr, choices))}, got {value!r}{hint}")
         return value
     if origin is tuple:

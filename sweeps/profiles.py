@@ -8,13 +8,13 @@ job's resources are the eval stage's, overlaid by its slot's, overlaid by the sp
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from harness.errors import did_you_mean
 from sweeps.spec import STAGES, SpecError
 
 PROFILE_DIR = Path(__file__).parent / "profiles"
@@ -52,8 +52,7 @@ def _resources(where: str, body: Any) -> dict[str, Any]:
         raise SpecError(f"{where} must be a mapping of resources")
     for key in body:
         if key not in RESOURCE_KEYS:
-            near = difflib.get_close_matches(key, RESOURCE_KEYS, n=1)
-            hint = f" (did you mean '{near[0]}'?)" if near else f"; valid: {', '.join(RESOURCE_KEYS)}"
+            hint = did_you_mean(key, RESOURCE_KEYS, f"; valid: {', '.join(RESOURCE_KEYS)}")
             raise SpecError(f"{where}: unknown resource '{key}'{hint}")
     return dict(body)
 

@@ -31,7 +31,7 @@ from typing import Any
 
 import yaml
 
-from harness.errors import ThawError
+from harness.errors import ThawError, did_you_mean
 
 SPEC_DIR = Path(__file__).parent / "specs"
 TOP_KEYS = ("name", "description", "table", "study", "base", "set", "axes", "include", "exclude",
@@ -84,10 +84,7 @@ def resolve_spec_path(name_or_path: str | Path) -> Path:
     specs = list_specs()
     if str(name_or_path) in specs:
         return specs[str(name_or_path)]
-    import difflib
-
-    near = difflib.get_close_matches(str(name_or_path), specs, n=1)
-    hint = f" (did you mean '{near[0]}'?)" if near else f"; shipped specs: {', '.join(specs)}"
+    hint = did_you_mean(str(name_or_path), specs, f"; shipped specs: {', '.join(specs)}")
     raise SpecError(f"no sweep spec '{name_or_path}': not a file and not a shipped spec{hint}")
 
 
@@ -143,10 +140,7 @@ def parse_spec(data: dict[str, Any], path: str = "<spec>") -> SweepSpec:
         raise SpecError(f"{path}: a sweep spec must be a mapping")
     unknown = [k for k in data if k not in TOP_KEYS]
     if unknown:
-        import difflib
-
-        near = difflib.get_close_matches(unknown[0], TOP_KEYS, n=1)
-        hint = f" (did you mean '{near[0]}'?)" if near else f"; valid keys: {', '.join(TOP_KEYS)}"
+        hint = did_you_mean(unknown[0], TOP_KEYS, f"; valid keys: {', '.join(TOP_KEYS)}")
         raise SpecError(f"{path}: unknown spec key '{unknown[0]}'{hint}")
     for key in ("name", "base"):
         if not isinstance(data.get(key), str) or not data[key]:

@@ -11,12 +11,11 @@ A variant is part of the evaluation's identity (its run id and records), like th
 from __future__ import annotations
 
 import contextlib
-import difflib
 import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from harness.errors import ThawError
+from harness.errors import ThawError, did_you_mean
 
 PERTURBATIONS = ("none", "camera", "lighting", "distractor")
 CAMERA_SHIFT = np.array([0.05, -0.05, 0.04])  # metres, world frame
@@ -29,8 +28,7 @@ DISTRACTORS = (  # (offset from the table centre or first bin, half size, rgba)
 
 def check_perturbation(name: str) -> str:
     if name not in PERTURBATIONS:
-        near = difflib.get_close_matches(name, PERTURBATIONS, n=1)
-        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        hint = did_you_mean(name, PERTURBATIONS)
         raise ThawError(f"unknown perturbation '{name}'{hint}; valid: {', '.join(PERTURBATIONS)}")
     return name
 

@@ -10,10 +10,9 @@ init states against it.
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass
 
-from harness.errors import ThawError
+from harness.errors import ThawError, did_you_mean
 
 BENCHMARK = "libero"
 EPISODES_PER_TASK = 50  # the paper: 4 suites x 10 tasks x 50 episodes, from LIBERO's fixed init states
@@ -49,8 +48,7 @@ class LiberoSuite:
                 raise ThawError(f"task index {i} is out of range for {self.name}: 0..{self.n_tasks - 1}")
             return i
         if task not in self.tasks:
-            near = difflib.get_close_matches(task, self.tasks, n=1)
-            hint = f" (did you mean '{near[0]}'?)" if near else ""
+            hint = did_you_mean(task, self.tasks)
             raise ThawError(f"'{task}' is not a task of {self.name}{hint}; give an index 0..{self.n_tasks - 1} or a name")
         return self.tasks.index(task)
 
@@ -90,8 +88,7 @@ SUITES: dict[str, LiberoSuite] = {
 
 def get_suite(name: str) -> LiberoSuite:
     if name not in SUITES:
-        near = difflib.get_close_matches(name, SUITES, n=1)
-        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        hint = did_you_mean(name, SUITES)
         raise ThawError(f"unknown LIBERO suite '{name}'{hint}; valid suites: {', '.join(SUITES)}")
     return SUITES[name]
 

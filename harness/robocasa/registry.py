@@ -13,10 +13,9 @@ settings for this benchmark (720 and 12).
 
 from __future__ import annotations
 
-import difflib
 import importlib.util
 
-from harness.errors import ThawError
+from harness.errors import ThawError, did_you_mean
 
 BENCHMARK = "robocasa-gr1"
 EPISODES_PER_TASK = 20
@@ -52,8 +51,7 @@ def env_id(task: str) -> str:
 
 def get_task(name: str) -> str:
     if name not in TASKS:
-        near = difflib.get_close_matches(name, TASKS, n=1)
-        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        hint = did_you_mean(name, TASKS)
         raise ThawError(f"unknown RoboCasa-GR1 task '{name}'{hint}; {len(TASKS)} valid tasks, e.g. {TASKS[0]}")
     return name
 

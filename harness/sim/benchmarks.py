@@ -7,13 +7,12 @@ Suites are imported lazily: naming one must not import robosuite.
 
 from __future__ import annotations
 
-import difflib
 import importlib
 from dataclasses import dataclass
 from functools import cached_property
 from types import ModuleType
 
-from harness.errors import ThawError
+from harness.errors import ThawError, did_you_mean
 
 
 @dataclass(frozen=True)
@@ -75,8 +74,7 @@ BENCHMARKS: dict[str, Benchmark] = {
 
 def get_benchmark(name: str) -> Benchmark:
     if name not in BENCHMARKS:
-        near = difflib.get_close_matches(name, BENCHMARKS, n=1)
-        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        hint = did_you_mean(name, BENCHMARKS)
         raise ThawError(f"unknown simulated benchmark '{name}'{hint}; valid: {', '.join(BENCHMARKS)} "
                         "(libero and robocasa-gr1 run in their own client against `thaw serve`)")
     return BENCHMARKS[name]

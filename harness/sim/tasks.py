@@ -7,10 +7,9 @@ plus one expert.
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass, field
 
-from harness.errors import ThawError
+from harness.errors import ThawError, did_you_mean
 
 SUITE = "tabletop-mini"
 CONTROL_HZ = 20
@@ -73,8 +72,7 @@ TASKS: dict[str, TaskSpec] = {
 def lookup_task(suite: str, tasks: dict[str, TaskSpec], name: str) -> TaskSpec:
     """A task of `suite` by name; an unknown name lists the valid ones (shared by every suite)."""
     if name not in tasks:
-        near = difflib.get_close_matches(name, tasks, n=1)
-        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        hint = did_you_mean(name, tasks)
         raise ThawError(f"unknown task '{name}' in suite {suite}{hint}; valid tasks: {', '.join(tasks)}")
     return tasks[name]
 

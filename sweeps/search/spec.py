@@ -21,7 +21,6 @@ anything runs, with the same messages as `thaw config`.
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,7 +29,7 @@ import yaml
 
 from harness.config import apply_overrides, from_dict, load_config, preset_dict
 from harness.config_schema import RunConfig
-from harness.errors import ConfigError, ThawError
+from harness.errors import ConfigError, ThawError, did_you_mean
 
 SPEC_DIR = Path(__file__).parent / "specs"
 TYPES = ("float", "int", "categorical")
@@ -96,8 +95,7 @@ class SearchSpec:
 
 def _one_of(value, options, where) -> str:
     if value not in options:
-        near = difflib.get_close_matches(str(value), options, n=1)
-        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        hint = did_you_mean(str(value), options)
         raise SearchSpecError(f"{where} must be one of {', '.join(options)}, got {value!r}{hint}")
     return value
 
@@ -146,8 +144,7 @@ def load_search_spec(name_or_path: str | Path) -> SearchSpec:
         raise SearchSpecError(f"{where}: a search spec must be a mapping")
     for k in data:
         if k not in SPEC_KEYS:
-            near = difflib.get_close_matches(k, SPEC_KEYS, n=1)
-            raise SearchSpecError(f"{where}: unknown key '{k}'" + (f" (did you mean '{near[0]}'?)" if near else ""))
+            raise SearchSpecError(f"{where}: unknown key '{k}'{did_you_mean(k, SPEC_KEYS)}")
     space = data.get("space") or {}
     if not isinstance(space, dict) or not space:
         raise SearchSpecError(f"{where}: space must name at least one config key to search")
