@@ -148,6 +148,9 @@ class EvalConfig:
     perturbation: str = "none"  # none | camera | lighting | distractor (see harness.eval.perturb)
     video_episodes: int = 0  # write an mp4 of the first N episodes per task
     device: str = "auto"  # torch device of the policy: auto = cuda when available, else cpu
+    # libero / robocasa-gr1: the python of the benchmark's own environment that runs its client
+    # ("" = the one `thaw env <benchmark>` makes by default)
+    client_python: str = ""
 
 
 @dataclass(frozen=True)

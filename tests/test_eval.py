@@ -177,9 +177,11 @@ def test_bad_inputs_are_refused_with_one_clear_line(tmp_path):
         evaluate(cfg, str(folder), 0, "local-a", tmp_path / "out")
     with pytest.raises(ThawError, match="valid tasks: lift, stack, can-to-bin"):
         evaluate(eval_cfg(tasks=("lfit",)), "scripted:random", 0, "local-a", tmp_path / "out")
-    with pytest.raises(ThawError, match="valid: tabletop-mini"):
-        from dataclasses import replace
+    from dataclasses import replace
 
+    with pytest.raises(ThawError, match="valid: tabletop-mini, gr1-tabletop .in-process., libero, robocasa-gr1"):
+        evaluate(replace(cfg, data=replace(cfg.data, benchmark="liberro")), "scripted:random", 0, "a", tmp_path)
+    with pytest.raises(ThawError, match="libero evaluates trained checkpoints through its client"):
         evaluate(replace(cfg, data=replace(cfg.data, benchmark="libero")), "scripted:random", 0, "a", tmp_path)
     with pytest.raises(ThawError, match="valid: none, camera, lighting, distractor"):
         evaluate(eval_cfg(cfg, perturbation="fog"), "scripted:random", 0, "local-a", tmp_path / "out")

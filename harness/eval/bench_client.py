@@ -31,6 +31,16 @@ def default_run_id(spec: dict, short: str, slot: str) -> str:
     return f"eval-{spec['checkpoint_id']}-{short}-s{spec['eval_seed']}-{slot}-{digest}"
 
 
+def _tag(text: str) -> tuple[str, object]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"--tag {text!r}: expected KEY=VALUE")
+    key, value = text.split("=", 1)
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
 def add_arguments(p: argparse.ArgumentParser, episodes: int, replan: int) -> None:
     p.add_argument("--url", default="ws://127.0.0.1:8000")
     p.add_argument("--out", required=True, help="results store root")
@@ -40,8 +50,8 @@ def add_arguments(p: argparse.ArgumentParser, episodes: int, replan: int) -> Non
     p.add_argument("--slot", default="local", help="device slot recorded with the run")
     p.add_argument("--replan", type=int, default=replan, help=f"actions executed per policy call (default {replan})")
     p.add_argument("--run-id", help="results folder name (default: derived from the arguments, so a re-run resumes)")
-    p.add_argument("--tag", action="append", default=[], type=lambda s: tuple(s.split("=", 1)),
-                   help="KEY=VALUE recorded with the run (repeatable)")
+    p.add_argument("--tag", action="append", default=[], type=_tag,
+                   help="KEY=VALUE recorded with the run (repeatable; VALUE is read as JSON when it parses)")
 
 
 def check_counts(args: argparse.Namespace) -> None:

@@ -17,7 +17,7 @@ from harness import results
 from harness.config import config_to_dict
 from harness.config_schema import RunConfig
 from harness.errors import ThawError
-from harness.eval import records
+from harness.eval import external, records
 from harness.eval.episodes import episode_list, shard_items
 from harness.eval.executor import EpisodeExecutor, EpisodeSpec
 from harness.eval.fingerprint import device_fingerprint
@@ -27,7 +27,7 @@ from harness.sim.benchmarks import BENCHMARKS as SIM_BENCHMARKS
 from harness.sim.benchmarks import get_benchmark
 
 # Benchmarks this process can roll out itself (harness.sim.benchmarks). LIBERO and RoboCasa-GR1
-# need their own Python environments: they reach a policy through `thaw serve` (harness.eval.server).
+# need their own Python environments: harness.eval.external serves the policy to their client.
 BENCHMARKS = tuple(SIM_BENCHMARKS)
 SLOT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,40}$")
 
@@ -44,8 +44,8 @@ def resolve_device(name: str) -> str:
 
 def _check_benchmark(cfg: RunConfig) -> list[str]:
     if cfg.data.benchmark not in BENCHMARKS:
-        raise ThawError(f"unknown benchmark '{cfg.data.benchmark}' for in-process evaluation; valid: "
-                        f"{', '.join(BENCHMARKS)} (libero and robocasa-gr1 connect to `thaw serve`)")
+        raise ThawError(f"unknown benchmark '{cfg.data.benchmark}'; valid: {', '.join(BENCHMARKS)} (in-process), "
+                        f"{', '.join(external.EXTERNAL)} (through their own client)")
     bench = get_benchmark(cfg.data.benchmark)
     return [t.name for t in bench.resolve_tasks(tuple(cfg.eval.tasks) or tuple(cfg.data.tasks))]
 
@@ -105,6 +105,8 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
         raise ThawError(f"device slot {device_slot!r} must be letters, digits, '.', '_' or '-'")
     if e.episodes_per_task < 1 or e.replan_every < 1 or e.workers < 0 or e.max_batch < 1:
         raise ThawError("eval.episodes_per_task, eval.replan_every and eval.max_batch must be >= 1, eval.workers >= 0")
+    if external.is_external(cfg.data.benchmark):
+        return _evaluate_external(cfg, checkpoint, eval_seed, device_slot, Path(out_dir), dict(tags or {}))
     tasks = _check_benchmark(cfg)
     check_perturbation(e.perturbation)
     meta = _policy_meta(checkpoint)
@@ -167,6 +169,18 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
             bar.close()
     records.finish(out_dir, record, items)
     return run_id
+
+
+def _evaluate_external(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, out_dir: Path,
+                       tags: dict[str, Any]) -> str:
+    """LIBERO / RoboCasa-GR1: the same run id and folder rules, the rollouts in the benchmark's client."""
+    meta = _policy_meta(checkpoint)
+    spec = eval_spec(cfg, meta, list(cfg.eval.tasks), eval_seed)
+    run_id = base_run_id(spec, device_slot)
+    if records.is_complete(results.run_dir(out_dir, run_id)):
+        return run_id
+    return external.evaluate_external(cfg, meta, resolve_device(cfg.eval.device), eval_seed, device_slot, out_dir,
+                                      run_id, tags)
 
 
 def _write_video(path: Path, frames: list) -> None:

@@ -61,10 +61,23 @@ def run_episode(env, policy, init_state, instruction: str, max_steps: int, views
 
 
 def episode_plan(suites: list[registry.LiberoSuite], picked: list[str] | None, episodes: int):
-    """(suite, task index, task name, episode) in run order; task names are unique across suites."""
-    return [(suite, t, suite.tasks[t], e) for suite in suites
-            for t in ([suite.task_index(p) for p in picked] if picked else range(suite.n_tasks))
-            for e in range(episodes)]
+    """(suite, task index, task name, episode) in run order; task names are unique across suites.
+
+    `picked` entries are a task index or name, applied to every suite, or "suite/task" for one
+    suite's task."""
+    qualified = [p.split("/", 1) for p in picked or () if "/" in p]
+    for suite_name, _ in qualified:
+        if suite_name not in [s.name for s in suites]:
+            registry.get_suite(suite_name)  # an unknown suite: its own message
+            raise ThawError(f"--tasks names {suite_name}, which --suites leaves out")
+    plan = []
+    for suite in suites:
+        mine = [t for s, t in qualified if s == suite.name] + [p for p in picked or () if "/" not in p]
+        if picked and not mine:
+            continue
+        for t in dict.fromkeys(suite.task_index(p) for p in mine) if picked else range(suite.n_tasks):
+            plan += [(suite, t, suite.tasks[t], e) for e in range(episodes)]
+    return plan
 
 
 def eval_spec(args: argparse.Namespace, plan) -> dict:
@@ -80,8 +93,11 @@ def evaluate(args: argparse.Namespace) -> str:
     from harness.eval import records
 
     bench_client.check_counts(args)
-    suites = registry.resolve_suites(args.suites.split(",") if args.suites else ())
-    plan = episode_plan(suites, args.tasks.split(",") if args.tasks else None, args.episodes)
+    picked = args.tasks.split(",") if args.tasks else None
+    named = args.suites.split(",") if args.suites else []
+    if not named and picked and all("/" in p for p in picked):  # "suite/task" entries name their suites
+        named = list(dict.fromkeys(p.split("/", 1)[0] for p in picked))
+    plan = episode_plan(registry.resolve_suites(named), picked, args.episodes)
     spec = eval_spec(args, plan)
     run_id = args.run_id or bench_client.default_run_id(spec, "libero", args.slot)
     out = Path(args.out)
@@ -98,6 +114,7 @@ def evaluate(args: argparse.Namespace) -> str:
     with PolicyClient(args.url) as policy:
         meta = policy.metadata
         views = tuple(v for v in meta.get("views", registry.VIEWS) if v in registry.VIEW_KEYS) or registry.VIEWS
+        size = args.image_size or int(meta.get("image_size", 256))  # render at what the policy takes
         record, done = bench_client.open_run(args, run_id, registry.BENCHMARK, "harness.libero.client", meta, spec)
         bench, env, env_key = benchmark.get_benchmark_dict(), None, None
         try:
@@ -114,8 +131,7 @@ def evaluate(args: argparse.Namespace) -> str:
                                         f"'{name}': this LIBERO is not the release the protocol is defined on")
                     init_states = s.get_task_init_states(t)
                     bddl = os.path.join(get_libero_path("bddl_files"), task.problem_folder, task.bddl_file)
-                    env = OffScreenRenderEnv(bddl_file_name=bddl, camera_heights=args.image_size,
-                                             camera_widths=args.image_size)
+                    env = OffScreenRenderEnv(bddl_file_name=bddl, camera_heights=size, camera_widths=size)
                     env.seed(0)
                     env_key = (suite.name, t)
                 row = run_episode(env, policy, init_states[e % len(init_states)], task.language, suite.max_steps,
@@ -134,8 +150,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m harness.libero.client", description=__doc__.split("\n")[0])
     bench_client.add_arguments(p, registry.EPISODES_PER_TASK, 5)
     p.add_argument("--suites", help=f"comma-separated (default: all of {', '.join(registry.SUITES)})")
-    p.add_argument("--tasks", help="comma-separated task indices or names in each suite (default: all 10)")
-    p.add_argument("--image-size", type=int, default=256)
+    p.add_argument("--tasks", help="comma-separated task indices or names in each suite, or suite/task entries "
+                                   "(default: all 10 of each suite)")
+    p.add_argument("--image-size", type=int, default=None,
+                   help="rendered camera size (default: the served policy's image size)")
     return bench_client.run_cli(evaluate, p, argv)
 
 
