@@ -88,6 +88,11 @@ class DataConfig:
     # reading: feature keys, view -> dataset camera mapping ("wrist=wrist_image"), normalisation
     state_key: str = "observation.state"
     action_key: str = "action"
+    # GR00T layouts (meta/modality.json): keep these named parts, in this order (empty: all);
+    # state_sin_cos replaces each state part by its sin then its cos (RoboCasa-GR1's 58-D state)
+    state_parts: tuple[str, ...] = ()
+    action_parts: tuple[str, ...] = ()
+    state_sin_cos: bool = False
     camera_keys: tuple[str, ...] = ()
     state_norm: Literal["none", "mean_std", "min_max", "q01_q99"] = "mean_std"
     action_norm: Literal["none", "mean_std", "min_max", "q01_q99"] = "min_max"

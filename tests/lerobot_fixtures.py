@@ -104,3 +104,25 @@ def write_v2(root: Path, episodes, version="v2.1", starvla=False, fps=10) -> Pat
         }
         (root / "meta/modality.json").write_text(json.dumps(modality))
     return root
+
+
+# GR00T's GR1 humanoid layout: 44-D state and action in these parts (meta/modality.json)
+GR1_PARTS = (("left_arm", 7), ("left_hand", 6), ("left_leg", 6), ("neck", 3), ("right_arm", 7), ("right_hand", 6),
+             ("right_leg", 6), ("waist", 3))
+
+
+def write_gr1(root: Path, lengths=(6, 9), seed=0) -> Path:
+    """A GR00T-layout GR1 dataset: 44-D state/action described part by part, one ego camera."""
+    eps = make_episodes(lengths, state_dim=44, action_dim=44, seed=seed)
+    for e in eps:
+        e["state"] = (e["state"] * 2.0).astype(np.float32)  # joint angles beyond +-pi/2, as a GR1 has
+    write_v2(root, eps, starvla=True)
+    layout, i = {}, 0
+    for name, n in GR1_PARTS:
+        layout[name] = {"start": i, "end": i + n}
+        i += n
+    modality = json.loads((Path(root) / "meta/modality.json").read_text())
+    modality.update({"state": layout, "action": layout,
+                     "video": {"ego_view": {"original_key": "observation.images.image"}}})
+    (Path(root) / "meta/modality.json").write_text(json.dumps(modality))
+    return Path(root)

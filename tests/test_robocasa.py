@@ -115,3 +115,40 @@ def test_client_says_which_meshes_are_missing_or_evaluates_a_served_tiny_policy(
     rows = results.read_episodes(tmp_path / "store" / "eval-rc")
     assert [r["episode"] for r in rows] == [0, 1] and all(r["steps"] <= 40 for r in rows)
     assert results.read_eval(tmp_path / "store" / "eval-rc").complete
+
+
+def test_gr00t_layout_dataset_gives_the_58d_state_the_client_sends_and_trains(tmp_path):
+    """The RoboCasa-GR1 presets read a GR00T GR1 dataset (44-D, 8 named parts) as 58-D sin-cos
+    state and 29-D action, the same vectors the client builds from the simulator's observation."""
+    from lerobot_fixtures import GR1_PARTS, write_gr1
+
+    from harness.config import load_config
+    from harness.data.dataset import dataset_from_config
+    from harness.robocasa.client import sin_cos_state
+    from harness.train.loop import train
+
+    root = write_gr1(tmp_path / "gr1")
+    cfg = load_config("robocasa-gr1-tiny", overrides=["align.weight=0", f"data.dataset={root}", "train.steps=2",
+                                                      "train.batch_size=2", "train.per_device_batch=2",
+                                                      "track.wandb=disabled"])
+    ds = dataset_from_config(cfg)
+    ep = ds.source.episodes[0]
+    assert ep.state.shape[1] == registry.STATE_DIM and ep.action.shape[1] == registry.ACTION_DIM
+    offsets = np.cumsum([0] + [n for _, n in GR1_PARTS])
+    start = {name: int(o) for (name, _), o in zip(GR1_PARTS, offsets, strict=False)}
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(root / "data/chunk-000/episode_000000.parquet")
+    raw = np.array(table.column("observation.state").to_pylist(), dtype=np.float32)
+    raw_action = np.array(table.column("action").to_pylist(), dtype=np.float32)
+    for t in (0, len(raw) - 1):
+        obs = {f"state.{name}": raw[t, start[name]:start[name] + n] for name, n in registry.ACTION_PARTS}
+        np.testing.assert_allclose(ep.state[t], sin_cos_state(obs), rtol=1e-6, atol=1e-6)
+        expected = np.concatenate([raw_action[t, start[name]:start[name] + n] for name, n in registry.ACTION_PARTS])
+        np.testing.assert_array_equal(ep.action[t], expected)
+    with pytest.raises(Exception, match="no state part 'left_ram' .did you mean 'left_arm'"):
+        dataset_from_config(load_config("robocasa-gr1-tiny", overrides=[
+            "align.weight=0", f"data.dataset={root}", "data.state_parts=[left_ram]"]))
+    train(cfg, run_dir=tmp_path / "run", progress=False)
+    norm = json.loads(next((tmp_path / "run").rglob("normalization.json")).read_text())
+    assert len(norm["state"]["stats"]["mean"]) == 58 and len(norm["action"]["stats"]["mean"]) == 29

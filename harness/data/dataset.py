@@ -87,6 +87,8 @@ def dataset_from_config(cfg, root: str | None = None) -> FrameDataset:
     root = root or cfg.data.dataset
     if root is None:
         raise ThawError("no dataset folder: set data.dataset=PATH (make one with `thaw data generate`)")
-    source = LeRobotDataset(root, state_key=cfg.data.state_key, action_key=cfg.data.action_key)
+    d = cfg.data
+    source = LeRobotDataset(root, state_key=d.state_key, action_key=d.action_key, state_parts=d.state_parts,
+                            action_parts=d.action_parts, state_sin_cos=d.state_sin_cos)
     return FrameDataset(source, cfg.model.views, cfg.model.head.chunk, cfg.model.image_size,
                         parse_camera_map(cfg.data.camera_keys), cfg.data.state_norm, cfg.data.action_norm)

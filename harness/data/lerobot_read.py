@@ -19,6 +19,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
+from harness.data import state_layout
 from harness.data.stats import compute_stats
 from harness.data.video import read_video
 from harness.errors import ThawError
@@ -62,7 +63,7 @@ class LeRobotDataset:
     """A LeRobot dataset on disk, read with pyarrow and PyAV (no `lerobot` dependency)."""
 
     def __init__(self, root: str | Path, state_key: str = "observation.state", action_key: str = "action",
-                 cache_episodes: int = 64):
+                 cache_episodes: int = 64, state_parts=(), action_parts=(), state_sin_cos: bool = False):
         self.root = Path(root)
         if not self.root.is_dir():
             raise ThawError(f"dataset folder '{self.root}' does not exist")
@@ -81,6 +82,11 @@ class LeRobotDataset:
         self.state_key, self.action_key = state_key, action_key
         self.features = features
         self.modality = _read_json(self.root / "meta/modality.json") if (self.root / "meta/modality.json").is_file() else None
+        # GR00T layouts: keep the named parts of state/action (in the given order); sin-cos the state
+        where = f"dataset '{self.root}'"
+        self._state_slices = state_layout.part_slices(self.modality, state_parts, "state", where)
+        self._action_slices = state_layout.part_slices(self.modality, action_parts, "action", where)
+        self._state_sin_cos = bool(state_sin_cos)
         self.cameras = self._camera_names()
         self.tasks = self._read_tasks()
         self.episodes = self._read_episodes()
@@ -123,12 +129,19 @@ class LeRobotDataset:
         return EpisodeRecord(
             index=int(row["episode_index"]),
             length=table.num_rows,
-            state=_vectors(table, self.state_key),
-            action=_vectors(table, self.action_key),
+            state=self._state(_vectors(table, self.state_key)),
+            action=state_layout.select(_vectors(table, self.action_key), self._action_slices),
             frame_index=table.column("frame_index").to_numpy().astype(np.int64),
             instructions=[self.tasks[int(i)] for i in task_ids],
             row=row,
         )
+
+    def _state(self, raw: np.ndarray) -> np.ndarray:
+        state = state_layout.select(raw, self._state_slices)
+        if not self._state_sin_cos:
+            return state
+        widths = [s.stop - s.start for s in self._state_slices] or [state.shape[1]]
+        return state_layout.sin_cos(state, widths)
 
     def _scalar_columns(self, schema_names: list[str]) -> list[str]:
         return [n for n in schema_names if self.features.get(n, {}).get("dtype") not in ("image", "video")]

@@ -6,5 +6,9 @@ model:
 data:
   benchmark: robocasa-gr1
   camera_keys: [ego=ego_view]
+  # GR00T's GR1 dataset layout (meta/modality.json): the arms+waist parts, the state as sin-cos
+  state_parts: [left_arm, right_arm, left_hand, right_hand, waist]
+  action_parts: [left_arm, right_arm, left_hand, right_hand, waist]
+  state_sin_cos: true
 eval:
   episodes_per_task: 20

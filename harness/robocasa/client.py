@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.data import state_layout
 from harness.errors import ThawError
 from harness.eval import bench_client
 from harness.robocasa import registry
@@ -32,15 +33,15 @@ ASSETS_HELP = ("RoboCasa-GR1's object and fixture meshes are not installed (they
 
 
 def sin_cos_state(obs: dict) -> np.ndarray:
-    """The 58-D state: for each part in ACTION_PARTS order, sin then cos of its joint positions."""
+    """The 58-D state: for each part in ACTION_PARTS order, sin then cos of its joint positions
+    (harness.data.state_layout, the transform the RoboCasa-GR1 presets train with)."""
     parts = []
     for name, n in registry.ACTION_PARTS:
-        key = f"state.{name}"
-        joints = np.asarray(obs[key], dtype=np.float64).reshape(-1)
+        joints = np.asarray(obs[f"state.{name}"], dtype=np.float64).reshape(-1)
         if joints.size != n:
-            raise ThawError(f"observation '{key}' has {joints.size} values, the GR1 arms+waist layout has {n}")
-        parts += [np.sin(joints), np.cos(joints)]
-    return np.concatenate(parts).astype(np.float32)
+            raise ThawError(f"observation 'state.{name}' has {joints.size} values, the GR1 arms+waist layout has {n}")
+        parts.append(joints)
+    return state_layout.sin_cos(np.concatenate(parts)[None], [n for _, n in registry.ACTION_PARTS])[0]
 
 
 def observation(obs: dict, video_key: str = registry.VIDEO_KEY) -> dict:
