@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import ThawError
+from harness.eval.fingerprint import node_name
 from harness.io import atomic_write_json
 from harness.results import iter_run_dirs, read_episodes, read_eval, read_run
 
@@ -39,7 +40,7 @@ def import_target(path: str):
 
 
 def where_am_i() -> dict[str, Any]:
-    return {"node": os.environ.get("SLURMD_NODENAME") or socket.gethostname(), "host": socket.gethostname(),
+    return {"node": node_name(), "host": socket.gethostname(),
             "job_id": os.environ.get("SLURM_JOB_ID") or os.environ.get("SUBMITIT_LOCAL_JOB_ID"),
             "array_task": os.environ.get("SLURM_ARRAY_TASK_ID"),
             "restart_count": int(os.environ.get("SLURM_RESTART_COUNT", "0") or 0)}
@@ -173,7 +174,7 @@ class AggregateStage:
         for d in cell_eval_runs(self.results_root, self.cell):
             ev, eps = read_eval(d), read_episodes(d)
             runs.append({"run_id": ev.run_id, "eval_seed": ev.eval_seed, "device_slot": ev.device_slot,
-                         # the stand-in records SLURMD_NODENAME as "node"; harness.eval's fingerprint has "host" only
+                         # records written before the fingerprint had "node" name only the host
                          "node": ev.device.get("node") or ev.device.get("host"), "episodes": len(eps),
                          "success_rate": 100.0 * sum(e["success"] for e in eps) / max(len(eps), 1)})
         if len(runs) != self.expected_runs:

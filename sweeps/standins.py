@@ -15,12 +15,12 @@ import hashlib
 import json
 import os
 import platform
-import socket
 import time
 from pathlib import Path
 from typing import Any
 
 from harness.errors import ThawError
+from harness.eval.fingerprint import node_name
 from harness.io import atomic_write_json
 from harness.results import EvalRecord, RunRecord, write_eval, write_run
 
@@ -56,7 +56,7 @@ class StandInEval:
         write_run(self.out_dir, RunRecord(run_id, "eval", config=self.config, tags={**self.tags, "standin": True},
                                           checkpoint={"id": f"ckpt-{ckpt}", "path": str(self.checkpoint_dir),
                                                       "step": step}))
-        device = {"node": os.environ.get("SLURMD_NODENAME") or socket.gethostname(), "cpu": platform.processor(),
+        device = {"node": node_name(), "cpu": platform.processor(),
                   "gpu": None, "slurm_job": os.environ.get("SLURM_JOB_ID")}
         write_eval(self.out_dir, EvalRecord(run_id, f"ckpt-{ckpt}", self.config["data"]["benchmark"], self.eval_seed,
                                             self.device_slot, device=device, episodes_per_task=2), episodes)

@@ -67,7 +67,7 @@ def test_same_checkpoint_seed_device_gives_identical_episodes(policy_dir, tmp_pa
     assert [r["actions_sha"] for r in rows_c] != [r["actions_sha"] for r in rows_a]
     rec = results.read_eval(tmp_path / "a" / a)
     assert rec.complete and rec.eval_seed == 0 and rec.device_slot == "local-a"
-    for key in ("gpu", "driver", "cuda", "torch", "cpu", "mujoco_gl", "renderer"):
+    for key in ("gpu", "driver", "cuda", "torch", "cpu", "mujoco_gl", "renderer", "node"):
         assert key in rec.device
     assert rec.device["mujoco_gl"] and "unavailable" not in rec.device["renderer"]
     run = results.read_run(tmp_path / "a" / a)
@@ -203,3 +203,14 @@ def test_cli_eval_prints_a_summary_and_bad_input_is_one_line(tmp_path, capsys):
     assert main(["eval", "scripted:random", "eval.tasks=[lfit]", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "did you mean 'lift'" in err[0] and "valid tasks: lift, stack, can-to-bin" in err[0]
+
+
+def test_fingerprint_names_the_slurm_node_the_job_ran_on(monkeypatch):
+    from harness.eval.fingerprint import device_fingerprint
+
+    monkeypatch.setenv("SLURMD_NODENAME", "node-rtx5090")
+    monkeypatch.setenv("SLURM_JOB_ID", "42")
+    fp = device_fingerprint("cpu")
+    assert fp["node"] == "node-rtx5090" and fp["slurm_job"] == "42" and fp["host"]
+    monkeypatch.delenv("SLURMD_NODENAME")
+    assert device_fingerprint("cpu")["node"] == fp["host"]

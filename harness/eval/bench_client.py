@@ -18,6 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from harness.errors import ThawError
+from harness.eval.fingerprint import node_name
 
 
 def stable_seed(*parts: object) -> int:
@@ -75,7 +76,7 @@ def open_run(args: argparse.Namespace, run_id: str, benchmark: str, client: str,
     run = results.RunRecord(run_id, "eval", config=meta.get("config", {}), tags={"benchmark": benchmark,
                             **dict(args.tag)}, checkpoint={"id": args.checkpoint_id})
     record = results.EvalRecord(run_id, args.checkpoint_id, benchmark, args.seed, args.slot,
-                                device={"client": client, "host": socket.gethostname(),
+                                device={"client": client, "host": socket.gethostname(), "node": node_name(),
                                         "mujoco_gl": os.environ.get("MUJOCO_GL"), **device},
                                 episodes_per_task=args.episodes, complete=False)
     return record, records.open_run(Path(args.out), run, record, spec)

@@ -12,6 +12,11 @@ import subprocess
 from typing import Any
 
 
+def node_name() -> str:
+    """The cluster node a job runs on (SLURM's name for it), else this machine's host name."""
+    return os.environ.get("SLURMD_NODENAME") or platform.node()
+
+
 def _cpu_model() -> str:
     try:
         for line in open("/proc/cpuinfo", encoding="utf-8"):
@@ -72,6 +77,8 @@ def device_fingerprint(torch_device: str = "cpu") -> dict[str, Any]:
         "torch_device": str(torch_device),
         "cpu": _cpu_model(),
         "host": platform.node(),
+        "node": node_name(),
+        "slurm_job": os.environ.get("SLURM_JOB_ID"),
         "mujoco": mujoco_version,
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
         "renderer": gl_renderer(),
