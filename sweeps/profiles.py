@@ -15,7 +15,7 @@ from typing import Any
 import yaml
 
 from harness.errors import did_you_mean
-from sweeps.spec import STAGES, SpecError
+from sweeps.spec import STAGES, SpecError, find_yaml
 
 PROFILE_DIR = Path(__file__).parent / "profiles"
 BACKENDS = ("local", "slurm")
@@ -58,12 +58,7 @@ def _resources(where: str, body: Any) -> dict[str, Any]:
 
 
 def load_profile(name_or_path: str | Path = "local") -> Profile:
-    p = Path(name_or_path)
-    if not p.is_file():
-        known = {q.stem: q for q in sorted(PROFILE_DIR.glob("*.yaml"))}
-        if str(name_or_path) not in known:
-            raise SpecError(f"no cluster profile '{name_or_path}' (shipped: {', '.join(known)}; or give a YAML path)")
-        p = known[str(name_or_path)]
+    p = find_yaml(name_or_path, PROFILE_DIR, "cluster profile", SpecError)
     data = yaml.safe_load(p.read_text()) or {}
     where = str(p)
     if not isinstance(data, dict):

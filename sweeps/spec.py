@@ -76,16 +76,21 @@ def list_specs() -> dict[str, Path]:
     return {p.stem: p for p in sorted(SPEC_DIR.glob("*.yaml"))}
 
 
-def resolve_spec_path(name_or_path: str | Path) -> Path:
-    """A spec by file path, or by name under sweeps/specs/."""
+def find_yaml(name_or_path: str | Path, folder: Path, what: str, error: type[Exception]) -> Path:
+    """A YAML file by path, or a shipped one by its name (the file stem) in `folder`."""
     p = Path(name_or_path)
     if p.is_file():
         return p
-    specs = list_specs()
-    if str(name_or_path) in specs:
-        return specs[str(name_or_path)]
-    hint = did_you_mean(str(name_or_path), specs, f"; shipped specs: {', '.join(specs)}")
-    raise SpecError(f"no sweep spec '{name_or_path}': not a file and not a shipped spec{hint}")
+    shipped = {q.stem: q for q in sorted(folder.glob("*.yaml"))}
+    if str(name_or_path) in shipped:
+        return shipped[str(name_or_path)]
+    hint = did_you_mean(name_or_path, shipped, f"; shipped: {', '.join(shipped)}")
+    raise error(f"no {what} '{name_or_path}': not a file and not a shipped {what}{hint}")
+
+
+def resolve_spec_path(name_or_path: str | Path) -> Path:
+    """A spec by file path, or by name under sweeps/specs/."""
+    return find_yaml(name_or_path, SPEC_DIR, "sweep spec", SpecError)
 
 
 def _label(value: Any) -> str:

@@ -30,6 +30,7 @@ import yaml
 from harness.config import apply_overrides, from_dict, load_config, preset_dict
 from harness.config_schema import RunConfig
 from harness.errors import ConfigError, ThawError, did_you_mean
+from sweeps.spec import find_yaml
 
 SPEC_DIR = Path(__file__).parent / "specs"
 TYPES = ("float", "int", "categorical")
@@ -132,12 +133,7 @@ def _check_keys(spec: SearchSpec) -> None:
 
 
 def load_search_spec(name_or_path: str | Path) -> SearchSpec:
-    p = Path(name_or_path)
-    if not p.is_file():
-        known = {q.stem: q for q in sorted(SPEC_DIR.glob("*.yaml"))}
-        if str(name_or_path) not in known:
-            raise SearchSpecError(f"no search spec '{name_or_path}' (shipped: {', '.join(known)}; or give a YAML path)")
-        p = known[str(name_or_path)]
+    p = find_yaml(name_or_path, SPEC_DIR, "search spec", SearchSpecError)
     data = yaml.safe_load(p.read_text()) or {}
     where = str(p)
     if not isinstance(data, dict):
