@@ -125,3 +125,14 @@ def test_killed_generate_subprocess_resumes_to_the_same_dataset(tmp_path):
         Episode.load(p)  # every staged file is whole
     subprocess.run([*args, "--out", str(tmp_path / "killed")], check=True, capture_output=True)
     _assert_same_dataset(LeRobotDataset(tmp_path / "killed"), LeRobotDataset(tmp_path / "clean"))
+
+
+def test_robosuite_import_notices_are_quiet_and_its_other_warnings_are_not():
+    """A fresh process that builds an env prints none of robosuite's import notices; an error
+    robosuite logs later still reaches stderr (env builds keep only its errors)."""
+    code = ("from harness.sim.env import TabletopEnv; TabletopEnv('lift').close();"
+            "from robosuite.utils.log_utils import ROBOSUITE_DEFAULT_LOGGER as log; log.error('a real problem')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "macro file" not in out.stderr and "robosuite_models" not in out.stderr
+    assert "a real problem" in out.stderr

@@ -7,6 +7,7 @@ render context exists, so data collection and evaluation see the very same pixel
 
 from __future__ import annotations
 
+import logging
 import os
 
 # MuJoCo picks its GL backend at import time; EGL works headless with Mesa, osmesa is the
@@ -17,6 +18,21 @@ os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 # value, which job launchers (submitit, SLURM without GPUs) set; render on the first device then.
 if os.environ.get("CUDA_VISIBLE_DEVICES") == "" and "MUJOCO_EGL_DEVICE_ID" not in os.environ:
     os.environ["MUJOCO_EGL_DEVICE_ID"] = "0"
+
+
+class _QuietRobosuiteImport(logging.Filter):
+    """Drop the notices robosuite logs at every import (no private macro file, optional robot
+    packages not installed): they say nothing about a run and repeat in every worker process."""
+
+    NOTICES = ("No private macro file found", "It is recommended to use a private macro file", "To setup, run:",
+               "Could not import robosuite_models", "Could not load the mink-based whole-body IK")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith(self.NOTICES)
+
+
+# robosuite's logger; the filter is in place before robosuite is first imported through here
+logging.getLogger("robosuite_logs").addFilter(_QuietRobosuiteImport())
 
 _PATCHED = False
 
