@@ -19,9 +19,51 @@ from harness.sim.tasks import ACTION_DIM, CONTROL_HZ, VIEW_CAMERAS, VIEWS, check
 class SeededRobosuiteEnv:
     """reset(seed) / step / close over a built robosuite env; subclasses build it and define _obs.
 
-    Subclasses set self.robosuite, self.spec (instructions), self.max_steps, self.instruction,
-    self.raw_obs and self.t in their constructor.
+    Subclass constructors call `_build` with their robot and cameras, then define `_obs`.
     """
+
+    def _build(self, spec, views, cameras: bool, image_size: int, max_steps: int | None, *, robot: str,
+               view_cameras: dict[str, str], control_hz: int, action_dim: int, no_camera: str) -> None:
+        """Build `spec.env_name` for `robot` the same way for every suite (see the comments)."""
+        self.spec = spec
+        self.views = tuple(views) if cameras else ()
+        self.image_size = image_size
+        self.max_steps = max_steps or spec.max_steps
+        self.control_hz = control_hz
+        self.action_dim = action_dim
+        render.use_cheap_rendering()
+        import robosuite
+        from robosuite.controllers import load_composite_controller_config
+
+        # robosuite logs every controller part it skips (GR1's BASIC config names torso, head and
+        # legs the arms-only robot lacks) at each env build; only errors matter here
+        logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+
+        cams = [view_cameras[v] for v in self.views]
+        self.robosuite = robosuite.make(
+            spec.env_name,
+            robots=robot,
+            controller_configs=load_composite_controller_config(controller="BASIC", robot=robot),
+            has_renderer=False,
+            has_offscreen_renderer=bool(cams),
+            use_camera_obs=bool(cams),
+            camera_names=cams or no_camera,
+            camera_heights=image_size,
+            camera_widths=image_size,
+            control_freq=control_hz,
+            # the wrapper owns the step limit; robosuite's horizon only must not end first
+            horizon=self.max_steps + 10,
+            ignore_done=True,
+            hard_reset=False,  # 78 ms instead of 1.8 s per reset; same physics
+            reward_shaping=False,
+            # the model itself is randomised once at build (Lift's cube size comes from env.rng):
+            # a fixed build seed makes every process, and every restart, build the same scene
+            seed=0,
+            **spec.env_kwargs,
+        )
+        self.instruction = spec.instructions[0]
+        self.raw_obs: dict[str, Any] = {}
+        self.t = 0
 
     def reset(self, seed: int, instruction: int | None = None) -> tuple[dict, dict]:
         """Seeded initial state (object placement, joint noise) and instruction phrasing."""
@@ -53,45 +95,10 @@ class SeededRobosuiteEnv:
 class TabletopEnv(SeededRobosuiteEnv):
     def __init__(self, task: str, image_size: int = 64, views: tuple[str, ...] = VIEWS, cameras: bool = True,
                  max_steps: int | None = None):
-        self.spec = get_task(task)
+        spec = get_task(task)
         check_views(views)
-        self.views = tuple(views) if cameras else ()
-        self.image_size = image_size
-        self.max_steps = max_steps or self.spec.max_steps
-        self.control_hz = CONTROL_HZ
-        self.action_dim = ACTION_DIM
-        render.use_cheap_rendering()
-        import robosuite
-        from robosuite.controllers import load_composite_controller_config
-
-        # robosuite logs every controller part it skips at each env build; only errors matter here
-        logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
-
-        cams = [VIEW_CAMERAS[v] for v in self.views]
-        self.robosuite = robosuite.make(
-            self.spec.env_name,
-            robots="Panda",
-            controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"),
-            has_renderer=False,
-            has_offscreen_renderer=bool(cams),
-            use_camera_obs=bool(cams),
-            camera_names=cams or "agentview",
-            camera_heights=image_size,
-            camera_widths=image_size,
-            control_freq=CONTROL_HZ,
-            # the wrapper owns the step limit; robosuite's horizon only must not end first
-            horizon=self.max_steps + 10,
-            ignore_done=True,
-            hard_reset=False,  # 78 ms instead of 1.8 s per reset; same physics
-            reward_shaping=False,
-            # the model itself is randomised once at build (Lift's cube size comes from env.rng):
-            # a fixed build seed makes every process, and every restart, build the same scene
-            seed=0,
-            **self.spec.env_kwargs,
-        )
-        self.instruction = self.spec.instructions[0]
-        self.raw_obs: dict[str, Any] = {}
-        self.t = 0
+        self._build(spec, views, cameras, image_size, max_steps, robot="Panda", view_cameras=VIEW_CAMERAS,
+                    control_hz=CONTROL_HZ, action_dim=ACTION_DIM, no_camera="agentview")
 
     def _obs(self) -> dict:
         o = self.raw_obs

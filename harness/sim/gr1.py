@@ -14,13 +14,9 @@ positions of each hand.
 
 from __future__ import annotations
 
-import logging
-from typing import Any
-
 import numpy as np
 
 from harness.errors import ThawError
-from harness.sim import render
 from harness.sim.env import SeededRobosuiteEnv
 from harness.sim.tasks import TaskSpec, check_suite_views, lookup_task
 
@@ -91,47 +87,14 @@ class GR1Env(SeededRobosuiteEnv):
 
     def __init__(self, task: str, image_size: int = 64, views: tuple[str, ...] = VIEWS, cameras: bool = True,
                  max_steps: int | None = None):
-        self.spec = get_task(task)
+        spec = get_task(task)
         check_views(views)
-        self.views = tuple(views) if cameras else ()
-        self.image_size = image_size
-        self.max_steps = max_steps or self.spec.max_steps
-        self.control_hz = CONTROL_HZ
-        self.action_dim = ACTION_DIM
-        render.use_cheap_rendering()
-        import robosuite
-        from robosuite.controllers import load_composite_controller_config
-
         import harness.sim.gr1_envs  # noqa: F401  (registers GR1Lift/GR1Stack with robosuite)
 
-        # GR1's BASIC config names torso/head/legs/base parts the arms-only robot lacks: robosuite
-        # warns about each at every build; only errors matter here
-        logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
-
-        cams = [VIEW_CAMERAS[v] for v in self.views]
-        self.robosuite = robosuite.make(
-            self.spec.env_name,
-            robots=ROBOT,
-            controller_configs=load_composite_controller_config(controller="BASIC", robot=ROBOT),
-            has_renderer=False,
-            has_offscreen_renderer=bool(cams),
-            use_camera_obs=bool(cams),
-            camera_names=cams or "frontview",
-            camera_heights=image_size,
-            camera_widths=image_size,
-            control_freq=CONTROL_HZ,
-            horizon=self.max_steps + 10,  # the wrapper owns the step limit
-            ignore_done=True,
-            hard_reset=False,
-            reward_shaping=False,
-            seed=0,  # the same built scene in every process (cube sizes come from env.rng)
-            **self.spec.env_kwargs,
-        )
+        self._build(spec, views, cameras, image_size, max_steps, robot=ROBOT, view_cameras=VIEW_CAMERAS,
+                    control_hz=CONTROL_HZ, action_dim=ACTION_DIM, no_camera="frontview")
         if self.robosuite.action_dim != ACTION_DIM:  # a robosuite upgrade that changes GR1 must fail loudly
             raise ThawError(f"{ROBOT} takes {self.robosuite.action_dim}-dim actions; {SUITE} expects {ACTION_DIM}")
-        self.instruction = self.spec.instructions[0]
-        self.raw_obs: dict[str, Any] = {}
-        self.t = 0
 
     def _obs(self) -> dict:
         o = self.raw_obs
