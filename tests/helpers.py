@@ -1,5 +1,7 @@
 """Small builders shared by the tests: tiny configs, batches and models."""
 
+from pathlib import Path
+
 import torch
 
 from harness.config import load_config
@@ -64,3 +66,19 @@ class SyntheticDataset:
 
     def __getitem__(self, i):
         return dict(self.samples[i])
+
+
+def benchmark_python(benchmark: str) -> Path:
+    """The python of a benchmark's own environment (THAW_<NAME>_PYTHON, else where `thaw env`
+    puts it); the calling test is skipped, saying how to make one, when there is none."""
+    import os
+
+    import pytest
+
+    from harness.eval.external import EXTERNAL
+
+    var = f"THAW_{benchmark.split('-')[0].upper()}_PYTHON"
+    python = Path(os.environ.get(var) or EXTERNAL[benchmark].default_python())
+    if not python.exists():
+        pytest.skip(f"no {benchmark} environment at {python}: create it with `thaw env {benchmark}` (or set {var})")
+    return python

@@ -3,17 +3,16 @@ benchmark's client runs in its own environment. Argument building and refusals a
 protocol over a real LIBERO is marked `libero`."""
 
 import dataclasses
-import os
 from pathlib import Path
 
 import pytest
 from eval_fixtures import save_tiny_policy
+from helpers import benchmark_python
 
 from harness.config import load_config
 from harness.errors import ThawError
 from harness.eval.external import client_command, selection_args
 from harness.eval.runner import evaluate
-from harness.libero.setup import DEFAULT_ENV
 
 
 def _cfg(preset, **eval_fields):
@@ -68,9 +67,6 @@ def test_missing_environment_and_wrong_interface_are_one_line_each(tmp_path):
     assert not (tmp_path / "out").exists()  # refused before anything was written
 
 
-LIBERO_PYTHON = Path(os.environ.get("THAW_LIBERO_PYTHON", DEFAULT_ENV / "bin" / "python"))
-
-
 @pytest.mark.libero
 def test_libero_runs_the_two_seed_two_slot_protocol_through_eval_jobs(tmp_path):
     """Four EvalJobs on one LIBERO task, each one served episode: four complete records that the
@@ -81,11 +77,10 @@ def test_libero_runs_the_two_seed_two_slot_protocol_through_eval_jobs(tmp_path):
     from harness.config import config_to_dict
     from harness.eval import EvalJob, protocol_runs
 
-    if not LIBERO_PYTHON.exists():
-        pytest.skip(f"no LIBERO environment at {LIBERO_PYTHON}: create it with `thaw env libero`")
+    python = benchmark_python("libero")
     save_tiny_policy(tmp_path / "policy", preset="libero-tiny")
     cfg = _cfg("libero-tiny", tasks=("libero_spatial/0",), episodes_per_task=1, seeds=(0, 1),
-               device_slots=("a100", "rtx5090"), client_python=str(LIBERO_PYTHON))
+               device_slots=("a100", "rtx5090"), client_python=str(python))
     entries = protocol_runs(cfg)
     run_ids = [EvalJob(config_to_dict(cfg), str(tmp_path / "policy"), seed, slot, str(tmp_path / "store"))()
                for seed, slot in entries]

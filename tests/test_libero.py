@@ -3,19 +3,17 @@ needs the environment `thaw env libero` makes); the client evaluates a tiny serv
 task of each suite and writes records (`libero`: also needs LIBERO's 3D assets)."""
 
 import json
-import os
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import benchmark_python
 
 from harness.errors import ThawError
 from harness.libero import registry
 from harness.libero.client import episode_plan, observation
-from harness.libero.setup import DEFAULT_ENV, assets_problem
-
-ENV_PYTHON = Path(os.environ.get("THAW_LIBERO_PYTHON", DEFAULT_ENV / "bin" / "python"))
+from harness.libero.setup import assets_problem
 
 
 def test_registry_matches_the_paper_protocol():
@@ -59,16 +57,8 @@ def test_client_observation_flips_images_and_builds_the_8d_state():
 
 
 def test_missing_libero_says_how_to_get_it():
-    if not ENV_PYTHON.exists():
-        problem = assets_problem()
-        assert problem is None or "thaw env libero" in problem or "assets" in problem
-
-
-def _libero_env() -> Path:
-    if not ENV_PYTHON.exists():
-        pytest.skip(f"no LIBERO environment at {ENV_PYTHON}: create it with `thaw env libero` "
-                    "(or set THAW_LIBERO_PYTHON)")
-    return ENV_PYTHON
+    problem = assets_problem()  # in the harness's own Python LIBERO is normally not importable
+    assert problem is None or "thaw env libero" in problem or "assets" in problem
 
 
 @pytest.mark.libero
@@ -79,7 +69,7 @@ def test_registry_matches_libero_package():
             + repr(list(registry.SUITES)) + "};"
             "print(json.dumps({k: [[v.get_task(i).name, len(v.get_task_init_states(i))] for i in range(v.n_tasks)]"
             " for k, v in s.items()}))")
-    out = subprocess.run([str(_libero_env()), "-c", code], capture_output=True, text=True, timeout=300,
+    out = subprocess.run([str(benchmark_python("libero")), "-c", code], capture_output=True, text=True, timeout=300,
                          stdin=subprocess.DEVNULL)
     assert out.returncode == 0, out.stderr[-2000:]
     package = json.loads(out.stdout.strip().splitlines()[-1])
@@ -105,7 +95,7 @@ def _client(python, port, store, *args):
 
 
 def _libero_ready() -> Path:
-    python = _libero_env()
+    python = benchmark_python("libero")
     problem = subprocess.run([str(python), "-c", "from harness.libero.setup import assets_problem as a; print(a() or '')"],
                              capture_output=True, text=True, timeout=120).stdout.strip()
     if problem:

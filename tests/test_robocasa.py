@@ -3,18 +3,15 @@ registry (`robocasa`: needs the environment `thaw env robocasa-gr1` makes), and 
 a served tiny policy (`robocasa`: also needs the meshes RoboCasa downloads from a hub)."""
 
 import json
-import os
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import benchmark_python
 
 from harness.robocasa import registry
 from harness.robocasa.client import action_parts, observation
-from harness.robocasa.setup import DEFAULT_ENV, create_env
-
-ENV_PYTHON = Path(os.environ.get("THAW_ROBOCASA_PYTHON", DEFAULT_ENV / "bin" / "python"))
+from harness.robocasa.setup import create_env
 
 
 def _groot_obs(rng):
@@ -66,13 +63,6 @@ def test_env_commands_install_the_pypi_repack_or_a_source_tree(tmp_path):
     assert str((tmp_path / "robocasa-gr1-tabletop-tasks").resolve()) in source[1]
 
 
-def _robocasa_env() -> Path:
-    if not ENV_PYTHON.exists():
-        pytest.skip(f"no RoboCasa-GR1 environment at {ENV_PYTHON}: create it with `thaw env robocasa-gr1` "
-                    "(or set THAW_ROBOCASA_PYTHON)")
-    return ENV_PYTHON
-
-
 @pytest.mark.robocasa
 def test_registry_ids_are_the_packages_gym_ids():
     """Every paper task the installed release defines is registered under the id the client uses;
@@ -80,7 +70,7 @@ def test_registry_ids_are_the_packages_gym_ids():
     code = ("import json, gymnasium as gym, importlib; from harness.robocasa import registry;"
             "importlib.import_module(registry.package() + '.utils.gym_utils.gymnasium_groot');"
             "print(json.dumps(sorted(k for k in gym.registry if k.startswith(registry.ENV_PREFIX))))")
-    out = subprocess.run([str(_robocasa_env()), "-c", code], capture_output=True, text=True, timeout=600)
+    out = subprocess.run([str(benchmark_python("robocasa-gr1")), "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     ids = set(json.loads(out.stdout.strip().splitlines()[-1]))
     assert {registry.env_id(t) for t in registry.TASKS[:6]} <= ids
@@ -95,7 +85,7 @@ def test_client_says_which_meshes_are_missing_or_evaluates_a_served_tiny_policy(
     from harness.eval.policies import PolicyRunner
     from harness.eval.server import PolicyServer
 
-    python = _robocasa_env()
+    python = benchmark_python("robocasa-gr1")
     save_tiny_policy(tmp_path / "policy", preset="robocasa-gr1-tiny")
     server = PolicyServer(PolicyRunner(tmp_path / "policy"), "127.0.0.1", 0)
     port = server.start_in_thread()

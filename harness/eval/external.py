@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from harness import benchenv
 from harness.config_schema import RunConfig
 from harness.errors import ThawError
 
@@ -30,7 +31,7 @@ class ExternalBenchmark:
     registry: str  # module with ACTION_DIM, STATE_DIM, VIEWS
 
     def default_python(self) -> Path:
-        return Path(importlib.import_module(self.setup).DEFAULT_ENV) / "bin" / "python"
+        return benchenv.env_python(importlib.import_module(self.setup).DEFAULT_ENV)
 
 
 EXTERNAL: dict[str, ExternalBenchmark] = {
@@ -88,6 +89,7 @@ def selection_args(cfg: RunConfig) -> list[str]:
 
 def client_command(cfg: RunConfig, python: Path, url: str, checkpoint_id: str, eval_seed: int, device_slot: str,
                    out_dir: Path, run_id: str, tags: dict[str, Any]) -> list[str]:
+    """The client's command line; `url` may be filled in later (it is the argument after --url)."""
     e = cfg.eval
     cmd = [str(python), "-m", EXTERNAL[cfg.data.benchmark].client, "--url", url, "--out", str(out_dir),
            "--checkpoint-id", checkpoint_id, "--episodes", str(e.episodes_per_task), "--seed", str(eval_seed),
@@ -111,12 +113,12 @@ def evaluate_external(cfg: RunConfig, meta: dict[str, Any], device: str, eval_se
         raise ThawError(f"{cfg.data.benchmark} runs in its own client: eval.perturbation, eval.shards and "
                         "eval.workers apply to the in-process benchmarks only")
     check_interface(meta, cfg.data.benchmark)
-    python = client_python(cfg)
+    # every argument is checked before the weights are loaded; only the server's port comes later
+    cmd = client_command(cfg, client_python(cfg), "", meta["id"], eval_seed, device_slot, out_dir, run_id, tags)
     server = PolicyServer(PolicyRunner(meta["folder"], device), "127.0.0.1", 0)
     port = server.start_in_thread()
+    cmd[cmd.index("--url") + 1] = f"ws://127.0.0.1:{port}"
     try:
-        cmd = client_command(cfg, python, f"ws://127.0.0.1:{port}", meta["id"], eval_seed, device_slot, out_dir,
-                             run_id, tags)
         out = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)  # its progress lines go to our stdout
     finally:
         server.stop()
