@@ -5,6 +5,7 @@ then over the protocol's runs of a row: mean and sample standard deviation (ddof
 
 - LIBERO: a run's score per suite, and its average is the mean of the four suite rates.
 - RoboCasa-GR1: a run's score is the mean of its per-environment (task) rates.
+Which benchmark averages which way, and its columns, is its record's (harness.benchmarks).
 Rates are in percent. With equal episodes per task the two definitions coincide with pooling,
 but with a shard missing they do not, which is why the order is fixed here.
 """
@@ -17,11 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-# name -> (ordered suites reported as columns, how a run's average is formed)
-BENCHMARKS: dict[str, tuple[tuple[str, ...], str]] = {
-    "libero": (("libero_spatial", "libero_object", "libero_goal", "libero_10"), "suite_mean"),
-    "robocasa-gr1": ((), "task_mean"),
-}
+from harness.benchmarks import RECORDS
+
 DDOF = 1
 
 
@@ -50,9 +48,10 @@ def run_scores(episodes: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
     bench = runs.set_index("run_id")["benchmark"].reindex(out.index) if "benchmark" in runs else None
     out["avg"] = task_mean
     if bench is not None:
-        for name, (suites, how) in BENCHMARKS.items():
-            if how != "suite_mean":
+        for name, record in RECORDS.items():
+            if record.score != "suite_mean":
                 continue
+            suites = record.columns
             rows = (bench == name).to_numpy()
             present = [s for s in suites if s in out.columns]
             if len(present) < len(suites):

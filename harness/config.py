@@ -18,9 +18,15 @@ from typing import Any, Literal, Union
 import yaml
 
 from harness.config_schema import RunConfig
-from harness.errors import ConfigError, did_you_mean
+from harness.errors import ConfigError, ThawError, did_you_mean
 
 PRESET_DIR = Path(__file__).parent / "presets"
+DEFAULT_BENCHMARK = "tabletop-mini"  # config_schema's defaults are its setup
+# Keys that say where things go or how they are run, never what is computed: a sweep cell's id
+# leaves them out, a run resumes across them, and a finished run re-run with them changed is the
+# same run. A key ending in "." covers its whole section. Everything else changes the result.
+RESULT_NEUTRAL = ("name", "description", "out_dir", "track.", "align.cache", "train.device", "data.num_workers",
+                  "eval.device", "eval.client_python", "eval.workers", "eval.max_batch", "eval.max_wait_ms")
 
 __all__ = [
     "RunConfig",
@@ -30,7 +36,11 @@ __all__ = [
     "list_presets",
     "load_config",
     "preset_dict",
+    "first_result_difference",
     "read_yaml",
+    "result_keys",
+    "set_dotted",
+    "with_benchmark",
 ]
 
 
@@ -57,6 +67,55 @@ def _deep_merge(base: dict, update: dict) -> dict:
     return out
 
 
+def set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
+    """data["a"]["b"]["c"] = value for "a.b.c", making sections on the way; a value in the way fails."""
+    node = data
+    parts = dotted.split(".")
+    for i, part in enumerate(parts[:-1]):
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+        if not isinstance(child, dict):
+            raise ConfigError(f"config key '{'.'.join(parts[: i + 1])}' is a value, not a section, "
+                              f"so '{dotted}' does not exist")
+        node = child
+    node[parts[-1]] = value
+
+
+def _benchmark_of(data: dict[str, Any]) -> str:
+    section = data.get("data")
+    return str(section.get("benchmark", DEFAULT_BENCHMARK)) if isinstance(section, dict) else DEFAULT_BENCHMARK
+
+
+def named_benchmark(layer: dict[str, Any]) -> str | None:
+    """The benchmark a layer names: nested (`data: {benchmark: x}`) or dotted (`data.benchmark: x`)."""
+    if "data.benchmark" in layer:
+        return str(layer["data.benchmark"])
+    section = layer.get("data")
+    return str(section["benchmark"]) if isinstance(section, dict) and "benchmark" in section else None
+
+
+def with_benchmark(below: dict[str, Any], benchmark: str | None) -> dict[str, Any]:
+    """`below` with `benchmark`'s setup brought in (harness.benchmarks), when it names another one.
+
+    Called beneath every layer that names a benchmark, so that layer's own keys (and every later
+    layer's) win over the record, and the record wins over what the layers below said.
+    """
+    if benchmark is None or benchmark == _benchmark_of(below):
+        return below
+    from harness.benchmarks import get
+
+    try:
+        record = get(benchmark)
+    except ThawError as exc:
+        raise ConfigError(f"data.benchmark: {exc}") from None
+    out = _deep_merge({}, below)
+    for key, value in record.config_settings().items():
+        set_dotted(out, key, value)
+    set_dotted(out, "data.benchmark", benchmark)
+    return out
+
+
 @cache
 def _preset_files() -> dict[str, Path]:
     return {p.stem: p for p in sorted(PRESET_DIR.glob("*.yaml"))}
@@ -77,8 +136,8 @@ def preset_dict(name: str, _seen: tuple[str, ...] = ()) -> dict[str, Any]:
         raise ConfigError(f"preset '{name}' inherits from itself through {' -> '.join(_seen)}")
     data = read_yaml(files[name])
     base = data.pop("base", None)
-    if base is not None:
-        data = _deep_merge(preset_dict(str(base), (*_seen, name)), data)
+    below = preset_dict(str(base), (*_seen, name)) if base is not None else {}
+    data = _deep_merge(with_benchmark(below, named_benchmark(data)), data)
     data.setdefault("name", name)
     return data
 
@@ -211,6 +270,34 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
     return plain(dataclasses.asdict(cfg))
 
 
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _neutral(key: str) -> bool:
+    return any(key == n or (n.endswith(".") and key.startswith(n)) or key.startswith(n + ".") for n in RESULT_NEUTRAL)
+
+
+def result_keys(config: dict[str, Any]) -> dict[str, Any]:
+    """A config as flat dotted keys, without the RESULT_NEUTRAL ones: what decides the result."""
+    return {k: v for k, v in _flatten(config).items() if not _neutral(k)}
+
+
+def first_result_difference(a: dict[str, Any], b: dict[str, Any]) -> tuple[str, Any, Any] | None:
+    """(key, value in a, value in b) for the first result-changing key that differs, else None."""
+    fa, fb = result_keys(a), result_keys(b)
+    for key in sorted(set(fa) | set(fb)):
+        if fa.get(key) != fb.get(key):
+            return key, fa.get(key), fb.get(key)
+    return None
+
+
 def load_config(
     preset: str | None = None,
     file: str | Path | None = None,
@@ -221,9 +308,11 @@ def load_config(
     if preset is not None:
         data = preset_dict(preset)
     if file is not None:
-        data = _deep_merge(data, read_yaml(file))
+        layer = read_yaml(file)
+        data = _deep_merge(with_benchmark(data, named_benchmark(layer)), layer)
     data.pop("base", None)
-    data = apply_overrides(data, overrides)
+    named = [value for path, value in map(_parse_override, overrides) if path == ["data", "benchmark"]]
+    data = apply_overrides(with_benchmark(data, str(named[-1]) if named else None), overrides)
     cfg = from_dict(RunConfig, data)
     validate(cfg)
     return cfg

@@ -174,6 +174,7 @@ class EvalRecord:
     device_slot: str
     device: dict[str, Any] = field(default_factory=dict)
     episodes_per_task: int | None = None
+    replan_every: int | None = None  # actions executed per policy call, as the rollouts used it
     complete: bool = True
     schema: int = SCHEMA
 

@@ -15,12 +15,13 @@ import numpy as np
 import pandas as pd
 
 from analysis.load import Results, frames
+from harness.benchmarks import get
 from paper_tables import render
 from paper_tables.fill import fill, scores_for
 from paper_tables.specs import TABLES
 
-LIBERO = [(s, 10, 50) for s in ("libero_spatial", "libero_object", "libero_goal", "libero_10")]
-GR1 = [("robocasa-gr1", 24, 20)]
+LIBERO = [(s, 10, get("libero").episodes_per_task) for s in get("libero").columns]
+GR1 = [("robocasa-gr1", 24, get("robocasa-gr1").episodes_per_task)]
 # (study, benchmark, family, weight, teacher, layer): the run kinds the tables read
 KINDS = [
     ("main", "libero", "qwen3_5", 0.0, None, "final"), ("main", "libero", "qwen3_5", 0.5, "cosmos3-nano", "final"),

@@ -1,7 +1,7 @@
 """Cells: a spec's axes crossed (and zipped, included, excluded) into resolved, validated configs.
 
 A cell's id is a hash of its resolved config, leaving out what does not change the result
-(name, description, out_dir, tracking, and the cache path the sweep injects), so the same
+(harness.config.RESULT_NEUTRAL: names, where things go, the cache path the sweep injects), so the same
 config planned by two sweeps is the same cell, and editing an unrelated axis never renames one.
 Its name is for people: the axis labels, e.g. `student=internvl-1b,weight=0.5`.
 """
@@ -15,13 +15,19 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
-from harness.config import config_to_dict, from_dict, preset_dict, validate
+from harness.config import (
+    config_to_dict,
+    from_dict,
+    named_benchmark,
+    preset_dict,
+    result_keys,
+    set_dotted,
+    validate,
+    with_benchmark,
+)
 from harness.config_schema import RunConfig
 from harness.errors import ConfigError
 from sweeps.spec import SpecError, SweepSpec
-
-# left out of the cell id: labels and where things go, not what is computed
-ID_EXCLUDED = ("name", "description", "out_dir", "track", "align.cache")
 
 
 @dataclass(frozen=True)
@@ -64,34 +70,9 @@ def digest(obj: Any, n: int = 10) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:n]
 
 
-def _drop(d: dict[str, Any], dotted: str) -> None:
-    *head, last = dotted.split(".")
-    for part in head:
-        d = d.get(part, {})
-        if not isinstance(d, dict):
-            return
-    d.pop(last, None)
-
-
 def cell_id(config: dict[str, Any]) -> str:
-    kept = copy.deepcopy(config)
-    for key in ID_EXCLUDED:
-        _drop(kept, key)
-    return "c" + digest(kept)
-
-
-def _set(data: dict[str, Any], dotted: str, value: Any) -> None:
-    node = data
-    parts = dotted.split(".")
-    for i, part in enumerate(parts[:-1]):
-        child = node.get(part)
-        if child is None:
-            child = node[part] = {}
-        if not isinstance(child, dict):
-            raise ConfigError(f"config key '{'.'.join(parts[: i + 1])}' is a value, not a section, "
-                              f"so '{dotted}' does not exist")
-        node = child
-    node[parts[-1]] = value
+    """The hash of what decides the result (harness.config.RESULT_NEUTRAL keys left out)."""
+    return "c" + digest(result_keys(config))
 
 
 class _Presets:
@@ -169,14 +150,16 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
         where = f"{spec.path}: cell {name}"
         merged = {**spec.set, **settings}
         try:
-            data = presets.get(str(merged.pop("preset", spec.base)))
+            # the spec's keys are one layer over the preset: a benchmark it names brings its setup,
+            # and what the spec sets explicitly wins over that
+            data = with_benchmark(presets.get(str(merged.pop("preset", spec.base))), named_benchmark(merged))
             data["name"] = f"{spec.name}.{name}"
             if spec.seeds is not None:
-                _set(data, "eval.seeds", list(spec.seeds))
+                set_dotted(data, "eval.seeds", list(spec.seeds))
             if spec.device_slots is not None:
-                _set(data, "eval.device_slots", list(spec.device_slots))
+                set_dotted(data, "eval.device_slots", list(spec.device_slots))
             for key, value in merged.items():
-                _set(data, str(key), value)
+                set_dotted(data, str(key), value)
             cfg = from_dict(RunConfig, data)
             validate(cfg)
             protocol = _protocol(cfg)

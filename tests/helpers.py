@@ -60,6 +60,8 @@ class SyntheticDataset:
             }
             for i in range(n)
         ]
+        # what a dataset reader provides: the identity of what it reads (teacher caches record it)
+        self.fingerprint = f"synthetic-{len(cfg.model.views)}x{S}-n{n}-seed{seed}-len{episode_len}"
 
     def __len__(self):
         return len(self.samples)
@@ -75,10 +77,10 @@ def benchmark_python(benchmark: str) -> Path:
 
     import pytest
 
-    from harness.eval.external import EXTERNAL
+    from harness.eval.external import default_client_python
 
     var = f"THAW_{benchmark.split('-')[0].upper()}_PYTHON"
-    python = Path(os.environ.get(var) or EXTERNAL[benchmark].default_python())
+    python = Path(os.environ.get(var) or default_client_python(benchmark))
     if not python.exists():
         pytest.skip(f"no {benchmark} environment at {python}: create it with `thaw env {benchmark}` (or set {var})")
     return python

@@ -135,7 +135,7 @@ def test_resume_with_changed_config_is_refused(tmp_path):
     (tmp_path / "config.yaml").parent.mkdir(exist_ok=True)
     train(cfg, tmp_path, data, progress=False)
     (tmp_path / "done.json").unlink()
-    with pytest.raises(ConfigError, match=r"config field train.lr changed"):
+    with pytest.raises(ConfigError, match=r"cannot be resumed with train.lr=0.0003, but this run asks for train.lr=0.5"):
         train(tiny_cfg("train.steps=4", "train.checkpoint_every=2", "train.lr=0.5"), tmp_path, data, progress=False)
 
 
@@ -167,7 +167,8 @@ def _cache_for(data, path, dim=32, views=("agentview", "wrist"), teacher="wm-tin
 
     keys = [[s["trajectory_id"], s["base_index"]] for s in data.samples]
     feats = torch.randn(len(keys), len(views), dim, generator=torch.Generator().manual_seed(9)).numpy()
-    return write_cache(path, keys, feats, {"teacher": teacher, "views": list(views), "layer": "final"})
+    return write_cache(path, keys, feats, {"teacher": teacher, "views": list(views), "layer": "final",
+                                            "dataset_version": data.fingerprint})
 
 
 def test_distilled_run_reads_teacher_rows_by_key(tmp_path):
@@ -192,6 +193,30 @@ def test_cache_for_another_teacher_is_refused(tmp_path):
     _cache_for(data, tmp_path / "cache", teacher="wm-tiny")
     with pytest.raises(ThawError, match="built with teacher='wm-tiny', but this run asks for teacher='cosmos3-nano'"):
         train(cfg, tmp_path / "run", data, progress=False)
+
+
+def test_cache_of_another_dataset_is_refused(tmp_path):
+    from harness.errors import ThawError
+
+    cfg = tiny_cfg("align.weight=0.5", "align.teacher=wm-tiny", f"align.cache={tmp_path / 'cache'}")
+    _cache_for(SyntheticDataset(cfg, seed=1), tmp_path / "cache")  # same keys, another dataset's content
+    with pytest.raises(ThawError, match="built with dataset_version='synthetic-.*seed1.*but this run asks for "
+                                        "dataset_version='synthetic-.*seed0"):
+        train(cfg, tmp_path / "run", SyntheticDataset(cfg, seed=0), progress=False)
+
+
+def test_finished_run_rerun_with_a_result_changing_key_is_refused(tmp_path):
+    from harness.errors import ConfigError
+
+    cfg = tiny_cfg("train.steps=2", "align.weight=0")
+    data = SyntheticDataset(cfg)
+    first = train(cfg, tmp_path, data, progress=False)
+    # the same run again, or with only result-neutral keys changed, is the finished run
+    same = tiny_cfg("train.steps=2", "align.weight=0", "data.num_workers=1", "name=renamed")
+    assert train(same, tmp_path, data, progress=False) == first
+    other = tiny_cfg("train.steps=2", "align.weight=0.5", "align.teacher_dim=32")
+    with pytest.raises(ConfigError, match=r"is finished with align.weight=0.0, but this run asks for align.weight=0.5"):
+        train(other, tmp_path, data, progress=False)
 
 
 def test_baseline_step_time_ratio_is_printed_by_a_benchmark():

@@ -46,6 +46,11 @@ class FrameDataset(Dataset):
     def __len__(self) -> int:
         return len(self._episode)
 
+    @property
+    def fingerprint(self) -> str:
+        """The source dataset's identity and version (harness.data.lerobot_read.dataset_fingerprint)."""
+        return self.source.fingerprint
+
     def trajectory_ids(self) -> np.ndarray:
         """Trajectory id of every sample, without decoding any frame (for held-out splits)."""
         index = np.array([e.index for e in self.source.episodes], dtype=np.int64)

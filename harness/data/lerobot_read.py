@@ -8,10 +8,12 @@ the `observation.images.` prefix; StarVLA's `meta/modality.json` adds its own na
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 from collections import OrderedDict
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +61,17 @@ def _vectors(table, key: str) -> np.ndarray:
     return np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.float32).reshape(len(col), -1)
 
 
+def dataset_fingerprint(root: str | Path) -> str:
+    """A digest of a LeRobot dataset's meta/ folder (info, episodes, tasks, stats): which dataset,
+    and which version of it, wherever it is stored. Teacher caches record it; training checks it."""
+    root = Path(root)
+    h = hashlib.sha256()
+    for p in sorted((root / "meta").rglob("*")):
+        if p.is_file():
+            h.update(p.relative_to(root).as_posix().encode() + p.read_bytes())
+    return h.hexdigest()[:16]
+
+
 class LeRobotDataset:
     """A LeRobot dataset on disk, read with pyarrow and PyAV (no `lerobot` dependency)."""
 
@@ -95,6 +108,10 @@ class LeRobotDataset:
         self._stats: dict | None = None
 
     # --- metadata -------------------------------------------------------------------------
+    @cached_property
+    def fingerprint(self) -> str:
+        return dataset_fingerprint(self.root)
+
     def _camera_names(self) -> dict[str, str]:
         """Camera name -> feature key, for every image/video feature."""
         cams = {k.removeprefix(IMAGE_PREFIX): k for k, f in self.features.items() if f.get("dtype") in ("video", "image")}

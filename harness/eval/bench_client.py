@@ -78,7 +78,7 @@ def open_run(args: argparse.Namespace, run_id: str, benchmark: str, client: str,
     record = results.EvalRecord(run_id, args.checkpoint_id, benchmark, args.seed, args.slot,
                                 device={"client": client, "host": socket.gethostname(), "node": node_name(),
                                         "mujoco_gl": os.environ.get("MUJOCO_GL"), **device},
-                                episodes_per_task=args.episodes, complete=False)
+                                episodes_per_task=args.episodes, replan_every=args.replan, complete=False)
     return record, records.open_run(Path(args.out), run, record, spec)
 
 

@@ -14,42 +14,30 @@ from __future__ import annotations
 import importlib
 import json
 import subprocess
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from harness import benchenv
+from harness import benchenv, benchmarks
 from harness.config_schema import RunConfig
 from harness.errors import ThawError
 
 
-@dataclass(frozen=True)
-class ExternalBenchmark:
-    name: str
-    client: str  # module run with `python -m` in the benchmark's environment
-    setup: str  # module with DEFAULT_ENV, the environment `thaw env <name>` makes
-    registry: str  # module with ACTION_DIM, STATE_DIM, VIEWS
-
-    def default_python(self) -> Path:
-        return benchenv.env_python(importlib.import_module(self.setup).DEFAULT_ENV)
-
-
-EXTERNAL: dict[str, ExternalBenchmark] = {
-    b.name: b for b in (
-        ExternalBenchmark("libero", "harness.libero.client", "harness.libero.setup", "harness.libero.registry"),
-        ExternalBenchmark("robocasa-gr1", "harness.robocasa.client", "harness.robocasa.setup",
-                          "harness.robocasa.registry"),
-    )
-}
-
-
 def is_external(benchmark: str) -> bool:
-    return benchmark in EXTERNAL
+    return benchmark in benchmarks.RECORDS and benchmarks.RECORDS[benchmark].external
+
+
+def external_names() -> list[str]:
+    return [name for name, record in benchmarks.RECORDS.items() if record.external]
+
+
+def default_client_python(benchmark: str) -> Path:
+    """The python of the environment `thaw env <benchmark>` makes by default."""
+    return benchenv.env_python(importlib.import_module(benchmarks.get(benchmark).setup).DEFAULT_ENV)
 
 
 def client_python(cfg: RunConfig) -> Path:
-    bench = EXTERNAL[cfg.data.benchmark]
-    python = Path(cfg.eval.client_python) if cfg.eval.client_python else bench.default_python()
+    bench = benchmarks.get(cfg.data.benchmark)
+    python = Path(cfg.eval.client_python) if cfg.eval.client_python else default_client_python(bench.name)
     if not python.exists():
         raise ThawError(f"no {bench.name} environment at {python}: create it with `thaw env {bench.name}` "
                         "or point eval.client_python at the python of one")
@@ -58,16 +46,16 @@ def client_python(cfg: RunConfig) -> Path:
 
 def check_interface(meta: dict[str, Any], benchmark: str) -> None:
     """The checkpoint's state/action sizes and views are the benchmark's (before anything starts)."""
-    reg = importlib.import_module(EXTERNAL[benchmark].registry)
+    reg = benchmarks.get(benchmark)
     if meta["kind"] != "model":
         raise ThawError(f"{benchmark} evaluates trained checkpoints through its client; "
                         f"'{meta['path']}' is a scripted policy of the in-process benchmarks")
-    for what, have, want in (("action", meta["action_dim"], reg.ACTION_DIM), ("state", meta["state_dim"], reg.STATE_DIM)):
+    for what, have, want in (("action", meta["action_dim"], reg.action_dim), ("state", meta["state_dim"], reg.state_dim)):
         if have != want:
             raise ThawError(f"checkpoint {meta['path']} has a {have}-dim {what} but {benchmark} uses {want}-dim")
-    if any(v not in reg.VIEWS for v in meta["views"]):
+    if any(v not in reg.views for v in meta["views"]):
         raise ThawError(f"checkpoint {meta['path']} views {list(meta['views'])} do not fit {benchmark}'s "
-                        f"{list(reg.VIEWS)}")
+                        f"{list(reg.views)}")
 
 
 def selection_args(cfg: RunConfig) -> list[str]:
@@ -91,7 +79,7 @@ def client_command(cfg: RunConfig, python: Path, url: str, checkpoint_id: str, e
                    out_dir: Path, run_id: str, tags: dict[str, Any]) -> list[str]:
     """The client's command line; `url` may be filled in later (it is the argument after --url)."""
     e = cfg.eval
-    cmd = [str(python), "-m", EXTERNAL[cfg.data.benchmark].client, "--url", url, "--out", str(out_dir),
+    cmd = [str(python), "-m", benchmarks.get(cfg.data.benchmark).client, "--url", url, "--out", str(out_dir),
            "--checkpoint-id", checkpoint_id, "--episodes", str(e.episodes_per_task), "--seed", str(eval_seed),
            "--slot", device_slot, "--replan", str(e.replan_every), "--run-id", run_id, *selection_args(cfg)]
     if e.max_steps is not None:

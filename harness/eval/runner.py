@@ -45,7 +45,7 @@ def resolve_device(name: str) -> str:
 def _check_benchmark(cfg: RunConfig) -> list[str]:
     if cfg.data.benchmark not in BENCHMARKS:
         raise ThawError(f"unknown benchmark '{cfg.data.benchmark}'; valid: {', '.join(BENCHMARKS)} (in-process), "
-                        f"{', '.join(external.EXTERNAL)} (through their own client)")
+                        f"{', '.join(external.external_names())} (through their own client)")
     bench = get_benchmark(cfg.data.benchmark)
     return [t.name for t in bench.resolve_tasks(tuple(cfg.eval.tasks) or tuple(cfg.data.tasks))]
 
@@ -125,7 +125,8 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
                                         "source": "scripted" if meta["kind"] != "model" else "trained"})
     record = results.EvalRecord(run_id=run_id, checkpoint_id=meta["id"], benchmark=cfg.data.benchmark,
                                 eval_seed=eval_seed, device_slot=device_slot, device=device_fingerprint(device),
-                                episodes_per_task=e.episodes_per_task, complete=False)
+                                episodes_per_task=e.episodes_per_task, replan_every=e.replan_every,
+                                complete=False)
     done = records.open_run(out_dir, run, record, spec)
     todo = [item for item in items if item not in done]
 

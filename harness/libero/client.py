@@ -148,7 +148,7 @@ def evaluate(args: argparse.Namespace) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m harness.libero.client", description=__doc__.split("\n")[0])
-    bench_client.add_arguments(p, registry.EPISODES_PER_TASK, 5)
+    bench_client.add_arguments(p, registry.EPISODES_PER_TASK, registry.REPLAN)
     p.add_argument("--suites", help=f"comma-separated (default: all of {', '.join(registry.SUITES)})")
     p.add_argument("--tasks", help="comma-separated task indices or names in each suite, or suite/task entries "
                                    "(default: all 10 of each suite)")

@@ -19,6 +19,7 @@ EPISODES_PER_TASK = 50  # the paper: 4 suites x 10 tasks x 50 episodes, from LIB
 TASKS_PER_SUITE = 10
 SETTLE_STEPS = 10  # no-op steps after set_init_state while objects fall into place (not counted)
 CONTROL_HZ = 20
+REPLAN = 5  # actions executed per policy call: openpi's and StarVLA's LIBERO evaluation setting
 # model view -> LIBERO observation key; both are rendered upside down and flipped by the client
 VIEW_KEYS = {"agentview": "agentview_image", "wrist": "robot0_eye_in_hand_image"}
 VIEWS = tuple(VIEW_KEYS)

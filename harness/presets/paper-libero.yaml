@@ -1,9 +1,5 @@
 description: "Paper LIBERO run: Qwen3.5 0.8B student on a StarVLA-layout LIBERO LeRobot dataset, 4 suites x 10 tasks x 50 episodes"
 base: paper-qwen35-0.8b
-model:
-  views: [agentview, wrist]
 data:
   benchmark: libero
-  camera_keys: [agentview=image, wrist=wrist_image]
-eval:
-  episodes_per_task: 50
+  dataset: datasets/libero

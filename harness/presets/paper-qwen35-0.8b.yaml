@@ -1,13 +1,15 @@
-description: "Paper main student: Qwen3.5-VL 0.8B + GR00T head, weights from a local folder (Tables II-IV)"
+description: "Paper main student: Qwen3.5-VL 0.8B + GR00T head on LIBERO, weights from a local folder (Tables I, II, IV-VI)"
 model:
   backbone:
     family: qwen3_5
     arch: qwen3_5_0p8b
     weights: weights/Qwen3.5-0.8B
     dtype: bfloat16
-  head: {hidden: 1024, layers: 16, heads: 16, chunk: 16, action_dim: 7, state_dim: 8, flow_steps: 4}
-  views: [agentview, wrist]
+  # views and state/action sizes come from data.benchmark (harness.benchmarks)
+  head: {hidden: 1024, layers: 16, heads: 16, chunk: 16, flow_steps: 4}
   image_size: 224
+data:
+  benchmark: libero
 align:
   weight: 0.5
   layer: final

@@ -1,8 +1,7 @@
 description: "Tiny Qwen3-VL-architecture student for the gr1-tabletop suite: one 64x64 ego view, 36-D state, 24-D action"
 model:
   backbone: {family: qwen3_vl, arch: tiny}
-  head: {hidden: 64, layers: 2, heads: 4, chunk: 8, action_dim: 24, state_dim: 36, flow_steps: 4}
-  views: [ego]
+  head: {hidden: 64, layers: 2, heads: 4, chunk: 8, flow_steps: 4}  # views and sizes: data.benchmark
   image_size: 64
 data:
   benchmark: gr1-tabletop

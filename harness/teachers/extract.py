@@ -115,15 +115,10 @@ class with_clips(Sequence):  # noqa: N801 - reads as a function at call sites
 
 
 def dataset_identity(root: str | Path) -> tuple[str, str]:
-    """(name, version) of a LeRobot dataset folder: its resolved path and a digest of meta/."""
-    import hashlib
+    """(name, version) of a LeRobot dataset folder: its resolved path and its reader's fingerprint."""
+    from harness.data.lerobot_read import dataset_fingerprint
 
-    root = Path(root).resolve()
-    h = hashlib.sha256()
-    for p in sorted((root / "meta").rglob("*")):
-        if p.is_file():
-            h.update(p.relative_to(root).as_posix().encode() + p.read_bytes())
-    return str(root), h.hexdigest()[:16]
+    return str(Path(root).resolve()), dataset_fingerprint(root)
 
 
 def dataset_keys(dataset) -> np.ndarray:

@@ -29,7 +29,7 @@ from safetensors.torch import load_file
 from tqdm import tqdm
 
 from harness.batch import collate
-from harness.config import config_to_dict, from_dict
+from harness.config import config_to_dict, first_result_difference, from_dict
 from harness.config_schema import RunConfig
 from harness.errors import ConfigError, ThawError
 from harness.io import atomic_write_json, atomic_write_text
@@ -42,34 +42,19 @@ from harness.train.optim import build_optimizer
 from harness.train.sampler import StepSampler, flow_draws
 from harness.train.schedule import lr_factor
 
-# Keys that may change between a checkpoint and its resume without changing the result.
-RESUMABLE_CHANGES = ("track.", "train.device", "data.num_workers", "out_dir", "description")
-
 
 class TrainingDiverged(ThawError):
     """The loss became NaN/inf; the last good checkpoint is kept."""
 
 
-def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
-def check_same_config(stored: dict[str, Any], current: dict[str, Any], where: Path) -> None:
-    a, b = _flatten(stored), _flatten(current)
-    for key in sorted(set(a) | set(b)):
-        if key.startswith(RESUMABLE_CHANGES):
-            continue
-        if a.get(key) != b.get(key):
-            raise ConfigError(
-                f"cannot resume {where}: config field {key} changed ({a.get(key)!r} -> {b.get(key)!r}); "
-                f"use a new run folder or restore the old value"
-            )
+def check_same_config(stored: dict[str, Any], current: dict[str, Any], where: Path, finished: bool = False) -> None:
+    """Refuse a run folder whose config differs from this one in a key that changes the result."""
+    diff = first_result_difference(stored, current)
+    if diff is not None:
+        key, old, new = diff
+        what = "is finished" if finished else "cannot be resumed"
+        raise ConfigError(f"run folder {where} {what} with {key}={old!r}, but this run asks for {key}={new!r}; "
+                          f"use a new run folder or restore the old value")
 
 
 def accumulation_steps(cfg: RunConfig, world: int) -> int:
@@ -91,11 +76,14 @@ def _open_cache(cfg: RunConfig, dataset):
     from harness.cache import FeatureCache
 
     cache = FeatureCache.open(cfg.align.cache)
-    expected: dict[str, Any] = {"views": list(cfg.model.views)}
+    fingerprint = getattr(dataset, "fingerprint", None)
+    if not fingerprint:
+        raise ConfigError(f"the dataset ({type(dataset).__name__}) has no fingerprint, so a teacher cache cannot be "
+                          "checked against it; dataset readers provide `fingerprint` (a digest of what they read)")
+    # the dataset's content, not its path: a cache of another dataset or another version is refused
+    expected: dict[str, Any] = {"views": list(cfg.model.views), "dataset_version": fingerprint}
     if cfg.align.teacher:
         expected["teacher"] = cfg.align.teacher
-    if getattr(dataset, "fingerprint", None):
-        expected["dataset"] = dataset.fingerprint
     cache.check(expected)
     if cfg.align.teacher_dim not in (None, cache.teacher_dim):
         raise ConfigError(f"align.teacher_dim={cfg.align.teacher_dim} but the cache holds D_t={cache.teacher_dim}")
@@ -118,7 +106,10 @@ def train(cfg: RunConfig, run_dir: str | Path | None = None, dataset=None, progr
     """
     run_dir = Path(run_dir or Path(cfg.out_dir) / cfg.name)
     done_file = run_dir / "done.json"
-    if done_file.is_file():
+    if done_file.is_file():  # finished: the same run is not trained again; another one is refused
+        config_file = run_dir / "config.yaml"
+        if config_file.is_file():
+            check_same_config(yaml.safe_load(config_file.read_text()), config_to_dict(cfg), run_dir, finished=True)
         return json.loads(done_file.read_text())
     info = dist_utils.setup(cfg.train.device)
     try:

@@ -1,8 +1,9 @@
 """Table I: LIBERO, per-suite success rate (%), four-run means for our rows."""
 
+from harness.benchmarks import get
 from paper_tables.spec import Column, Measured, Quoted, Row, TableSpec, Text
 
-SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+SUITES = get("libero").columns  # Spat., Obj., Goal, Long: the suites in the paper's column order
 COLUMNS = (
     Column("Method", r"\textbf{Method}", numeric=False),
     Column("Size", r"\textbf{Size}", numeric=False),
