@@ -43,6 +43,12 @@ class HeadConfig:
     time_sampling: Literal["uniform", "beta"] = "uniform"
     beta_alpha: float = 1.5
     beta_beta: float = 1.0
+    # L_act's reduction. "mean": over batch x chunk x action dims (GR00T's and StarVLA's practice,
+    # and what lambda_align = 0.5 is balanced against). "squared_norm": the paper's Eq. (1) read
+    # literally, ||v - (eps - a)||^2 summed over the chunk and action dims, averaged over the batch;
+    # it scales L_act by K*A (112 for LIBERO's 16x7, 464 for RoboCasa-GR1's 16x29), so lambda's
+    # relative weight shrinks by the same factor.
+    action_loss: Literal["mean", "squared_norm"] = "mean"
     # Backbone layer the action head attends to: an index, a depth fraction, or "final".
     layer: int | str = "final"
 

@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import torch
 from helpers import build_backbone, build_policy, make_batch
@@ -28,12 +29,20 @@ def test_euler_integration_with_the_true_velocity_recovers_the_actions(monkeypat
     torch.testing.assert_close(out, target, atol=1e-5, rtol=1e-5)
 
 
-@pytest.mark.parametrize("sampling, mean", [("uniform", 0.5), ("beta", 1 - 1.5 / 2.5)])
+def _gr00t_tau_mean(alpha=1.5, beta=1.0, s=0.999, n=200_000):
+    """GR00T's formula, drawn independently with numpy: t = (s - Beta(alpha, beta)) / s, tau = 1 - t."""
+    t = (s - np.random.default_rng(1).beta(alpha, beta, n)) / s
+    return float(np.mean(1 - t))
+
+
+@pytest.mark.parametrize("sampling, mean", [("uniform", 0.5), ("beta", _gr00t_tau_mean())])
 def test_time_sampling(sampling, mean):
     cfg = load_config("tiny", overrides=[f"model.head.time_sampling={sampling}"])
     tau = sample_tau(cfg.model.head, 20000, torch.Generator().manual_seed(0), "cpu")
     assert 0 <= tau.min() and tau.max() <= 1
     assert tau.mean().item() == pytest.approx(mean, abs=0.01)
+    if sampling == "beta":  # the noise side is favoured: E[tau] ~ 0.60, not 0.40 (a mirrored Beta)
+        assert tau.mean().item() == pytest.approx(0.60, abs=0.01)
     again = sample_tau(cfg.model.head, 20000, torch.Generator().manual_seed(0), "cpu")
     assert torch.equal(tau, again)
 
@@ -132,3 +141,15 @@ def test_padded_chunk_steps_are_left_out_of_the_action_loss():
     assert torch.equal(a, b)
     batch["actions"][:, 0] = 100.0
     assert policy(batch, g())["action_loss"] > a
+
+
+def test_action_loss_reductions_differ_by_chunk_times_action_dim():
+    """'mean' (GR00T practice, the default lambda=0.5 is balanced against) vs Eq. (1)'s literal squared norm."""
+    losses = {}
+    for reduction in ("mean", "squared_norm"):
+        cfg, policy = build_policy("tiny", ["align.weight=0", f"model.head.action_loss={reduction}"])
+        batch = make_batch(cfg, 3)
+        torch.manual_seed(0)
+        losses[reduction] = policy(batch, torch.Generator().manual_seed(3))["action_loss"].item()
+    h = cfg.model.head
+    assert losses["squared_norm"] == pytest.approx(losses["mean"] * h.chunk * h.action_dim, rel=1e-4)

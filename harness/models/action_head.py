@@ -82,15 +82,21 @@ class FlowActionHead(nn.Module):
         return self.out(self.out_norm(x[:, 1:]))
 
 
+GR00T_NOISE_S = 0.999  # GR00T's flow-time cutoff ("noise_s")
+
+
 def sample_tau(cfg: HeadConfig, batch: int, generator: torch.Generator | None, device) -> torch.Tensor:
     """Training flow times in the paper convention (tau = 1 is pure noise)."""
     if cfg.time_sampling == "uniform":
         return torch.rand(batch, generator=generator, device=device)
-    # GR00T samples its data-time t ~ Beta(alpha, beta) with t = 1 at data; tau = 1 - t.
-    # Drawn through two Gammas so the draw follows `generator` (Distribution.sample cannot).
+    # GR00T's data-time (t = 1 at data) is t = (s - u) / s with u ~ Beta(alpha, beta), s = 0.999:
+    # the Beta draw sits on the noise side, so E[t] ~ 0.40 and E[tau] = E[1 - t] ~ 0.60 for (1.5, 1).
+    # u is drawn through two Gammas so it follows `generator` (Distribution.sample cannot); tau is
+    # clipped at 1 (GR00T's t reaches -0.001 when u > s).
     g1 = torch._standard_gamma(torch.full((batch,), cfg.beta_alpha, device=device), generator=generator)
     g2 = torch._standard_gamma(torch.full((batch,), cfg.beta_beta, device=device), generator=generator)
-    return 1.0 - g1 / (g1 + g2)
+    t = (GR00T_NOISE_S - g1 / (g1 + g2)) / GR00T_NOISE_S
+    return (1.0 - t).clamp(max=1.0)
 
 
 def flow_interpolant(actions: torch.Tensor, noise: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:

@@ -76,9 +76,14 @@ class QwenGR00T(nn.Module):
         context = self.head.encode_context(hidden[self.head_layer])
         velocity = self.head(flow_interpolant(actions, noise, tau), tau, state, context, inputs["attention_mask"])
         err = (velocity - (noise - actions)).pow(2)
+        keep = None
         if "action_is_pad" in batch:  # chunk steps past the episode end carry no target
             keep = (~batch["action_is_pad"].to(self.device)).unsqueeze(-1).float()
-            action_loss = (err * keep).sum() / (keep.sum() * err.shape[-1]).clamp_min(1.0)
+            err = err * keep
+        if self.cfg.head.action_loss == "squared_norm":  # Eq. (1) literally: per-sample squared norm
+            action_loss = err.sum() / err.shape[0]
+        elif keep is not None:  # the mean over every supervised (step, dim)
+            action_loss = err.sum() / (keep.sum() * err.shape[-1]).clamp_min(1.0)
         else:
             action_loss = err.mean()
         out = {"action_loss": action_loss, "loss": action_loss}
