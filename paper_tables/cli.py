@@ -30,14 +30,14 @@ def _selected(names: list[str] | None):
     return [TABLES[n] for n in names]
 
 
-def write_tables(res, out: Path, tables, formats, where=()) -> list[Path]:
+def write_tables(res, out: Path, tables, formats, where=(), dry_runs: bool = False) -> list[Path]:
     from paper_tables import render
     from paper_tables.fill import fill, scores_for
 
     scores = scores_for(res)  # once for every table
     written = []
     for spec in tables:
-        ft = fill(spec, res, scores, tuple(where))
+        ft = fill(spec, res, scores, tuple(where), dry_runs=dry_runs)
         for fmt in formats:
             main = {"latex": render.latex, "md": render.markdown,
                     "csv": lambda f: render.to_csv(render.csv_rows(f))}[fmt](ft)
@@ -58,11 +58,11 @@ def cmd_tables(args: argparse.Namespace) -> int:
         raise ThawError(f"unknown format '{bad[0]}'; formats: {', '.join(FORMATS)}")
     res = _load(args.results)
     tables = _selected(args.table)
-    written = write_tables(res, Path(args.out), tables, formats, args.where)
+    written = write_tables(res, Path(args.out), tables, formats, args.where, args.dry_runs)
     if args.show:
         scores = scores_for(res)
         for spec in tables:
-            print(render.markdown(fill(spec, res, scores, tuple(args.where))))
+            print(render.markdown(fill(spec, res, scores, tuple(args.where), dry_runs=args.dry_runs)))
     print(f"wrote {len(written)} files for tables {', '.join(t.id for t in tables)} to {args.out} "
           f"({len(res.evals)} eval runs, {len(res.episodes)} episodes, {len(res.trials)} trials)")
     return 0
@@ -93,6 +93,9 @@ def register(verbs) -> None:
     p.add_argument("--where", action="append", default=[], metavar="FILTER",
                    help="extra run filter for our rows, e.g. tag.sweep=paper-main; repeatable")
     p.add_argument("--show", action="store_true", help="also print the Markdown tables")
+    p.add_argument("--dry-runs", action="store_true",
+                   help="fill our rows from dry runs (`thaw sweep launch --dry-scale`) only; every table says so "
+                        "(without it, dry runs are never read)")
     p.set_defaults(func=cmd_tables)
 
     p = verbs.add_parser("figures", help="write the paper's figures (PNG and PDF) from results")

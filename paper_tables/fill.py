@@ -41,6 +41,22 @@ class Filled:
 class FilledTable:
     spec: TableSpec
     cells: tuple[tuple[Filled, ...], ...]  # per row, per column after the name
+    dry: bool = False  # filled from dry runs (shrunk sizes): every rendering says so
+
+    @property
+    def caption_note(self) -> str:
+        return DRY_NOTE if self.dry else ""
+
+
+# what a table filled from `thaw sweep launch --dry-scale` runs carries in its title
+DRY_NOTE = "DRY RUN: shrunk models, steps and episodes; not results"
+
+
+def dry_mask(table: pd.DataFrame) -> pd.Series:
+    """Runs recorded as dry runs (tag dry_run, set by every cell of a --dry-scale sweep)."""
+    if "tag.dry_run" not in table.columns:
+        return pd.Series(False, index=table.index)
+    return table["tag.dry_run"].astype(str).isin(("1", "True", "true"))
 
 
 def scores_for(res: Results) -> pd.DataFrame:
@@ -72,8 +88,13 @@ def _trials(spec: TableSpec, cell: Trials, trials: pd.DataFrame) -> Filled:
                   ci=(100 * lo, 100 * hi))
 
 
-def fill(spec: TableSpec, res: Results, scores: pd.DataFrame | None = None, where: tuple[str, ...] = ()) -> FilledTable:
+def fill(spec: TableSpec, res: Results, scores: pd.DataFrame | None = None, where: tuple[str, ...] = (),
+         dry_runs: bool = False) -> FilledTable:
+    """Our rows from real runs only; with `dry_runs`, from dry runs only, and the table says so.
+    The two never mix, so nothing from a dry run can fill a real row."""
     table = scores_for(res) if scores is None else scores
+    dry = dry_mask(table)
+    table = table[dry] if dry_runs else table[~dry]
     rows = []
     for row in spec.rows:
         out = []
@@ -89,4 +110,4 @@ def fill(spec: TableSpec, res: Results, scores: pd.DataFrame | None = None, wher
             else:  # pragma: no cover - the spec types are closed
                 raise TypeError(cell)
         rows.append(tuple(out))
-    return FilledTable(spec, tuple(rows))
+    return FilledTable(spec, tuple(rows), dry=dry_runs)

@@ -172,6 +172,10 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
         # tracking labels every run of the cell (wandb group, results-store tags)
         config["track"]["group"] = cid
         config["track"]["tags"] = [f"sweep={spec.name}", f"cell={cid}"] + ([f"study={spec.study}"] if spec.study else [])
+        if spec.dry_run:  # every run of a dry cell says so, and which real cell it stands for
+            real = spec.dry_run.get("cells", {}).get(name)
+            config["track"]["tags"] += ["dry_run=1", f"dry_run_of={spec.dry_run.get('of')}"] + (
+                [f"paper_cell={real}"] if real else [])
         cells[cid] = Cell(cid, name, labels, config, _cache_key(spec, cfg, where), protocol)
     if not cells:
         raise SpecError(f"{spec.path}: the spec plans no cells (every cell was excluded)")

@@ -21,11 +21,22 @@ def _targets(args) -> dict[str, str]:
     return out
 
 
+def _spec_and_targets(args):
+    """The spec to plan (a dry run's own spec with --dry-scale, its tiny teachers built) and targets."""
+    targets = _targets(args)
+    if not getattr(args, "dry_scale", False):
+        return args.spec, targets
+    from sweeps.dry import prepare
+
+    return str(prepare(args.spec, args.root)), {"eval": "sweeps.dry:DryEval", **targets}
+
+
 def cmd_plan(args) -> int:
     from sweeps.launch import plan
     from sweeps.status import plan_table
 
-    spec, cells, _, graph = plan(args.spec, args.profile, args.root, _targets(args))
+    spec_ref, targets = _spec_and_targets(args)
+    spec, cells, _, graph = plan(spec_ref, args.profile, args.root, targets)
     print(plan_table(spec, cells, graph))
     return 0
 
@@ -33,7 +44,8 @@ def cmd_plan(args) -> int:
 def cmd_launch(args) -> int:
     from sweeps.launch import launch
 
-    r = launch(args.spec, args.profile, args.root, _targets(args))
+    spec_ref, targets = _spec_and_targets(args)
+    r = launch(spec_ref, args.profile, args.root, targets)
     before = ", ".join(f"{n} {s}" for s, n in sorted(r["before"].items()))
     print(f"sweep {r['sweep']}: {r['cells']} cells, {r['nodes']} jobs ({before}); "
           f"submitted {len(r['submitted'])} to {r['backend']}"
@@ -97,6 +109,10 @@ def register(verbs) -> None:
         q.add_argument("--eval-stand-in", action="store_true",
                        help="evaluate with the deterministic stand-in (sweeps.standins) instead of harness.eval")
         q.add_argument("--target", action="append", metavar="STAGE=module:Class", help="replace a stage's job")
+        q.add_argument("--dry-scale", action="store_true",
+                       help="run the spec as its dry run, SPEC-dry: everything the paper fixes kept, sizes shrunk "
+                            "(tiny models of the same family, tiny teachers with the paper's D_t, 2 steps, 1 episode "
+                            "per task); its runs are tagged dry_run and never fill a real table row")
 
     q = sub.add_parser("plan", help="print the cells of a spec as a table (nothing is written)")
     common(q)

@@ -15,6 +15,7 @@
     protocol: {seeds: [0, 1], device_slots: [a100, rtx5090]}  # eval.seeds x eval.device_slots
     teachers: {cosmos3-nano: {weights: weights/cosmos3-nano, layer: 24}}   # how to build caches
     resources: {train: {gpus: 4, time_min: 2880}}  # per-stage overrides over the cluster profile
+    dry_run: {of: paper-main, cells: {...}}   # written by `--dry-scale` (sweeps.dry), never by hand
 
 `preset` may appear wherever a config key may: it switches the cell's base preset.
 Everything is checked here or in `sweeps.cells` before anything is submitted; an error is one
@@ -35,7 +36,7 @@ from harness.errors import ThawError, did_you_mean
 
 SPEC_DIR = Path(__file__).parent / "specs"
 TOP_KEYS = ("name", "description", "table", "study", "base", "set", "axes", "include", "exclude",
-            "protocol", "teachers", "resources")
+            "protocol", "teachers", "resources", "dry_run")
 STAGES = ("cache", "train", "eval", "aggregate")
 
 
@@ -70,6 +71,8 @@ class SweepSpec:
     teachers: dict[str, dict[str, Any]] = field(default_factory=dict)
     resources: dict[str, dict[str, Any]] = field(default_factory=dict)
     digest: str = ""
+    # a dry-scale spec (sweeps.dry): {"of": real sweep, "cells": {cell name: real cell id}, ...}
+    dry_run: dict[str, Any] = field(default_factory=dict)
 
 
 def list_specs() -> dict[str, Path]:
@@ -195,7 +198,7 @@ def parse_spec(data: dict[str, Any], path: str = "<spec>") -> SweepSpec:
         device_slots=tuple(map(str, protocol["device_slots"])) if "device_slots" in protocol else None,
         teachers={str(k): dict(v) for k, v in teachers.items()},
         resources={k: dict(_mapping(f"{path}: resources.{k}", v)) for k, v in resources.items()},
-        digest=digest,
+        digest=digest, dry_run=dict(_mapping(f"{path}: dry_run", data.get("dry_run"))),
     )
 
 

@@ -44,11 +44,11 @@ class StandInEval:
         run_id = f"eval-{cell}-s{self.eval_seed}-{self.device_slot}"
         ckpt = _tree_digest(self.checkpoint_dir)
         episodes = []
-        tasks = self.config["data"].get("tasks") or ["task_a", "task_b"]
-        for t, task in enumerate(tasks):
-            for e in range(2):
+        per_task = self._episodes_per_task()
+        for t, (suite, task) in enumerate(self._tasks()):
+            for e in range(per_task):
                 h = hashlib.sha256(f"{ckpt}|{self.eval_seed}|{self.device_slot}|{task}|{e}".encode()).digest()
-                episodes.append({"task": task, "suite": self.config["data"]["benchmark"], "episode": e,
+                episodes.append({"task": task, "suite": suite, "episode": e,
                                  "seed": 1000 * self.eval_seed + 10 * t + e, "success": h[0] < 160,
                                  "steps": 20 + h[1] % 30, "return": None, "wall_s": None})
         step = json.loads((self.checkpoint_dir.parent / "trainer.json").read_text()).get("step") \
@@ -59,8 +59,29 @@ class StandInEval:
         device = {"node": node_name(), "cpu": platform.processor(),
                   "gpu": None, "slurm_job": os.environ.get("SLURM_JOB_ID")}
         write_eval(self.out_dir, EvalRecord(run_id, f"ckpt-{ckpt}", self.config["data"]["benchmark"], self.eval_seed,
-                                            self.device_slot, device=device, episodes_per_task=2), episodes)
+                                            self.device_slot, device=device, episodes_per_task=per_task), episodes)
         return {"run_id": run_id, "success": sum(e["success"] for e in episodes), "episodes": len(episodes)}
+
+
+    def _tasks(self) -> list[tuple[str, str]]:
+        """(suite, task) pairs shaped like the benchmark's (LIBERO's 4 x 10, RoboCasa-GR1's 24), so the
+        analysis averages stand-in records the way it averages real ones."""
+        bench = self.config["data"]["benchmark"]
+        if bench == "libero":
+            from harness.libero.registry import SUITES
+
+            return [(s.name, f"{s.name}/{i}") for s in SUITES.values() for i in range(s.n_tasks)]
+        if bench == "robocasa-gr1":
+            from harness.robocasa.registry import TASKS
+
+            return [(bench, t) for t in TASKS]
+        return [(bench, t) for t in (self.config["data"].get("tasks") or ["task_a", "task_b"])]
+
+    def _episodes_per_task(self) -> int:
+        # the shaped benchmarks take the config's budget; the others keep the stand-in's two
+        if self.config["data"]["benchmark"] in ("libero", "robocasa-gr1"):
+            return int(self.config["eval"]["episodes_per_task"])
+        return 2
 
 
 class StandInTrain:

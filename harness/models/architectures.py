@@ -148,8 +148,12 @@ ARCHITECTURES = {
 }
 
 
-def build_hf_config(family_name: str, arch: str, ids: dict[str, int], image_size: int):
-    """A transformers config for `arch`, with special token ids taken from the tokenizer."""
+def build_hf_config(family_name: str, arch: str, ids: dict[str, int], image_size: int, width: int | None = None):
+    """A transformers config for `arch`, with special token ids taken from the tokenizer.
+
+    `width` overrides the text model's residual width (and the vision output that feeds it),
+    keeping the heads and MLP as they are: a tiny model whose hidden states are as wide as a
+    paper model's (a tiny teacher with the paper's D_t)."""
     fam = family(family_name)
     archs = ARCHITECTURES[fam.name]
     if arch not in archs:
@@ -157,6 +161,10 @@ def build_hf_config(family_name: str, arch: str, ids: dict[str, int], image_size
             f"model.backbone.arch '{arch}' is not defined for family '{fam.name}'; choose one of {', '.join(archs)}"
         )
     kwargs = archs[arch](ids, image_size)
+    if width is not None:
+        if fam.name == "internvl":
+            raise ConfigError("a width override is built for the Qwen-VL families only")
+        kwargs["text_config"]["hidden_size"] = kwargs["vision_config"]["out_hidden_size"] = int(width)
     config_cls, _ = fam.classes()
     if fam.name == "internvl":
         kwargs["image_token_id"] = ids[fam.image_token]

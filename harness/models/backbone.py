@@ -194,7 +194,8 @@ def _vision_tower(vlm: nn.Module) -> nn.Module:
     raise AttributeError(f"{type(vlm).__name__} has no vision tower attribute")
 
 
-def save_random_backbone(family_name: str, arch: str, out_dir: str | Path, image_size: int = 64, seed: int = 0) -> Path:
+def save_random_backbone(family_name: str, arch: str, out_dir: str | Path, image_size: int = 64, seed: int = 0,
+                         width: int | None = None) -> Path:
     """Write a random-weight backbone folder (model + tokenizer) loadable with `from_pretrained`.
 
     Used by tests and by anyone who wants to try the weights-folder path without a download.
@@ -202,7 +203,7 @@ def save_random_backbone(family_name: str, arch: str, out_dir: str | Path, image
     fam = family(family_name)
     _, model_cls = fam.classes()
     tokenizer = build_byte_tokenizer(["<|pad|>", *fam.special_tokens])
-    hf_config = build_hf_config(fam.name, arch, special_ids(tokenizer, fam.special_tokens), image_size)
+    hf_config = build_hf_config(fam.name, arch, special_ids(tokenizer, fam.special_tokens), image_size, width)
     torch.manual_seed(seed)
     model = model_cls._from_config(hf_config)
     out = Path(out_dir)

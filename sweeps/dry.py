@@ -1,0 +1,150 @@
+"""Dry-scale sweeps: a paper spec run end to end with everything the paper fixes kept and only
+sizes shrunk, so its whole path (benchmark setup, readers, teachers, caches, protocol, stage graph,
+dispatch, tables) is exercised on a laptop or a test cluster before GPU time is spent.
+
+    thaw sweep launch paper-main --dry-scale [--profile slurm]
+
+Kept: benchmarks and their clients, views, camera mapping, state/action layout, chunk, flow
+steps, aligned layer, lambda, teachers (of the same kind, with the paper's D_t), the protocol's
+seeds x device slots, the stage graph and the cell structure. Shrunk: the backbone becomes the
+random-weight `tiny` architecture of the same family, the head and image size are small, a few
+training steps, one episode per task, teacher layers at the same relative depth of a tiny teacher.
+
+The dry sweep is `<spec>-dry`, written as a spec of its own (`<root>/<spec>-dry.yaml`) whose
+`dry_run:` block names the real sweep and maps each dry cell to the real cell id it stands for.
+Every run is tagged `dry_run=1` and `paper_cell=<id>`; `thaw tables` never reads those runs
+unless asked (`--dry-runs`), and then every table says so. Evaluation runs the benchmark's real
+client where its environment exists on the node and a recorded stand-in where it does not.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from harness.errors import ThawError
+from harness.io import atomic_write_text
+from sweeps.cells import plan_cells
+from sweeps.spec import SpecError, load_spec, resolve_spec_path
+
+# the sizes a dry run shrinks (set over every cell; an axis over one of these keys keeps its values)
+SHRINK: dict[str, Any] = {
+    "model.backbone.weights": None, "model.backbone.arch": "tiny", "model.backbone.dtype": "float32",
+    "model.backbone.gradient_checkpointing": False,
+    "model.head.hidden": 64, "model.head.layers": 2, "model.head.heads": 4, "model.image_size": 64,
+    "train.steps": 2, "train.batch_size": 4, "train.per_device_batch": 4, "train.warmup_steps": 1,
+    "train.checkpoint_every": 2, "train.log_every": 1, "train.precision": "fp32",
+    "eval.episodes_per_task": 1, "track.wandb": "disabled",
+}
+TEACHER_IMAGE_SIZE = 64
+# depth of the paper's teachers (Qwen3-VL-8B's LM, Wan2.2-TI2V-5B's DiT) and of their tiny
+# stand-ins (harness.teachers.tiny): a layer is read at the same relative depth
+TEACHER_DEPTH = {"cosmos3-nano": (36, 4), "fast-wam": (30, 4)}
+
+
+def dry_name(spec_name: str) -> str:
+    return f"{spec_name}-dry"
+
+
+def _dry_layer(teacher: str, layer: Any) -> Any:
+    if teacher not in TEACHER_DEPTH or not isinstance(layer, int):
+        return layer
+    paper, tiny = TEACHER_DEPTH[teacher]
+    return max(1, min(tiny, round(layer / paper * tiny)))
+
+
+def _absolute(value: Any) -> Any:
+    return str(Path(value).resolve()) if isinstance(value, str) else value
+
+
+def _datasets(data: dict[str, Any]) -> None:
+    """Dataset paths made absolute (stage jobs run elsewhere), and each one checked to exist."""
+    sections = [data.get("set") or {}, *[a for a in (data.get("axes") or {}).values() if isinstance(a, dict)]]
+    for section in sections:
+        if "data.dataset" in section:
+            v = section["data.dataset"]
+            section["data.dataset"] = [_absolute(x) for x in v] if isinstance(v, list) else _absolute(v)
+    for name, body in (data.get("axes") or {}).items():
+        if name == "data.dataset" and isinstance(body, list):
+            data["axes"][name] = [_absolute(x) for x in body]
+
+
+def dry_spec(spec_ref: str | Path, root: str | Path) -> tuple[Path, dict[str, int]]:
+    """Write the dry spec of `spec_ref` under `root` -> (its path, {teacher: D_t} to build)."""
+    path = resolve_spec_path(spec_ref)
+    spec = load_spec(path)
+    if spec.name.endswith("-dry") or "dry_run" in (yaml.safe_load(path.read_text()) or {}):
+        raise SpecError(f"{path}: already a dry-run spec; give the real spec ({spec.name.removesuffix('-dry')})")
+    real = plan_cells(spec)
+    for cell in real:
+        dataset = cell.get("data.dataset")
+        if dataset is None or not Path(dataset).is_dir():
+            raise ThawError(f"dry run of {spec.name}: cell {cell.name} reads its {cell.get('data.benchmark')} dataset "
+                            f"from '{dataset}', which does not exist; a dry run reads the real dataset layout "
+                            "(set data.dataset in the spec, or put the dataset there)")
+    data = copy.deepcopy(yaml.safe_load(path.read_text()))
+    _datasets(data)
+    dims = {c.cache.teacher: int(c.get("align.teacher_dim")) for c in real if c.cache is not None}
+    teachers_dir = Path(root).resolve() / "dry-teachers"
+    data["teachers"] = {
+        name: {**body, "weights": str(teachers_dir / f"{name}-d{dims.get(name, 0)}"),
+               "layer": _dry_layer(name, body.get("layer")), "image_size": TEACHER_IMAGE_SIZE}
+        for name, body in (data.get("teachers") or {}).items()}
+    data["name"] = dry_name(spec.name)
+    data["description"] = f"dry run of {spec.name} (paper shapes, shrunk sizes): {spec.description}"
+    data["set"] = {**(data.get("set") or {}), **SHRINK}
+    data.pop("resources", None)  # the cluster profile's defaults: shrunk jobs fit any node
+    data["dry_run"] = {"of": spec.name, "spec": str(path), "digest": spec.digest,
+                       "cells": {c.name: c.id for c in real}}
+    out = Path(root).resolve() / f"{data['name']}.yaml"
+    atomic_write_text(out, yaml.safe_dump(data, sort_keys=False))
+    return out, {t: dims[t] for t in sorted(dims) if t in data["teachers"]}
+
+
+def build_teachers(spec_path: Path, dims: dict[str, int]) -> list[Path]:
+    """The tiny teachers a dry spec names, each with its paper D_t (kept when already there)."""
+    from harness.teachers.tiny import save_tiny_teacher
+
+    spec = load_spec(spec_path)
+    made = []
+    for name, dim in dims.items():
+        folder = Path(spec.teachers[name]["weights"])
+        if not (folder / ".complete").is_file():
+            save_tiny_teacher(name, folder, image_size=TEACHER_IMAGE_SIZE, dim=dim)
+            (folder / ".complete").write_text("")
+        made.append(folder)
+    return made
+
+
+def prepare(spec_ref: str | Path, root: str | Path) -> Path:
+    """The dry spec of `spec_ref`, with its tiny teachers built: what `launch` runs."""
+    path, dims = dry_spec(spec_ref, root)
+    build_teachers(path, dims)
+    return path
+
+
+class DryEval:
+    """A dry run's evaluation: the benchmark's real client where its environment is on this node,
+    else the deterministic stand-in (sweeps.standins), which records that it stood in and why."""
+
+    def __init__(self, config: dict[str, Any], checkpoint_dir: str, eval_seed: int, device_slot: str, out_dir: str,
+                 tags: dict[str, Any] | None = None):
+        self.args = (config, checkpoint_dir, eval_seed, device_slot, out_dir)
+        self.tags = dict(tags or {})
+
+    def __call__(self):
+        from harness.eval.external import default_client_python, is_external
+        from harness.eval.job import EvalJob
+        from sweeps.standins import StandInEval
+
+        config = self.args[0]
+        bench = config["data"]["benchmark"]
+        if is_external(bench):
+            python = Path(config["eval"].get("client_python") or default_client_python(bench))
+            if not python.exists():
+                reason = f"no {bench} environment at {python} on this node"
+                return StandInEval(*self.args, tags={**self.tags, "standin_reason": reason})()
+        return EvalJob(*self.args, tags=self.tags)()
