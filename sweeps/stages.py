@@ -42,7 +42,7 @@ def import_target(path: str):
 def where_am_i() -> dict[str, Any]:
     return {"node": node_name(), "host": socket.gethostname(),
             "job_id": os.environ.get("SLURM_JOB_ID") or os.environ.get("SUBMITIT_LOCAL_JOB_ID"),
-            "array_task": os.environ.get("SLURM_ARRAY_TASK_ID"),
+            "array_job": os.environ.get("SLURM_ARRAY_JOB_ID"), "array_task": os.environ.get("SLURM_ARRAY_TASK_ID"),
             "restart_count": int(os.environ.get("SLURM_RESTART_COUNT", "0") or 0)}
 
 
