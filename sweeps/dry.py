@@ -42,7 +42,7 @@ SHRINK: dict[str, Any] = {
 TEACHER_IMAGE_SIZE = 64
 # depth of the paper's teachers (Qwen3-VL-8B's LM, Wan2.2-TI2V-5B's DiT) and of their tiny
 # stand-ins (harness.teachers.tiny): a layer is read at the same relative depth
-TEACHER_DEPTH = {"cosmos3-nano": (36, 4), "fast-wam": (30, 4)}
+TEACHER_DEPTH = {"cosmos3-nano": (36, 4), "fast-wam": (30, 2)}
 
 
 def dry_name(spec_name: str) -> str:

@@ -21,8 +21,13 @@ def plan_table(spec, cells, graph) -> str:
     stages = Counter(n.stage for n in graph.nodes.values())
     head = (f"sweep {spec.name} (table {spec.table or '-'}, study {spec.study or '-'}): {len(cells)} cells, "
             f"jobs: " + ", ".join(f"{stages[s]} {s}" for s in ("cache", "train", "eval", "aggregate")))
-    return head + "\n" + _table(["cell", "name", "cache", "lambda", "backbone", "align.layer", "steps",
-                                 "eval runs (seeds x slots)"], rows)
+    header = ["cell", "name", "cache", "lambda", "backbone", "align.layer", "steps", "eval runs (seeds x slots)"]
+    if spec.dry_run:  # a dry run: which real cell each dry cell stands for
+        head += f"\ndry run of {spec.dry_run.get('of')}: shrunk sizes, the paper's shapes"
+        header.append("paper cell")
+        for row, c in zip(rows, cells, strict=True):
+            row.append(spec.dry_run.get("cells", {}).get(c.name, "-"))
+    return head + "\n" + _table(header, rows)
 
 
 def _summary(states: list[str]) -> str:

@@ -245,3 +245,18 @@ def test_validation_holds_out_trajectories_and_can_stop_a_run(tmp_path):
     rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert max(r["step"] for r in rows) == 5  # nothing trained past the stop
     assert [r["val_action_mse"] for r in rows if "val_action_mse" in r] == [v for _, v in seen]
+
+
+def test_thaw_train_on_a_finished_run_with_another_lambda_exits_2_naming_the_key(tmp_path, capsys):
+    from lerobot_fixtures import make_episodes, write_v2
+
+    from harness.cli import main as thaw
+
+    write_v2(tmp_path / "ds", make_episodes(lengths=(6, 9), size=32), starvla=True)
+    args = ["train", "--preset", "libero-tiny", "--run-dir", str(tmp_path / "run"), f"data.dataset={tmp_path / 'ds'}",
+            "align.weight=0", "train.steps=2", "train.batch_size=4", "train.per_device_batch=4", "track.wandb=disabled"]
+    assert thaw(args) == 0
+    capsys.readouterr()
+    assert thaw([*args, "align.weight=0.5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "align.weight=0.0, but this run asks for align.weight=0.5" in err and len(err.splitlines()) == 1

@@ -34,9 +34,10 @@ def save_tiny_teacher(name: str, out: str | Path, image_size: int = 64, seed: in
         AutoencoderKLWan(base_dim=8, z_dim=z, dim_mult=[1, 2, 2], num_res_blocks=1, temperal_downsample=[False, False],
                          is_residual=True, in_channels=12, out_channels=12, patch_size=2, scale_factor_spatial=8,
                          latents_mean=[0.0] * z, latents_std=[1.0] * z).save_pretrained(str(out / "vae"))
-        head_dim = (dim or 32) // 2  # two heads: the DiT's inner width is D_t
+        # two heads: the DiT's inner width is D_t; at a paper width, two blocks keep it under 1 GB
+        head_dim = (dim or 32) // 2
         WanTransformer3DModel(patch_size=(1, 1, 1), num_attention_heads=2, attention_head_dim=head_dim, in_channels=z,
-                              out_channels=z, text_dim=16, freq_dim=32, ffn_dim=64, num_layers=4,
+                              out_channels=z, text_dim=16, freq_dim=32, ffn_dim=64, num_layers=4 if dim is None else 2,
                               rope_max_seq_len=64).save_pretrained(str(out / "transformer"))
         return out
     raise ThawError(f"no tiny config for teacher '{name}' (thaw-wm/thaw-control come from `thaw teacher train`)")
