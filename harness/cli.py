@@ -56,14 +56,18 @@ def cmd_config(args: argparse.Namespace) -> int:
 def cmd_init(args: argparse.Namespace) -> int:
     import torch
 
+    from harness.eval.normalization import write_identity_normalization
     from harness.models.policy import QwenGR00T
 
     cfg = load_from_args(args)
     torch.manual_seed(cfg.train.seed)
     policy = QwenGR00T.build(cfg.model, cfg.align)
     out = policy.save_pretrained(args.out)
+    # so `thaw serve` / `thaw eval` take the folder as it is (smoke tests); marked as identity statistics
+    write_identity_normalization(out, cfg.model.head.state_dim, cfg.model.head.action_dim)
     n = sum(p.numel() for p in policy.parameters())
-    print(f"wrote untrained {cfg.name} policy ({n:,} parameters, projector: {policy.projector is not None}) to {out}")
+    print(f"wrote untrained {cfg.name} policy ({n:,} parameters, projector: {policy.projector is not None}, "
+          f"identity normalization) to {out}")
     return 0
 
 

@@ -83,6 +83,20 @@ def sweep_paths(root: str | Path, sweep: str) -> dict[str, Path]:
             "results": Path(root).resolve() / "results"}
 
 
+def job_log_folder(root: str | Path, sweep: str) -> Path:
+    """submitit's folder pattern for the sweep's jobs: one folder per job id under logs/."""
+    return sweep_paths(root, sweep)["logs"] / "%j"
+
+
+def tidy_log_folder(pattern: Path) -> None:
+    """submitit stages each submission in a folder named by the literal pattern ('logs/%j') and
+    leaves it behind empty; removed so logs/ holds only real job folders."""
+    try:
+        pattern.rmdir()
+    except OSError:  # absent, or not empty (a submission in flight)
+        pass
+
+
 def _group(stage: str, resources: dict, deps: tuple[str, ...]) -> str:
     from sweeps.cells import digest
 

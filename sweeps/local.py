@@ -20,7 +20,7 @@ from typing import Any
 
 from harness.io import atomic_write_json
 from harness.results import read_json
-from sweeps.graph import sweep_paths
+from sweeps.graph import job_log_folder, sweep_paths, tidy_log_folder
 from sweeps.manifest import nodes, read_manifest
 from sweeps.stages import StageCall
 from sweeps.state import node_states, pid_alive, runner_state_path
@@ -56,7 +56,8 @@ def run(root: str | Path, sweep: str) -> int:
         return 0  # another runner is alive: it owns the sweep
     state["pid"] = os.getpid()
     atomic_write_json(rpath, state)
-    ex = submitit.LocalExecutor(folder=str(p["logs"] / "%j"))
+    logs = job_log_folder(root, sweep)
+    ex = submitit.LocalExecutor(folder=str(logs))
     live: dict[str, Any] = {}  # key -> submitit LocalJob started by this runner
     exiting: list[Any] = []  # finished jobs whose processes are still exiting (kept referenced)
     while True:
@@ -96,9 +97,11 @@ def run(root: str | Path, sweep: str) -> int:
             changed = True
         if changed:
             atomic_write_json(rpath, state)
+        tidy_log_folder(logs)
         if not live and not adopted and not ready:
             break
         time.sleep(POLL_S)
+    tidy_log_folder(logs)
     state["pid"] = None
     atomic_write_json(rpath, state)
     return 0

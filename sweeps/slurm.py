@@ -17,7 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sweeps.graph import Node, sweep_paths
+from sweeps.graph import Node, job_log_folder, tidy_log_folder
 from sweeps.manifest import nodes, write_manifest
 from sweeps.stages import StageCall
 
@@ -65,7 +65,7 @@ def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
     """Submit every node not yet submitted whose parents are not failed; returns the submitted keys."""
     import submitit
 
-    folder = str(sweep_paths(root, manifest["sweep"])["logs"] / "%j")
+    folder = str(job_log_folder(root, manifest["sweep"]))
     # failed nodes stay failed until `retry` clears them: launch never resubmits on its own
     todo = [n for n in nodes(manifest) if states[n.key]["state"] == "not-submitted"]
     groups: dict[str, list[Node]] = {}
@@ -93,6 +93,7 @@ def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
             with ex.batch():
                 jobs = [ex.submit(StageCall(n.key, n.target, n.kwargs, n.done_file, int(n.resources.get("cpus", 1))))
                         for n in members]
+            tidy_log_folder(Path(folder))
             now = time.time()
             for n, job in zip(members, jobs, strict=True):
                 old = manifest["jobs"].get(n.key)

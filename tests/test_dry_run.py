@@ -18,6 +18,9 @@ def test_paper_main_dry_run_on_the_local_profile(tmp_path, monkeypatch, capsys):
     states = wait_all("paper-main-dry", root, timeout=400)
     assert {s["state"] for s in states.values()} == {"done"}, states
     ran = check_dry_run(root)
+    logs = root / "paper-main-dry" / "logs"
+    jobs = [d for d in logs.iterdir() if d.is_dir()]
+    assert not (logs / "%j").exists() and len(jobs) == 26 and all(d.name.isdigit() for d in jobs)  # no pattern left
     with capsys.disabled():
         print("\ndry-run evaluations ran on:", sorted(set(ran.values())))
     # a relaunch finds everything done and submits nothing

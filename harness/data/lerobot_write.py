@@ -57,6 +57,15 @@ class _Rotating:
             self.chunk, self.file = self.chunk + 1, 0
 
 
+def write_tasks(path: Path, tasks: dict[str, int]) -> None:
+    """meta/tasks.parquet as LeRobot writes it: a pandas frame of task_index indexed by the task text
+    (LeRobot looks tasks up by that index: `tasks.loc[text]`, `tasks.iloc[i].name`)."""
+    import pandas as pd
+
+    frame = pd.DataFrame({"task_index": pd.array(list(tasks.values()), dtype="int64")}, index=list(tasks))
+    frame.to_parquet(path)
+
+
 def write_lerobot_v3(root: str | Path, episodes: Iterable[Episode], fps: int, robot_type: str = "panda",
                      state_names: tuple[str, ...] | None = None, action_names: tuple[str, ...] | None = None,
                      storage: str = "video", codec: str = "libx264rgb", data_file_mb: float = 100.0,
@@ -165,8 +174,7 @@ def write_lerobot_v3(root: str | Path, episodes: Iterable[Episode], fps: int, ro
 
     meta = root / "meta"
     (meta / "episodes/chunk-000").mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.table({"task_index": pa.array(list(tasks.values()), pa.int64()),
-                             "task": pa.array(list(tasks))}), meta / "tasks.parquet")
+    write_tasks(meta / "tasks.parquet", tasks)
     pq.write_table(pa.Table.from_pylist(ep_rows), meta / "episodes/chunk-000/file-000.parquet")
     write_json(meta / "stats.json", {"observation.state": compute_stats(state), "action": compute_stats(action)})
     info = {

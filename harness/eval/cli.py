@@ -65,10 +65,17 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    import logging
+    import sys
+
     from harness.eval.policies import PolicyRunner, resolve_checkpoint
     from harness.eval.runner import resolve_device
     from harness.eval.server import PolicyServer
 
+    handler = logging.StreamHandler(sys.stdout)  # the server's own one-line events (clients leaving, ...)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(message)s"))
+    logging.getLogger("thaw.serve").addHandler(handler)
+    logging.getLogger("thaw.serve").setLevel(logging.INFO)
     runner = PolicyRunner(resolve_checkpoint(args.checkpoint), resolve_device(args.device))
     server = PolicyServer(runner, args.host, args.port, seed=args.seed)
     meta = runner.metadata()

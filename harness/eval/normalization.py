@@ -33,6 +33,18 @@ def write_normalization(folder: str | Path, state: dict, action: dict) -> Path:
     return atomic_write_json(Path(folder) / FILE, {"state": state, "action": action})
 
 
+def write_identity_normalization(folder: str | Path, state_dim: int, action_dim: int) -> Path:
+    """Pass-through statistics for a policy no dataset has trained (`thaw init`): it can be served and
+    evaluated in smoke tests; the file says so, so nobody takes it for a dataset's statistics."""
+    def identity(n: int) -> dict:
+        return {"mode": "none", "stats": {"mean": [0.0] * n, "std": [1.0] * n, "min": [-1.0] * n, "max": [1.0] * n},
+                "identity": True}
+
+    return atomic_write_json(Path(folder) / FILE, {
+        "state": identity(state_dim), "action": identity(action_dim),
+        "note": "identity statistics written by `thaw init` for an untrained policy: raw units pass through"})
+
+
 def load_normalization(folder: str | Path) -> tuple[Normalizer, Normalizer, Path]:
     path = find_normalization(folder)
     if path is None:

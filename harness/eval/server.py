@@ -15,11 +15,22 @@ robot has its own stack) connects, reads the handshake, and sends observations:
 Bad messages get {"type": "error", "message"} and the connection stays open. The actions come
 from the same PolicyRunner as in-process evaluation, so equal requests give equal actions.
 Without a noise_seed the server draws one from its own seeded counter (and returns it).
+
+openpi's clients (`openpi_client.WebsocketClientPolicy`, `ActionChunkBroker`) work unchanged:
+a message without a "type" is a bare observation and an inference request; its errors come back
+as a text frame, which openpi's client raises as RuntimeError; arrays are openpi's byte-keyed
+maps both ways (harness.eval.wire). A bare observation may use the harness's keys or those of
+openpi's LIBERO example client, mapped by OPENPI_KEYS: `observation/image` is the policy's first
+view, `observation/wrist_image` its "wrist" view, `observation/images/<view>` any view,
+`observation/state` the state and `prompt` the instruction. Images must already be the served
+size (`image_size` in the metadata; openpi's example resizes with `--resize-size`).
+A client that leaves without a close frame (openpi's never sends one) ends its connection normally.
 """
 
 from __future__ import annotations
 
 import asyncio
+import logging
 import threading
 import time
 from http import HTTPStatus
@@ -29,6 +40,13 @@ import numpy as np
 
 from harness.eval.episodes import stable_seed
 from harness.eval.wire import PROTOCOL, pack, unpack
+
+log = logging.getLogger("thaw.serve")
+# openpi's LIBERO example client's observation keys -> the harness request ("view:<name>" is an image;
+# "view:0" the policy's first view)
+OPENPI_KEYS = {"observation/image": "view:0", "observation/wrist_image": "view:wrist",
+               "observation/state": "state", "prompt": "instruction"}
+VIEW_PREFIX = "observation/images/"
 
 
 class PolicyServer:
@@ -43,6 +61,28 @@ class PolicyServer:
         self._thread: threading.Thread | None = None
 
     # ---- message handling --------------------------------------------------------------------
+    def bare_observation(self, obs: dict) -> dict:
+        """A bare observation (openpi's convention) as the harness's {images, state, instruction}."""
+        if {"images", "state", "instruction"} <= set(obs):
+            return {k: obs[k] for k in ("images", "state", "instruction")}
+        views = list(self.runner.views)
+        out: dict[str, Any] = {"images": {}}
+        for key, value in obs.items():
+            target = OPENPI_KEYS.get(key) or (f"view:{key[len(VIEW_PREFIX):]}" if key.startswith(VIEW_PREFIX) else None)
+            if target is None:
+                continue  # openpi clients send extra keys; what the policy does not read is ignored
+            if target.startswith("view:"):
+                view = views[0] if target == "view:0" else target[5:]
+                out["images"][view] = value
+            else:
+                out[target] = value
+        missing = [v for v in views if v not in out["images"]] + [k for k in ("state", "instruction") if k not in out]
+        if missing:
+            raise ValueError(f"observation lacks {', '.join(missing)}: send images/state/instruction, or openpi's "
+                             f"keys {', '.join(OPENPI_KEYS)} (and observation/images/<view>); policy views: "
+                             f"{', '.join(views)}")
+        return out
+
     def _request(self, msg: dict) -> dict:
         obs = msg.get("obs")
         if not isinstance(obs, dict) or not {"images", "state", "instruction"} <= set(obs):
@@ -61,8 +101,14 @@ class PolicyServer:
         return {"images": images, "state": state, "instruction": str(obs["instruction"]), "noise_seed": int(seed)}
 
     async def _answer(self, msg: Any) -> dict:
-        if not isinstance(msg, dict) or "type" not in msg:
-            return {"type": "error", "message": "a message is a map with a 'type' (infer | health | metadata)"}
+        if not isinstance(msg, dict):
+            return {"type": "error", "message": "a message is a map: an observation, or one with a 'type' "
+                                                "(infer | health | metadata)"}
+        if "type" not in msg:  # openpi: the message is the observation
+            try:
+                msg = {"type": "infer", "obs": self.bare_observation(msg), "noise_seed": msg.get("noise_seed")}
+            except ValueError as exc:
+                return {"type": "error", "message": str(exc)}
         kind = msg["type"]
         if kind == "health":
             return {"type": "health", "ok": True, "requests": self.requests,
@@ -85,14 +131,23 @@ class PolicyServer:
                 "timing": {"infer_ms": (t2 - t1) * 1e3, "server_ms": (time.perf_counter() - t0) * 1e3}}
 
     async def _handle(self, ws) -> None:
-        await ws.send(pack(self.metadata))
-        async for data in ws:
-            try:
-                msg = unpack(data) if isinstance(data, bytes) else None
-            except Exception:
-                msg = None
-            reply = await self._answer(msg) if msg is not None else {"type": "error", "message": "not msgpack"}
-            await ws.send(pack(reply))
+        from websockets.exceptions import ConnectionClosedError
+
+        try:
+            await ws.send(pack(self.metadata))
+            async for data in ws:
+                try:
+                    msg = unpack(data) if isinstance(data, bytes) else None
+                except Exception:
+                    msg = None
+                reply = await self._answer(msg) if msg is not None else {"type": "error", "message": "not msgpack"}
+                bare = isinstance(msg, dict) and "type" not in msg
+                if bare and reply.get("type") == "error":
+                    await ws.send(reply["message"])  # openpi's client raises a text frame as the server's error
+                else:
+                    await ws.send(pack(reply))
+        except ConnectionClosedError:  # left without a close frame: how openpi's client always leaves
+            log.info("client %s left without a close frame", getattr(ws, "remote_address", "?"))
 
     @staticmethod
     def _http(connection, request):

@@ -1,4 +1,9 @@
-"""The policy server's wire format: msgpack, with numpy arrays as {dtype, shape, bytes} maps.
+"""The policy server's wire format: msgpack, with numpy arrays as maps, openpi's way.
+
+Arrays travel as {b"__ndarray__": True, b"data": bytes, b"dtype": str, b"shape": [..]} and numpy
+scalars as {b"__npgeneric__": True, b"data": value, b"dtype": str}: the byte-keyed maps of
+openpi's `msgpack_numpy`, so openpi's own clients receive numpy arrays from `thaw serve` and
+send arrays it decodes. The string-keyed maps earlier harness clients sent are decoded too.
 
 Only numpy and msgpack are needed, so a benchmark client in another Python environment
 (LIBERO's robosuite 1.4 one, a robot's) can speak it. Arrays round-trip bit-exactly.
@@ -11,23 +16,33 @@ from typing import Any
 import msgpack
 import numpy as np
 
-ND = "__ndarray__"
 PROTOCOL = "thaw-policy-ws/1"
+_ND, _GENERIC = "__ndarray__", "__npgeneric__"
 
 
 def _encode(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
-        if obj.dtype == object:
-            raise TypeError("object arrays cannot be sent")
-        return {ND: True, "dtype": obj.dtype.str, "shape": list(obj.shape), "data": np.ascontiguousarray(obj).tobytes()}
+        if obj.dtype.kind in "OVc":
+            raise TypeError(f"arrays of dtype {obj.dtype} cannot be sent")
+        return {b"__ndarray__": True, b"data": np.ascontiguousarray(obj).tobytes(), b"dtype": obj.dtype.str,
+                b"shape": list(obj.shape)}
     if isinstance(obj, np.generic):
-        return obj.item()
+        if obj.dtype.kind in "OVc":
+            raise TypeError(f"scalars of dtype {obj.dtype} cannot be sent")
+        return {b"__npgeneric__": True, b"data": obj.item(), b"dtype": obj.dtype.str}
     raise TypeError(f"cannot send a {type(obj).__name__}")
 
 
+def _field(obj: dict, name: str) -> Any:
+    return obj[name.encode()] if name.encode() in obj else obj[name]
+
+
 def _decode(obj: dict) -> Any:
-    if obj.get(ND):
-        return np.frombuffer(obj["data"], dtype=np.dtype(obj["dtype"])).reshape(obj["shape"]).copy()
+    if obj.get(b"__ndarray__") or obj.get(_ND):
+        dtype = np.dtype(_field(obj, "dtype"))
+        return np.frombuffer(_field(obj, "data"), dtype=dtype).reshape(_field(obj, "shape")).copy()
+    if obj.get(b"__npgeneric__") or obj.get(_GENERIC):
+        return np.dtype(_field(obj, "dtype")).type(_field(obj, "data"))
     return obj
 
 
@@ -36,4 +51,5 @@ def pack(obj: Any) -> bytes:
 
 
 def unpack(data: bytes) -> Any:
-    return msgpack.unpackb(data, object_hook=_decode, raw=False)
+    # strict_map_key=False: openpi's maps have byte keys, which msgpack refuses as keys by default
+    return msgpack.unpackb(data, object_hook=_decode, raw=False, strict_map_key=False)

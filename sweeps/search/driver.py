@@ -11,6 +11,7 @@ Finished = complete or pruned; failed trials are recorded as failed and replaced
 
 from __future__ import annotations
 
+import gc
 import time
 from pathlib import Path
 from typing import Any
@@ -54,10 +55,11 @@ def open_study(spec: SearchSpec, root: Path):
 
     root.mkdir(parents=True, exist_ok=True)
     manifest = root / MANIFEST
-    url = storage_url(spec.storage, root)
+    url, storage_class = storage_url(spec.storage, root)
     if not manifest.is_file():
-        atomic_write_json(manifest, {"spec": spec.path, "study": spec.name, "storage": url})
-    study = optuna.create_study(study_name=spec.name, storage=open_storage(url), sampler=sampler(spec),
+        atomic_write_json(manifest, {"spec": spec.path, "study": spec.name, "storage": url,
+                                     "storage_class": storage_class})
+    study = optuna.create_study(study_name=spec.name, storage=open_storage(url, storage_class), sampler=sampler(spec),
                                 pruner=pruner(spec), direction=spec.direction, load_if_exists=True)
     return study, url
 
@@ -119,4 +121,9 @@ def run_search(spec: SearchSpec, root: str | Path, profile, poll_s: float = 0.5,
             raise ThawError(f"search {spec.name}: timed out with {len(jobs)} trials still running")
         time.sleep(poll_s)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
+    # a finished submitit job sits in a reference cycle (and in this frame, which outlives the call):
+    # freed here, not at interpreter shutdown, where LocalJob.__del__ runs with the modules it
+    # needs already torn down and prints a traceback
+    job = None  # noqa: F841
+    gc.collect()
     return study

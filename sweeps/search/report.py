@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from harness.errors import ThawError
 from sweeps.search.driver import MANIFEST
-from sweeps.search.storage import open_storage
+from sweeps.search.storage import open_storage, tool_commands
 
 
 class _quiet:
@@ -32,7 +33,7 @@ def load_study(root: Path):
     if not manifest.is_file():
         raise ThawError(f"'{root}' holds no search (no {MANIFEST}); run `thaw search SPEC` first")
     m = json.loads(manifest.read_text())
-    return optuna.load_study(study_name=m["study"], storage=open_storage(m["storage"]))
+    return optuna.load_study(study_name=m["study"], storage=open_storage(m["storage"], m.get("storage_class")))
 
 
 def report(root: str | Path, figure: bool = True) -> str:
@@ -68,6 +69,9 @@ def report(root: str | Path, figure: bool = True) -> str:
             lines += ["", f"parameter importances: not computable ({exc})"]
     if figure and done:
         lines += ["", f"optimization history: {history_figure(study, root / 'history.png')}"]
+    m = json.loads((root / MANIFEST).read_text())
+    lines += ["", "open the study in Optuna's own tools:",
+              *(f"  {c}" for c in tool_commands(m["study"], m["storage"], m.get("storage_class")))]
     return "\n".join(lines) + "\n"
 
 
