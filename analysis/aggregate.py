@@ -12,15 +12,13 @@ but with a shard missing they do not, which is why the order is fixed here.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
 from harness.benchmarks import RECORDS
-
-DDOF = 1
+from harness.results import DDOF, mean_std
 
 
 def task_rates(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -77,9 +75,5 @@ class Summary:
 
 
 def summarize(values) -> Summary:
-    v = np.asarray(pd.Series(values, dtype=float).dropna(), dtype=float)
-    if v.size == 0:
-        return Summary(None, None, 0)
-    std = float(np.std(v, ddof=DDOF)) if v.size > 1 else None
-    mean = float(v.mean())
-    return Summary(mean, std if std is None or math.isfinite(std) else None, int(v.size))
+    mean, std, n = mean_std(pd.Series(values, dtype=float).dropna())
+    return Summary(mean, std, n)

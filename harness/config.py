@@ -318,12 +318,36 @@ def load_config(
     return cfg
 
 
+# What lambda > 0 needs, by what is about to happen with the config (the one home of this rule)
+ALIGN_NEEDS = {
+    # a config, a model: the projector is sized (D_s -> D_t), so D_t must be known or readable
+    "config": ("teacher_dim or cache", lambda a: a.teacher_dim is not None or a.cache is not None),
+    "model": ("teacher_dim", lambda a: a.teacher_dim is not None),
+    # training reads the teacher's features from an offline cache
+    "train": ("cache", lambda a: a.cache is not None),
+    # a sweep builds the cache: it must know which teacher to run
+    "cache": ("teacher", lambda a: a.teacher is not None),
+}
+_ALIGN_HOW = {"teacher_dim or cache": "align.teacher_dim (D_t) or align.cache (a cache states it)",
+              "teacher_dim": "align.teacher_dim (D_t), or a cache that states it",
+              "cache": "align.cache: build one with `thaw cache build`",
+              "teacher": "align.teacher (name the teacher to cache)"}
+
+
+def check_alignment(align, stage: str) -> None:
+    """Refuse, in one line, an alignment config that lacks what `stage` needs (a baseline needs nothing)."""
+    if align.weight == 0:
+        return
+    what, ok = ALIGN_NEEDS[stage]
+    if not ok(align):
+        raise ConfigError(f"align.weight > 0 needs {_ALIGN_HOW[what]} (or set align.weight=0 for a baseline)")
+
+
 def validate(cfg: RunConfig) -> None:
     """Cross-field checks that single field types cannot express."""
     if cfg.align.weight < 0:
         raise ConfigError(f"align.weight must be >= 0, got {cfg.align.weight}")
-    if cfg.align.weight > 0 and cfg.align.teacher_dim is None and cfg.align.cache is None:
-        raise ConfigError("align.weight > 0 needs align.teacher_dim or align.cache (or set align.weight=0 for a baseline)")
+    check_alignment(cfg.align, "config")
     if not cfg.model.views:
         raise ConfigError("model.views must name at least one camera view")
     for name in ("chunk", "action_dim", "state_dim", "flow_steps", "hidden", "layers", "heads"):

@@ -276,3 +276,21 @@ def iter_run_dirs(root: str | Path) -> Iterator[Path]:
 
 def trials_path(root: str | Path) -> Path:
     return Path(root) / TRIALS_FILE
+
+
+DDOF = 1  # every std the harness reports is the sample std over runs
+
+
+def mean_std(values) -> tuple[float | None, float | None, int]:
+    """(mean, sample std with ddof=1, n) of the finite values; std is None below 2 values, mean None at 0.
+    The one definition the per-cell aggregates, the analysis and the tables share."""
+    import math
+
+    import numpy as np
+
+    v = np.asarray([float(x) for x in values if x is not None and math.isfinite(float(x))], dtype=float)
+    if v.size == 0:
+        return None, None, 0
+    std = float(np.std(v, ddof=DDOF)) if v.size > 1 else None
+    return float(v.mean()), std if std is None or math.isfinite(std) else None, int(v.size)
+

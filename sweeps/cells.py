@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.config import (
+    check_alignment,
     config_to_dict,
     from_dict,
     named_benchmark,
@@ -101,9 +102,11 @@ def _cache_key(spec: SweepSpec, cfg: RunConfig, where: str) -> CacheKey | None:
     """The teacher cache a distilled cell needs; None for a baseline or an explicit align.cache."""
     if cfg.align.weight == 0 or cfg.align.cache is not None:
         return None
+    try:
+        check_alignment(cfg.align, "cache")
+    except ConfigError as exc:
+        raise SpecError(f"{where}: {exc}") from None
     teacher = cfg.align.teacher
-    if teacher is None:
-        raise SpecError(f"{where}: align.weight > 0 but align.teacher is not set (name the teacher to cache)")
     if teacher not in spec.teachers:
         listed = ", ".join(spec.teachers) or "none"
         raise SpecError(f"{where}: needs teacher '{teacher}', but the spec's teachers: lists {listed}")

@@ -16,7 +16,6 @@ import importlib
 import json
 import os
 import socket
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -25,7 +24,7 @@ from typing import Any
 from harness.errors import ThawError
 from harness.eval.fingerprint import node_name
 from harness.io import atomic_write_json
-from harness.results import iter_run_dirs, read_episodes, read_eval, read_run
+from harness.results import iter_run_dirs, mean_std, read_episodes, read_eval, read_run
 
 EVAL_TARGET = "harness.eval:EvalJob"  # the real evaluation job, once harness/eval lands
 STANDIN_EVAL_TARGET = "sweeps.standins:StandInEval"
@@ -180,8 +179,8 @@ class AggregateStage:
         if len(runs) != self.expected_runs:
             raise ThawError(f"cell {self.cell}: {len(runs)} evaluation runs in {self.results_root}, "
                             f"expected {self.expected_runs}")
-        rates = [r["success_rate"] for r in runs]
+        mean, std, _ = mean_std(r["success_rate"] for r in runs)
         summary = {"cell": self.cell, "runs": sorted(runs, key=lambda r: (r["eval_seed"], r["device_slot"])),
-                   "mean": statistics.fmean(rates), "std": statistics.stdev(rates) if len(rates) > 1 else None}
+                   "mean": mean, "std": std}
         atomic_write_json(self.out, summary)
         return summary

@@ -111,7 +111,7 @@ def test_protocol_expands_to_four_tagged_records(tmp_path):
     for run_id in ids:
         rec, run = results.read_eval(tmp_path / run_id), results.read_run(tmp_path / run_id)
         assert rec.complete and run.tags["study"] == "main"
-        assert (run.tags["eval_seed"], run.tags["device_slot"]) == (rec.eval_seed, rec.device_slot)
+        assert "eval_seed" not in run.tags  # the record's own field, stored once
         got.add((rec.eval_seed, rec.device_slot))
     assert got == {(0, "local-a"), (0, "local-b"), (1, "local-a"), (1, "local-b")}
 

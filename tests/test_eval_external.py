@@ -82,13 +82,13 @@ def test_libero_runs_the_two_seed_two_slot_protocol_through_eval_jobs(tmp_path):
     cfg = _cfg("libero-tiny", tasks=("libero_spatial/0",), episodes_per_task=1, seeds=(0, 1),
                device_slots=("a100", "rtx5090"), client_python=str(python))
     entries = protocol_runs(cfg)
-    run_ids = [EvalJob(config_to_dict(cfg), str(tmp_path / "policy"), seed, slot, str(tmp_path / "store"))()
-               for seed, slot in entries]
+    run_ids = [EvalJob(config_to_dict(cfg), str(tmp_path / "policy"), seed, slot, str(tmp_path / "store"),
+                       tags={"trial": 3})() for seed, slot in entries]
     assert len(set(run_ids)) == 4
     for run_id, (seed, slot) in zip(run_ids, entries, strict=True):
         record = results.read_eval(tmp_path / "store" / run_id)
         assert record.complete and (record.eval_seed, record.device_slot) == (seed, slot)
-        assert results.read_run(tmp_path / "store" / run_id).tags["eval_seed"] == seed  # typed, not "0"
+        assert results.read_run(tmp_path / "store" / run_id).tags["trial"] == 3  # typed through the client, not "3"
     res = load_results(tmp_path / "store")
     spatial = summarize(run_scores(res.episodes, res.runs)["libero_spatial"])
     assert spatial.n == 4 and spatial.std is not None  # one suite: the LIBERO average itself stays NaN

@@ -9,7 +9,6 @@ because these clients run where the harness's own dependencies are not installed
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import socket
@@ -21,15 +20,11 @@ from harness.errors import ThawError
 from harness.eval.fingerprint import node_name
 
 
-def stable_seed(*parts: object) -> int:
-    """A 31-bit seed fixed by its parts (the same on every machine and Python)."""
-    return int.from_bytes(hashlib.sha256("/".join(map(str, parts)).encode()).digest()[:4], "little") >> 1
-
-
 def default_run_id(spec: dict, short: str, slot: str) -> str:
-    """Deterministic, like `thaw eval`'s: running the same command again resumes the same folder."""
-    digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:8]
-    return f"eval-{spec['checkpoint_id']}-{short}-s{spec['eval_seed']}-{slot}-{digest}"
+    """`thaw eval`'s rule (harness.eval.records.run_id): the same command again resumes the same folder."""
+    from harness.eval.records import run_id
+
+    return run_id(spec, slot, short)
 
 
 def _tag(text: str) -> tuple[str, object]:

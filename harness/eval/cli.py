@@ -58,8 +58,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     tags = dict(t.split("=", 1) for t in args.tag)
     for seed, slot in runs:
         t0 = time.perf_counter()
-        run_id = evaluate(cfg, args.checkpoint, seed, slot, out_dir, tags={"eval_seed": seed, "device_slot": slot,
-                                                                             **tags}, progress=not args.quiet)
+        run_id = evaluate(cfg, args.checkpoint, seed, slot, out_dir, tags=tags, progress=not args.quiet)
         print(_summary(out_dir, run_id, time.perf_counter() - t0))
     return 0
 

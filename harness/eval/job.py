@@ -28,8 +28,8 @@ class EvalJob:
         from harness.eval.runner import evaluate
 
         cfg = from_dict(RunConfig, self.config)
-        tags = {"eval_seed": self.eval_seed, "device_slot": self.device_slot, **self.tags}
-        return evaluate(cfg, self.checkpoint_dir, self.eval_seed, self.device_slot, self.out_dir, tags=tags)
+        # the seed and slot are the EvalRecord's own fields; tags say which sweep/cell/study it serves
+        return evaluate(cfg, self.checkpoint_dir, self.eval_seed, self.device_slot, self.out_dir, tags=self.tags)
 
     def checkpoint(self, *args, **kwargs):
         import submitit

@@ -25,6 +25,19 @@ from harness.errors import ThawError
 from harness.io import atomic_write_json
 
 SPEC_FILE = "eval_spec.json"
+SHARD_KEYS = ("shard", "shards")  # which slice a job runs: shards of one evaluation share its base id
+
+
+def run_id(spec: dict[str, Any], device_slot: str, variant: str = "") -> str:
+    """The folder name of one evaluation: deterministic, so running it again finds (and resumes or
+    skips) it. `spec` is what fixes the outcomes (eval_spec.json); `variant` a readable tag
+    ("camera", "libero")."""
+    import hashlib
+
+    key = {k: v for k, v in spec.items() if k not in SHARD_KEYS}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:8]
+    tag = f"-{variant}" if variant else ""
+    return f"eval-{spec['checkpoint_id']}{tag}-s{spec['eval_seed']}-{device_slot}-{digest}"
 
 
 def is_complete(folder: Path) -> bool:

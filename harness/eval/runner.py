@@ -7,7 +7,6 @@ of workers, the batching, the shard split or how often the run was interrupted.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 from pathlib import Path
@@ -87,11 +86,8 @@ def eval_spec(cfg: RunConfig, meta: dict[str, Any], tasks: list[str], eval_seed:
 
 
 def base_run_id(spec: dict[str, Any], device_slot: str) -> str:
-    """Deterministic, so a re-run finds (and resumes or skips) its folder; shards share the base."""
-    key = {k: v for k, v in spec.items() if k not in ("shard", "shards")}
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:8]
-    variant = "" if spec["perturbation"] == "none" else f"-{spec['perturbation']}"
-    return f"eval-{spec['checkpoint_id']}{variant}-s{spec['eval_seed']}-{device_slot}-{digest}"
+    """The run id of an evaluation (records.run_id); its shards share it as their base."""
+    return records.run_id(spec, device_slot, "" if spec["perturbation"] == "none" else spec["perturbation"])
 
 
 def shard_run_id(base: str, shard: int, shards: int) -> str:

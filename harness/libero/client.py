@@ -23,6 +23,7 @@ import numpy as np
 
 from harness.errors import ThawError
 from harness.eval import bench_client
+from harness.eval.episodes import stable_seed
 from harness.libero import registry
 from harness.libero.setup import assets_problem
 
@@ -135,7 +136,7 @@ def evaluate(args: argparse.Namespace) -> str:
                     env.seed(0)
                     env_key = (suite.name, t)
                 row = run_episode(env, policy, init_states[e % len(init_states)], task.language, suite.max_steps,
-                                  views, args.replan, bench_client.stable_seed("policy", args.seed, name, e))
+                                  views, args.replan, stable_seed("policy", args.seed, name, e))
                 records.append(out, run_id, {"task": name, "suite": suite.name, "episode": e, "seed": e, **row})
                 print(f"{suite.name} task {t} episode {e}: {'success' if row['success'] else 'failure'} "
                       f"in {row['steps']} steps", flush=True)

@@ -19,7 +19,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from harness.batch import Batch
-from harness.config import config_to_dict, from_dict
+from harness.config import check_alignment, config_to_dict, from_dict
 from harness.config_schema import AlignConfig, ModelConfig
 from harness.errors import ConfigError
 from harness.models.action_head import FlowActionHead, flow_interpolant, sample_tau
@@ -42,8 +42,7 @@ class QwenGR00T(nn.Module):
         self.projector: Projector | None = None  # a true baseline has no projector at all
         self.align_layer: int | None = None
         if self.align_cfg is not None:
-            if self.align_cfg.teacher_dim is None:
-                raise ConfigError("align.teacher_dim is unset: give it, or a cache that states it, or align.weight=0")
+            check_alignment(self.align_cfg, "model")
             self.align_layer = resolve_layer(self.align_cfg.layer, backbone.num_layers, "align.layer")
             self.projector = Projector(backbone.hidden_size, self.align_cfg.teacher_dim,
                                        self.align_cfg.projector_hidden)

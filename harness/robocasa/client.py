@@ -25,6 +25,7 @@ import numpy as np
 from harness.data import state_layout
 from harness.errors import ThawError
 from harness.eval import bench_client
+from harness.eval.episodes import stable_seed
 from harness.robocasa import registry
 
 ASSETS_HELP = ("RoboCasa-GR1's object and fixture meshes are not installed (they come from a hub, not with the "
@@ -142,8 +143,8 @@ def evaluate(args: argparse.Namespace) -> str:
             env = make_env(task, package)
             try:
                 for e in todo:
-                    row = run_episode(env, policy, bench_client.stable_seed("scene", task, e), args.max_steps,
-                                      args.replan, bench_client.stable_seed("policy", args.seed, task, e),
+                    row = run_episode(env, policy, stable_seed("scene", task, e), args.max_steps,
+                                      args.replan, stable_seed("policy", args.seed, task, e),
                                       args.video_key)
                     records.append(Path(args.out), run_id, {"task": task, "suite": registry.BENCHMARK, "episode": e,
                                                             "seed": e, **row})

@@ -29,7 +29,7 @@ from safetensors.torch import load_file
 from tqdm import tqdm
 
 from harness.batch import collate
-from harness.config import config_to_dict, first_result_difference, from_dict
+from harness.config import check_alignment, config_to_dict, first_result_difference, from_dict
 from harness.config_schema import RunConfig
 from harness.errors import ConfigError, ThawError
 from harness.io import atomic_write_json, atomic_write_text
@@ -71,8 +71,7 @@ def _open_cache(cfg: RunConfig, dataset):
     """The teacher-feature cache for a distilled run (None for a baseline), checked against the run."""
     if cfg.align.weight == 0:
         return None, cfg
-    if cfg.align.cache is None:
-        raise ConfigError("align.weight > 0 needs align.cache: build one with `thaw cache build` (or set align.weight=0)")
+    check_alignment(cfg.align, "train")
     from harness.cache import FeatureCache
 
     cache = FeatureCache.open(cfg.align.cache)
