@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from analysis.aggregate import summarize, task_rates  # noqa: E402
+from analysis.aggregate import summarize  # noqa: E402
 from analysis.trials import wilson  # noqa: E402
 from harness.io import atomic_write  # noqa: E402
 
@@ -95,7 +95,3 @@ def success_vs(scores: pd.DataFrame, key: str, stem, label: str | None = None, o
     ax.set_ylabel("success (%)")
     return save(fig, stem)
 
-
-def task_table(episodes: pd.DataFrame) -> pd.DataFrame:
-    """Per-task rates, for a caller that wants the numbers behind per_task_bars."""
-    return task_rates(episodes)

@@ -48,7 +48,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import uuid
 from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
@@ -133,10 +132,6 @@ def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
 
 
 # --- records -----------------------------------------------------------------------------------
-
-def new_run_id(kind: str) -> str:
-    return f"{kind}-{datetime.now(UTC).strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:8]}"
-
 
 def _now() -> str:
     return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")

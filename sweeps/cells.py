@@ -28,6 +28,7 @@ from harness.config import (
 )
 from harness.config_schema import RunConfig
 from harness.errors import ConfigError
+from harness.eval.protocol import protocol_runs
 from sweeps.spec import SpecError, SweepSpec
 
 
@@ -91,10 +92,6 @@ class _Presets:
 
 
 def _protocol(cfg: RunConfig) -> tuple[tuple[int, str], ...]:
-    try:  # the evaluation package owns the protocol once it exists
-        from harness.eval import protocol_runs  # type: ignore[attr-defined]
-    except ImportError:
-        return tuple(itertools.product(cfg.eval.seeds, cfg.eval.device_slots))
     return tuple((int(s), str(d)) for s, d in protocol_runs(cfg))
 
 

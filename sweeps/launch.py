@@ -36,9 +36,7 @@ def check_targets(graph) -> None:
         try:
             import_target(target)
         except ThawError:
-            hint = (" (harness.eval has not landed yet: pass --eval-stand-in to run the graph with a stand-in "
-                    "evaluation)") if target.startswith("harness.eval") else ""
-            raise SpecError(f"stage target '{target}' cannot be imported{hint}") from None
+            raise SpecError(f"stage target '{target}' cannot be imported") from None
 
 
 def launch(spec_ref, profile_ref="local", root="runs/sweeps", targets=None) -> dict[str, Any]:

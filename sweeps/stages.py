@@ -26,7 +26,7 @@ from harness.eval.fingerprint import node_name
 from harness.io import atomic_write_json
 from harness.results import iter_run_dirs, mean_std, read_episodes, read_eval, read_run
 
-EVAL_TARGET = "harness.eval:EvalJob"  # the real evaluation job, once harness/eval lands
+EVAL_TARGET = "harness.eval:EvalJob"  # the evaluation job EvalStage calls
 STANDIN_EVAL_TARGET = "sweeps.standins:StandInEval"
 
 

@@ -2,7 +2,7 @@ import torch
 from helpers import build_policy, make_batch
 
 from harness.cli import main
-from harness.export import deployable, export_policy
+from harness.export import export_policy
 from harness.models.policy import QwenGR00T
 
 
@@ -28,12 +28,13 @@ def test_distilled_and_baseline_export_to_the_same_parameters(family_preset, tmp
                                b.predict_action(*args, generator=torch.Generator().manual_seed(0)), rtol=0, atol=0)
 
 
-def test_deployable_keeps_the_trained_outputs():
+def test_export_keeps_the_trained_outputs(tmp_path):
     cfg, distilled = build_policy("tiny")
     distilled.eval()
+    distilled.save_pretrained(tmp_path / "trained")
+    deployed = QwenGR00T.from_pretrained(export_policy(tmp_path / "trained", tmp_path / "deploy")).eval()
     batch = make_batch(cfg)
     args = (batch["images"], batch["instruction"], batch["state"])
-    deployed = deployable(distilled)
     assert deployed.projector is None
     assert torch.equal(distilled.predict_action(*args, generator=torch.Generator().manual_seed(0)),
                        deployed.predict_action(*args, generator=torch.Generator().manual_seed(0)))

@@ -23,10 +23,51 @@ class Family:
     end_token: str
     image_token: str
     extra_tokens: tuple[str, ...] = ()
+    # Qwen-VL families: a view's image-token count follows its patch grid (image_grid_thw) and the
+    # LM places tokens by multimodal RoPE. InternVL: a fixed image_seq_length per view, and its
+    # Qwen2 LM needs explicit position ids (else left padding shifts every position of a short row)
+    patch_grid: bool = True
 
     @property
     def special_tokens(self) -> list[str]:
         return [self.start_token, self.end_token, self.image_token, *self.extra_tokens]
+
+    @property
+    def explicit_positions(self) -> bool:
+        return not self.patch_grid
+
+    def image_token_counts(self, hf_config, grid_thw, n_images: int) -> list[int]:
+        """Image placeholder tokens per view image, in input order."""
+        if not self.patch_grid:
+            return [int(hf_config.image_seq_length)] * n_images
+        merge = int(hf_config.vision_config.spatial_merge_size)
+        return [int(g.prod()) // merge**2 for g in grid_thw]
+
+    def token_id_config(self, ids: dict[str, int]) -> dict[str, int]:
+        """The special-token ids the transformers config of this family names."""
+        if not self.patch_grid:
+            return {"image_token_id": ids[self.image_token]}
+        return {"image_token_id": ids[self.image_token], "video_token_id": ids["<|video_pad|>"],
+                "vision_start_token_id": ids[self.start_token], "vision_end_token_id": ids[self.end_token]}
+
+    def image_processor(self, hf_config, image_mean, image_std):
+        """The PIL image processor of this family (torchvision is unavailable beside the CPU torch)."""
+        if not self.patch_grid:
+            from transformers import GotOcr2ImageProcessorPil
+
+            size = hf_config.vision_config.image_size
+            size = size[0] if isinstance(size, list | tuple) else size
+            return GotOcr2ImageProcessorPil(size={"height": size, "width": size}, crop_to_patches=False,
+                                            image_mean=list(image_mean), image_std=list(image_std))
+        from transformers import Qwen2VLImageProcessorPil
+
+        vc = hf_config.vision_config
+        return Qwen2VLImageProcessorPil(
+            patch_size=vc.patch_size, temporal_patch_size=vc.temporal_patch_size, merge_size=vc.spatial_merge_size,
+            image_mean=list(image_mean), image_std=list(image_std),
+            # small bounds so views are never resized away from the configured resolution
+            size={"shortest_edge": 32 * 32, "longest_edge": 4096 * 4096},
+        )
 
     def classes(self):
         import transformers
@@ -40,7 +81,7 @@ FAMILIES: dict[str, Family] = {
     "qwen3_5": Family("qwen3_5", "Qwen3_5Config", "Qwen3_5ForConditionalGeneration",
                       "<|vision_start|>", "<|vision_end|>", "<|image_pad|>", ("<|video_pad|>",)),
     "internvl": Family("internvl", "InternVLConfig", "InternVLForConditionalGeneration",
-                       "<img>", "</img>", "<IMG_CONTEXT>"),
+                       "<img>", "</img>", "<IMG_CONTEXT>", patch_grid=False),
 }
 
 
@@ -162,13 +203,9 @@ def build_hf_config(family_name: str, arch: str, ids: dict[str, int], image_size
         )
     kwargs = archs[arch](ids, image_size)
     if width is not None:
-        if fam.name == "internvl":
+        if not fam.patch_grid:
             raise ConfigError("a width override is built for the Qwen-VL families only")
         kwargs["text_config"]["hidden_size"] = kwargs["vision_config"]["out_hidden_size"] = int(width)
     config_cls, _ = fam.classes()
-    if fam.name == "internvl":
-        kwargs["image_token_id"] = ids[fam.image_token]
-    else:
-        kwargs.update(image_token_id=ids[fam.image_token], video_token_id=ids["<|video_pad|>"],
-                      vision_start_token_id=ids[fam.start_token], vision_end_token_id=ids[fam.end_token])
+    kwargs.update(fam.token_id_config(ids))
     return config_cls(**kwargs)

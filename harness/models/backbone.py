@@ -18,7 +18,7 @@ from harness.config_schema import ModelConfig
 from harness.errors import ConfigError
 from harness.models.architectures import Family, build_hf_config, family
 from harness.models.spans import view_token_masks
-from harness.models.tokenizer import build_byte_tokenizer, special_ids
+from harness.models.tokenizer import PAD_TOKEN, build_byte_tokenizer, special_ids
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 DEPTH_FRACTIONS = {"1/3": 1 / 3, "1/2": 1 / 2, "2/3": 2 / 3, "final": 1.0}
@@ -39,26 +39,6 @@ def resolve_layer(layer: int | str, num_layers: int, field: str) -> int:
     return index
 
 
-def _image_processor(fam: Family, hf_config, cfg: ModelConfig):
-    bb = cfg.backbone
-    if fam.name == "internvl":
-        from transformers import GotOcr2ImageProcessorPil
-
-        size = hf_config.vision_config.image_size
-        size = size[0] if isinstance(size, list | tuple) else size
-        return GotOcr2ImageProcessorPil(size={"height": size, "width": size}, crop_to_patches=False,
-                                        image_mean=list(bb.image_mean), image_std=list(bb.image_std))
-    from transformers import Qwen2VLImageProcessorPil
-
-    vc = hf_config.vision_config
-    return Qwen2VLImageProcessorPil(
-        patch_size=vc.patch_size, temporal_patch_size=vc.temporal_patch_size, merge_size=vc.spatial_merge_size,
-        image_mean=list(bb.image_mean), image_std=list(bb.image_std),
-        # small bounds so views are never resized away from the configured resolution
-        size={"shortest_edge": 32 * 32, "longest_edge": 4096 * 4096},
-    )
-
-
 def _load_tokenizer(folder: Path, fam: Family):
     from transformers import AutoTokenizer
 
@@ -66,7 +46,7 @@ def _load_tokenizer(folder: Path, fam: Family):
         return AutoTokenizer.from_pretrained(str(folder))
     except (OSError, ValueError):
         # a weights folder without tokenizer files: the byte tokenizer keeps it usable
-        return build_byte_tokenizer(["<|pad|>", *fam.special_tokens])
+        return build_byte_tokenizer([PAD_TOKEN, *fam.special_tokens])
 
 
 class VLBackbone(nn.Module):
@@ -87,7 +67,7 @@ class VLBackbone(nn.Module):
             ) from None
         self.image_token_id = self.ids[self.family.image_token]
         self.pad_token_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0
-        self.processor = _image_processor(self.family, hf_config, cfg)
+        self.processor = self.family.image_processor(hf_config, cfg.backbone.image_mean, cfg.backbone.image_std)
         text = hf_config.text_config
         self.num_layers = int(text.num_hidden_layers)
         self.hidden_size = int(text.hidden_size)
@@ -111,7 +91,7 @@ class VLBackbone(nn.Module):
             tokenizer = _load_tokenizer(folder, fam)
             hf_config = model.config
         else:
-            tokenizer = build_byte_tokenizer(["<|pad|>", *fam.special_tokens])
+            tokenizer = build_byte_tokenizer([PAD_TOKEN, *fam.special_tokens])
             ids = special_ids(tokenizer, fam.special_tokens)
             hf_config = build_hf_config(fam.name, bb.arch, ids, cfg.image_size)
             model = model_cls._from_config(hf_config, dtype=dtype)
@@ -129,10 +109,7 @@ class VLBackbone(nn.Module):
 
     # ---- inputs -----------------------------------------------------------------------------
     def tokens_per_view(self, grid_thw: torch.Tensor | None) -> list[int]:
-        if self.family.name == "internvl":
-            return [int(self.hf_config.image_seq_length)] * (0 if grid_thw is None else len(grid_thw))
-        merge = int(self.hf_config.vision_config.spatial_merge_size)
-        return [int(g.prod()) // merge**2 for g in grid_thw]
+        return self.family.image_token_counts(self.hf_config, grid_thw, 0 if grid_thw is None else len(grid_thw))
 
     def encode(self, images: torch.Tensor | np.ndarray, instructions: list[str]) -> dict[str, torch.Tensor]:
         """images: uint8 [B, V, H, W, 3]; instructions: B strings -> model inputs (CPU tensors)."""
@@ -143,10 +120,7 @@ class VLBackbone(nn.Module):
         flat = [images[b, v] for b in range(B) for v in range(V)]  # sample-major, views in order
         enc = self.processor(images=flat, return_tensors="pt")
         grid = enc.get("image_grid_thw")
-        if self.family.name == "internvl":
-            counts = [int(self.hf_config.image_seq_length)] * (B * V)
-        else:
-            counts = self.tokens_per_view(grid)
+        counts = self.family.image_token_counts(self.hf_config, grid, B * V)
         text = self.tokenizer(list(instructions), add_special_tokens=False, truncation=True,
                               max_length=self.cfg.max_instruction_tokens)["input_ids"]
         start, end = self.ids[self.family.start_token], self.ids[self.family.end_token]
@@ -164,9 +138,7 @@ class VLBackbone(nn.Module):
             input_ids[b, sl] = torch.tensor(row)
             attention[b, sl] = 1
         inputs = {"input_ids": input_ids, "attention_mask": attention, "pixel_values": enc["pixel_values"]}
-        if self.family.name == "internvl":
-            # the Qwen2 LM numbers positions from 0 at the first real token only if told so;
-            # without this, left padding would shift every position of a shorter row
+        if self.family.explicit_positions:  # positions from 0 at each row's first real token
             inputs["position_ids"] = (attention.cumsum(1) - 1).clamp_min(0)
         if grid is not None:
             inputs["image_grid_thw"] = grid
@@ -202,7 +174,7 @@ def save_random_backbone(family_name: str, arch: str, out_dir: str | Path, image
     """
     fam = family(family_name)
     _, model_cls = fam.classes()
-    tokenizer = build_byte_tokenizer(["<|pad|>", *fam.special_tokens])
+    tokenizer = build_byte_tokenizer([PAD_TOKEN, *fam.special_tokens])
     hf_config = build_hf_config(fam.name, arch, special_ids(tokenizer, fam.special_tokens), image_size, width)
     torch.manual_seed(seed)
     model = model_cls._from_config(hf_config)
