@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from harness.cli import add_config_args, load_from_args
+from harness.cli.args import add_config_args, load_from_args, subverbs
 
 
 def _summary(out_dir: Path, run_id: str, seconds: float | None = None) -> str:
@@ -123,7 +123,8 @@ def cmd_bench_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(verbs, bench_verbs) -> None:
+def register(verbs) -> None:
+    bench_verbs = subverbs(verbs, "bench", "benchmarks that print figures", "BENCH")
     p = verbs.add_parser("eval", help="roll a checkpoint out on the benchmark; one record per run, one row per episode")
     p.add_argument("checkpoint", help="policy folder, training run folder, or scripted:expert / scripted:random")
     add_config_args(p, preset_default=None)  # None: the checkpoint's run config.yaml, else tiny

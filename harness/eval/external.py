@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,15 @@ def check_interface(meta: dict[str, Any], benchmark: str) -> None:
     if any(v not in reg.views for v in meta["views"]):
         raise ThawError(f"checkpoint {meta['path']} views {list(meta['views'])} do not fit {benchmark}'s "
                         f"{list(reg.views)}")
+
+
+def client_env() -> dict[str, str]:
+    """The client's environment: ours, less an empty CUDA_VISIBLE_DEVICES (what submitit's local jobs
+    without GPUs set), which robosuite's EGL renderer would parse as a device list and fail on."""
+    env = dict(os.environ)
+    if env.get("CUDA_VISIBLE_DEVICES", None) == "":
+        del env["CUDA_VISIBLE_DEVICES"]
+    return env
 
 
 def selection_args(cfg: RunConfig) -> list[str]:
@@ -107,7 +117,7 @@ def evaluate_external(cfg: RunConfig, meta: dict[str, Any], device: str, eval_se
     port = server.start_in_thread()
     cmd[cmd.index("--url") + 1] = f"ws://127.0.0.1:{port}"
     try:
-        out = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)  # its progress lines go to our stdout
+        out = subprocess.run(cmd, stderr=subprocess.PIPE, text=True, env=client_env())  # progress: our stdout
     finally:
         server.stop()
     if out.returncode != 0:

@@ -1,9 +1,9 @@
 """The state/action statistics a policy was trained with, kept beside it as normalization.json.
 
 The policy predicts normalised actions and expects a normalised state, so evaluation must use
-the very statistics of its training dataset. Training writes the file into the run folder,
-export copies it next to policy.json; the lookup walks from the policy folder up to the run
-folder (RUN/checkpoints/step_N/policy -> RUN), so a training checkpoint finds its run's file.
+the very statistics of its training dataset. They live inside the policy folder, next to
+policy.json (as openpi keeps them in a checkpoint's assets): training writes them into every
+checkpoint's policy folder, export copies them, `thaw init` writes identity statistics.
 """
 
 from __future__ import annotations
@@ -17,15 +17,11 @@ from harness.errors import ThawError
 from harness.io import atomic_write_json
 
 FILE = "normalization.json"
-SEARCH_DEPTH = 3  # policy/ -> step_N/ -> checkpoints/ -> RUN/
 
 
 def find_normalization(folder: str | Path) -> Path | None:
-    folder = Path(folder).resolve()
-    for candidate in [folder, *folder.parents][: SEARCH_DEPTH + 1]:
-        if (candidate / FILE).is_file():
-            return candidate / FILE
-    return None
+    path = Path(folder) / FILE
+    return path if path.is_file() else None
 
 
 def write_normalization(folder: str | Path, state: dict, action: dict) -> Path:
@@ -48,8 +44,8 @@ def write_identity_normalization(folder: str | Path, state_dim: int, action_dim:
 def load_normalization(folder: str | Path) -> tuple[Normalizer, Normalizer, Path]:
     path = find_normalization(folder)
     if path is None:
-        raise ThawError(f"no {FILE} in '{folder}' or its run folder: evaluation needs the training dataset's "
-                        "state/action statistics (thaw train writes them; thaw export copies them)")
+        raise ThawError(f"no {FILE} in '{folder}': evaluation needs the training dataset's state/action "
+                        "statistics (thaw train writes them into each checkpoint; thaw export copies them)")
     data = json.loads(path.read_text())
     try:
         return (Normalizer(data["state"]["stats"], data["state"]["mode"]),

@@ -1,60 +1,22 @@
-"""`thaw teacher ...` and `thaw cache ...` verbs (registered by `harness.cli`)."""
+"""`thaw teacher train|init|bench`: the frozen teachers."""
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
-from harness.errors import ThawError
+from harness.cli.args import add_config_args, dataset_from_args, layer_arg
 
 
-def _layer(text: str | None):
-    if text is None:
-        return None
-    return int(text) if text.lstrip("-").isdigit() else text
-
-
-def _dataset(args):
-    """The FrameDataset of the config args (data.dataset, model.views, image size)."""
-    from harness.cli import load_from_args
-    from harness.data.dataset import dataset_from_config
-
-    overrides = list(args.overrides)
-    if getattr(args, "dataset", None):
-        overrides.append(f"data.dataset={args.dataset}")
-    if getattr(args, "image_size", None):
-        overrides.append(f"model.image_size={args.image_size}")
-    args.overrides = overrides
-    cfg = load_from_args(args)
-    return cfg, dataset_from_config(cfg)
-
-
-# ---- thaw teacher ----------------------------------------------------------------------------
 def cmd_teacher_train(args) -> int:
-    from harness.teachers.world_model import (
-        WorldModelConfig,
-        save_world_model,
-        train_world_model,
-        transitions_from_dataset,
-    )
+    from harness.teachers.world_model import train_teacher
 
-    cfg, ds = _dataset(args)
-    horizon = 0 if args.kind == "control" else args.horizon
-    if args.kind == "world" and horizon < 1:
-        raise ThawError("--horizon must be >= 1 for a world model (the control teacher is --kind control)")
-    wm = WorldModelConfig(views=tuple(cfg.model.views), image_size=cfg.model.image_size,
-                          action_dim=int(ds.source.episodes[0].action.shape[1]), action_steps=args.action_steps,
-                          horizon=horizon, latent_channels=args.latent_channels)
-    # the control sees the same frames/actions; its `future` is simply never read
-    tr = transitions_from_dataset(ds, max(horizon, args.horizon), args.action_steps, stride=args.stride)
-    model, metrics = train_world_model(tr, wm, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
-                                       seed=args.seed, progress=True)
-    metrics["dataset"] = str(cfg.data.dataset)
-    save_world_model(model, args.out, metrics)
+    cfg, ds = dataset_from_args(args)
+    model, wm, metrics = train_teacher(cfg, ds, args.out, kind=args.kind, horizon=args.horizon,
+                                       action_steps=args.action_steps, latent_channels=args.latent_channels,
+                                       steps=args.steps, batch_size=args.batch_size, lr=args.lr, stride=args.stride,
+                                       seed=args.seed)
     n = sum(p.numel() for p in model.parameters())
     if wm.kind == "world":
         ratio = metrics["heldout_future_mse"] / max(metrics["heldout_copy_present"], 1e-12)
-        print(f"world model ({n:,} params, D_t={wm.dim}, k={horizon}): held-out future MSE "
+        print(f"world model ({n:,} params, D_t={wm.dim}, k={wm.horizon}): held-out future MSE "
               f"{metrics['heldout_future_mse']:.5f} vs copy-the-present {metrics['heldout_copy_present']:.5f} "
               f"({ratio:.2f}x) on {metrics['heldout_frames']} frames -> {args.out}")
     else:
@@ -74,128 +36,14 @@ def cmd_teacher_init(args) -> int:
 def cmd_teacher_bench(args) -> int:
     from harness.teachers.bench import teacher_throughput
 
-    print(teacher_throughput(args.teacher, args.weights, layer=_layer(args.layer), batch_size=args.batch_size,
+    print(teacher_throughput(args.teacher, args.weights, layer=layer_arg(args.layer), batch_size=args.batch_size,
                              image_size=args.image_size, clip_frames=args.clip_frames, iters=args.iters,
                              device=args.device))
     return 0
 
 
 # ---- thaw cache ------------------------------------------------------------------------------
-def cmd_cache_build(args) -> int:
-    import torch
-
-    from harness.teachers.extract import build_cache, dataset_identity, parse_shard, with_clips
-    from harness.teachers.registry import load_teacher
-
-    shard = parse_shard(args.shard)
-    cfg, ds = _dataset(args)
-    out = Path(args.out)
-    if args.force:
-        import shutil
-
-        from harness.teachers.extract import shard_folder
-
-        shutil.rmtree(shard_folder(out, shard), ignore_errors=True)
-    teacher = load_teacher(args.teacher, args.weights, cfg.model.views, layer=_layer(args.layer),
-                           clip_frames=args.clip_frames)
-    if args.device != "cpu":
-        if not torch.cuda.is_available():
-            raise ThawError(f"--device {args.device} requested but torch sees no CUDA device")
-        for attr in ("backbone", "model", "transformer"):
-            if hasattr(teacher, attr):
-                getattr(teacher, attr).to(args.device)
-    name, version = dataset_identity(cfg.data.dataset)
-    folder = build_cache(out, teacher, with_clips(ds, teacher.info.clip_frames), cfg.model.views, dataset=name,
-                         dataset_version=version, dtype=args.dtype, batch_size=args.batch_size,
-                         chunk_size=args.chunk_size, shard=shard)
-    if shard[1] > 1:
-        print(f"shard {shard[0]}/{shard[1]} done: {folder}; when all are, run `thaw cache merge {out}`")
-    else:
-        print(_info_line(folder))
-    return 0
-
-
-def cmd_cache_merge(args) -> int:
-    from harness.cache import merge_caches
-
-    out = Path(args.out)
-    shard_dir = out.parent / f"{out.name}.shards"
-    shards = sorted(shard_dir.glob("shard-*")) if shard_dir.is_dir() else []
-    if not shards:
-        raise ThawError(f"no shards under {shard_dir}; build them with `thaw cache build {out} --shard I/N`")
-    merge_caches(shards, out)
-    if not args.keep_shards:
-        import shutil
-
-        shutil.rmtree(shard_dir)
-    print(_info_line(out))
-    return 0
-
-
-def _info_line(folder) -> str:
-    from harness.cache import FeatureCache
-
-    c = FeatureCache.open(folder)
-    return (f"{folder}: {len(c)} rows x {len(c.views)} views ({', '.join(c.views)}) x D_t={c.teacher_dim} "
-            f"{c.meta['dtype']}, teacher {c.fingerprint.get('teacher')} layer {c.fingerprint.get('layer')}")
-
-
-def cmd_cache_info(args) -> int:
-    from harness.cache import FeatureCache
-
-    c = FeatureCache.open(args.out)
-    size = c.meta["features_bytes"] + c.meta["index_bytes"]
-    print(_info_line(args.out) + f", {size / 2**20:.1f} MiB")
-    print(json.dumps(c.fingerprint, indent=2, sort_keys=True))
-    return 0
-
-
-def cmd_cache_verify(args) -> int:
-    import numpy as np
-
-    from harness.cache import FeatureCache
-
-    c = FeatureCache.open(args.out)
-    c.verify()
-    expected = {}
-    for item in args.expect:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ThawError(f"--expect takes FIELD=VALUE, got '{item}'")
-        expected[key] = _layer(value)
-    covered = ""
-    if args.dataset:
-        from harness.teachers.extract import dataset_identity, dataset_keys
-
-        cfg, ds = _dataset(args)
-        name, version = dataset_identity(cfg.data.dataset)
-        expected.update(dataset=name, dataset_version=version, views=list(cfg.model.views))
-        c.check(expected)
-        keys = dataset_keys(ds)
-        have = c.contains(keys[:, 0], keys[:, 1])
-        if not have.all():
-            t, b = keys[np.argmax(~have)]
-            raise ThawError(f"cache {args.out} misses {int((~have).sum())} of {len(keys)} dataset frames, "
-                            f"first: trajectory {t}, base index {b}")
-        covered = f", covers all {len(keys)} frames of {cfg.data.dataset}"
-    else:
-        c.check(expected)
-    print(f"ok: {args.out}: checksums match{covered}" + (f", fingerprint matches {sorted(expected)}" if expected else ""))
-    return 0
-
-
-def cmd_cache_bench(args) -> int:
-    from harness.cache.bench import read_throughput
-
-    # default: the paper's teacher widths, Cosmos3-Nano (4096) and V-JEPA2-AC (1024)
-    for dim in args.dim or (4096, 1024):
-        print(read_throughput(rows=args.rows, views=args.views, dim=dim, batch_size=args.batch_size,
-                              lookups=args.lookups, folder=args.folder))
-    return 0
-
-
 def register(verbs) -> None:
-    from harness.cli import add_config_args
     from harness.teachers.registry import TEACHERS
 
     names = ", ".join(TEACHERS)
@@ -234,47 +82,3 @@ def register(verbs) -> None:
     p.add_argument("--iters", type=int, default=5)
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=cmd_teacher_bench)
-
-    cache = verbs.add_parser("cache", help="the offline teacher-feature cache: build, merge, verify, info, bench")
-    cv = cache.add_subparsers(dest="cache_verb", required=True, metavar="ACTION")
-    p = cv.add_parser("build", help="run a teacher over the dataset once and write the cache (resumable, shardable)")
-    add_config_args(p)
-    p.add_argument("out", help="cache folder")
-    p.add_argument("--teacher", required=True, help=names)
-    p.add_argument("--weights", required=True, help="teacher folder (from_pretrained / thaw teacher train)")
-    p.add_argument("--layer", help="where to read (default: the paper's layer for the teacher)")
-    p.add_argument("--clip-frames", type=int, default=1, help="frames of history for video teachers")
-    p.add_argument("--dataset", help="LeRobot dataset folder (default: data.dataset of the config)")
-    p.add_argument("--image-size", type=int, help="frame size the teacher sees (default: model.image_size)")
-    p.add_argument("--dtype", default="float16", choices=("float16", "float32"))
-    p.add_argument("--batch-size", type=int, default=16)
-    p.add_argument("--chunk-size", type=int, default=256, help="frames per committed chunk (resume granularity)")
-    p.add_argument("--shard", default="0/1", help="I/N: build shard I of N (then `thaw cache merge`)")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--force", action="store_true", help="discard an existing or unfinished build first")
-    p.set_defaults(func=cmd_cache_build)
-
-    p = cv.add_parser("merge", help="merge OUT.shards/* into OUT")
-    p.add_argument("out")
-    p.add_argument("--keep-shards", action="store_true")
-    p.set_defaults(func=cmd_cache_merge)
-
-    p = cv.add_parser("verify", help="checksums, fingerprint fields, and coverage of a dataset")
-    add_config_args(p)
-    p.add_argument("out")
-    p.add_argument("--dataset", help="check coverage of (and identity with) this dataset")
-    p.add_argument("--expect", action="append", default=[], metavar="FIELD=VALUE", help="e.g. teacher=cosmos3-nano")
-    p.set_defaults(func=cmd_cache_verify)
-
-    p = cv.add_parser("info", help="rows, views, D_t, dtype, size, fingerprint")
-    p.add_argument("out")
-    p.set_defaults(func=cmd_cache_info)
-
-    p = cv.add_parser("bench", help="lookup throughput vs reading the same rows from a raw numpy.memmap")
-    p.add_argument("--rows", type=int, default=50_000)
-    p.add_argument("--views", type=int, default=2)
-    p.add_argument("--dim", type=int, action="append", help="D_t (repeatable; default 4096 and 1024)")
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--lookups", type=int, default=100_000, help="random keys read in total")
-    p.add_argument("--folder", help="where to write the benchmark cache (default: a temp folder)")
-    p.set_defaults(func=cmd_cache_bench)

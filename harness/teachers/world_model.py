@@ -223,6 +223,28 @@ def save_world_model(model: FrameModel, folder: str | Path, metrics: dict | None
     return folder
 
 
+def train_teacher(run_cfg, ds, out: str | Path, kind: str = "world", horizon: int = 4, action_steps: int = 4,
+                  latent_channels: int = 4, steps: int = 1000, batch_size: int = 32, lr: float = 3e-3,
+                  stride: int = 1, seed: int = 0, progress: bool = True) -> tuple[FrameModel, WorldModelConfig, dict]:
+    """Train the harness world model (kind "world": predicts the frame `horizon` steps ahead) or its
+    same-size control (kind "control": reconstructs the present) on a FrameDataset, and save it."""
+    from harness.errors import ThawError
+
+    horizon_used = 0 if kind == "control" else horizon
+    if kind == "world" and horizon_used < 1:
+        raise ThawError("--horizon must be >= 1 for a world model (the control teacher is --kind control)")
+    wm = WorldModelConfig(views=tuple(run_cfg.model.views), image_size=run_cfg.model.image_size,
+                          action_dim=int(ds.source.episodes[0].action.shape[1]), action_steps=action_steps,
+                          horizon=horizon_used, latent_channels=latent_channels)
+    # the control sees the same frames/actions; its `future` is simply never read
+    tr = transitions_from_dataset(ds, max(horizon_used, horizon), action_steps, stride=stride)
+    model, metrics = train_world_model(tr, wm, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
+                                       progress=progress)
+    metrics["dataset"] = str(run_cfg.data.dataset)
+    save_world_model(model, out, metrics)
+    return model, wm, metrics
+
+
 def load_world_model(folder: str | Path) -> FrameModel:
     from safetensors.torch import load_file
 

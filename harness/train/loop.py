@@ -19,6 +19,7 @@ import json
 import math
 import time
 from contextlib import nullcontext
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -117,8 +118,63 @@ def train(cfg: RunConfig, run_dir: str | Path | None = None, dataset=None, progr
         dist_utils.teardown()
 
 
-def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_utils.DistInfo,
-           on_validation=None) -> dict[str, Any]:
+def normalization_of(dataset) -> dict[str, Any] | None:
+    """The state/action statistics evaluation un-normalises with (None for a dataset without them)."""
+    if not hasattr(dataset, "action_normalizer"):
+        return None
+    stats = dataset.source.stats()
+    return {"state": {"mode": dataset.state_normalizer.mode, "stats": stats[dataset.source.state_key]},
+            "action": {"mode": dataset.action_normalizer.mode, "stats": stats[dataset.source.action_key]}}
+
+
+def train_step(model, optimizer, micro_batches, accum: int, params, grad_clip: float, autocast=None,
+               ddp: bool = False) -> tuple[dict[str, float], torch.Tensor]:
+    """One optimizer step's forward/backward over `accum` micro-batches, then gradient clipping.
+
+    -> (losses averaged over the micro-batches, gradient norm). The caller steps the optimizer
+    (after its non-finite check); `thaw bench train-step` times this same function.
+    """
+    optimizer.zero_grad(set_to_none=True)
+    autocast = autocast if autocast is not None else nullcontext()
+    sums: dict[str, float] = {}
+    for m, batch in enumerate(micro_batches):
+        sync = model.no_sync() if ddp and m < accum - 1 else nullcontext()
+        with sync, autocast:
+            out = model(batch)
+            (out["loss"] / accum).backward()
+        for k, v in out.items():
+            sums[k] = sums.get(k, 0.0) + float(v.detach()) / accum
+    grad_norm = torch.nn.utils.clip_grad_norm_(params, grad_clip) if grad_clip > 0 else torch.tensor(0.0)
+    return sums, grad_norm
+
+
+@dataclass
+class _Run:
+    """What one training run holds while it runs (built by _setup, advanced by the loop)."""
+
+    cfg: RunConfig
+    run_dir: Path
+    info: dist_utils.DistInfo
+    accum: int
+    dataset: Any
+    cache: Any
+    normalization: dict[str, Any] | None
+    policy: QwenGR00T
+    model: Any
+    optimizer: Any
+    scheduler: Any
+    metrics: MetricsLog
+    tracker: Any = None
+    start: int = 0
+    trainer_meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ckpt_root(self) -> Path:
+        return self.run_dir / "checkpoints"
+
+
+def _setup(cfg: RunConfig, run_dir: Path, dataset, info: dist_utils.DistInfo) -> _Run:
+    """Config check, dataset, cache, policy, optimizer and schedule of a run (nothing trained yet)."""
     accum = accumulation_steps(cfg, info.world)
     cfg_dict = config_to_dict(cfg)
     config_file = run_dir / "config.yaml"
@@ -127,10 +183,6 @@ def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_ut
     elif info.is_main:
         atomic_write_text(config_file, yaml.safe_dump(cfg_dict, sort_keys=False))
     dataset = dataset if dataset is not None else _default_dataset(cfg)
-    if info.is_main and hasattr(dataset, "action_normalizer"):  # evaluation un-normalises with these
-        atomic_write_json(run_dir / "normalization.json", {
-            "state": {"mode": dataset.state_normalizer.mode, "stats": dataset.source.stats()[dataset.source.state_key]},
-            "action": {"mode": dataset.action_normalizer.mode, "stats": dataset.source.stats()[dataset.source.action_key]}})
     cache, cfg = _open_cache(cfg, dataset)
 
     torch.manual_seed(cfg.train.seed)
@@ -140,74 +192,114 @@ def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_ut
     t = cfg.train
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda s: lr_factor(s, t.steps, t.warmup_steps, t.min_lr_ratio))
+    return _Run(cfg, run_dir, info, accum, dataset, cache, normalization_of(dataset), policy, policy, optimizer,
+                scheduler, MetricsLog(run_dir / "metrics.jsonl"))
 
-    ckpt_root = run_dir / "checkpoints"
-    metrics = MetricsLog(run_dir / "metrics.jsonl")
-    start = 0
-    wandb_id = None
-    last = ckpt.latest(ckpt_root)
+
+def _resume(run: _Run) -> None:
+    """Load the latest checkpoint of the run folder, if any: weights, optimizer, schedule, RNG, step."""
+    last = ckpt.latest(run.ckpt_root)
     if last is not None:
         state = load_file(str(last / "policy" / "model.safetensors"))
-        policy.load_state_dict(state, strict=True)
-        opt_state, rng = ckpt.load_states(last, info.rank)
-        optimizer.load_state_dict(opt_state["optimizer"])
-        scheduler.load_state_dict(opt_state["scheduler"])
+        run.policy.load_state_dict(state, strict=True)
+        opt_state, rng = ckpt.load_states(last, run.info.rank)
+        run.optimizer.load_state_dict(opt_state["optimizer"])
+        run.scheduler.load_state_dict(opt_state["scheduler"])
         ckpt.set_rng_state(rng)
-        start = int(json.loads((last / "trainer.json").read_text())["step"])
-    if info.is_main:
-        metrics.truncate_after(start - 1)
-        tracker = WandbMirror(cfg.track, run_dir, cfg.name, cfg_dict)
-        wandb_id = (run_dir / "wandb_id.txt").read_text().strip() if (run_dir / "wandb_id.txt").is_file() else None
-    else:
-        tracker = None
-    dist_utils.barrier(info)
-
-    model = policy
-    if info.world > 1:
+        run.start = int(json.loads((last / "trainer.json").read_text())["step"])
+    wandb_id = None
+    if run.info.is_main:
+        run.metrics.truncate_after(run.start - 1)
+        run.tracker = WandbMirror(run.cfg.track, run.run_dir, run.cfg.name, config_to_dict(run.cfg))
+        wandb_file = run.run_dir / "wandb_id.txt"
+        wandb_id = wandb_file.read_text().strip() if wandb_file.is_file() else None
+    run.trainer_meta = {"wandb_id": wandb_id, "world_size": run.info.world, "accumulation": run.accum}
+    dist_utils.barrier(run.info)
+    if run.info.world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
-        model = DistributedDataParallel(policy, device_ids=[info.device.index] if info.device.type == "cuda" else None)
-    train_idx, val_idx = validation.split(dataset, t.val_fraction, t.seed)
-    train_data = validation.Subset(dataset, train_idx) if len(val_idx) else dataset
-    val_pick = np.random.default_rng(t.seed).permutation(val_idx)[:t.val_samples]
-    sampler = StepSampler(len(train_data), cfg.train.batch_size, cfg.train.seed)
-    autocast = (torch.autocast("cuda", dtype=torch.bfloat16)
-                if cfg.train.precision == "bf16" and info.device.type == "cuda" else nullcontext())
-    params = [p for p in policy.parameters() if p.requires_grad]
-    trainer_meta = {"wandb_id": wandb_id, "world_size": info.world, "accumulation": accum}
+        device_ids = [run.info.device.index] if run.info.device.type == "cuda" else None
+        run.model = DistributedDataParallel(run.policy, device_ids=device_ids)
 
-    bar = tqdm(total=t.steps, initial=start, desc=f"train {cfg.name}", disable=not (progress and info.is_main),
+
+def _micro_batches(run: _Run, train_data, sampler: StepSampler, step: int):
+    """The step's micro-batches of this rank: samples, their flow noise/time and teacher rows."""
+    for positions in sampler.micro_batches(step, run.info.rank, run.info.world, run.accum):
+        batch = collate([train_data[sampler.index(p)] for p in positions])
+        batch["flow_noise"], batch["flow_tau"] = flow_draws(run.cfg.model.head, run.cfg.train.seed, positions)
+        if run.cache is not None:
+            feats = run.cache.lookup(batch["trajectory_id"].numpy(), batch["base_index"].numpy())
+            batch["teacher_features"] = torch.from_numpy(feats).float()
+        yield batch
+
+
+def _validate(run: _Run, val_pick, step: int, done: int, on_validation) -> bool:
+    """Score the held-out frames; -> whether rank 0 asked to stop here."""
+    t = run.cfg.train
+    value = validation.sampled_action_error(run.policy, run.dataset, val_pick, t.per_device_batch, t.seed)
+    stop = False
+    if run.info.is_main:
+        run.metrics.append({"step": step, "val_action_mse": value})
+        run.tracker.log({"val_action_mse": value}, step)
+        stop = bool(on_validation(done, value)) if on_validation is not None else False
+    return bool(dist_utils.mean_across(torch.tensor([float(stop)]), run.info)[0] > 0)  # rank 0 decides
+
+
+def _checkpoint(run: _Run, done: int) -> None:
+    rngs = dist_utils.gather_objects(ckpt.rng_state_bytes(), run.info)
+    if run.info.is_main:
+        ckpt.save(run.ckpt_root, done, run.policy, run.optimizer, run.scheduler, run.trainer_meta, rngs,
+                  run.cfg.train.keep_last, normalization=run.normalization)
+    dist_utils.barrier(run.info)
+
+
+def _summary(run: _Run) -> dict[str, Any]:
+    t = run.cfg.train
+    final = ckpt.latest(run.ckpt_root)
+    rows = run.metrics.read() if run.info.is_main else []
+    train_rows = [r for r in rows if "loss" in r]
+    steps_done = int(json.loads((final / "trainer.json").read_text())["step"])
+    # a stop asked for at the last step changes nothing: the run is complete
+    summary = {"run_dir": str(run.run_dir), "steps": steps_done, "planned_steps": t.steps,
+               "stopped_early": steps_done < t.steps, "final_checkpoint": str(final / "policy"),
+               "final_losses": train_rows[-1] if train_rows else {}}
+    val_rows = [r for r in rows if "val_action_mse" in r]
+    if val_rows:
+        summary["val_action_mse"] = val_rows[-1]["val_action_mse"]
+    return summary
+
+
+def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_utils.DistInfo,
+           on_validation=None) -> dict[str, Any]:
+    run = _setup(cfg, run_dir, dataset, info)
+    _resume(run)
+    cfg, t = run.cfg, run.cfg.train
+    train_idx, val_idx = validation.split(run.dataset, t.val_fraction, t.seed)
+    train_data = validation.Subset(run.dataset, train_idx) if len(val_idx) else run.dataset
+    val_pick = np.random.default_rng(t.seed).permutation(val_idx)[:t.val_samples]
+    sampler = StepSampler(len(train_data), t.batch_size, t.seed)
+    autocast = (torch.autocast("cuda", dtype=torch.bfloat16)
+                if t.precision == "bf16" and info.device.type == "cuda" else nullcontext())
+    params = [p for p in run.policy.parameters() if p.requires_grad]
+
+    bar = tqdm(total=t.steps, initial=run.start, desc=f"train {cfg.name}", disable=not (progress and info.is_main),
                dynamic_ncols=True)
     window = {"t0": time.perf_counter(), "samples": 0}
-    stop = False
-    for step in range(start, t.steps):
-        optimizer.zero_grad(set_to_none=True)
-        sums = {}
-        for m, positions in enumerate(sampler.micro_batches(step, info.rank, info.world, accum)):
-            batch = collate([train_data[sampler.index(p)] for p in positions])
-            batch["flow_noise"], batch["flow_tau"] = flow_draws(cfg.model.head, cfg.train.seed, positions)
-            if cache is not None:
-                feats = cache.lookup(batch["trajectory_id"].numpy(), batch["base_index"].numpy())
-                batch["teacher_features"] = torch.from_numpy(feats).float()
-            sync = model.no_sync() if info.world > 1 and m < accum - 1 else nullcontext()
-            with sync, autocast:
-                out = model(batch)
-                (out["loss"] / accum).backward()
-            for k, v in out.items():
-                sums[k] = sums.get(k, 0.0) + float(v.detach()) / accum
-        grad_norm = torch.nn.utils.clip_grad_norm_(params, t.grad_clip) if t.grad_clip > 0 else torch.tensor(0.0)
+    for step in range(run.start, t.steps):
+        sums, grad_norm = train_step(run.model, run.optimizer, _micro_batches(run, train_data, sampler, step),
+                                     run.accum, params, t.grad_clip, autocast, ddp=info.world > 1)
         reduced = dist_utils.mean_across(torch.tensor([sums[k] for k in sorted(sums)] + [float(grad_norm)]), info)
         losses = dict(zip(sorted(sums), reduced[:-1].tolist(), strict=True))
         if t.stop_on_nonfinite and not all(math.isfinite(v) for v in reduced.tolist()):
             bar.close()
-            kept = ckpt.latest(ckpt_root)
+            kept = ckpt.latest(run.ckpt_root)
             raise TrainingDiverged(
                 f"loss became non-finite at step {step} ({', '.join(f'{k}={v}' for k, v in losses.items())}); "
                 f"last good checkpoint: {kept if kept else 'none'}")
-        optimizer.step()
-        lrs = {g["name"]: g["lr"] for g in optimizer.param_groups if not g["name"].endswith("_no_decay")}
-        scheduler.step()
-        window["samples"] += cfg.train.batch_size
+        run.optimizer.step()
+        lrs = {g["name"]: g["lr"] for g in run.optimizer.param_groups if not g["name"].endswith("_no_decay")}
+        run.scheduler.step()
+        window["samples"] += t.batch_size
         bar.update(1)
         done = step + 1
         if info.is_main and (step % t.log_every == 0 or done == t.steps):
@@ -215,39 +307,21 @@ def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_ut
             row = {"step": step, **losses, "grad_norm": float(reduced[-1]),
                    **{f"lr/{k}": v for k, v in lrs.items()},
                    "samples_per_s": window["samples"] / elapsed if elapsed > 0 else 0.0}
-            metrics.append(row)
-            tracker.log(row, step)
+            run.metrics.append(row)
+            run.tracker.log(row, step)
             bar.set_postfix(loss=f"{losses['loss']:.4f}")
             window = {"t0": time.perf_counter(), "samples": 0}
         stop = False
         if t.val_every and len(val_pick) and (done % t.val_every == 0 or done == t.steps):
-            value = validation.sampled_action_error(policy, dataset, val_pick, t.per_device_batch, t.seed)
-            if info.is_main:
-                metrics.append({"step": step, "val_action_mse": value})
-                tracker.log({"val_action_mse": value}, step)
-                stop = bool(on_validation(done, value)) if on_validation is not None else False
-            stop = bool(dist_utils.mean_across(torch.tensor([float(stop)]), info)[0] > 0)  # rank 0 decides
+            stop = _validate(run, val_pick, step, done, on_validation)
         if done % t.checkpoint_every == 0 or done == t.steps or stop:
-            rngs = dist_utils.gather_objects(ckpt.rng_state_bytes(), info)
-            if info.is_main:
-                ckpt.save(ckpt_root, done, policy, optimizer, scheduler, trainer_meta, rngs, t.keep_last)
-            dist_utils.barrier(info)
+            _checkpoint(run, done)
         if stop:  # e.g. a pruned search trial: keep what was trained, say where it stopped
             break
     bar.close()
-    final = ckpt.latest(ckpt_root)
-    rows = metrics.read() if info.is_main else []
-    train_rows = [r for r in rows if "loss" in r]
-    steps_done = int(json.loads((final / "trainer.json").read_text())["step"])
-    # a stop asked for at the last step changes nothing: the run is complete
-    summary = {"run_dir": str(run_dir), "steps": steps_done, "planned_steps": t.steps,
-               "stopped_early": steps_done < t.steps, "final_checkpoint": str(final / "policy"),
-               "final_losses": train_rows[-1] if train_rows else {}}
-    val_rows = [r for r in rows if "val_action_mse" in r]
-    if val_rows:
-        summary["val_action_mse"] = val_rows[-1]["val_action_mse"]
+    summary = _summary(run)
     if info.is_main:
-        tracker.finish()
+        run.tracker.finish()
         atomic_write_json(run_dir / "done.json", summary)
     return summary
 

@@ -20,6 +20,7 @@ import torch
 from harness.batch import collate
 from harness.config_schema import RunConfig
 from harness.models.policy import QwenGR00T
+from harness.train.loop import train_step
 from harness.train.optim import build_optimizer
 
 
@@ -56,10 +57,10 @@ def step_time(cfg: RunConfig, dataset, steps: int = 20, warmup: int = 3, online_
     B = cfg.train.per_device_batch
     g = torch.Generator().manual_seed(0)
     batches = [torch.randint(0, len(dataset), (B,), generator=g).tolist() for _ in range(warmup + steps)]
-    if online_teacher and teacher is None:
-        teacher = _tiny_teacher(cfg)
-    dim = teacher.info.dim if teacher is not None else (cfg.align.teacher_dim or 32)
-    with tempfile.TemporaryDirectory(prefix="thaw-bench-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="thaw-bench-") as tmp:  # the cache and tiny teacher go with it
+        if online_teacher and teacher is None:
+            teacher = _tiny_teacher(cfg, Path(tmp) / "teacher")
+        dim = teacher.info.dim if teacher is not None else (cfg.align.teacher_dim or 32)
         keys = sorted({(dataset[i]["trajectory_id"], dataset[i]["base_index"]) for b in batches for i in b})
         feats = torch.randn(len(keys), len(cfg.model.views), dim).numpy()
         cache = FeatureCache.open(write_cache(Path(tmp) / "cache", keys, feats, {"views": list(cfg.model.views)}))
@@ -68,6 +69,7 @@ def step_time(cfg: RunConfig, dataset, steps: int = 20, warmup: int = 3, online_
         if online_teacher:
             variants["distilled (online teacher)"] = (*_variant(cfg, cfg.align.weight or 0.5, dim), "online")
         times: dict[str, list[float]] = {v: [] for v in variants}
+        params = {v: [q for q in policy.parameters() if q.requires_grad] for v, (policy, _, _) in variants.items()}
         for i, idx in enumerate(batches):
             for name, (policy, opt, source) in variants.items():
                 t0 = time.perf_counter()
@@ -77,9 +79,7 @@ def step_time(cfg: RunConfig, dataset, steps: int = 20, warmup: int = 3, online_
                         cache.lookup(batch["trajectory_id"].numpy(), batch["base_index"].numpy())).float()
                 elif source == "online":
                     batch["teacher_features"] = teacher.features(batch)
-                loss = policy(batch)["loss"]
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
+                train_step(policy, opt, [batch], 1, params[name], grad_clip=0.0)  # the trainer's own step
                 opt.step()
                 if i >= warmup:
                     times[name].append(time.perf_counter() - t0)
@@ -88,12 +88,11 @@ def step_time(cfg: RunConfig, dataset, steps: int = 20, warmup: int = 3, online_
              "steps": steps, "batch": B} for v, t in times.items()]
 
 
-def _tiny_teacher(cfg: RunConfig):
-    """A Cosmos-style Qwen3-VL reasoner teacher of the tiny architecture, random weights."""
+def _tiny_teacher(cfg: RunConfig, folder: Path):
+    """A Cosmos-style Qwen3-VL reasoner teacher of the tiny architecture, random weights, in `folder`."""
     from harness.models.backbone import save_random_backbone
     from harness.teachers.qwen_vl import QwenVLReasonerTeacher
 
-    folder = Path(tempfile.mkdtemp(prefix="thaw-bench-teacher-"))
     save_random_backbone("qwen3_vl", "tiny", folder, image_size=cfg.model.image_size, seed=1)
     return QwenVLReasonerTeacher.from_pretrained(folder, cfg.model.views, layer="final")
 

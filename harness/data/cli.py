@@ -6,7 +6,7 @@ import argparse
 
 
 def _config(args):
-    from harness.cli import load_from_args
+    from harness.cli.args import load_from_args
 
     return load_from_args(args)
 
@@ -85,7 +85,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def register(verbs) -> None:
-    from harness.cli import add_config_args
+    from harness.cli.args import add_config_args
 
     data = verbs.add_parser("data", help="demonstrations and datasets (tabletop-mini suite, LeRobot format)")
     sub = data.add_subparsers(dest="data", required=True, metavar="ACTION")

@@ -1,0 +1,50 @@
+"""Argument helpers every verb shares: a config from --preset/--config/overrides, nested verb
+groups that several packages add to (`thaw bench ...`), and the common typed arguments."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_config_args(p: argparse.ArgumentParser, preset_default: str | None = "tiny") -> None:
+    p.add_argument("--preset", default=preset_default, help=f"named preset (see `thaw presets`; default {preset_default})")
+    p.add_argument("--config", dest="config_file", help="YAML file layered over the preset")
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="dotted overrides, e.g. train.steps=200")
+
+
+def load_from_args(args: argparse.Namespace):
+    """The RunConfig named by `--preset`, `--config` and the overrides of `add_config_args`."""
+    from harness.config import load_config
+
+    return load_config(args.preset, args.config_file, args.overrides)
+
+
+def dataset_from_args(args: argparse.Namespace):
+    """(config, FrameDataset) of the config args, with --dataset / --image-size folded into the overrides."""
+    from harness.data.dataset import dataset_from_config
+
+    overrides = list(args.overrides)
+    if getattr(args, "dataset", None):
+        overrides.append(f"data.dataset={args.dataset}")
+    if getattr(args, "image_size", None):
+        overrides.append(f"model.image_size={args.image_size}")
+    args.overrides = overrides
+    cfg = load_from_args(args)
+    return cfg, dataset_from_config(cfg)
+
+
+def layer_arg(text: str | None):
+    """A layer given on the command line: an index, or a name ("final", "predictor_norm")."""
+    if text is None:
+        return None
+    return int(text) if text.lstrip("-").isdigit() else text
+
+
+def subverbs(verbs, name: str, help: str, metavar: str = "ACTION"):
+    """The sub-verbs of `thaw NAME`, made by the first package that adds one (so `thaw bench latency`,
+    `thaw bench train-step` and `thaw bench eval` can come from three packages)."""
+    groups = verbs.__dict__.setdefault("_thaw_groups", {})
+    if name not in groups:
+        parser = verbs.add_parser(name, help=help)
+        groups[name] = parser.add_subparsers(dest=f"{name}_verb", required=True, metavar=metavar)
+    return groups[name]
