@@ -21,6 +21,7 @@ from typing import Any
 
 from harness.errors import ThawError
 from harness.eval.fingerprint import node_name
+from harness.eval.records import run_id as run_id_of
 from harness.io import atomic_write_json
 from harness.results import EvalRecord, RunRecord, write_eval, write_run
 
@@ -41,7 +42,7 @@ class StandInEval:
 
     def __call__(self) -> dict[str, Any]:
         cell = self.config["track"]["group"]
-        run_id = f"eval-{cell}-s{self.eval_seed}-{self.device_slot}"
+        run_id = run_id_of({"checkpoint_id": cell, "eval_seed": self.eval_seed, "standin": True}, self.device_slot)
         ckpt = _tree_digest(self.checkpoint_dir)
         episodes = []
         per_task = self._episodes_per_task()

@@ -48,3 +48,8 @@ def subverbs(verbs, name: str, help: str, metavar: str = "ACTION"):
         parser = verbs.add_parser(name, help=help)
         groups[name] = parser.add_subparsers(dest=f"{name}_verb", required=True, metavar=metavar)
     return groups[name]
+
+
+def bench_verbs(verbs):
+    """`thaw bench ...`: the benchmarks that print figures, added to by several packages."""
+    return subverbs(verbs, "bench", "benchmarks that print figures", "BENCH")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from harness.cli.args import add_config_args, load_from_args, subverbs
+from harness.cli.args import add_config_args, bench_verbs, load_from_args
 
 
 def _summary(out_dir: Path, run_id: str, seconds: float | None = None) -> str:
@@ -124,7 +124,7 @@ def cmd_bench_serve(args: argparse.Namespace) -> int:
 
 
 def register(verbs) -> None:
-    bench_verbs = subverbs(verbs, "bench", "benchmarks that print figures", "BENCH")
+    bench = bench_verbs(verbs)
     p = verbs.add_parser("eval", help="roll a checkpoint out on the benchmark; one record per run, one row per episode")
     p.add_argument("checkpoint", help="policy folder, training run folder, or scripted:expert / scripted:random")
     add_config_args(p, preset_default=None)  # None: the checkpoint's run config.yaml, else tiny
@@ -145,14 +145,14 @@ def register(verbs) -> None:
     p.add_argument("--seed", type=int, default=0, help="seeds the flow noise of requests that bring none")
     p.set_defaults(func=cmd_serve)
 
-    p = bench_verbs.add_parser("eval", help="evaluation episodes/minute against the number of env workers")
+    p = bench.add_parser("eval", help="evaluation episodes/minute against the number of env workers")
     p.add_argument("checkpoint")
     add_config_args(p)
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     p.set_defaults(func=cmd_bench_eval)
     for name, func, what in (("policy", cmd_bench_policy, "policy observations/s against batch size"),
                              ("serve", cmd_bench_serve, "policy server latency vs in-process")):
-        p = bench_verbs.add_parser(name, help=what)
+        p = bench.add_parser(name, help=what)
         p.add_argument("checkpoint")
         p.add_argument("--device", default="cpu")
         p.add_argument("--threads", type=int, default=None)

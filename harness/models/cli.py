@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from harness.cli.args import add_config_args, load_from_args, subverbs
+from harness.cli.args import add_config_args, bench_verbs, load_from_args, subverbs
 from harness.errors import ThawError
 
 
@@ -72,7 +72,7 @@ def register(verbs) -> None:
     p.add_argument("out", help="folder to write")
     p.set_defaults(func=cmd_export)
 
-    p = subverbs(verbs, "bench", "benchmarks that print figures", "BENCH").add_parser(
+    p = bench_verbs(verbs).add_parser(
         "latency", help="predict_action latency and peak memory, distilled vs baseline")
     add_config_args(p)
     p.add_argument("--random-weights", action="store_true", help="build the preset's architecture with random weights")

@@ -42,7 +42,6 @@ def cmd_teacher_bench(args) -> int:
     return 0
 
 
-# ---- thaw cache ------------------------------------------------------------------------------
 def register(verbs) -> None:
     from harness.teachers.registry import TEACHERS
 

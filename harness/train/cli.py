@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from harness.cli.args import add_config_args, load_from_args, subverbs
+from harness.cli.args import add_config_args, bench_verbs, load_from_args
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -37,7 +37,7 @@ def register(verbs) -> None:
     p.add_argument("--run-dir", default=None, help="run folder (default: OUT_DIR/NAME from the config)")
     p.set_defaults(func=cmd_train)
 
-    p = subverbs(verbs, "bench", "benchmarks that print figures", "BENCH").add_parser(
+    p = bench_verbs(verbs).add_parser(
         "train-step", help="training step time: baseline vs distilled (cache) vs online teacher")
     add_config_args(p)
     p.add_argument("--steps", type=int, default=30, help="timed steps per variant (median reported)")

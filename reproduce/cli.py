@@ -6,7 +6,7 @@ import argparse
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from sweeps.reproduce import Reproduction
+    from reproduce.app import Reproduction
 
     preset = "quick" if args.quick else args.preset
     out = args.out or f"runs/reproduce-{preset}"
@@ -15,7 +15,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def register(verbs) -> None:
-    from sweeps.reproduce import BUDGETS
+    from reproduce.app import BUDGETS
 
     p = verbs.add_parser("reproduce", help="the whole recipe end to end on this machine (resumable)")
     p.add_argument("--preset", default="tiny", choices=list(BUDGETS),

@@ -1,5 +1,10 @@
 """`thaw reproduce`: the whole recipe on a laptop, as a sweep through the engine's local profile.
 
+An application on top of the packages: it calls their Python functions (data generation and
+teacher training in harness, the sweep engine, the analysis and the table writers), so what it
+depends on is in its imports, and it sits above all of them (`reproduce -> paper_tables, analysis,
+sweeps, harness`).
+
 Stages (each idempotent; `stages.json` records which finished and how long they took, so an
 interrupted run resumes at the first unfinished one and `--fresh` starts over):
 
@@ -11,8 +16,6 @@ interrupted run resumes at the first unfinished one and `--fresh` starts over):
     perturbed    every checkpoint evaluated once more under a perturbation (same EvalJob)
     analysis     tables, figures, training curves and the one-page report (Markdown + HTML)
 
-Every verb is called through `harness.cli.main`, the same entry a user types, so reproduce
-adds orchestration only. The analysis verbs come from their packages' CLI plugins.
 """
 
 from __future__ import annotations
@@ -67,14 +70,6 @@ BUDGETS = {
 }
 
 
-def _cli(argv: list[str]) -> None:
-    from harness.cli import main
-
-    code = main(argv)
-    if code != 0:
-        raise ThawError(f"`thaw {' '.join(argv)}` failed (exit {code})")
-
-
 class Reproduction:
     def __init__(self, budget_name: str, out: str | Path):
         if budget_name not in BUDGETS:
@@ -91,16 +86,23 @@ class Reproduction:
 
     # ---- stages -------------------------------------------------------------------------------
     def demos(self) -> None:
-        _cli(["data", "generate", "--out", str(self.data), "--tasks", ",".join(self.b.tasks),
-              "--episodes", str(self.b.demos_per_task), "--workers", str(self.b.demo_workers)])
+        from harness.config import load_config
+        from harness.data.generate import GenerateSpec, generate
+
+        spec = GenerateSpec.from_config(load_config("tiny"), self.b.tasks, self.b.demos_per_task, None)
+        generate(self.data, spec, workers=self.b.demo_workers)
 
     def teachers_stage(self) -> None:
+        from harness.config import load_config
+        from harness.data.dataset import dataset_from_config
+        from harness.teachers.world_model import train_teacher
+
+        cfg = load_config("tiny", overrides=[f"data.dataset={self.data}"])
         for name, folder in self.teachers.items():
             if (folder / "config.json").is_file() or (folder / "model.safetensors").is_file():
                 continue  # trained by an earlier, interrupted run
             kind = "world" if name == "thaw-wm" else "control"
-            _cli(["teacher", "train", "--out", str(folder), "--dataset", str(self.data), "--kind", kind,
-                  "--steps", str(self.b.teacher_steps)])
+            train_teacher(cfg, dataset_from_config(cfg), folder, kind=kind, steps=self.b.teacher_steps)
 
     def spec(self) -> dict[str, Any]:
         b = self.b
@@ -172,39 +174,44 @@ class Reproduction:
             EvalJob(cfg, str(run_dir), seed, slot, str(self.results), tags)()
 
     def analysis(self) -> None:
+        from analysis.curves import plot_curves
+        from analysis.load import load_results
+        from analysis.report import Group, recipe_report
+        from paper_tables.cli import FORMATS, write_tables
+        from paper_tables.figures import write_figures
+        from paper_tables.specs import TABLES
+
         reports = self.out / "report"
         figures = reports / "figures"
-        _cli(["tables", "--results", str(self.results), "--out", str(reports / "tables")])
-        _cli(["figures", "--results", str(self.results), "--out", str(figures)])
+        res = load_results(self.results)
+        write_tables(res, reports / "tables", list(TABLES.values()), list(FORMATS))
+        write_figures(res, figures)
         runs = [str(d) for _, d in sorted(self.trained_runs(), key=lambda x: str(x[1]))]
-        _cli(["curves", *runs, "--out", str(figures / "training_curves")])
+        plot_curves(runs, figures / "training_curves")
         state = self.state()
         times = [(k, state[k]["seconds"]) for k in STAGES if "seconds" in state.get(k, {})]
         atomic_write_json(reports / "stage_times.json", times)
-        groups = [f"{label}:align.weight={w:g},eval.perturbation=none" + (f",align.teacher={t}" if t else "")
-                  for label, (w, t) in VARIANTS.items()]
-        groups += [f"{label} ({self.b.perturbation}):align.weight={w:g},eval.perturbation={self.b.perturbation}"
-                   + (f",align.teacher={t}" if t else "") for label, (w, t) in VARIANTS.items()]
+        def filters(w: float, t: str | None, perturbation: str) -> tuple[str, ...]:
+            return (f"align.weight={w:g}", f"eval.perturbation={perturbation}", *([f"align.teacher={t}"] if t else ()))
+
         b = self.b
+        groups = [Group(label, filters(w, t, "none")) for label, (w, t) in VARIANTS.items()]
+        groups += [Group(f"{label} ({b.perturbation})", filters(w, t, b.perturbation))
+                   for label, (w, t) in VARIANTS.items()]
         note = (f"thaw reproduce --preset {self.name}: {len(b.tasks)} task(s) ({', '.join(b.tasks)}), "
                 f"{b.demos_per_task} scripted demonstrations per task, teachers trained {b.teacher_steps} steps, "
                 f"students {b.student_steps} steps x {len(b.train_seeds)} training seed(s), evaluated with "
                 f"{b.episodes_per_task} episode(s) per task under {len(b.eval_seeds)} eval seed(s) x "
                 f"{len(b.device_slots)} device slot(s), and once under the '{b.perturbation}' perturbation.")
-        argv = ["report", "--results", str(self.results), "--out", str(reports), "--title",
-                f"THAW reproduction ({self.name})", "--stage-times", str(reports / "stage_times.json"),
-                "--note", note]
-        for g in groups:
-            argv += ["--group", g]
-        for label in list(VARIANTS)[1:]:
-            argv += ["--compare", f"{label}:baseline",
-                     "--compare", f"{label} ({self.b.perturbation}):baseline ({self.b.perturbation})"]
-        for png, caption in ((figures / "training_curves.png", "training losses of every student"),):
-            argv += ["--figure", f"{png}:{caption}"]
+        compare = [pair for label in list(VARIANTS)[1:]
+                   for pair in ((label, "baseline"), (f"{label} ({b.perturbation})", f"baseline ({b.perturbation})"))]
+        shown = [(figures / "training_curves.png", "training losses of every student")]
         spread = figures / "seed_device_spread.png"
         if spread.is_file():
-            argv += ["--figure", f"{spread}:success of every protocol run, by eval seed and device slot"]
-        _cli(argv)
+            shown.append((spread, "success of every protocol run, by eval seed and device slot"))
+        rep = recipe_report(load_results(self.results), groups, f"THAW reproduction ({self.name})",
+                            stage_times=[tuple(t) for t in times], figures=shown, notes=[note], compare=compare)
+        rep.write(reports)
 
     # ---- bookkeeping ----------------------------------------------------------------------------
     def state(self) -> dict[str, dict[str, Any]]:
@@ -212,18 +219,17 @@ class Reproduction:
 
     def publish(self, folder: Path) -> None:
         """Copy the report (Markdown, HTML, PNG figures, stage times, tables) to e.g. docs/."""
+        from harness.io import atomic_dir
+
         src = self.out / "report"
         figures = [src / "figures" / f"{n}.png" for n in ("training_curves", "seed_device_spread")]
         files = [*src.glob("report.*"), src / "stage_times.json", *(f for f in figures if f.is_file()),
                  *(src / "tables").glob("*.md")]
-        tmp = folder.with_name(f".{folder.name}.tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        for f in files:
-            dest = tmp / f.relative_to(src)
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(f, dest)
-        shutil.rmtree(folder, ignore_errors=True)
-        tmp.rename(folder)
+        with atomic_dir(folder) as tmp:
+            for f in files:
+                dest = tmp / f.relative_to(src)
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(f, dest)
 
     def run(self, fresh: bool = False, progress: bool = True, log=print, publish: str | Path | None = None
             ) -> dict[str, Any]:
