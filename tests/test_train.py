@@ -15,6 +15,7 @@ from safetensors.torch import load_file
 
 from harness.config import load_config
 from harness.errors import ConfigError
+from harness.models.policy import QwenGR00T
 from harness.train import TrainingDiverged, train
 from harness.train.sampler import StepSampler
 from harness.train.schedule import lr_factor
@@ -260,3 +261,27 @@ def test_thaw_train_on_a_finished_run_with_another_lambda_exits_2_naming_the_key
     assert thaw([*args, "align.weight=0.5"]) == 2
     err = capsys.readouterr().err.strip()
     assert "align.weight=0.0, but this run asks for align.weight=0.5" in err and len(err.splitlines()) == 1
+
+
+def test_bf16_precision_keeps_fp32_master_weights_so_small_updates_land(tmp_path):
+    """The paper's precision settings (bf16 backbone, train.precision=bf16) at the schedule's final lr:
+    every backbone weight that receives a gradient changes over 2 steps (pure bf16 AdamW rounds most
+    such updates away); the saved policy records bf16 as its deployment dtype and loads back in it."""
+    cfg = tiny_cfg("train.steps=2", "train.lr=5e-6", "train.warmup_steps=0", "train.min_lr_ratio=1.0",
+                   "train.checkpoint_every=2", "model.backbone.dtype=bfloat16", "train.precision=bf16")
+    data = SyntheticDataset(cfg)
+    torch.manual_seed(cfg.train.seed)
+    start = QwenGR00T.build(cfg.model, cfg.align, dtype="float32")
+    from harness.batch import collate
+
+    start(collate([data[i] for i in range(4)]))["loss"].backward()
+    graded = {f"backbone.{n}" for n, p in start.backbone.named_parameters() if p.grad is not None and p.grad.abs().max() > 0}
+    before = {k: v.detach().clone() for k, v in start.state_dict().items()}
+    train(cfg, tmp_path, data, progress=False)
+    after = final_weights(tmp_path)
+    assert graded and all(after[k].dtype == torch.float32 for k in graded)  # masters are kept
+    unchanged = [k for k in graded if torch.equal(after[k], before[k])]
+    assert unchanged == []
+    ckpt = Path(json.loads((tmp_path / "done.json").read_text())["final_checkpoint"])
+    deployed = QwenGR00T.from_pretrained(ckpt)
+    assert next(deployed.backbone.parameters()).dtype == torch.bfloat16

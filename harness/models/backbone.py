@@ -74,12 +74,15 @@ class VLBackbone(nn.Module):
 
     # ---- construction -------------------------------------------------------------------
     @classmethod
-    def build(cls, cfg: ModelConfig) -> VLBackbone:
-        """From `cfg.backbone.weights` (a local folder) or, if unset, the named architecture."""
+    def build(cls, cfg: ModelConfig, dtype: str | None = None) -> VLBackbone:
+        """From `cfg.backbone.weights` (a local folder) or, if unset, the named architecture.
+
+        `dtype` overrides `model.backbone.dtype` (the deployment dtype): training builds its
+        float32 master weights this way."""
         bb = cfg.backbone
         fam = family(bb.family)
         _, model_cls = fam.classes()
-        dtype = DTYPES[bb.dtype]
+        dtype = DTYPES[dtype or bb.dtype]
         if bb.weights is not None:
             folder = Path(os.path.expanduser(bb.weights))
             if not (folder / "config.json").is_file():

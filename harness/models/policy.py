@@ -48,8 +48,10 @@ class QwenGR00T(nn.Module):
                                        self.align_cfg.projector_hidden)
 
     @classmethod
-    def build(cls, model: ModelConfig, align: AlignConfig | None = None) -> QwenGR00T:
-        return cls(VLBackbone.build(model), model, align)
+    def build(cls, model: ModelConfig, align: AlignConfig | None = None, dtype: str | None = None) -> QwenGR00T:
+        """`dtype`: the backbone's weight dtype if not `model.backbone.dtype` (which stays the recorded
+        deployment dtype: a policy saved from float32 masters loads back in it)."""
+        return cls(VLBackbone.build(model, dtype), model, align)
 
     @property
     def device(self) -> torch.device:

@@ -186,7 +186,10 @@ def _setup(cfg: RunConfig, run_dir: Path, dataset, info: dist_utils.DistInfo) ->
     cache, cfg = _open_cache(cfg, dataset)
 
     torch.manual_seed(cfg.train.seed)
-    policy = QwenGR00T.build(cfg.model, cfg.align).to(info.device)
+    # fp32 master weights and optimizer state whatever model.backbone.dtype says (that is the dtype
+    # evaluation and export load); train.precision=bf16 autocasts the forward/backward instead. An
+    # AdamW step on bf16 weights rounds most late-schedule updates away.
+    policy = QwenGR00T.build(cfg.model, cfg.align, dtype="float32").to(info.device)
     policy.train()
     optimizer = build_optimizer(policy, cfg.train)
     t = cfg.train
