@@ -19,7 +19,8 @@ from sweeps.spec import STAGES, SpecError, find_yaml
 
 PROFILE_DIR = Path(__file__).parent / "profiles"
 BACKENDS = ("local", "slurm")
-RESOURCE_KEYS = ("partition", "constraint", "gres", "gpus", "cpus", "mem_gb", "time_min", "account", "qos")
+RESOURCE_KEYS = ("partition", "constraint", "gres", "gpus", "cpus", "mem_gb", "time_min", "account", "qos", "nodes",
+                 "tasks_per_node")
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,8 @@ class Profile:
         if slot is not None:
             out.update(self.slots[slot])
         out.update((spec_overrides or {}).get(stage, {}))
+        if stage == "train" and "tasks_per_node" not in out and int(out.get("gpus") or 0) > 1:
+            out["tasks_per_node"] = int(out["gpus"])  # data-parallel training: one process per GPU
         return out
 
     def check_slots(self, slots: set[str], where: str) -> None:

@@ -45,6 +45,10 @@ def executor_params(res: dict[str, Any], name: str, dep_ids: list[str]) -> dict[
         params["slurm_gres"] = res["gres"]
     elif res.get("gpus"):
         params["gpus_per_node"] = int(res["gpus"])
+    if res.get("nodes"):
+        params["nodes"] = int(res["nodes"])
+    if res.get("tasks_per_node"):  # one process per task; TrainJob joins them into one process group
+        params["tasks_per_node"] = int(res["tasks_per_node"])
     if res.get("mem_gb"):
         params["slurm_mem"] = f"{int(float(res['mem_gb']) * 1024)}M"
     if res.get("account"):

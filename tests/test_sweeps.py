@@ -198,3 +198,24 @@ def test_killing_the_launching_shell_loses_nothing(tmp_path):
     shell.wait(10)
     states = wait_all("tk", root, timeout=120)
     assert {s["state"] for s in states.values()} == {"done"}
+
+
+def test_a_multi_gpu_training_stage_runs_one_task_per_gpu(tmp_path):
+    """The paper's `resources.train.gpus: 4` becomes 4 tasks of one job (then TrainJob joins them into one
+    process group), not one process holding four GPUs; other stages keep one task."""
+    from sweeps.profiles import load_profile
+    from sweeps.slurm import executor_params
+
+    profile = load_profile("slurm")
+    train = profile.resources("train", None, {"train": {"gpus": 4, "nodes": 2}})
+    params = executor_params(train, "t", [])
+    assert (params["tasks_per_node"], params["gpus_per_node"], params["nodes"]) == (4, 4, 2)
+    assert "tasks_per_node" not in executor_params(profile.resources("cache", None, {"cache": {"gpus": 4}}), "c", [])
+    explicit = profile.resources("train", None, {"train": {"gpus": 4, "tasks_per_node": 1}})
+    assert executor_params(explicit, "t", [])["tasks_per_node"] == 1
+    cells = plan_cells(load_spec("paper-main"))
+    from sweeps.graph import build_graph
+
+    graph = build_graph(load_spec("paper-main"), cells, profile, tmp_path)
+    trains = [n for n in graph.nodes.values() if n.stage == "train"]
+    assert trains and all(n.resources["tasks_per_node"] == 4 for n in trains)  # the paper's 4xA100

@@ -127,3 +127,37 @@ def test_preempted_training_is_requeued_and_resumes_from_its_checkpoint(cluster,
     assert len(attempts) >= 2, attempts
     assert attempts[-1]["restart_count"] >= 1 and attempts[-1]["resume_step"] > 0, attempts
     assert json.loads(done_file.read_text())["result"]["steps"] == 300
+
+
+def test_a_two_task_training_job_is_one_data_parallel_run(cluster, assets, tmp_path):
+    """resources.train.tasks_per_node: 2 -> one sbatch job, two processes joined by TrainJob into a gloo
+    process group; it ends equal to one process with 2x accumulation, and its record names both ranks."""
+    import torch
+    from safetensors.torch import load_file
+
+    from harness.config import from_dict
+    from harness.config_schema import RunConfig
+    from harness.train import train
+
+    spec = write_spec(tmp_path, name="ddp", dataset=assets / "ds", steps=3, teacher=assets / "teacher",
+                      axes={"align.weight": [0.0]},
+                      set_extra={"train.batch_size": 4, "train.per_device_batch": 2, "train.checkpoint_every": 3,
+                                 "track.wandb": "disabled"},
+                      extra={"resources": {"train": {"tasks_per_node": 2, "cpus": 1}}})
+    root = tmp_path / "slurm"
+    launch(spec, "slurm", root, REAL)
+    states = wait_all("ddp", root, timeout=420)
+    assert {s["state"] for s in states.values()} == {"done"}, states
+    manifest = json.loads((root / "ddp" / "manifest.json").read_text())
+    (tkey,) = [k for k in manifest["nodes"] if k.startswith("train/")]
+    node = manifest["nodes"][tkey]
+    done = json.loads((Path(node["kwargs"]["run_dir"]) / "done.json").read_text())
+    assert sorted(r["rank"] for r in done["ranks"]) == [0, 1], done["ranks"]
+    # the same config in one process: accumulation 2 instead of 2 ranks
+    single = train(from_dict(RunConfig, node["kwargs"]["config"]), tmp_path / "single", progress=False)
+    assert single["ranks"] == [single["ranks"][0]] and len(single["ranks"]) == 1
+    a = load_file(str(Path(done["final_checkpoint"]) / "model.safetensors"))
+    b = load_file(str(Path(single["final_checkpoint"]) / "model.safetensors"))
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5, msg=k)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -33,6 +34,7 @@ from harness.batch import collate
 from harness.config import check_alignment, config_to_dict, first_result_difference, from_dict
 from harness.config_schema import RunConfig
 from harness.errors import ConfigError, ThawError
+from harness.eval.fingerprint import node_name
 from harness.io import atomic_write_json, atomic_write_text
 from harness.models.policy import QwenGR00T
 from harness.tracking import MetricsLog, WandbMirror
@@ -167,6 +169,7 @@ class _Run:
     tracker: Any = None
     start: int = 0
     trainer_meta: dict[str, Any] = field(default_factory=dict)
+    ranks: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def ckpt_root(self) -> Path:
@@ -217,6 +220,9 @@ def _resume(run: _Run) -> None:
         wandb_file = run.run_dir / "wandb_id.txt"
         wandb_id = wandb_file.read_text().strip() if wandb_file.is_file() else None
     run.trainer_meta = {"wandb_id": wandb_id, "world_size": run.info.world, "accumulation": run.accum}
+    # which process ran each rank, and where (a multi-task SLURM job records every one of them)
+    run.ranks = dist_utils.gather_objects({"rank": run.info.rank, "node": node_name(), "pid": os.getpid(),
+                                           "device": str(run.info.device)}, run.info)
     dist_utils.barrier(run.info)
     if run.info.world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -269,6 +275,7 @@ def _summary(run: _Run) -> dict[str, Any]:
     val_rows = [r for r in rows if "val_action_mse" in r]
     if val_rows:
         summary["val_action_mse"] = val_rows[-1]["val_action_mse"]
+    summary["ranks"] = run.ranks
     return summary
 
 
