@@ -91,9 +91,10 @@ def _jsonable(obj: Any) -> Any:
 
 class CacheStage:
     def __init__(self, config: dict[str, Any], out: str, teacher: str, weights: str, layer=None,
-                 clip_frames: int = 1, image_size: int | None = None, dtype: str = "float16"):
+                 clip_frames: int = 1, image_size: int | None = None, dtype: str = "float16", device: str = "auto"):
         self.config, self.out, self.teacher, self.weights = config, out, teacher, weights
         self.layer, self.clip_frames, self.image_size, self.dtype = layer, clip_frames, image_size, dtype
+        self.device = device  # auto: the job's GPU when it has one (the teacher and every input go there)
 
     def __call__(self) -> dict[str, Any]:
         import dataclasses
@@ -101,6 +102,7 @@ class CacheStage:
         from harness.config import from_dict
         from harness.config_schema import RunConfig
         from harness.data.dataset import dataset_from_config
+        from harness.train.distributed import resolve_device
         from harness.teachers.extract import build_cache, dataset_identity, with_clips
         from harness.teachers.registry import load_teacher
 
@@ -110,6 +112,7 @@ class CacheStage:
         ds = dataset_from_config(cfg)
         teacher = load_teacher(self.teacher, self.weights, cfg.model.views, layer=self.layer,
                                clip_frames=self.clip_frames)
+        teacher.to(resolve_device(self.device, 0))
         name, version = dataset_identity(cfg.data.dataset)
         build_cache(self.out, teacher, with_clips(ds, teacher.info.clip_frames), cfg.model.views, dataset=name,
                     dataset_version=version, dtype=self.dtype, progress=False)

@@ -30,12 +30,9 @@ def cmd_cache_build(args) -> int:
         shutil.rmtree(shard_folder(out, shard), ignore_errors=True)
     teacher = load_teacher(args.teacher, args.weights, cfg.model.views, layer=layer_arg(args.layer),
                            clip_frames=args.clip_frames)
-    if args.device != "cpu":
-        if not torch.cuda.is_available():
-            raise ThawError(f"--device {args.device} requested but torch sees no CUDA device")
-        for attr in ("backbone", "model", "transformer"):
-            if hasattr(teacher, attr):
-                getattr(teacher, attr).to(args.device)
+    if args.device != "cpu" and not torch.cuda.is_available():
+        raise ThawError(f"--device {args.device} requested but torch sees no CUDA device")
+    teacher.to(args.device)
     name, version = dataset_identity(cfg.data.dataset)
     folder = build_cache(out, teacher, with_clips(ds, teacher.info.clip_frames), cfg.model.views, dataset=name,
                          dataset_version=version, dtype=args.dtype, batch_size=args.batch_size,

@@ -36,8 +36,21 @@ class TeacherInfo:
         return asdict(self)
 
 
+ARRAY_INPUTS = ("images", "clip", "state", "actions")  # what a teacher may read, moved to its device
+
+
 class Teacher(ABC):
     info: TeacherInfo
+    device = torch.device("cpu")
+
+    def to(self, device: str | torch.device, dtype: torch.dtype | None = None) -> Teacher:
+        """Put the teacher's modules on `device` (in `dtype`, if given); `features` then moves every
+        input there too, and returns float32 features on the CPU for the cache writer."""
+        self.device = torch.device(device)
+        for value in vars(self).values():
+            if isinstance(value, torch.nn.Module):
+                value.to(device=self.device, dtype=dtype) if dtype is not None else value.to(self.device)
+        return self
 
     @abstractmethod
     def _features(self, batch: dict) -> torch.Tensor:
@@ -51,7 +64,8 @@ class Teacher(ABC):
         for key in self.info.reads:
             if key not in batch:
                 raise ThawError(f"teacher {self.info.name} reads '{key}' but the samples do not provide it")
-        out = self._features(batch).float()
+        on_device = {k: as_tensor(v).to(self.device) if k in ARRAY_INPUTS else v for k, v in batch.items()}
+        out = self._features(on_device).float().cpu()
         B, V = images.shape[:2]
         if out.shape != (B, V, self.info.dim):
             raise RuntimeError(f"teacher {self.info.name} returned {tuple(out.shape)}, expected {(B, V, self.info.dim)}")
@@ -83,8 +97,8 @@ def read_json(path: Path) -> dict:
 def to_float_frames(frames: torch.Tensor, mean, std) -> torch.Tensor:
     """uint8 [..., H, W, 3] -> normalised float [..., 3, H, W]."""
     x = torch.as_tensor(frames).float().div(255.0).movedim(-1, -3)
-    mean = torch.tensor(mean).view(3, 1, 1)
-    std = torch.tensor(std).view(3, 1, 1)
+    mean = torch.tensor(mean, device=x.device).view(3, 1, 1)
+    std = torch.tensor(std, device=x.device).view(3, 1, 1)
     return (x - mean) / std
 
 

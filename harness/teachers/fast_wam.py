@@ -49,10 +49,11 @@ class FastWAMTeacher(Teacher):
 
     def latents(self, images: torch.Tensor) -> torch.Tensor:
         """uint8 [N, H, W, 3] -> normalised latents [N, z, 1, h, w]."""
-        x = images.float().div(127.5).sub(1.0).movedim(-1, 1).unsqueeze(2)  # [N, 3, 1, H, W] in [-1, 1]
+        dtype = next(self.vae.parameters()).dtype
+        x = images.to(dtype).div(127.5).sub(1.0).movedim(-1, 1).unsqueeze(2)  # [N, 3, 1, H, W] in [-1, 1]
         z = self.vae.encode(x).latent_dist.mode()
-        mean = torch.tensor(self.vae.config.latents_mean).view(1, -1, 1, 1, 1)
-        std = torch.tensor(self.vae.config.latents_std).view(1, -1, 1, 1, 1)
+        mean = torch.tensor(self.vae.config.latents_mean, device=z.device, dtype=z.dtype).view(1, -1, 1, 1, 1)
+        std = torch.tensor(self.vae.config.latents_std, device=z.device, dtype=z.dtype).view(1, -1, 1, 1, 1)
         return (z - mean) / std
 
     def _features(self, batch):
@@ -64,12 +65,12 @@ class FastWAMTeacher(Teacher):
             raise ThawError(f"frames of {tuple(images.shape[2:4])} give a latent grid {tuple(z.shape[-2:])} "
                             f"not divisible by the DiT patch {p_h}x{p_w}")
         frame0_tokens = (z.shape[-2] // p_h) * (z.shape[-1] // p_w)
-        text = torch.zeros(z.shape[0], 1, self.transformer.config.text_dim)
+        text = torch.zeros(z.shape[0], 1, self.transformer.config.text_dim, device=z.device, dtype=z.dtype)
         captured = []
         block = self.transformer.blocks[self.layer - 1]
         hook = block.register_forward_hook(lambda mod, args, out: captured.append(out))
         try:
-            self.transformer(hidden_states=z, timestep=torch.zeros(z.shape[0], dtype=torch.long),
+            self.transformer(hidden_states=z, timestep=torch.zeros(z.shape[0], dtype=torch.long, device=z.device),
                              encoder_hidden_states=text, return_dict=False)
         finally:
             hook.remove()

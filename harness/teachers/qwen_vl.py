@@ -40,6 +40,6 @@ class QwenVLReasonerTeacher(Teacher):
     def _features(self, batch):
         images = as_tensor(batch["images"])
         instructions = batch.get("instruction") or [""] * images.shape[0]
-        inputs = self.backbone.encode(images, list(instructions))
+        inputs = {k: v.to(self.device) for k, v in self.backbone.encode(images, list(instructions)).items()}
         hidden = self.backbone(inputs)[self.layer_index]
         return pool_views(hidden, self.backbone.view_masks(inputs["input_ids"]))
