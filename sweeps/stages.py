@@ -102,9 +102,9 @@ class CacheStage:
         from harness.config import from_dict
         from harness.config_schema import RunConfig
         from harness.data.dataset import dataset_from_config
-        from harness.train.distributed import resolve_device
         from harness.teachers.extract import build_cache, dataset_identity, with_clips
         from harness.teachers.registry import load_teacher
+        from harness.train.distributed import resolve_device
 
         cfg = from_dict(RunConfig, self.config)
         if self.image_size:
