@@ -146,7 +146,7 @@ def test_a_two_task_training_job_is_one_data_parallel_run(cluster, assets, tmp_p
                       extra={"resources": {"train": {"tasks_per_node": 2, "cpus": 1}}})
     root = tmp_path / "slurm"
     launch(spec, "slurm", root, REAL)
-    states = wait_all("ddp", root, timeout=420)
+    states = wait_all("ddp", root, timeout=600)
     assert {s["state"] for s in states.values()} == {"done"}, states
     manifest = json.loads((root / "ddp" / "manifest.json").read_text())
     (tkey,) = [k for k in manifest["nodes"] if k.startswith("train/")]

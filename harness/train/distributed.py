@@ -66,3 +66,23 @@ def gather_objects(obj, info: DistInfo) -> list:
 def barrier(info: DistInfo) -> None:
     if info.world > 1:
         dist.barrier()
+
+
+def slurm_node_address(name: str) -> str:
+    """The address SLURM itself reaches node `name` at (its NodeAddr): a SLURM node name need not
+    be a DNS name (the test cluster's are not), so a rendezvous on the bare name can hang."""
+    import socket
+    import subprocess
+
+    try:
+        socket.getaddrinfo(name, None)
+        return name
+    except OSError:
+        pass
+    try:
+        out = subprocess.run(["scontrol", "show", "node", name, "-o"], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return name
+    fields = dict(f.split("=", 1) for f in out.stdout.split() if "=" in f)
+    return fields.get("NodeAddr") or name
+

@@ -349,6 +349,7 @@ class TrainJob:
 
             if submitit.JobEnvironment().num_tasks > 1:
                 submitit.helpers.TorchDistributedEnvironment().export()
+                os.environ["MASTER_ADDR"] = dist_utils.slurm_node_address(os.environ["MASTER_ADDR"])
         except (ImportError, RuntimeError):
             pass
         return train(from_dict(RunConfig, self.config), self.run_dir, progress=False)
