@@ -61,22 +61,21 @@ def _absolute(value: Any) -> Any:
 
 
 def _datasets(data: dict[str, Any]) -> None:
-    """Dataset paths made absolute (stage jobs run elsewhere), and each one checked to exist."""
-    sections = [data.get("set") or {}, *[a for a in (data.get("axes") or {}).values() if isinstance(a, dict)]]
+    """Dataset paths made absolute: the stage jobs run elsewhere (in `set`, a zipped axis, or an axis
+    over data.dataset itself)."""
+    axes = data.get("axes") or {}
+    sections = [data.get("set") or {}, axes, *[a for a in axes.values() if isinstance(a, dict)]]
     for section in sections:
         if "data.dataset" in section:
             v = section["data.dataset"]
             section["data.dataset"] = [_absolute(x) for x in v] if isinstance(v, list) else _absolute(v)
-    for name, body in (data.get("axes") or {}).items():
-        if name == "data.dataset" and isinstance(body, list):
-            data["axes"][name] = [_absolute(x) for x in body]
 
 
 def dry_spec(spec_ref: str | Path, root: str | Path) -> tuple[Path, dict[str, int]]:
     """Write the dry spec of `spec_ref` under `root` -> (its path, {teacher: D_t} to build)."""
     path = resolve_spec_path(spec_ref)
     spec = load_spec(path)
-    if spec.name.endswith("-dry") or "dry_run" in (yaml.safe_load(path.read_text()) or {}):
+    if spec.name.endswith("-dry") or spec.dry_run:
         raise SpecError(f"{path}: already a dry-run spec; give the real spec ({spec.name.removesuffix('-dry')})")
     real = plan_cells(spec)
     for cell in real:

@@ -20,13 +20,6 @@ from harness.errors import ThawError
 from harness.eval.fingerprint import node_name
 
 
-def default_run_id(spec: dict, short: str, slot: str) -> str:
-    """`thaw eval`'s rule (harness.eval.records.run_id): the same command again resumes the same folder."""
-    from harness.eval.records import run_id
-
-    return run_id(spec, slot, short)
-
-
 def _tag(text: str) -> tuple[str, object]:
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"--tag {text!r}: expected KEY=VALUE")

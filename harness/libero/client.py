@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.errors import ThawError
-from harness.eval import bench_client
+from harness.eval import bench_client, records
 from harness.eval.episodes import stable_seed
 from harness.libero import registry
 from harness.libero.setup import assets_problem
@@ -91,7 +91,6 @@ def eval_spec(args: argparse.Namespace, plan) -> dict:
 
 
 def evaluate(args: argparse.Namespace) -> str:
-    from harness.eval import records
 
     bench_client.check_counts(args)
     picked = args.tasks.split(",") if args.tasks else None
@@ -100,7 +99,7 @@ def evaluate(args: argparse.Namespace) -> str:
         named = list(dict.fromkeys(p.split("/", 1)[0] for p in picked))
     plan = episode_plan(registry.resolve_suites(named), picked, args.episodes)
     spec = eval_spec(args, plan)
-    run_id = args.run_id or bench_client.default_run_id(spec, "libero", args.slot)
+    run_id = args.run_id or records.run_id(spec, args.slot, "libero")
     out = Path(args.out)
     if bench_client.is_complete(args, run_id):
         return run_id

@@ -24,7 +24,7 @@ import numpy as np
 
 from harness.data import state_layout
 from harness.errors import ThawError
-from harness.eval import bench_client
+from harness.eval import bench_client, records
 from harness.eval.episodes import stable_seed
 from harness.robocasa import registry
 
@@ -115,14 +115,13 @@ def eval_spec(args: argparse.Namespace, tasks: list[str]) -> dict:
 
 
 def evaluate(args: argparse.Namespace) -> str:
-    from harness.eval import records
 
     bench_client.check_counts(args)
     if args.max_steps < 1:
         raise ThawError("--max-steps must be >= 1")
     tasks = [registry.get_task(t) for t in args.tasks.split(",")] if args.tasks else list(registry.TASKS)
     spec = eval_spec(args, tasks)
-    run_id = args.run_id or bench_client.default_run_id(spec, "robocasa", args.slot)
+    run_id = args.run_id or records.run_id(spec, args.slot, "robocasa")
     if bench_client.is_complete(args, run_id):
         return run_id
     registry.require()
