@@ -169,6 +169,41 @@ def test_workers_and_batching_give_the_in_process_episodes(policy_dir, tmp_path)
     assert [(r["task"], r["episode"], r["success"], r["steps"]) for r in _episodes(tmp_path / "three", three)] == outcome
 
 
+def test_rendering_only_observed_steps_gives_the_policy_the_every_step_images(policy_dir):
+    """The policy receives bit-identical images whether every step renders or only the observed
+    ones, so a seeded evaluation's actions, successes and step counts are unchanged."""
+    import numpy as np
+
+    from harness.eval.executor import EpisodeExecutor, EpisodeSpec
+    from harness.eval.policies import PolicyRunner
+
+    runner = PolicyRunner(policy_dir, "cpu")
+
+    def run(render_every_step):
+        spec = EpisodeSpec(kind="model", benchmark="tabletop-mini", eval_seed=0, replan_every=3, max_steps=10,
+                           perturbation="none", image_size=runner.image_size, views=runner.views,
+                           chunk=runner.chunk, action_dim=runner.action_dim, render_every_step=render_every_step)
+        executor, seen = EpisodeExecutor(spec), []
+
+        def ask(request):
+            seen.append(request["images"])
+            return runner.infer([request])[0]
+
+        try:
+            rows = [executor.run("lift", e, ask)[0] for e in range(2)]
+        finally:
+            executor.close()
+        return strip_time(rows), seen
+
+    rows_every, seen_every = run(True)
+    rows_observed, seen_observed = run(False)
+    assert rows_observed == rows_every and all(r["steps"] == 10 and r["queries"] == 4 for r in rows_every)
+    assert len(seen_observed) == len(seen_every) == 8
+    for a, b in zip(seen_every, seen_observed, strict=True):
+        for view in runner.views:
+            np.testing.assert_array_equal(a[view], b[view])
+
+
 def test_bad_inputs_are_refused_with_one_clear_line(tmp_path):
     folder = tmp_path / "six"
     save_tiny_policy(folder, ["model.head.action_dim=6"])

@@ -50,6 +50,38 @@ def test_each_task_steps_with_two_views_and_seeded_resets(task):
         env.close()
 
 
+
+def test_steps_without_render_draw_nothing_and_leave_the_rendered_pixels_unchanged():
+    """render=False skips the draw; the steps that do render get the pixels, and every step the
+    state, that rendering at every step gives (the camera observables keep their sampling clock)."""
+    env = TabletopEnv("lift", image_size=32)
+    actions = np.random.default_rng(0).uniform(-1, 1, (9, 7))
+    draws = []
+    render = env.robosuite.sim.render
+    env.robosuite.sim.render = lambda *a, **k: draws.append(k["camera_name"]) or render(*a, **k)
+    try:
+        def run(renders_at):
+            seen = [env.reset(seed=5)[0]]
+            seen += [env.step(a, render=renders_at(t))[0] for t, a in enumerate(actions, 1)]
+            return seen
+
+        every = run(lambda t: True)
+        assert len(draws) == 2 * 10  # reset + 9 steps, two cameras each
+        draws.clear()
+        some = run(lambda t: t % 4 == 0)
+        assert sorted(draws) == sorted(["agentview", "robot0_eye_in_hand"] * 3)  # reset, steps 4 and 8
+        for t, (a, b) in enumerate(zip(every, some, strict=True)):
+            np.testing.assert_array_equal(a["state"], b["state"])
+            if t % 4:
+                assert "images" not in b  # a skipped render leaves nothing to misread
+            else:
+                for view in ("agentview", "wrist"):
+                    np.testing.assert_array_equal(a["images"][view], b["images"][view])
+        assert not np.array_equal(every[4]["images"]["agentview"], every[8]["images"]["agentview"])
+    finally:
+        env.close()
+
+
 _INITIAL: dict = {}
 
 

@@ -32,6 +32,7 @@ class EpisodeSpec:
     action_dim: int
     video_episodes: int = 0
     video_view: str = "agentview"
+    render_every_step: bool = False  # the pre-on-demand cost, for benchmarks and the identity test
 
 
 class EpisodeExecutor:
@@ -63,9 +64,9 @@ class EpisodeExecutor:
         video = s.video_view if episode < s.video_episodes else None
         if s.kind == "expert":
             # the expert is closed-loop: its "chunk" is one action, whatever the replan interval
-            out, frames = run_episode(env, actor, seed, 1, video)
+            out, frames = run_episode(env, actor, seed, 1, video, s.render_every_step)
         else:
-            out, frames = run_episode(env, actor, seed, s.replan_every, video)
+            out, frames = run_episode(env, actor, seed, s.replan_every, video, s.render_every_step)
         row = {"task": task, "suite": s.benchmark, "episode": episode, "seed": seed, "policy_seed": pseed,
                "variant": s.perturbation, **out}
         return row, frames

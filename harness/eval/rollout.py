@@ -3,6 +3,11 @@
 Chunked execution as in GR00T/pi0 evaluation: the actor returns K actions, the first
 `replan_every` (at most K) are executed open-loop, then the actor is asked again from the
 current observation. replan_every = 1 is fully closed-loop.
+
+The env renders its cameras only at the steps whose observation the actor reads (the reset,
+and the step that empties the action queue) or that a video records; every other step is
+physics only (see harness.sim.env). `render_every_step` restores rendering at every step,
+which yields the same images at the observed steps and so the same episode, at a higher cost.
 """
 
 from __future__ import annotations
@@ -13,7 +18,8 @@ import time
 import numpy as np
 
 
-def run_episode(env, actor, seed: int, replan_every: int, video_view: str | None = None) -> tuple[dict, list]:
+def run_episode(env, actor, seed: int, replan_every: int, video_view: str | None = None,
+                render_every_step: bool = False) -> tuple[dict, list]:
     """-> ({"success", "steps", "return", "wall_s", "queries", "actions_sha"}, frames of `video_view` if asked)."""
     if replan_every < 1:
         raise ValueError(f"replan_every must be >= 1, got {replan_every}")
@@ -32,7 +38,9 @@ def run_episode(env, actor, seed: int, replan_every: int, video_view: str | None
             queue = list(chunk[:replan_every])
         action = queue.pop(0)
         digest.update(np.ascontiguousarray(action, dtype=np.float64).tobytes())
-        obs, reward, terminated, truncated, info = env.step(action)
+        # an empty queue means the actor observes the next observation (unless the episode ends)
+        render = render_every_step or bool(video_view) or not queue
+        obs, reward, terminated, truncated, info = env.step(action, render=render)
         steps += 1
         total += float(reward)
         if video_view:

@@ -3,6 +3,13 @@
 Observations are what a policy sees: {"images": {view: uint8 HxWx3}, "state": float32[9],
 "instruction": str}. The wrapped robosuite env stays reachable as `.robosuite` for the
 scripted experts, which read object poses a policy never gets.
+
+Rendering on demand: robosuite renders every camera inside `env.step` (the camera observables
+sample once per control step, early in its physics substeps), and on a CPU that is most of a
+step's cost. `step(action, render=False)` keeps the observables and their sampling clock
+exactly as they are but lets the camera sensors return a blank frame instead of drawing, so a
+step that renders gets the very pixels it would have got had every step rendered; its
+observation then carries no "images" at all, so nothing can read a blank frame by mistake.
 """
 
 from __future__ import annotations
@@ -17,9 +24,9 @@ from harness.sim.tasks import ACTION_DIM, CONTROL_HZ, VIEW_CAMERAS, VIEWS, check
 
 
 class SeededRobosuiteEnv:
-    """reset(seed) / step / close over a built robosuite env; subclasses build it and define _obs.
+    """reset(seed) / step / close over a built robosuite env; subclasses build it and define _state.
 
-    Subclass constructors call `_build` with their robot and cameras, then define `_obs`.
+    Subclass constructors call `_build` with their robot and cameras, then define `_state`.
     """
 
     def _build(self, spec, views, cameras: bool, image_size: int, max_steps: int | None, *, robot: str,
@@ -61,9 +68,32 @@ class SeededRobosuiteEnv:
             seed=0,
             **spec.env_kwargs,
         )
+        self.view_cameras = view_cameras
+        self._rendering = True
+        self._render_cameras_on_demand(cams, image_size)
         self.instruction = spec.instructions[0]
         self.raw_obs: dict[str, Any] = {}
         self.t = 0
+
+    def _render_cameras_on_demand(self, cams: list[str], image_size: int) -> None:
+        """Wrap each camera's sensor: it draws while `self._rendering`, else returns a blank frame.
+
+        The observable (its sampling clock, corrupter, filter) is untouched, so whether a step
+        renders changes nothing but whether its pixels are drawn."""
+        from robosuite.utils.observables import sensor
+
+        blank = np.zeros((image_size, image_size, 3), dtype=np.uint8)
+        self._rendering = False  # robosuite probes a new sensor once; the probe must not draw
+        for cam in cams:
+            name = f"{cam}_image"
+            draw = self.robosuite._observables[name]._sensor
+
+            @sensor(modality=draw.__modality__)
+            def on_demand(obs_cache, draw=draw):
+                return draw(obs_cache) if self._rendering else blank
+
+            self.robosuite.modify_observable(name, "sensor", on_demand)
+        self._rendering = True
 
     def reset(self, seed: int, instruction: int | None = None) -> tuple[dict, dict]:
         """Seeded initial state (object placement, joint noise) and instruction phrasing."""
@@ -73,22 +103,36 @@ class SeededRobosuiteEnv:
         self.robosuite.rng.bit_generator.state = np.random.default_rng(rng.integers(2**63)).bit_generator.state
         k = int(rng.integers(len(self.spec.instructions))) if instruction is None else instruction
         self.instruction = self.spec.instructions[k]
+        self._rendering = True  # the first observation is always observed
         self.raw_obs = self.robosuite.reset()
         self.t = 0
-        return self._obs(), {"success": False, "seed": seed}
+        return self._obs(True), {"success": False, "seed": seed}
 
-    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+    def step(self, action: np.ndarray, render: bool = True) -> tuple[dict, float, bool, bool, dict]:
+        """One control step; `render=False` skips drawing the cameras (the observation has no "images")."""
         action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        self.raw_obs, _, _, _ = self.robosuite.step(action)
+        self._rendering = render
+        try:
+            self.raw_obs, _, _, _ = self.robosuite.step(action)
+        finally:
+            self._rendering = True
         self.t += 1
         success = bool(self.robosuite._check_success())
         truncated = not success and self.t >= self.max_steps
-        return self._obs(), float(success), success, truncated, {"success": success}
+        return self._obs(render), float(success), success, truncated, {"success": success}
 
     def close(self) -> None:
         self.robosuite.close()
 
-    def _obs(self) -> dict:
+    def _obs(self, render: bool) -> dict:
+        obs = {"state": self._state().astype(np.float32), "instruction": self.instruction}
+        if render:
+            # robosuite renders in OpenGL convention (bottom row first); flip to the usual top-first
+            obs["images"] = {v: np.ascontiguousarray(self.raw_obs[f"{self.view_cameras[v]}_image"][::-1])
+                             for v in self.views}
+        return obs
+
+    def _state(self) -> np.ndarray:
         raise NotImplementedError
 
 
@@ -100,9 +144,6 @@ class TabletopEnv(SeededRobosuiteEnv):
         self._build(spec, views, cameras, image_size, max_steps, robot="Panda", view_cameras=VIEW_CAMERAS,
                     control_hz=CONTROL_HZ, action_dim=ACTION_DIM, no_camera="agentview")
 
-    def _obs(self) -> dict:
+    def _state(self) -> np.ndarray:
         o = self.raw_obs
-        state = np.concatenate([o["robot0_eef_pos"], o["robot0_eef_quat"], o["robot0_gripper_qpos"]])
-        # robosuite renders in OpenGL convention (bottom row first); flip to the usual top-first
-        images = {v: np.ascontiguousarray(o[f"{VIEW_CAMERAS[v]}_image"][::-1]) for v in self.views}
-        return {"images": images, "state": state.astype(np.float32), "instruction": self.instruction}
+        return np.concatenate([o["robot0_eef_pos"], o["robot0_eef_quat"], o["robot0_gripper_qpos"]])

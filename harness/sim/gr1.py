@@ -96,9 +96,7 @@ class GR1Env(SeededRobosuiteEnv):
         if self.robosuite.action_dim != ACTION_DIM:  # a robosuite upgrade that changes GR1 must fail loudly
             raise ThawError(f"{ROBOT} takes {self.robosuite.action_dim}-dim actions; {SUITE} expects {ACTION_DIM}")
 
-    def _obs(self) -> dict:
+    def _state(self) -> np.ndarray:
         o = self.raw_obs
-        state = np.concatenate([o["robot0_right_eef_pos"], o["robot0_right_eef_quat"], o["robot0_left_eef_pos"],
-                                o["robot0_left_eef_quat"], o["robot0_right_gripper_qpos"], o["robot0_left_gripper_qpos"]])
-        images = {v: np.ascontiguousarray(o[f"{VIEW_CAMERAS[v]}_image"][::-1]) for v in self.views}
-        return {"images": images, "state": state.astype(np.float32), "instruction": self.instruction}
+        return np.concatenate([o["robot0_right_eef_pos"], o["robot0_right_eef_quat"], o["robot0_left_eef_pos"],
+                               o["robot0_left_eef_quat"], o["robot0_right_gripper_qpos"], o["robot0_left_gripper_qpos"]])
