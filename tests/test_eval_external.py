@@ -3,6 +3,7 @@ benchmark's client runs in its own environment. Argument building and refusals a
 protocol over a real LIBERO is marked `libero`."""
 
 import dataclasses
+import json
 from pathlib import Path
 
 import pytest
@@ -62,9 +63,97 @@ def test_missing_environment_and_wrong_interface_are_one_line_each(tmp_path):
         evaluate(cfg, str(tmp_path / "libero"), 0, "local-a", tmp_path / "out")
     with pytest.raises(ThawError, match="9-dim state but libero uses 8-dim"):
         evaluate(cfg, str(tmp_path / "tiny"), 0, "local-a", tmp_path / "out")
-    with pytest.raises(ThawError, match="eval.perturbation, eval.shards and eval.workers"):
+    with pytest.raises(ThawError, match="eval.perturbation applies to the in-process benchmarks only"):
         evaluate(_cfg("libero-tiny", perturbation="camera"), str(tmp_path / "libero"), 0, "local-a", tmp_path / "out")
+    with pytest.raises(ThawError, match=r"eval.shard must be in \[0, eval.shards\)"):
+        evaluate(_cfg("libero-tiny", shards=2, shard=2), str(tmp_path / "libero"), 0, "local-a", tmp_path / "out")
     assert not (tmp_path / "out").exists()  # refused before anything was written
+
+
+def test_client_shards_are_disjoint_pieces_of_the_jobs_slice(tmp_path):
+    from harness.eval.episodes import shard_items
+    from harness.eval.external import client_pieces
+
+    items = list(range(23))
+    for shard, shards, workers in ((0, 1, 0), (0, 1, 3), (1, 2, 2), (2, 3, 4)):
+        pieces = client_pieces(_cfg("libero-tiny", shard=shard, shards=shards, workers=workers), tmp_path, "eval-x")
+        got = [i for _, _, (k, big_k) in pieces for i in shard_items(items, k, big_k)]
+        assert sorted(got) == shard_items(items, shard, shards) and len(set(got)) == len(got)
+    (root, run_id, _), = client_pieces(_cfg("libero-tiny", workers=1), tmp_path, "eval-x")
+    assert (root, run_id) == (tmp_path, "eval-x")  # one client writes the run folder itself
+    assert [r for _, r, _ in client_pieces(_cfg("libero-tiny", workers=2), tmp_path, "eval-x")] == [
+        "eval-x-shard0of2", "eval-x-shard1of2"]
+
+
+@pytest.fixture
+def standin_libero(monkeypatch, tmp_path):
+    """`thaw eval`'s LIBERO path with tests/standin_client.py as the client: a real server, real
+    client processes and the real shard/merge code; only LIBERO's simulator is left out."""
+    import os
+    import sys
+
+    from harness import benchmarks
+
+    tests = str(Path(__file__).parent)
+    monkeypatch.setitem(benchmarks.RECORDS, "libero", dataclasses.replace(benchmarks.RECORDS["libero"],
+                                                                          client="standin_client"))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([tests, os.environ.get("PYTHONPATH", "")]))
+    save_tiny_policy(tmp_path / "policy", preset="libero-tiny")
+    cfg = _cfg("libero-tiny", tasks=("libero_spatial/0", "libero_spatial/1", "libero_goal/3"), episodes_per_task=3,
+               client_python=sys.executable)
+    return cfg, str(tmp_path / "policy")
+
+
+def test_sharded_clients_cover_every_episode_once_and_a_killed_shard_resumes(standin_libero, tmp_path, monkeypatch,
+                                                                             capfd):
+    from eval_fixtures import strip_time
+
+    from harness import results
+    from harness.eval.shards import merge_shards
+
+    cfg, policy = standin_libero
+    whole = evaluate(cfg, policy, 0, "local-a", tmp_path / "one")  # one client, the sequential order
+    expected = results.read_episodes(tmp_path / "one" / whole)
+    assert [(r["task"], r["episode"]) for r in expected][:4] == [
+        ("pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate", e) for e in (0, 1, 2)] + [
+        ("pick_up_the_black_bowl_next_to_the_ramekin_and_place_it_on_the_plate", 0)]
+    capfd.readouterr()
+
+    # two clients against one server; each SIGKILLs itself after 2 episodes (the first to die stops the other)
+    two = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, workers=2))
+    monkeypatch.setenv("THAW_STANDIN_DIE_AFTER", "2")
+    with pytest.raises(ThawError, match=r"libero client \d of 2 failed \(exit -9\)"):
+        evaluate(two, policy, 0, "local-a", tmp_path / "two")
+    clients = tmp_path / "two" / whole / "clients"
+    before = {p.name: results.read_episodes(p) for p in clients.iterdir()}
+    assert sorted(before) == [f"{whole}-shard0of2", f"{whole}-shard1of2"]
+    assert not (tmp_path / "two" / whole / results.EVAL_FILE).exists()  # nothing merged from unfinished pieces
+    killed = [rows for rows in before.values() if len(rows) == 2]
+    assert killed  # at least the shard that killed itself kept its 2 finished episodes
+    monkeypatch.delenv("THAW_STANDIN_DIE_AFTER")
+    capfd.readouterr()
+    assert evaluate(two, policy, 0, "local-a", tmp_path / "two") == whole  # same id as the unsharded run
+    rerun = capfd.readouterr().out
+    merged = results.read_episodes(tmp_path / "two" / whole)
+    # every (task, episode) once, in the sequential order, with the sequential run's outcomes
+    assert strip_time(merged) == strip_time(expected)
+    kept = [row for rows in before.values() for row in rows]
+    assert all(row in merged for row in kept)  # wall_s and all: the finished episodes were not run again
+    assert rerun.count(" episode ") == len(expected) - len(kept)
+    assert results.read_eval(tmp_path / "two" / whole).complete and not clients.exists()
+    assert json.loads((tmp_path / "two" / whole / "eval_spec.json").read_text()) == json.loads(
+        (tmp_path / "one" / whole / "eval_spec.json").read_text())
+    # done is done: a third call finds the complete record and starts nothing
+    stamp = (tmp_path / "two" / whole / results.EVAL_FILE).stat().st_mtime_ns
+    assert evaluate(two, policy, 0, "local-a", tmp_path / "two") == whole
+    assert (tmp_path / "two" / whole / results.EVAL_FILE).stat().st_mtime_ns == stamp
+
+    # a SLURM-array-style split: 2 job shards, each on 2 clients, merged by `thaw eval --merge`'s function
+    ids = [evaluate(dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, shards=2, shard=i, workers=2)),
+                    policy, 0, "local-a", tmp_path / "array") for i in range(2)]
+    assert ids == [f"{whole}-shard0of2", f"{whole}-shard1of2"]
+    assert merge_shards(tmp_path / "array", ids) == whole
+    assert strip_time(results.read_episodes(tmp_path / "array" / whole)) == strip_time(expected)
 
 
 @pytest.mark.libero

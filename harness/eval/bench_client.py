@@ -41,11 +41,29 @@ def add_arguments(p: argparse.ArgumentParser, episodes: int, replan: int) -> Non
     p.add_argument("--run-id", help="results folder name (default: derived from the arguments, so a re-run resumes)")
     p.add_argument("--tag", action="append", default=[], type=_tag,
                    help="KEY=VALUE recorded with the run (repeatable; VALUE is read as JSON when it parses)")
+    p.add_argument("--shard", default="0/1", metavar="K/N",
+                   help="run slice K of N of the (task, episode) list (harness.eval.shards; default 0/1: all)")
 
 
 def check_counts(args: argparse.Namespace) -> None:
     if args.episodes < 1 or args.replan < 1:
         raise ThawError("--episodes and --replan must be >= 1")
+    shard(args)
+
+
+def shard(args: argparse.Namespace) -> tuple[int, int]:
+    """--shard K/N as (K, N)."""
+    k, _, n = str(args.shard).partition("/")
+    if not (k.isdigit() and n.isdigit() and int(k) < int(n)):
+        raise ThawError(f"--shard {args.shard!r}: expected K/N with 0 <= K < N, e.g. 0/2")
+    return int(k), int(n)
+
+
+def take_shard(args: argparse.Namespace, items: list) -> list:
+    """This client's items of the canonical list: the same round-robin slice in-process shards run."""
+    from harness.eval.episodes import shard_items
+
+    return shard_items(items, *shard(args))
 
 
 def is_complete(args: argparse.Namespace, run_id: str) -> bool:

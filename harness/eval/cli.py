@@ -41,12 +41,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     cfg = _eval_config(args)
     out_dir = Path(args.out or Path(cfg.out_dir) / "eval")
     if args.merge:
-        from harness.eval.runner import _check_benchmark, _policy_meta, base_run_id, eval_spec
+        from harness.eval.runner import evaluation_base_id
         from harness.eval.shards import merge_shards
 
-        tasks = _check_benchmark(cfg)  # the tasks of cfg.data.benchmark, as the shards resolved them
         seed, slot = args.seed if args.seed is not None else cfg.eval.seeds[0], args.slot or cfg.eval.device_slots[0]
-        base = base_run_id(eval_spec(cfg, _policy_meta(args.checkpoint), tasks, seed), slot)
+        base = evaluation_base_id(cfg, args.checkpoint, seed, slot)
         n = cfg.eval.shards
         run_id = merge_shards(out_dir, [f"{base}-shard{i}of{n}" for i in range(n)])
         print(f"merged {n} shards: " + _summary(out_dir, run_id))

@@ -7,6 +7,12 @@ every other one; only the rollouts happen elsewhere.
 
 `eval.tasks` selects what runs: LIBERO suites ("libero_goal") or single tasks ("libero_goal/7",
 "libero_goal/turn_on_the_stove"); RoboCasa-GR1 task names. Empty: the whole benchmark.
+
+Parallelism follows the in-process rules (harness.eval.shards): `eval.shard`/`eval.shards` pick the
+slice of the (task, episode) list this job runs (one job of an array), and `eval.workers` = N >= 2
+starts N client processes against the one server, each with a disjoint piece of that slice, in
+folders under `<run>/clients/`; when all are complete they merge into the job's run folder. A
+killed run resumes each piece where it stopped.
 """
 
 from __future__ import annotations
@@ -14,13 +20,19 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import shutil
 import subprocess
+import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
-from harness import benchenv, benchmarks
+from harness import benchenv, benchmarks, results
 from harness.config_schema import RunConfig
 from harness.errors import ThawError
+from harness.eval.shards import merge_shards, shard_run_id, sub_slice
+
+CLIENTS_DIR = "clients"  # inside the run folder: the client pieces, invisible to the results store
 
 
 def is_external(benchmark: str) -> bool:
@@ -59,12 +71,20 @@ def check_interface(meta: dict[str, Any], benchmark: str) -> None:
                         f"{list(reg.views)}")
 
 
-def client_env() -> dict[str, str]:
-    """The client's environment: ours, less an empty CUDA_VISIBLE_DEVICES (what submitit's local jobs
-    without GPUs set), which robosuite's EGL renderer would parse as a device list and fail on."""
+THREAD_VARS = ("LP_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def client_env(clients: int = 1) -> dict[str, str]:
+    """A client's environment: ours, less an empty CUDA_VISIBLE_DEVICES (what submitit's local jobs
+    without GPUs set), which robosuite's EGL renderer would parse as a device list and fail on, and
+    with its share of this job's cores for every thread pool. Mesa's llvmpipe renderer (LP_*) and
+    the BLAS pools otherwise each start one thread per core in every client, and N clients then
+    fight over the cores they should split."""
     env = dict(os.environ)
     if env.get("CUDA_VISIBLE_DEVICES", None) == "":
         del env["CUDA_VISIBLE_DEVICES"]
+    share = str(max(1, len(os.sched_getaffinity(0)) // clients))
+    env.update(dict.fromkeys(THREAD_VARS, share))
     return env
 
 
@@ -86,12 +106,14 @@ def selection_args(cfg: RunConfig) -> list[str]:
 
 
 def client_command(cfg: RunConfig, python: Path, url: str, checkpoint_id: str, eval_seed: int, device_slot: str,
-                   out_dir: Path, run_id: str, tags: dict[str, Any]) -> list[str]:
-    """The client's command line; `url` may be filled in later (it is the argument after --url)."""
+                   out_dir: Path, run_id: str, tags: dict[str, Any], shard: tuple[int, int] = (0, 1)) -> list[str]:
+    """The client's command line; `url` may be filled in later (it is the argument after --url);
+    `shard` (k, K): the client runs items[k::K] of the (task, episode) list."""
     e = cfg.eval
     cmd = [str(python), "-m", benchmarks.get(cfg.data.benchmark).client, "--url", url, "--out", str(out_dir),
            "--checkpoint-id", checkpoint_id, "--episodes", str(e.episodes_per_task), "--seed", str(eval_seed),
-           "--slot", device_slot, "--replan", str(e.replan_every), "--run-id", run_id, *selection_args(cfg)]
+           "--slot", device_slot, "--replan", str(e.replan_every), "--run-id", run_id,
+           "--shard", f"{shard[0]}/{shard[1]}", *selection_args(cfg)]
     if e.max_steps is not None:
         if cfg.data.benchmark == "libero":
             raise ThawError("eval.max_steps does not apply to libero: each suite has its fixed step limit")
@@ -101,27 +123,81 @@ def client_command(cfg: RunConfig, python: Path, url: str, checkpoint_id: str, e
     return cmd
 
 
+def client_pieces(cfg: RunConfig, out_dir: Path, run_id: str) -> list[tuple[Path, str, tuple[int, int]]]:
+    """(results root, run id, slice) of each client process this job starts: one client writes the
+    job's run folder itself; eval.workers = N >= 2 clients each write piece j of N of the job's
+    slice (eval.shard of eval.shards) under the run folder, merged into it afterwards."""
+    e = cfg.eval
+    n = max(e.workers, 1)
+    if n == 1:
+        return [(out_dir, run_id, (e.shard, e.shards))]
+    pieces = results.run_dir(out_dir, run_id) / CLIENTS_DIR
+    return [(pieces, shard_run_id(run_id, j, n), sub_slice((e.shard, e.shards), j, n)) for j in range(n)]
+
+
+def run_clients(cmds: list[list[str]], benchmark: str, poll_s: float = 0.2) -> None:
+    """Run the client commands at once and wait for all. The first to fail stops the others (what
+    they finished is on disk, so a re-run resumes) and is reported by its own `error:` line."""
+    procs: list[tuple[subprocess.Popen, Any]] = []
+    failed = None
+    try:
+        for cmd in cmds:
+            err = tempfile.TemporaryFile("w+")  # a file, not a pipe: nobody has to drain it while all run
+            procs.append((subprocess.Popen(cmd, stderr=err, text=True, env=client_env(len(cmds))), err))
+        running = dict(enumerate(procs))
+        while running and failed is None:
+            time.sleep(poll_s)
+            for j, (proc, err) in list(running.items()):
+                if proc.poll() is not None:
+                    del running[j]
+                    if proc.returncode != 0:
+                        err.seek(0)
+                        failed = (j, proc.returncode, err.read())
+                        break
+    finally:
+        for proc, err in procs:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+            err.close()
+    if failed is not None:
+        j, code, stderr = failed
+        errors = [line for line in stderr.splitlines() if line.startswith("error: ")]
+        detail = errors[-1][len("error: "):] if errors else "\n".join(stderr.splitlines()[-20:])
+        which = f"client {j} of {len(cmds)}" if len(cmds) > 1 else "client"
+        raise ThawError(f"{benchmark} {which} failed (exit {code}): {detail}")
+
+
 def evaluate_external(cfg: RunConfig, meta: dict[str, Any], device: str, eval_seed: int, device_slot: str,
                       out_dir: Path, run_id: str, tags: dict[str, Any]) -> str:
-    """Serve the checkpoint, run the benchmark's client against it, -> the run id it wrote."""
+    """Serve the checkpoint, run the benchmark's client(s) against it, -> the run id written
+    (`run_id`: the job's slice of the evaluation, harness.eval.shards.shard_run_id)."""
     from harness.eval.policies import PolicyRunner
     from harness.eval.server import PolicyServer
 
-    if cfg.eval.perturbation != "none" or cfg.eval.shards != 1 or cfg.eval.workers:
-        raise ThawError(f"{cfg.data.benchmark} runs in its own client: eval.perturbation, eval.shards and "
-                        "eval.workers apply to the in-process benchmarks only")
+    if cfg.eval.perturbation != "none":
+        raise ThawError(f"{cfg.data.benchmark} runs in its own client: eval.perturbation applies to the "
+                        "in-process benchmarks only")
     check_interface(meta, cfg.data.benchmark)
     # every argument is checked before the weights are loaded; only the server's port comes later
-    cmd = client_command(cfg, client_python(cfg), "", meta["id"], eval_seed, device_slot, out_dir, run_id, tags)
+    python = client_python(cfg)
+    pieces = client_pieces(cfg, out_dir, run_id)
+    cmds = [client_command(cfg, python, "", meta["id"], eval_seed, device_slot, root, rid, tags, shard=piece)
+            for root, rid, piece in pieces]
     server = PolicyServer(PolicyRunner(meta["folder"], device), "127.0.0.1", 0)
     port = server.start_in_thread()
-    cmd[cmd.index("--url") + 1] = f"ws://127.0.0.1:{port}"
+    for cmd in cmds:
+        cmd[cmd.index("--url") + 1] = f"ws://127.0.0.1:{port}"
     try:
-        out = subprocess.run(cmd, stderr=subprocess.PIPE, text=True, env=client_env())  # progress: our stdout
+        run_clients(cmds, cfg.data.benchmark)  # progress: the clients print to our stdout
     finally:
         server.stop()
-    if out.returncode != 0:
-        errors = [line for line in out.stderr.splitlines() if line.startswith("error: ")]
-        detail = errors[-1][len("error: "):] if errors else "\n".join(out.stderr.splitlines()[-20:])
-        raise ThawError(f"{cfg.data.benchmark} client failed (exit {out.returncode}): {detail}")
+    clients = results.run_dir(out_dir, run_id) / CLIENTS_DIR
+    if len(pieces) > 1:
+        merge_shards(clients, [rid for _, rid, _ in pieces], into=out_dir)
+    shutil.rmtree(clients, ignore_errors=True)  # merged (or left from a run with other workers)
     return run_id

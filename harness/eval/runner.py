@@ -22,6 +22,7 @@ from harness.eval.executor import EpisodeExecutor, EpisodeSpec
 from harness.eval.fingerprint import device_fingerprint
 from harness.eval.perturb import check_perturbation
 from harness.eval.policies import SCRIPTED, PolicyRunner, checkpoint_id, resolve_checkpoint
+from harness.eval.shards import shard_run_id
 from harness.sim.benchmarks import BENCHMARKS as SIM_BENCHMARKS
 from harness.sim.benchmarks import get_benchmark
 
@@ -90,8 +91,10 @@ def base_run_id(spec: dict[str, Any], device_slot: str) -> str:
     return records.run_id(spec, device_slot, "" if spec["perturbation"] == "none" else spec["perturbation"])
 
 
-def shard_run_id(base: str, shard: int, shards: int) -> str:
-    return base if shards == 1 else f"{base}-shard{shard}of{shards}"
+def evaluation_base_id(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str) -> str:
+    """The run id an unsharded evaluation of `cfg` has: the base its shards merge into."""
+    tasks = list(cfg.eval.tasks) if external.is_external(cfg.data.benchmark) else _check_benchmark(cfg)
+    return base_run_id(eval_spec(cfg, _policy_meta(checkpoint), tasks, eval_seed), device_slot)
 
 
 def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, out_dir: str | Path,
@@ -173,7 +176,8 @@ def _evaluate_external(cfg: RunConfig, checkpoint: str, eval_seed: int, device_s
     """LIBERO / RoboCasa-GR1: the same run id and folder rules, the rollouts in the benchmark's client."""
     meta = _policy_meta(checkpoint)
     spec = eval_spec(cfg, meta, list(cfg.eval.tasks), eval_seed)
-    run_id = base_run_id(spec, device_slot)
+    shard_items([], cfg.eval.shard, cfg.eval.shards)  # the in-process shards' range check
+    run_id = shard_run_id(base_run_id(spec, device_slot), cfg.eval.shard, cfg.eval.shards)
     if records.is_complete(results.run_dir(out_dir, run_id)):
         return run_id
     return external.evaluate_external(cfg, meta, resolve_device(cfg.eval.device), eval_seed, device_slot, out_dir,

@@ -24,6 +24,7 @@ import numpy as np
 from harness.errors import ThawError
 from harness.eval import bench_client, records
 from harness.eval.episodes import stable_seed
+from harness.eval.shards import shard_run_id
 from harness.libero import registry
 from harness.libero.setup import assets_problem
 
@@ -82,12 +83,14 @@ def episode_plan(suites: list[registry.LiberoSuite], picked: list[str] | None, e
 
 
 def eval_spec(args: argparse.Namespace, plan) -> dict:
-    """What fixes the outcomes; a re-run into the same folder must match it (harness.eval.records)."""
+    """What fixes the outcomes, of the whole plan (every shard of it has the same), and which slice
+    this client runs; a re-run into the same folder must match it (harness.eval.records)."""
+    shard, shards = bench_client.shard(args)
     return {"checkpoint_id": args.checkpoint_id, "benchmark": registry.BENCHMARK,
             "tasks": sorted({f"{suite.name}/{name}" for suite, _, name, _ in plan}),
             "episodes_per_task": args.episodes, "replan_every": args.replan,
             "max_steps": {suite.name: suite.max_steps for suite, *_ in plan}, "image_size": args.image_size,
-            "eval_seed": args.seed}
+            "eval_seed": args.seed, "shards": shards, "shard": shard}
 
 
 def evaluate(args: argparse.Namespace) -> str:
@@ -99,7 +102,8 @@ def evaluate(args: argparse.Namespace) -> str:
         named = list(dict.fromkeys(p.split("/", 1)[0] for p in picked))
     plan = episode_plan(registry.resolve_suites(named), picked, args.episodes)
     spec = eval_spec(args, plan)
-    run_id = args.run_id or records.run_id(spec, args.slot, "libero")
+    run_id = args.run_id or shard_run_id(records.run_id(spec, args.slot, "libero"), *bench_client.shard(args))
+    plan = bench_client.take_shard(args, plan)
     out = Path(args.out)
     if bench_client.is_complete(args, run_id):
         return run_id

@@ -25,7 +25,8 @@ import numpy as np
 from harness.data import state_layout
 from harness.errors import ThawError
 from harness.eval import bench_client, records
-from harness.eval.episodes import stable_seed
+from harness.eval.episodes import episode_list, stable_seed
+from harness.eval.shards import shard_run_id
 from harness.robocasa import registry
 
 ASSETS_HELP = ("RoboCasa-GR1's object and fixture meshes are not installed (they come from a hub, not with the "
@@ -108,10 +109,12 @@ def run_episode(env, policy, scene_seed: int, max_steps: int, replan: int, noise
 
 
 def eval_spec(args: argparse.Namespace, tasks: list[str]) -> dict:
-    """What fixes the outcomes; a re-run into the same folder must match it (harness.eval.records)."""
+    """What fixes the outcomes, of every task (all shards have the same), and which slice this
+    client runs; a re-run into the same folder must match it (harness.eval.records)."""
+    shard, shards = bench_client.shard(args)
     return {"checkpoint_id": args.checkpoint_id, "benchmark": registry.BENCHMARK, "tasks": tasks,
             "episodes_per_task": args.episodes, "replan_every": args.replan, "max_steps": args.max_steps,
-            "video_key": args.video_key, "eval_seed": args.seed}
+            "video_key": args.video_key, "eval_seed": args.seed, "shards": shards, "shard": shard}
 
 
 def evaluate(args: argparse.Namespace) -> str:
@@ -121,7 +124,8 @@ def evaluate(args: argparse.Namespace) -> str:
         raise ThawError("--max-steps must be >= 1")
     tasks = [registry.get_task(t) for t in args.tasks.split(",")] if args.tasks else list(registry.TASKS)
     spec = eval_spec(args, tasks)
-    run_id = args.run_id or records.run_id(spec, args.slot, "robocasa")
+    run_id = args.run_id or shard_run_id(records.run_id(spec, args.slot, "robocasa"), *bench_client.shard(args))
+    items = bench_client.take_shard(args, episode_list(tasks, args.episodes))
     if bench_client.is_complete(args, run_id):
         return run_id
     registry.require()
@@ -136,7 +140,7 @@ def evaluate(args: argparse.Namespace) -> str:
         record, done = bench_client.open_run(args, run_id, registry.BENCHMARK, "harness.robocasa.client",
                                              policy.metadata, spec, package=package)
         for task in tasks:
-            todo = [e for e in range(args.episodes) if (task, e) not in done]
+            todo = [e for t, e in items if t == task and (t, e) not in done]
             if not todo:
                 continue
             env = make_env(task, package)
@@ -151,7 +155,7 @@ def evaluate(args: argparse.Namespace) -> str:
                           flush=True)
             finally:
                 env.close()
-        records.finish(Path(args.out), record, [(t, e) for t in tasks for e in range(args.episodes)])
+        records.finish(Path(args.out), record, items)
     return run_id
 
 
