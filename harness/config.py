@@ -26,6 +26,7 @@ DEFAULT_BENCHMARK = "tabletop-mini"  # config_schema's defaults are its setup
 # leaves them out, a run resumes across them, and a finished run re-run with them changed is the
 # same run. A key ending in "." covers its whole section. Everything else changes the result.
 RESULT_NEUTRAL = ("name", "description", "out_dir", "track.", "align.cache", "train.device", "data.num_workers",
+                  "train.strategy",  # DDP and FSDP compute the same steps, into the same checkpoints
                   "eval.device", "eval.client_python", "eval.workers", "eval.max_batch", "eval.max_wait_ms")
 
 __all__ = [
@@ -344,15 +345,11 @@ def check_alignment(align, stage: str) -> None:
 
 
 def validate(cfg: RunConfig) -> None:
-    """Cross-field checks that single field types cannot express."""
-    if cfg.align.weight < 0:
-        raise ConfigError(f"align.weight must be >= 0, got {cfg.align.weight}")
+    """Declared ranges (harness.config_ranges), then checks that single fields cannot express."""
+    from harness.config_ranges import check_ranges
+
+    check_ranges(cfg)
     check_alignment(cfg.align, "config")
-    if not cfg.model.views:
-        raise ConfigError("model.views must name at least one camera view")
-    for name in ("chunk", "action_dim", "state_dim", "flow_steps", "hidden", "layers", "heads"):
-        if getattr(cfg.model.head, name) < 1:
-            raise ConfigError(f"model.head.{name} must be >= 1, got {getattr(cfg.model.head, name)}")
     if cfg.model.head.hidden % cfg.model.head.heads:
         raise ConfigError(
             f"model.head.hidden ({cfg.model.head.hidden}) must be divisible by model.head.heads ({cfg.model.head.heads})"

@@ -4,12 +4,27 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+# A name that becomes one folder: no separator (it would climb out of its root), no leading dot
+# ('..', or a folder hidden from listings), no control characters
+FOLDER_NAME = re.compile(r"^[^./\\\x00-\x1f][^/\\\x00-\x1f]*$")
+
+
+def child_folder(root: str | Path, name: str, what: str) -> Path:
+    """`root/name` for a user-given `name`, refused in one line when it would not stay inside root."""
+    from harness.errors import ThawError
+
+    if not isinstance(name, str) or not FOLDER_NAME.match(name):
+        raise ThawError(f"{what} {name!r} becomes a folder under '{root}': it may not contain '/' or '\\', "
+                        "start with '.' or be empty")
+    return Path(root) / name
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
