@@ -126,14 +126,18 @@ class QwenGR00T(nn.Module):
         """Weights of the deployable policy: everything but the projector."""
         return {k: v for k, v in self.state_dict().items() if not k.startswith(PROJECTOR_PREFIX)}
 
-    def save_pretrained(self, folder: str | Path, deploy: bool = False, extra: dict[str, Any] | None = None) -> Path:
+    def save_pretrained(self, folder: str | Path, deploy: bool = False, extra: dict[str, Any] | None = None,
+                        state: dict[str, torch.Tensor] | None = None) -> Path:
         """Write policy.json, model.safetensors and backbone/ (HF config + tokenizer).
 
         deploy=True drops the projector: the result is the baseline architecture exactly.
+        `state`: the weights to write instead of this module's own (a sharded trainer's gathered copy).
         """
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        state = self.deploy_state_dict() if deploy else self.state_dict()
+        state = state if state is not None else self.state_dict()
+        if deploy:
+            state = {k: v for k, v in state.items() if not k.startswith(PROJECTOR_PREFIX)}
         state = {k: v.detach().contiguous().cpu() for k, v in state.items()}
         align = None if (deploy or self.align_cfg is None) else config_to_dict(self.align_cfg)
         model_cfg = dataclasses.replace(self.cfg, backbone=dataclasses.replace(self.cfg.backbone, weights=None))

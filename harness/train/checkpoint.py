@@ -63,17 +63,21 @@ def rng_state_bytes() -> bytes:
 
 
 def save(root: Path, step: int, policy, optimizer, scheduler, trainer: dict[str, Any],
-         rng_states: list[bytes], keep_last: int, normalization: dict[str, Any] | None = None) -> Path:
+         rng_states: list[bytes], keep_last: int, normalization: dict[str, Any] | None = None,
+         model_state: dict[str, torch.Tensor] | None = None, optimizer_state: dict[str, Any] | None = None) -> Path:
     """`normalization` ({"state", "action"}): the dataset's statistics, kept inside the policy folder
-    so the checkpoint is self-contained (evaluation and export read them from there)."""
+    so the checkpoint is self-contained (evaluation and export read them from there).
+    `model_state` / `optimizer_state`: the full states gathered from a sharded model (harness.train.fsdp),
+    written in the layout the unsharded ones have."""
     final = root / f"{PREFIX}{step:08d}"
     with atomic_dir(final) as tmp:
-        policy.save_pretrained(tmp / "policy")
+        policy.save_pretrained(tmp / "policy", state=model_state)
         if normalization is not None:
             from harness.eval.normalization import write_normalization
 
             write_normalization(tmp / "policy", normalization["state"], normalization["action"])
-        torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()}, tmp / "optimizer.pt")
+        opt = optimizer_state if optimizer_state is not None else optimizer.state_dict()
+        torch.save({"optimizer": opt, "scheduler": scheduler.state_dict()}, tmp / "optimizer.pt")
         for rank, state in enumerate(rng_states):
             (tmp / f"rng_rank{rank}.pt").write_bytes(state)
         atomic_write_json(tmp / "trainer.json", {**trainer, "step": step})

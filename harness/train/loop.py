@@ -40,7 +40,7 @@ from harness.models.policy import QwenGR00T
 from harness.tracking import MetricsLog, WandbMirror
 from harness.train import checkpoint as ckpt
 from harness.train import distributed as dist_utils
-from harness.train import validation
+from harness.train import fsdp, validation
 from harness.train.optim import build_optimizer
 from harness.train.sampler import StepSampler, flow_draws
 from harness.train.schedule import lr_factor
@@ -136,6 +136,8 @@ def train_step(model, optimizer, micro_batches, accum: int, params, grad_clip: f
     -> (losses averaged over the micro-batches, gradient norm). The caller steps the optimizer
     (after its non-finite check); `thaw bench train-step` times this same function.
     """
+    # FSDP (ddp=False here) reduce-scatters every micro-batch: deferring it would keep full,
+    # unsharded gradients on every rank, the memory FSDP is chosen to save
     optimizer.zero_grad(set_to_none=True)
     autocast = autocast if autocast is not None else nullcontext()
     sums: dict[str, float] = {}
@@ -147,7 +149,7 @@ def train_step(model, optimizer, micro_batches, accum: int, params, grad_clip: f
         for k, v in out.items():
             sums[k] = sums.get(k, 0.0) + float(v.detach()) / accum
     grad_norm = torch.nn.utils.clip_grad_norm_(params, grad_clip) if grad_clip > 0 else torch.tensor(0.0)
-    return sums, grad_norm
+    return sums, fsdp.grad_norm_value(grad_norm)
 
 
 @dataclass
@@ -194,6 +196,11 @@ def _setup(cfg: RunConfig, run_dir: Path, dataset, info: dist_utils.DistInfo) ->
     # AdamW step on bf16 weights rounds most late-schedule updates away.
     policy = QwenGR00T.build(cfg.model, cfg.align, dtype="float32").to(info.device)
     policy.train()
+    if cfg.train.strategy == "fsdp" and info.world > 1:  # one process: nothing to shard over
+        if not fsdp.available():
+            raise ConfigError(f"train.strategy=fsdp needs torch.distributed.fsdp.fully_shard (torch>=2.6), "
+                              f"this torch is {torch.__version__}; use train.strategy=ddp")
+        fsdp.shard(policy, info, cfg.train.precision)  # in place, before the optimizer sees its parameters
     optimizer = build_optimizer(policy, cfg.train)
     t = cfg.train
     scheduler = torch.optim.lr_scheduler.LambdaLR(
@@ -207,9 +214,13 @@ def _resume(run: _Run) -> None:
     last = ckpt.latest(run.ckpt_root)
     if last is not None:
         state = load_file(str(last / "policy" / "model.safetensors"))
-        run.policy.load_state_dict(state, strict=True)
         opt_state, rng = ckpt.load_states(last, run.info.rank)
-        run.optimizer.load_state_dict(opt_state["optimizer"])
+        if fsdp.is_sharded(run.policy):  # the same full-state files, each rank keeping its shard
+            fsdp.load_model_state(run.policy, state)
+            fsdp.load_optimizer_state(run.policy, run.optimizer, opt_state["optimizer"])
+        else:
+            run.policy.load_state_dict(state, strict=True)
+            run.optimizer.load_state_dict(opt_state["optimizer"])
         run.scheduler.load_state_dict(opt_state["scheduler"])
         ckpt.set_rng_state(rng)
         run.start = int(json.loads((last / "trainer.json").read_text())["step"])
@@ -219,12 +230,16 @@ def _resume(run: _Run) -> None:
         run.tracker = WandbMirror(run.cfg.track, run.run_dir, run.cfg.name, config_to_dict(run.cfg))
         wandb_file = run.run_dir / "wandb_id.txt"
         wandb_id = wandb_file.read_text().strip() if wandb_file.is_file() else None
-    run.trainer_meta = {"wandb_id": wandb_id, "world_size": run.info.world, "accumulation": run.accum}
-    # which process ran each rank, and where (a multi-task SLURM job records every one of them)
+    strategy = "fsdp" if fsdp.is_sharded(run.policy) else "ddp" if run.info.world > 1 else "single"
+    run.trainer_meta = {"wandb_id": wandb_id, "world_size": run.info.world, "accumulation": run.accum,
+                        "strategy": strategy}
+    # which process ran each rank, where, from which step, and the parameter bytes it holds (its
+    # shard under FSDP)
     run.ranks = dist_utils.gather_objects({"rank": run.info.rank, "node": node_name(), "pid": os.getpid(),
-                                           "device": str(run.info.device)}, run.info)
+                                           "device": str(run.info.device), "resumed_from": run.start,
+                                           "param_bytes": fsdp.local_param_bytes(run.policy)}, run.info)
     dist_utils.barrier(run.info)
-    if run.info.world > 1:
+    if run.info.world > 1 and not fsdp.is_sharded(run.policy):
         from torch.nn.parallel import DistributedDataParallel
 
         device_ids = [run.info.device.index] if run.info.device.type == "cuda" else None
@@ -256,9 +271,13 @@ def _validate(run: _Run, val_pick, step: int, done: int, on_validation) -> bool:
 
 def _checkpoint(run: _Run, done: int) -> None:
     rngs = dist_utils.gather_objects(ckpt.rng_state_bytes(), run.info)
+    states = {}
+    if fsdp.is_sharded(run.policy):  # collectives: every rank takes part, rank 0 receives
+        states = {"model_state": fsdp.full_model_state(run.policy),
+                  "optimizer_state": fsdp.full_optimizer_state(run.policy, run.optimizer)}
     if run.info.is_main:
         ckpt.save(run.ckpt_root, done, run.policy, run.optimizer, run.scheduler, run.trainer_meta, rngs,
-                  run.cfg.train.keep_last, normalization=run.normalization)
+                  run.cfg.train.keep_last, normalization=run.normalization, **states)
     dist_utils.barrier(run.info)
 
 
@@ -297,7 +316,8 @@ def _train(cfg: RunConfig, run_dir: Path, dataset, progress: bool, info: dist_ut
     window = {"t0": time.perf_counter(), "samples": 0}
     for step in range(run.start, t.steps):
         sums, grad_norm = train_step(run.model, run.optimizer, _micro_batches(run, train_data, sampler, step),
-                                     run.accum, params, t.grad_clip, autocast, ddp=info.world > 1)
+                                     run.accum, params, t.grad_clip, autocast,
+                                     ddp=info.world > 1 and not fsdp.is_sharded(run.model))
         reduced = dist_utils.mean_across(torch.tensor([sums[k] for k in sorted(sums)] + [float(grad_norm)]), info)
         losses = dict(zip(sorted(sums), reduced[:-1].tolist(), strict=True))
         if t.stop_on_nonfinite and not all(math.isfinite(v) for v in reduced.tolist()):
