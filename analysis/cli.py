@@ -147,6 +147,6 @@ def register(verbs) -> None:
     p.add_argument("--results", default="results")
     p.add_argument("csv")
     p.set_defaults(func=cmd_trials_import)
-    p = tv.add_parser("show", help="success %, k/n and Wilson 95%% CI per cell")
+    p = tv.add_parser("show", help="success %%, k/n and Wilson 95%% CI per cell")
     p.add_argument("--results", default="results")
     p.set_defaults(func=cmd_trials_show)

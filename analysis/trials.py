@@ -16,6 +16,7 @@ from typing import Any
 
 from harness import results as store
 from harness.errors import ThawError
+from harness.locks import serialized
 
 TRIAL_COLUMNS = ["policy", "task", "platform", "trial", "success", "note"]
 _TRUE, _FALSE = {"1", "true", "yes", "y", "success", "s"}, {"0", "false", "no", "n", "fail", "failure", "f"}
@@ -62,12 +63,10 @@ def _check(row: dict[str, Any], where: str) -> dict[str, Any]:
 def add_trials(root: str | Path, policy: str, task: str, platform: str, outcomes: list[Any],
                note: str = "") -> list[dict[str, Any]]:
     """Append outcomes, numbering trials after those already recorded for the same cell."""
-    root = Path(root)
-    existing = read_trials(root)
-    start = sum(1 for r in existing if (r["policy"], r["task"], r["platform"]) == (policy, task, platform))
-    rows = [_check({"policy": policy, "task": task, "platform": platform, "success": o, "trial": start + i,
-                    "note": note}, f"outcome {i + 1}") for i, o in enumerate(outcomes)]
-    store.write_jsonl_atomic(store.trials_path(root), existing + rows)
+    rows = [_check({"policy": policy, "task": task, "platform": platform, "success": o, "note": note},
+                   f"outcome {i + 1}") for i, o in enumerate(outcomes)]
+    with serialized(store.trials_path(root)):
+        _append_numbered(root, rows)
     return rows
 
 
@@ -75,13 +74,24 @@ def import_csv(root: str | Path, csv_path: str | Path) -> int:
     csv_path = Path(csv_path)
     if not csv_path.is_file():
         raise ThawError(f"trials CSV '{csv_path}' not found")
-    with open(csv_path, newline="", encoding="utf-8") as f:
-        reader = csv.DictReader(f)
-        missing = [c for c in ("policy", "task", "platform", "success") if c not in (reader.fieldnames or [])]
-        if missing:
-            raise ThawError(f"{csv_path}: missing column '{missing[0]}' (need policy, task, platform, success)")
-        rows = [_check(r, f"{csv_path}:{i}") for i, r in enumerate(reader, 2)]
+    try:
+        with open(csv_path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            missing = [c for c in ("policy", "task", "platform", "success") if c not in (reader.fieldnames or [])]
+            if missing:
+                raise ThawError(f"{csv_path}: missing column '{missing[0]}' (need policy, task, platform, success)")
+            rows = [_check(r, f"{csv_path}:{i}") for i, r in enumerate(reader, 2)]
+    except UnicodeDecodeError as exc:
+        raise ThawError(f"{csv_path}: not UTF-8 text (byte {exc.start}); save the CSV as UTF-8") from None
     # all rows are checked before anything is written, so a bad line leaves the store untouched
+    with serialized(store.trials_path(root)):
+        _append_numbered(root, rows)
+    return len(rows)
+
+
+def _append_numbered(root: str | Path, rows: list[dict[str, Any]]) -> None:
+    """Number rows without a trial index after those recorded for their cell; rewrite the store.
+    Callers hold the store's lock, so concurrent recorders each keep every row they add."""
     existing = read_trials(root)
     counts: dict[tuple, int] = {}
     for r in existing:
@@ -93,7 +103,6 @@ def import_csv(root: str | Path, csv_path: str | Path) -> int:
             r["trial"] = counts.get(key, 0)
         counts[key] = counts.get(key, 0) + 1
     store.write_jsonl_atomic(store.trials_path(root), existing + rows)
-    return len(rows)
 
 
 def summarize_trials(trials) -> Any:

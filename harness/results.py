@@ -46,6 +46,7 @@ This module needs only the standard library; `analysis` turns it into DataFrames
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from collections.abc import Iterable, Iterator
@@ -204,6 +205,8 @@ def check_episode(row: dict[str, Any], where: str) -> dict[str, Any]:
         # bool is an int subclass; only `success` may be a bool
         if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
             raise ResultsError(f"{where}: episode field '{name}' has {value!r}, expected {types[0].__name__}")
+        if isinstance(value, float) and not math.isfinite(value):  # NaN would reach every mean and table
+            raise ResultsError(f"{where}: episode field '{name}' is {value!r}, expected a finite number")
     return row
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 from harness.data.episode import Episode
 from harness.errors import ThawError
 from harness.io import atomic_write_json as write_json
+from harness.locks import claim
 from harness.sim.benchmarks import get_benchmark
 
 MANIFEST = "thaw_generate.json"
@@ -94,6 +95,13 @@ def generate(out: str | Path, spec: GenerateSpec, workers: int = 1, progress: bo
     """Make the dataset at `out` (or finish a killed run). Returns a summary with timings."""
     out = Path(out)
     if _is_complete(out, spec):
+        return {"out": str(out), "episodes": 0, "already_complete": True, "seconds": 0.0}
+    with claim(out, "dataset generation"):  # one generator per folder; a second one is told so
+        return _generate(out, spec, workers, progress)
+
+
+def _generate(out: Path, spec: GenerateSpec, workers: int, progress: bool) -> dict:
+    if _is_complete(out, spec):  # finished while this process waited to start
         return {"out": str(out), "episodes": 0, "already_complete": True, "seconds": 0.0}
     if out.exists() and any(out.iterdir()):
         raise ThawError(f"'{out}' exists and is not a dataset made by `thaw data generate`; choose another --out")

@@ -23,6 +23,7 @@ from typing import Any
 from harness import results
 from harness.errors import ThawError
 from harness.io import atomic_write_json
+from harness.locks import acquire_claim, release_claim
 
 SPEC_FILE = "eval_spec.json"
 SHARD_KEYS = ("shard", "shards")  # which slice a job runs: shards of one evaluation share its base id
@@ -59,8 +60,12 @@ def repair_tail(path: Path) -> None:
 
 
 def open_run(out_dir: Path, run: results.RunRecord, record: results.EvalRecord, spec: dict[str, Any]) -> set:
-    """Create or reopen the run folder; -> the (task, episode) keys already finished."""
+    """Create or reopen the run folder as its only writer; -> the (task, episode) keys already finished.
+
+    The claim lasts until `finish` (or the process's end): a second evaluation of the same run id
+    is refused in one line instead of interleaving its records with this one's."""
     folder = results.run_dir(out_dir, run.run_id)
+    acquire_claim(folder, "evaluation run")
     spec_path = folder / SPEC_FILE
     if spec_path.is_file():
         stored = json.loads(spec_path.read_text())
@@ -94,4 +99,5 @@ def finish(out_dir: Path, record: results.EvalRecord, order: list[tuple[str, int
         raise ThawError(f"{folder}: {len(missing)} episodes missing (first: {missing[0]}); re-run to resume")
     ordered = [rows[k] for k in order]
     results.write_eval(out_dir, results.EvalRecord(**{**asdict(record), "complete": True}), episodes=ordered)
+    release_claim(folder)
     return ordered

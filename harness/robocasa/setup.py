@@ -18,7 +18,7 @@ from harness import benchenv
 
 DEFAULT_ENV = Path(os.environ.get("THAW_ROBOCASA_ENV", Path.home() / ".thaw" / "robocasa-gr1-env"))
 PYPI_PACKAGE = "praxis-robocasa-gr1"
-CLIENT_DEPS = ("msgpack", "websockets>=12", "pyyaml", "gymnasium")
+CLIENT_DEPS = ("msgpack", "websockets>=12", "pyyaml", "gymnasium", "filelock>=3.12")
 
 
 def create_env(path: Path = DEFAULT_ENV, python: str = sys.executable, dry_run: bool = False,

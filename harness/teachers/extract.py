@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from harness.cache.writer import ChunkedCacheWriter, is_finished
 from harness.errors import ThawError
+from harness.locks import claim
 from harness.teachers.base import Teacher
 
 
@@ -72,6 +73,15 @@ def build_cache(out: str | Path, teacher: Teacher, samples: Sequence[dict], view
     folder = shard_folder(out, shard)
     if is_finished(folder):
         return folder  # re-running a finished build does nothing
+    with claim(folder, "cache build"):  # one builder per folder; a second one is told so
+        if is_finished(folder):  # finished while this process waited to start
+            return folder
+        return _build(folder, teacher, samples, views, dataset, dataset_version, dtype, batch_size, chunk_size,
+                      shard, progress)
+
+
+def _build(folder: Path, teacher: Teacher, samples, views, dataset, dataset_version, dtype, batch_size,
+           chunk_size, shard, progress) -> Path:
     n = len(samples)
     positions = (shard[0] * n // shard[1], (shard[0] + 1) * n // shard[1])
     fp = fingerprint(teacher, views, dataset, dataset_version, dtype)
