@@ -202,3 +202,56 @@ def test_assets_are_linked_where_libero_reads_them_and_bad_folders_are_refused(t
     (package / "assets").mkdir()
     with pytest.raises(SystemExit, match="is a real folder already"):
         setup.link_assets(assets)
+
+
+def _eval_cmd(policy, store, python, *overrides):
+    import sys
+
+    return [str(Path(sys.executable).parent / "thaw"), "eval", str(policy), "align.weight=0",
+            "eval.tasks=[libero_spatial/0,libero_spatial/1]", "eval.episodes_per_task=2",
+            f"eval.client_python={python}", *overrides, "--preset", "libero-tiny", "--out", str(store), "--seed", "0",
+            "--slot", "local-a", "--quiet"]
+
+
+@pytest.mark.libero
+def test_two_client_shards_equal_the_sequential_run_and_a_killed_shard_resumes(tmp_path):
+    """`thaw eval eval.workers=2`: two LIBERO clients against one server, killed (server and
+    clients) after the first finished episode, run again: the merged record is the one-client
+    run's, episode for episode, and what was finished before the kill is kept, not re-run."""
+    import os
+    import signal
+
+    from eval_fixtures import save_tiny_policy, strip_time
+
+    from harness import results
+    from harness.eval.external import CLIENTS_DIR
+
+    python = _libero_ready()
+    save_tiny_policy(tmp_path / "policy", preset="libero-tiny")
+    one = subprocess.run(_eval_cmd(tmp_path / "policy", tmp_path / "one", python), capture_output=True, text=True,
+                         timeout=1800)
+    assert one.returncode == 0, one.stderr[-3000:]
+    (whole,) = [p.name for p in (tmp_path / "one").iterdir() if p.is_dir()]
+    expected = results.read_episodes(tmp_path / "one" / whole)
+    assert len(expected) == 4
+
+    cmd = _eval_cmd(tmp_path / "policy", tmp_path / "two", python, "eval.workers=2")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    try:
+        first = next((line for line in proc.stdout if " episode " in line), "")  # one episode is on disk
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the job: thaw eval, its server thread and both clients
+        proc.wait()
+    assert "libero_spatial task" in first
+    clients = tmp_path / "two" / whole / CLIENTS_DIR
+    before = {p.name: results.read_episodes(p) for p in clients.iterdir() if (p / results.EPISODES_FILE).is_file()}
+    kept = [row for rows in before.values() for row in rows]
+    assert 1 <= len(kept) < 4 and not (tmp_path / "two" / whole / results.EVAL_FILE).exists()
+
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert again.stdout.count(" episode ") == 4 - len(kept)  # only what the kill left undone
+    merged = results.read_episodes(tmp_path / "two" / whole)
+    assert strip_time(merged) == strip_time(expected)  # every (task, episode) once, the sequential outcomes
+    assert all(row in merged for row in kept)  # wall_s and all: kept from before the kill
+    assert results.read_eval(tmp_path / "two" / whole).complete and not clients.exists()
