@@ -285,3 +285,37 @@ def test_bf16_precision_keeps_fp32_master_weights_so_small_updates_land(tmp_path
     ckpt = Path(json.loads((tmp_path / "done.json").read_text())["final_checkpoint"])
     deployed = QwenGR00T.from_pretrained(ckpt)
     assert next(deployed.backbone.parameters()).dtype == torch.bfloat16
+
+
+
+def test_activation_checkpointing_keeps_fewer_activations_and_the_same_gradients():
+    """model.backbone.gradient_checkpointing: the decoder layers' activations are not kept for
+    backward (recomputed there instead), and the gradients are those of the run that kept them."""
+    from harness.batch import collate
+
+    grads, saved = {}, {}
+    for on in (False, True):
+        cfg = tiny_cfg(f"model.backbone.gradient_checkpointing={str(on).lower()}", "align.weight=0.5")
+        data = SyntheticDataset(cfg)
+        torch.manual_seed(0)
+        policy = QwenGR00T.build(cfg.model, cfg.align).train()
+        batch = collate([data[i] for i in range(4)])
+        batch["teacher_features"] = torch.randn(4, 2, 32, generator=torch.Generator().manual_seed(1))
+        batch["flow_noise"] = torch.randn(batch["actions"].shape, generator=torch.Generator().manual_seed(2))
+        batch["flow_tau"] = torch.rand(4, generator=torch.Generator().manual_seed(3))
+        weights = {p.data_ptr() for p in policy.parameters()}
+        saved[on] = 0
+
+        def pack(t, on=on, weights=weights):  # what autograd keeps for backward (weights aside)
+            if t.data_ptr() not in weights:
+                saved[on] += t.numel() * t.element_size()
+            return t
+
+        with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+            loss = policy(batch)["loss"]
+        loss.backward()
+        grads[on] = {n: p.grad for n, p in policy.named_parameters() if p.grad is not None}
+    assert saved[True] < 0.7 * saved[False], saved
+    assert list(grads[True]) == list(grads[False]) and any(n.startswith("backbone.") for n in grads[True])
+    for n, g in grads[False].items():
+        torch.testing.assert_close(grads[True][n], g, rtol=1e-5, atol=1e-7, msg=n)

@@ -103,8 +103,10 @@ class VLBackbone(nn.Module):
     @classmethod
     def from_hf(cls, model: nn.Module, tokenizer, cfg: ModelConfig) -> VLBackbone:
         vlm = model.model  # the base model; the LM head is not used by a policy
-        if cfg.backbone.gradient_checkpointing:
-            model.gradient_checkpointing_enable()
+        if cfg.backbone.gradient_checkpointing:  # activations recomputed per decoder layer in backward
+            # transformers 5 renamed the switch; its older 5.x releases only have the first name
+            enable = getattr(model, "activation_checkpointing_enable", None) or model.gradient_checkpointing_enable
+            enable()
         if cfg.backbone.freeze_vision:
             for p in _vision_tower(vlm).parameters():
                 p.requires_grad_(False)
