@@ -147,3 +147,9 @@ def test_lookup_with_gaps_in_base_indices_and_sparse_trajectories(tmp_path):
             cache.lookup([5], [0])
         with pytest.raises(ThawError, match="no row for trajectory 12, base index 0"):
             cache.lookup([12], [0])
+        with pytest.raises(ThawError, match="no row for trajectory 3, base index 9"):  # past a row's width
+            cache.lookup([3, 3], [2, 9])
+        with pytest.raises(ThawError, match=r"trajectory ids must be in \[0, 2\^31\)"):  # not wrapped to a row
+            cache.lookup([-1], [0])
+        strided = np.stack([keys[order, 0], keys[order, 1]], axis=1)  # column views, as a batch slices them
+        assert np.array_equal(cache.lookup(strided[:, 0], strided[:, 1]), feats[order]), name

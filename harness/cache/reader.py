@@ -6,7 +6,16 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.cache.format import DTYPES, FEATURES, INDEX, CacheFormatError, pack_keys, read_meta, unpack_key
+from harness.cache.format import (
+    DTYPES,
+    FEATURES,
+    INDEX,
+    MAX_INDEX,
+    CacheFormatError,
+    pack_keys,
+    read_meta,
+    unpack_key,
+)
 from harness.errors import ThawError
 
 
@@ -23,7 +32,7 @@ class FeatureCache:
         self.meta = meta
         self._keys = keys  # packed, sorted int64 [rows]
         self._features: np.memmap | None = None
-        self._starts: np.ndarray | None = None  # built on first lookup
+        self._table: tuple[np.ndarray, int, int] | None = None  # (row of key, trajectories, width), lazily
 
     # ---- opening ----------------------------------------------------------------------------
     @classmethod
@@ -66,6 +75,7 @@ class FeatureCache:
     def __getstate__(self):
         state = dict(self.__dict__)
         state["_features"] = None  # memmaps are re-opened per process
+        state["_table"] = None  # and the row table rebuilt there (no need to pickle it)
         return state
 
     # ---- description ------------------------------------------------------------------------
@@ -111,42 +121,52 @@ class FeatureCache:
         return (self._keys[pos] == keys) if len(self._keys) else np.zeros(keys.shape, bool)
 
     # ---- reads ------------------------------------------------------------------------------
-    def _trajectory_starts(self) -> np.ndarray | None:
-        """Row of each trajectory's first key, indexed by trajectory id (None if ids are too sparse).
+    def _row_table(self) -> tuple[np.ndarray, int, int]:
+        """(row of every (trajectory, base index) as a flat [trajectories x width] table, -1 where no
+        key; trajectories; width), or an empty table where keys are too sparse for one.
 
-        Datasets number frames 0..n-1 inside each episode, so row = start[trajectory] + base index
-        nearly always; a direct offset beats a binary search over all keys, whose scattered
-        probes evict the cache lines the feature gather needs next.
+        Datasets number frames 0..n-1 inside each episode, so the table is about as long as the
+        cache: a key's row is one multiply-add and one gather, instead of packing keys and a binary
+        search over all of them (whose scattered probes also evict the cache lines the feature
+        gather needs next). A lookup is then as cheap as indexing the raw rows, up to a few vector
+        operations per batch.
         """
-        if self._starts is None:
-            traj = self._keys >> 32
-            top = int(traj[-1]) + 1 if len(traj) else 0
-            if top > 4 * len(traj) + 1024:
-                self._starts = np.zeros(0, np.int64)
+        if self._table is None:
+            n = len(self._keys)
+            traj, base = self._keys >> 32, self._keys & MAX_INDEX
+            trajectories = int(traj[-1]) + 1 if n else 0
+            width = int(base.max()) + 1 if n else 0
+            if trajectories * width > 4 * n + 1024:
+                self._table = (np.zeros(0, np.int64), 0, 0)
             else:
-                self._starts = np.searchsorted(self._keys, np.arange(top, dtype=np.int64) << 32)
-        return self._starts if len(self._starts) else None
+                table = np.full(trajectories * width, -1, np.int64)
+                table[traj * width + base] = np.arange(n, dtype=np.int64)
+                self._table = (table, trajectories, width)
+        return self._table
 
     def rows(self, trajectory_ids, base_indices) -> np.ndarray:
         """Row numbers of the given keys; ThawError naming the first key that is not cached."""
+        t = np.asarray(trajectory_ids, dtype=np.int64).reshape(-1)
+        b = np.asarray(base_indices, dtype=np.int64).reshape(-1)
+        table, trajectories, width = self._row_table()
+        # viewed as unsigned, a negative id reads as huge: one max per column checks both bounds
+        if (t.size and t.shape == b.shape and len(table) and t.view(np.uint64).max() < trajectories
+                and b.view(np.uint64).max() < width):
+            pos = table[t * width + b]
+            if pos.min() >= 0:
+                return pos
+        return self._search_rows(t, b)  # a key outside the table, a missing key, or a sparse cache
+
+    def _search_rows(self, trajectory_ids, base_indices) -> np.ndarray:
+        """`rows` by binary search over the sorted keys (checks every key, names a missing one)."""
         keys = pack_keys(trajectory_ids, base_indices)
         n = len(self._keys)
         if n == 0:
             pos = np.zeros(keys.shape, np.int64)
             missing = np.ones(keys.shape, bool)
         else:
-            starts = self._trajectory_starts()
-            if starts is not None:
-                traj = keys >> 32
-                pos = starts[np.minimum(traj, len(starts) - 1)] + (keys & 0xFFFFFFFF)
-                np.minimum(pos, n - 1, out=pos)
-                missing = self._keys[pos] != keys
-                if missing.any():  # a key not at its offset (gaps in base indices): search for it
-                    pos[missing] = np.minimum(np.searchsorted(self._keys, keys[missing]), n - 1)
-                    missing = self._keys[pos] != keys
-            else:
-                pos = np.minimum(np.searchsorted(self._keys, keys), n - 1)
-                missing = self._keys[pos] != keys
+            pos = np.minimum(np.searchsorted(self._keys, keys), n - 1)
+            missing = self._keys[pos] != keys
         if missing.any():
             t, b = unpack_key(keys[np.argmax(missing)])
             raise ThawError(
@@ -157,7 +177,8 @@ class FeatureCache:
 
     def lookup(self, trajectory_ids, base_indices, dtype=None) -> np.ndarray:
         """Features [B, V, D_t] for B keys, in the cache's dtype unless `dtype` is given."""
-        out = np.asarray(self.features[self.rows(trajectory_ids, base_indices)])
+        rows = self.rows(trajectory_ids, base_indices)
+        out = self.features.view(np.ndarray)[rows]  # a plain array, not a memmap subclass per batch
         return out if dtype is None else out.astype(dtype, copy=False)
 
     def verify(self) -> None:
