@@ -23,8 +23,8 @@ def test_euler_integration_with_the_true_velocity_recovers_the_actions(monkeypat
     cfg, policy = build_policy("tiny", ["align.weight=0"])
     batch = make_batch(cfg)
     target = batch["actions"]
-    monkeypatch.setattr(policy.head, "forward",
-                        lambda x, tau, state, ctx, mask: (x - target) / tau.view(-1, 1, 1))
+    monkeypatch.setattr(policy.head, "velocities",
+                        lambda state, ctx, mask, steps: lambda x, i: (x - target) / (1.0 - i / steps))
     out = policy.predict_action(batch["images"], batch["instruction"], batch["state"])
     torch.testing.assert_close(out, target, atol=1e-5, rtol=1e-5)
 
@@ -47,12 +47,22 @@ def test_time_sampling(sampling, mean):
     assert torch.equal(tau, again)
 
 
-def test_predict_action_runs_backbone_once_and_head_per_step():
+def test_predict_action_runs_backbone_once_and_head_per_step(monkeypatch):
     cfg, policy = build_policy("tiny", ["model.head.flow_steps=4"])
     policy.eval()
     calls = {"backbone": 0, "head": 0}
     policy.backbone.register_forward_hook(lambda *a: calls.__setitem__("backbone", calls["backbone"] + 1))
-    policy.head.register_forward_hook(lambda *a: calls.__setitem__("head", calls["head"] + 1))
+    velocities = policy.head.velocities
+
+    def counted(*args):
+        velocity = velocities(*args)
+
+        def step(x, i):
+            calls["head"] += 1
+            return velocity(x, i)
+        return step
+
+    monkeypatch.setattr(policy.head, "velocities", counted)
     batch = make_batch(cfg)
     out = policy.predict_action(batch["images"], batch["instruction"], batch["state"])
     assert out.shape == (3, cfg.model.head.chunk, cfg.model.head.action_dim)

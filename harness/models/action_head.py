@@ -8,8 +8,10 @@ It predicts the flow velocity d a^tau / d tau = eps - a (paper convention: tau =
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from harness.config_schema import HeadConfig
@@ -46,6 +48,38 @@ class DiTBlock(nn.Module):
         h = self.norm3(x) * (1 + s2) + b2
         return x + g2 * self.mlp(h)
 
+    def context_kv(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Cross-attention keys and values of the backbone context [B, L, d] -> 2 x [B, heads, L, d/heads].
+
+        They do not change between flow steps, so inference projects them once per prefill."""
+        attn = self.cross_attn
+        d = attn.embed_dim
+        k = F.linear(context, attn.in_proj_weight[d:2 * d], attn.in_proj_bias[d:2 * d])
+        v = F.linear(context, attn.in_proj_weight[2 * d:], attn.in_proj_bias[2 * d:])
+        return _heads(k, attn.num_heads), _heads(v, attn.num_heads)
+
+    def step(self, x, modulation, kv, attend):
+        """`forward` for one flow step with its time modulation and the context's keys/values given.
+
+        modulation: `ada(cond)` [B or 1, 6d]; kv: from `context_kv`; attend: bool [B, 1, 1, L], True at
+        real context tokens. Same arithmetic as `forward` (up to float rounding of fused kernels)."""
+        s1, b1, g1, s2, b2, g2 = modulation.unsqueeze(1).chunk(6, dim=-1)
+        h = self.norm1(x) * (1 + s1) + b1
+        x = x + g1 * self.self_attn(h, h, h, need_weights=False)[0]
+        attn = self.cross_attn
+        d = attn.embed_dim
+        q = _heads(F.linear(self.norm2(x), attn.in_proj_weight[:d], attn.in_proj_bias[:d]), attn.num_heads)
+        out = F.scaled_dot_product_attention(q, *kv, attn_mask=attend)
+        x = x + attn.out_proj(out.transpose(1, 2).reshape(x.shape))
+        h = self.norm3(x) * (1 + s2) + b2
+        return x + g2 * self.mlp(h)
+
+
+def _heads(t: torch.Tensor, heads: int) -> torch.Tensor:
+    """[B, L, d] -> [B, heads, L, d / heads]."""
+    B, L, d = t.shape
+    return t.view(B, L, heads, d // heads).transpose(1, 2)
+
 
 class FlowActionHead(nn.Module):
     def __init__(self, cfg: HeadConfig, context_dim: int):
@@ -80,6 +114,35 @@ class FlowActionHead(nn.Module):
         for block in self.blocks:
             x = block(x, cond, context, pad)
         return self.out(self.out_norm(x[:, 1:]))
+
+    def velocities(self, state, context, context_mask, steps: int) -> Callable[[torch.Tensor, int], torch.Tensor]:
+        """`velocity(x, i)`: `forward` at flow time tau = 1 - i / steps, as a function of x alone.
+
+        What does not change between the steps of one integration is computed here once: the
+        time modulation of every step (one batched MLP over the `steps` flow times, shared by the
+        whole batch), the state token, and each block's cross-attention keys and values."""
+        taus = torch.tensor([1.0 - i * (1.0 / steps) for i in range(steps)], device=context.device)
+        cond = self.time_mlp(time_embedding(taus, self.cfg.hidden))  # [steps, d]
+        modulation = [block.ada(cond) for block in self.blocks]  # per block: [steps, 6d]
+        kv = [block.context_kv(context) for block in self.blocks]
+        attend = (context_mask != 0)[:, None, None, :]
+        state_token = self.state_encoder(state.float()).unsqueeze(1)
+
+        def velocity(x: torch.Tensor, i: int) -> torch.Tensor:
+            h = torch.cat([state_token, self.action_encoder(x.float())], dim=1) + self.position
+            for block, mod, block_kv in zip(self.blocks, modulation, kv, strict=True):
+                h = block.step(h, mod[i:i + 1], block_kv, attend)
+            return self.out(self.out_norm(h[:, 1:]))
+
+        return velocity
+
+    def integrate(self, x, state, context, context_mask, steps: int) -> torch.Tensor:
+        """Euler from tau = 1 (noise x [B, K, A]) to tau = 0 in `steps` steps -> actions [B, K, A]."""
+        velocity = self.velocities(state, context, context_mask, steps)
+        dt = 1.0 / steps
+        for i in range(steps):
+            x = x - dt * velocity(x, i)
+        return x
 
 
 GR00T_NOISE_S = 0.999  # GR00T's flow-time cutoff ("noise_s")

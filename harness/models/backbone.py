@@ -17,6 +17,8 @@ from torch import nn
 from harness.config_schema import ModelConfig
 from harness.errors import ConfigError
 from harness.models.architectures import Family, build_hf_config, family
+from harness.models.pixels import BatchedPixels
+from harness.models.positions import mrope_position_ids
 from harness.models.spans import view_token_masks
 from harness.models.tokenizer import PAD_TOKEN, build_byte_tokenizer, special_ids
 
@@ -68,6 +70,7 @@ class VLBackbone(nn.Module):
         self.image_token_id = self.ids[self.family.image_token]
         self.pad_token_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0
         self.processor = self.family.image_processor(hf_config, cfg.backbone.image_mean, cfg.backbone.image_std)
+        self.pixels = BatchedPixels(self.processor, self.family.patch_grid)  # the processor, batched
         text = hf_config.text_config
         self.num_layers = int(text.num_hidden_layers)
         self.hidden_size = int(text.hidden_size)
@@ -118,12 +121,11 @@ class VLBackbone(nn.Module):
 
     def encode(self, images: torch.Tensor | np.ndarray, instructions: list[str]) -> dict[str, torch.Tensor]:
         """images: uint8 [B, V, H, W, 3]; instructions: B strings -> model inputs (CPU tensors)."""
-        images = images.cpu().numpy() if torch.is_tensor(images) else np.asarray(images)
+        images = images.cpu() if torch.is_tensor(images) else torch.from_numpy(np.asarray(images))
         B, V = images.shape[:2]
         if V != len(self.cfg.views):
             raise ValueError(f"got {V} views per sample, model.views names {len(self.cfg.views)}")
-        flat = [images[b, v] for b in range(B) for v in range(V)]  # sample-major, views in order
-        enc = self.processor(images=flat, return_tensors="pt")
+        enc = self.pixels(images.reshape(B * V, *images.shape[2:]))  # sample-major, views in order
         grid = enc.get("image_grid_thw")
         counts = self.family.image_token_counts(self.hf_config, grid, B * V)
         text = self.tokenizer(list(instructions), add_special_tokens=False, truncation=True,
@@ -147,6 +149,10 @@ class VLBackbone(nn.Module):
             inputs["position_ids"] = (attention.cumsum(1) - 1).clamp_min(0)
         if grid is not None:
             inputs["image_grid_thw"] = grid
+            # multimodal RoPE positions, vectorised over the batch (transformers loops over rows)
+            merge = int(self.hf_config.vision_config.spatial_merge_size)
+            inputs["position_ids"] = mrope_position_ids(attention, [(int(g[1]) // merge, int(g[2]) // merge)
+                                                                   for g in grid[:V]])
             # 1 marks image positions; required with image_grid_thw for multimodal RoPE
             inputs["mm_token_type_ids"] = (input_ids == self.image_token_id).long()
         return inputs

@@ -21,9 +21,12 @@ import torch
 
 from harness.config import load_config
 
+GIB = 2**30
 
-def _peak_rss_gb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # ru_maxrss is KiB on Linux
+
+def _peak_rss_gib() -> float:
+    # ru_maxrss counts KiB on Linux (bytes on macOS, which this harness does not target)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / GIB
 
 
 def _export(preset, overrides, variant, folder) -> dict[str, Any]:
@@ -72,8 +75,8 @@ def _memory(folder, device, warmup) -> dict[str, Any]:
     inputs = _inputs(cfg)
     for _ in range(max(warmup, 1)):
         _timed_call(policy, inputs, device)
-    peak = torch.cuda.max_memory_allocated() / 1e9 if device.startswith("cuda") else _peak_rss_gb()
-    return {"params": sum(p.numel() for p in policy.parameters()), "peak_gb": peak,
+    peak = torch.cuda.max_memory_allocated() / GIB if device.startswith("cuda") else _peak_rss_gib()
+    return {"params": sum(p.numel() for p in policy.parameters()), "peak_gib": peak,
             "peak_kind": "CUDA allocated" if device.startswith("cuda") else "process peak RSS"}
 
 
@@ -134,10 +137,10 @@ def latency(preset: str | None, overrides: list[str], device: str = "cpu", iters
 def format_latency(results: list[dict[str, Any]], label: str, device: str) -> str:
     base, dist = results
     lines = [f"predict_action latency, {label} on {device} (one backbone prefill + flow steps, batch 1)",
-             f"{'variant':<10} {'params':>14} {'median ms':>10} {'p90 ms':>9} {'peak GB':>8}  ({base['peak_kind']})"]
+             f"{'variant':<10} {'params':>14} {'median ms':>10} {'p90 ms':>9} {'peak GiB':>8}  ({base['peak_kind']})"]
     for r in results:
-        lines.append(f"{r['variant']:<10} {r['params']:>14,} {r['median_ms']:>10.2f} {r['p90_ms']:>9.2f} {r['peak_gb']:>8.3f}")
+        lines.append(f"{r['variant']:<10} {r['params']:>14,} {r['median_ms']:>10.2f} {r['p90_ms']:>9.2f} {r['peak_gib']:>8.3f}")
     lines.append(f"distilled/baseline: latency {dist['median_ms'] / base['median_ms']:.2f}, "
-                 f"memory {dist['peak_gb'] / base['peak_gb']:.2f}, params {dist['params'] / base['params']:.2f} "
+                 f"memory {dist['peak_gib'] / base['peak_gib']:.2f}, params {dist['params'] / base['params']:.2f} "
                  f"(median of {base['iters']} calls each)")
     return "\n".join(lines)
