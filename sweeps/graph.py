@@ -5,15 +5,19 @@ is data (import path + JSON kwargs + resources + done marker), so the manifest h
 graph and any backend can run it. Sibling nodes (same stage, same resources, same parents) form
 a `group`, which the SLURM backend submits as one job array.
 
-Sweep folder layout (`<root>/<sweep name>/`):
-    manifest.json             what was planned and submitted (sweeps.manifest)
-    caches/<cache id>/        teacher caches
-    runs/<cell id>/train/     training run folders (harness.train)
-    cells/<cell id>.json      per-cell aggregates
-    state/<stage>.done.json   done markers, <stage>.attempts.jsonl one line per (re)start
-    logs/                     submitit folders (stdout/stderr per job)
-The results store (eval records) is `<root>/results`, shared by every sweep under the root,
-so a cell planned by two sweeps is evaluated once and tables read one store.
+Layout under a results root: what a job produces is content-addressed (named by the cell or cache
+id, hashes of what decides the result), so a cell or cache planned by several sweeps is one folder,
+built once, whichever sweep got there first:
+    <root>/caches/<cache id>/        teacher caches
+    <root>/runs/<cell id>/train/     training run folders (harness.train)
+    <root>/state/<stage>__<id>...    done markers of cache, train and eval jobs (<key>.done.json, and
+                                     <key>.attempts.jsonl with one line per (re)start)
+    <root>/results/                  the results store (eval records), read by the tables
+and per sweep, `<root>/<sweep name>/`:
+    manifest.json                    what was planned and submitted (sweeps.manifest)
+    cells/<cell id>.json             per-cell aggregates; state/aggregate__<cell id>.done.json
+    state/local_runner.json          the local runner's record of its jobs
+    logs/                            submitit folders (stdout/stderr per job)
 """
 
 from __future__ import annotations
@@ -77,10 +81,10 @@ class Graph:
 
 
 def sweep_paths(root: str | Path, sweep: str) -> dict[str, Path]:
-    base = Path(root).resolve() / sweep
-    return {"sweep": base, "manifest": base / "manifest.json", "caches": base / "caches", "runs": base / "runs",
-            "cells": base / "cells", "state": base / "state", "logs": base / "logs",
-            "results": Path(root).resolve() / "results"}
+    base = Path(root).resolve()
+    return {"sweep": base / sweep, "manifest": base / sweep / "manifest.json", "cells": base / sweep / "cells",
+            "state": base / sweep / "state", "logs": base / sweep / "logs", "caches": base / "caches",
+            "runs": base / "runs", "done": base / "state", "results": base / "results"}
 
 
 def job_log_folder(root: str | Path, sweep: str) -> Path:
@@ -111,7 +115,9 @@ def build_graph(spec: SweepSpec, cells: list[Cell], profile: Profile, root: str 
     g = Graph()
 
     def done(key: str) -> str:
-        return str(p["state"] / (key.replace("/", "__") + ".done.json"))
+        # an aggregate summarises the cell for this sweep; every other job's output is shared by the root
+        folder = p["state"] if key.startswith("aggregate/") else p["done"]
+        return str(folder / (key.replace("/", "__") + ".done.json"))
 
     for cell in cells:
         config = copy.deepcopy(cell.config)

@@ -118,5 +118,5 @@ def cancel(sweep_ref: str, root="runs/sweeps") -> dict[str, Any]:
     if manifest["profile"]["backend"] == "slurm":
         ids = slurm.cancel(manifest, states)
     else:
-        ids = [str(local.cancel(manifest, root))]
+        ids = local.cancel(manifest, root)
     return {"sweep": manifest["sweep"], "cancelled": ids}

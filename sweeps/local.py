@@ -12,6 +12,7 @@ their pids instead of starting them twice. It exits when nothing is running or r
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -23,7 +24,7 @@ from harness.results import read_json
 from sweeps.graph import job_log_folder, sweep_paths, tidy_log_folder
 from sweeps.manifest import nodes, read_manifest
 from sweeps.stages import StageCall
-from sweeps.state import node_states, pid_alive, runner_state_path
+from sweeps.state import local_job_alive, node_states, pid_alive, process_started, runner_state_path
 
 POLL_S = 0.2
 
@@ -63,9 +64,7 @@ def run(root: str | Path, sweep: str) -> int:
     while True:
         manifest = read_manifest(p["manifest"])
         cap = int(manifest["profile"].get("max_parallel", 2))
-        if manifest.get("cancelled"):
-            for job in live.values():
-                job.cancel(check=False)
+        if manifest.get("cancelled"):  # `cancel` stops the jobs (and says which) once this runner is gone
             break
         changed = False
         for key, job in list(live.items()):
@@ -93,6 +92,7 @@ def run(root: str | Path, sweep: str) -> int:
             job = ex.submit(StageCall(n.key, n.target, n.kwargs, n.done_file, int(n.resources.get("cpus", 1))))
             live[n.key] = job
             state["jobs"][n.key] = {"status": "running", "job_id": int(job.job_id), "started": time.time(),
+                                    "created": process_started(job.job_id), "folder": str(logs),
                                     "log": str(job.paths.stderr)}
             changed = True
         if changed:
@@ -107,20 +107,51 @@ def run(root: str | Path, sweep: str) -> int:
     return 0
 
 
-def cancel(manifest: dict[str, Any], root: str | Path) -> int:
-    """Stop the runner (it cancels its jobs when it sees the flag) and any job a dead runner left."""
-    import signal
+def cancel(manifest: dict[str, Any], root: str | Path, wait_s: float = 10.0) -> list[str]:
+    """Stop the sweep's runner and every local job it (or a dead runner) left running; returns what it
+    stopped, as "KEY (pid N)". The manifest's cancelled flag is already set, so a live runner stops
+    starting jobs and exits within a poll.
+
+    A submitit local job is a controller process (the recorded pid) running the task. The task ignores
+    SIGTERM (submitit's handler only logs "Bypassing signal SIGTERM") and the controller merely forwards
+    it, so SIGTERM stops nothing; SIGINT is what submitit's own LocalJob.cancel sends: the controller
+    then interrupts its tasks and SIGKILLs them after a second. Whatever of the job's process tree is
+    still alive after `wait_s` is SIGKILLed, so cancel returns with nothing of the sweep running."""
+    import psutil
 
     rpath = runner_state_path(manifest, root)
     if not rpath.is_file():
-        return 0
-    state = read_json(rpath)
-    n = 0
-    for rec in state.get("jobs", {}).values():
-        if rec.get("status") == "running" and pid_alive(rec.get("job_id")):
-            os.kill(int(rec["job_id"]), signal.SIGTERM)
-            n += 1
-    return n
+        return []
+    runner = read_json(rpath).get("pid")
+    end = time.time() + wait_s
+    while pid_alive(runner) and time.time() < end:
+        time.sleep(POLL_S)
+    if pid_alive(runner):  # a runner that missed the flag must not start anything more
+        os.kill(int(runner), signal.SIGKILL)
+    state = read_json(rpath)  # as the runner left it
+    victims: dict[str, list[psutil.Process]] = {}
+    for key, rec in state.get("jobs", {}).items():
+        if rec.get("status") == "running" and local_job_alive(rec):
+            try:
+                proc = psutil.Process(int(rec["job_id"]))
+                victims[key] = [proc, *proc.children(recursive=True)]
+                proc.send_signal(signal.SIGINT)
+            except psutil.NoSuchProcess:
+                continue
+    procs = [p for tree in victims.values() for p in tree]
+    _, alive = psutil.wait_procs(procs, timeout=max(end - time.time(), 3.0))
+    for p in alive:
+        try:
+            p.kill()
+        except psutil.NoSuchProcess:
+            pass
+    psutil.wait_procs(alive, timeout=5)
+    now = time.time()
+    for key in victims:
+        state["jobs"][key].update(status="cancelled", ended=now)
+    state["pid"] = None
+    atomic_write_json(rpath, state)
+    return [f"{key} (pid {state['jobs'][key]['job_id']})" for key in sorted(victims)]
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ held off in between, so killing the launching shell cannot lose a submitted job.
 from __future__ import annotations
 
 import signal
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -24,14 +25,31 @@ from sweeps.stages import StageCall
 RANK = {"cache": 0, "train": 1, "eval": 2, "aggregate": 3}
 
 
+HELD = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 @contextmanager
 def signals_held():
-    sigs = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    """Hold SIGINT/SIGTERM/SIGHUP off while an sbatch is in flight and its job ids are being recorded;
+    one that arrived is delivered (with the handler it would have had) once the ids are on disk.
+
+    A mask alone covers one thread: the kernel hands a process-directed signal to any thread that
+    does not block it, and where the disposition is the default, that kills the process at once. So
+    every signal also gets a Python handler that only notes it (Python runs handlers in the main thread,
+    whichever thread the signal came to), and the main thread masks them, a mask that sbatch, which it
+    forks, inherits: a Ctrl-C or a kill of the terminal's process group does not kill sbatch mid-submit."""
+    arrived: list[int] = []
+    main = threading.current_thread() is threading.main_thread()  # only the main thread sets handlers
+    old_handlers = {s: signal.signal(s, lambda signum, frame: arrived.append(signum)) for s in HELD} if main else {}
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, set(HELD))
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        for s, h in old_handlers.items():
+            signal.signal(s, h)
+        for s in dict.fromkeys(arrived):  # each once, in the order they came
+            signal.raise_signal(s)
 
 
 def executor_params(res: dict[str, Any], name: str, dep_ids: list[str]) -> dict[str, Any]:

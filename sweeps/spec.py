@@ -26,18 +26,21 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from harness.errors import ThawError, did_you_mean
+from harness.io import load_yaml
 
 SPEC_DIR = Path(__file__).parent / "specs"
 TOP_KEYS = ("name", "description", "table", "study", "base", "set", "axes", "include", "exclude",
             "protocol", "teachers", "resources", "dry_run")
 STAGES = ("cache", "train", "eval", "aggregate")
+# a sweep's name is its folder under --root: one plain path component, none of the root's shared folders
+NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
+SHARED_FOLDERS = ("caches", "runs", "state", "results")
 
 
 class SpecError(ThawError):
@@ -153,6 +156,9 @@ def parse_spec(data: dict[str, Any], path: str = "<spec>") -> SweepSpec:
     for key in ("name", "base"):
         if not isinstance(data.get(key), str) or not data[key]:
             raise SpecError(f"{path}: '{key}' is required (a string)")
+    if not NAME.match(data["name"]) or data["name"] in SHARED_FOLDERS:
+        raise SpecError(f"{path}: name {data['name']!r} must be one folder name under --root (letters, digits, "
+                        f"'.', '_', '-'; not starting with '.' or '-'; not {', '.join(SHARED_FOLDERS)})")
     axes_raw = _mapping(f"{path}: axes", data.get("axes"))
     axes = tuple(_axis(path, str(n), b) for n, b in axes_raw.items())
     seen: dict[str, str] = {}
@@ -204,8 +210,4 @@ def parse_spec(data: dict[str, Any], path: str = "<spec>") -> SweepSpec:
 
 def load_spec(name_or_path: str | Path) -> SweepSpec:
     path = resolve_spec_path(name_or_path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise SpecError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
-    return parse_spec(data, str(path))
+    return parse_spec(load_yaml(path, "sweep spec", SpecError), str(path))

@@ -173,9 +173,17 @@ class AggregateStage:
 
     def __call__(self) -> dict[str, Any]:
         runs = []
-        for d in cell_eval_runs(self.results_root, self.cell):
-            ev, eps = read_eval(d), read_episodes(d)
-            runs.append({"run_id": ev.run_id, "eval_seed": ev.eval_seed, "device_slot": ev.device_slot,
+        seen: set[tuple[str, int, str]] = set()
+        for d in sorted(cell_eval_runs(self.results_root, self.cell)):
+            ev = read_eval(d)
+            # one evaluation per (checkpoint, eval seed, slot): the store is shared by every sweep of the
+            # root, and an unfinished record is no run yet
+            if not ev.complete or (ev.checkpoint_id, ev.eval_seed, ev.device_slot) in seen:
+                continue
+            seen.add((ev.checkpoint_id, ev.eval_seed, ev.device_slot))
+            eps = read_episodes(d)
+            runs.append({"run_id": ev.run_id, "checkpoint_id": ev.checkpoint_id, "eval_seed": ev.eval_seed,
+                         "device_slot": ev.device_slot,
                          # records written before the fingerprint had "node" name only the host
                          "node": ev.device.get("node") or ev.device.get("host"), "episodes": len(eps),
                          "success_rate": 100.0 * sum(e["success"] for e in eps) / max(len(eps), 1)})

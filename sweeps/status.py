@@ -37,7 +37,7 @@ def _summary(states: list[str]) -> str:
     if len(c) == 1:
         s = states[0]
         return s if len(states) == 1 else f"{s} {len(states)}/{len(states)}"
-    order = ("done", "running", "pending", "failed", "blocked", "cancelled", "not-submitted")
+    order = ("done", "running", "pending", "unknown", "failed", "blocked", "cancelled", "not-submitted")
     return ", ".join(f"{c[s]} {s}" for s in order if c[s])
 
 
@@ -58,4 +58,8 @@ def status_table(manifest: dict[str, Any], states: dict[str, dict[str, Any]]) ->
         lines.append(f"FAILED {key} (job {s['job_id']}): log {s['log']}")
     if failed:
         lines.append("`thaw sweep retry` resubmits the failed stages and what they block")
+    unknown = sum(s["state"] == "unknown" for s in states.values())
+    if unknown:
+        lines.append(f"{unknown} jobs unknown: neither squeue nor sacct answered; they are not resubmitted "
+                     "(ask again once the controller answers)")
     return "\n".join(lines)

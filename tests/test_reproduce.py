@@ -51,7 +51,7 @@ def test_reproduce_killed_during_training_resumes_without_repeating_stages(tmp_p
     cmd = [sys.executable, "-m", "harness.cli", "reproduce", "--quick", "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     deadline = time.time() + 600
-    while time.time() < deadline and not list(out.glob("sweeps/*/runs/*/train/checkpoints/step_*")):
+    while time.time() < deadline and not list(out.glob("sweeps/runs/*/train/checkpoints/step_*")):
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGKILL)  # reproduce, its sweep runner and the training jobs
     proc.wait()

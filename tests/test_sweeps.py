@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import psutil
 import pytest
 import yaml
 from sweep_fixtures import wait_all, write_profile, write_spec
@@ -16,8 +17,9 @@ from harness.cli import main as thaw
 from harness.results import iter_run_dirs, read_eval, read_run
 from sweeps.cells import plan_cells
 from sweeps.graph import STANDIN_TARGETS
-from sweeps.launch import launch, plan, retry
+from sweeps.launch import find_manifest, launch, plan, retry
 from sweeps.spec import load_spec
+from sweeps.state import node_states
 
 # (cells, distinct teacher caches, evaluation runs) each paper grid implies
 PAPER_GRIDS = {
@@ -138,7 +140,7 @@ def test_local_sweep_bounded_pool_idempotent_launch_and_records(tmp_path, capsys
     assert again["submitted"] == [] and again["runner_pid"] is None
     states = wait_all("t4", root, timeout=120)
     assert {s["state"] for s in states.values()} == {"done"}
-    assert _overlap(root.resolve() / "t4" / "state") <= 2
+    assert _overlap(root.resolve() / "state") <= 2
     third = launch(spec, profile, root, STANDINS)
     assert third["submitted"] == [] and third["runner_pid"] is None and third["before"] == {"done": 25}
     # records through the results store: 4 cells x 4 protocol runs, aggregated per cell
@@ -173,7 +175,8 @@ def test_failure_shows_log_blocks_children_and_retry_runs_only_them(tmp_path, ca
     assert thaw(["sweep", "status", "tf", "--root", str(root)]) == 0
     out = capsys.readouterr().out
     assert f"FAILED train/{victim}" in out and log in out
-    done_before = {p: p.stat().st_mtime for p in (root / "tf" / "state").glob("*.done.json")}
+    done_before = {p: p.stat().st_mtime for p in [*(root / "state").glob("*.done.json"),
+                                                  *(root / "tf" / "state").glob("*.done.json")]}
     fail.unlink()
     r = retry("tf", root)
     assert sorted(r["retried"]) == sorted([f"train/{victim}", f"aggregate/{victim}"]
@@ -219,3 +222,139 @@ def test_a_multi_gpu_training_stage_runs_one_task_per_gpu(tmp_path):
     graph = build_graph(load_spec("paper-main"), cells, profile, tmp_path)
     trains = [n for n in graph.nodes.values() if n.stage == "train"]
     assert trains and all(n.resources["tasks_per_node"] == 4 for n in trains)  # the paper's 4xA100
+
+
+def _wait_running(sweep: str, root: Path, stage: str, n: int, timeout: float = 60) -> dict:
+    end = time.time() + timeout
+    while True:
+        states = wait_all(sweep, root, timeout=timeout, until=("done", "running", "pending", "not-submitted",
+                                                                "failed", "blocked", "cancelled"))
+        running = {k: s for k, s in states.items() if k.startswith(stage + "/") and s["state"] == "running"}
+        if len(running) >= n:
+            return running
+        assert time.time() < end, f"never {n} {stage} jobs running: {states}"
+        time.sleep(0.2)
+
+
+def _small_spec(tmp_path: Path, name: str) -> Path:
+    """2 distilled cells (one shared cache), one slot x 2 seeds: 1 + 2 + 4 + 2 = 9 jobs."""
+    return write_spec(tmp_path, name=name, slots=("a100",), axes={"train.seed": [0, 1], "align.weight": [0.5]})
+
+
+def test_relaunch_alone_resumes_after_the_runner_process_group_is_killed(tmp_path, monkeypatch):
+    """A reboot or the OOM killer takes the runner and its jobs at once: status shows nothing failed, and
+    `launch` again (no retry) runs the interrupted work to the end, each stage once."""
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "30")
+    root = tmp_path / "root"
+    spec, profile = _small_spec(tmp_path, "tg"), write_profile(tmp_path, max_parallel=2)
+    runner = launch(spec, profile, root, STANDINS)["runner_pid"]
+    running = _wait_running("tg", root, "train", 2)
+    os.killpg(runner, signal.SIGKILL)  # the runner started its own session: this is everything it ran
+    end = time.time() + 20
+    while any(psutil.pid_exists(int(s["job_id"])) and psutil.Process(int(s["job_id"])).status() != "zombie"
+              for s in running.values()):
+        assert time.time() < end, "the killed process group's jobs are still alive"
+        time.sleep(0.1)
+    _, manifest = find_manifest("tg", root)
+    states = node_states(manifest, root)
+    assert {states[k]["state"] for k in running} == {"not-submitted"}, states
+    assert not [k for k, s in states.items() if s["state"] in ("failed", "blocked")], states
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "0")
+    r = launch(spec, profile, root, STANDINS)
+    assert r["runner_pid"] and set(running) <= set(r["submitted"])
+    states = wait_all("tg", root, timeout=120)
+    assert {s["state"] for s in states.values()} == {"done"}, states
+    assert len(list(iter_run_dirs(root / "results"))) == 4  # 2 cells x 2 seeds, none twice
+
+
+def test_cancel_stops_running_local_jobs_and_says_which(tmp_path, monkeypatch, capsys):
+    """submitit's local jobs ignore SIGTERM: cancel must really end them (and their children) and name them;
+    a launch afterwards runs the cancelled work again."""
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "60")
+    root = tmp_path / "root"
+    spec, profile = _small_spec(tmp_path, "tc"), write_profile(tmp_path, max_parallel=2)
+    launch(spec, profile, root, STANDINS)
+    running = _wait_running("tc", root, "train", 2)
+    controllers = [psutil.Process(int(s["job_id"])) for s in running.values()]
+    end = time.time() + 20
+    while not all(p.children() for p in controllers):  # each controller has started its task
+        assert time.time() < end, "a local job never started its task"
+        time.sleep(0.1)
+    trees = controllers + [c for p in controllers for c in p.children(recursive=True)]
+    t0 = time.time()
+    assert thaw(["sweep", "cancel", "tc", "--root", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert time.time() - t0 < 15
+    for key, s in running.items():
+        assert f"{key} (pid {s['job_id']})" in out, out
+    assert not [p.pid for p in trees if p.is_running() and p.status() != "zombie"], "cancel left job processes alive"
+    _, manifest = find_manifest("tc", root)
+    states = node_states(manifest, root)
+    assert {states[k]["state"] for k in running} == {"cancelled"}
+    time.sleep(1)
+    assert not any(Path(manifest["nodes"][k]["done_file"]).is_file() for k in running)
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "0")
+    r = launch(spec, profile, root, STANDINS)
+    assert set(running) <= set(r["submitted"])
+    states = wait_all("tc", root, timeout=120)
+    assert {s["state"] for s in states.values()} == {"done"}, states
+
+
+def test_two_sweeps_sharing_a_cell_run_it_once(tmp_path, monkeypatch):
+    """Cells and caches are named by what decides them: a second sweep under the same root that plans a
+    cell (and cache) the first one finished submits neither again, and its aggregate counts each
+    (checkpoint, eval seed, slot) of the shared store once."""
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "0")
+    root = tmp_path / "root"
+    profile = write_profile(tmp_path)
+    first = write_spec(tmp_path, name="first", slots=("a100",), axes={"train.seed": [0, 1], "align.weight": [0.5]})
+    second = write_spec(tmp_path, name="second", slots=("a100",), axes={"train.seed": [0], "align.weight": [0.5, 0.0]})
+    launch(first, profile, root, STANDINS)
+    wait_all("first", root, timeout=120)
+    _, a, _, _ = plan(first, profile, root, STANDINS)
+    _, b, _, _ = plan(second, profile, root, STANDINS)
+    shared = {c.id for c in a} & {c.id for c in b}
+    assert len(shared) == 1 and a[0].cache.id == b[0].cache.id
+    (cell,) = shared
+    r = launch(second, profile, root, STANDINS)
+    assert not [k for k in r["submitted"] if cell in k and not k.startswith("aggregate/")], r["submitted"]
+    assert not [k for k in r["submitted"] if k.startswith("cache/")]  # the shared cache is not rebuilt
+    states = wait_all("second", root, timeout=120)
+    assert {s["state"] for s in states.values()} == {"done"}, states
+    attempts = (root / "state" / f"train__{cell}.done.attempts.jsonl").read_text().splitlines()
+    assert len(attempts) == 1  # trained once, by the first sweep
+    runs = [read_eval(d) for d in iter_run_dirs(root / "results")]
+    keys = [(e.checkpoint_id, e.eval_seed, e.device_slot) for e in runs]
+    assert len(runs) == 6 and len(set(keys)) == 6  # 2 + 1 cells x 2 seeds, nothing twice
+    for sweep in ("first", "second"):
+        summary = json.loads((root / sweep / "cells" / f"{cell}.json").read_text())
+        assert [(x["eval_seed"], x["device_slot"]) for x in summary["runs"]] == [(0, "a100"), (1, "a100")]
+
+
+def test_a_checkpoint_id_does_not_depend_on_where_the_cache_was(tmp_path):
+    from harness.eval.policies import checkpoint_id
+
+    def policy(name: str, align: dict) -> Path:
+        folder = tmp_path / name
+        folder.mkdir()
+        (folder / "model.safetensors").write_bytes(b"same weights")
+        (folder / "policy.json").write_text(json.dumps({"format": 1, "model": {"views": ["a"]}, "align": align},
+                                                       indent=2))
+        return folder
+
+    a = policy("a", {"weight": 0.5, "cache": "/sweeps/one/caches/k1"})
+    b = policy("b", {"cache": "/elsewhere/caches/k1", "weight": 0.5})
+    c = policy("c", {"weight": 1.0, "cache": "/sweeps/one/caches/k1"})
+    assert checkpoint_id(a) == checkpoint_id(b) != checkpoint_id(c)
+
+
+def test_a_sweep_name_cannot_leave_the_root(tmp_path, capsys):
+    root = tmp_path / "root"
+    for bad in ("../../escape", "results", ".hidden", "a/b"):
+        spec = write_spec(tmp_path, name="x")
+        body = yaml.safe_load(spec.read_text())
+        body["name"] = bad
+        spec.write_text(yaml.safe_dump(body))
+        err = _one_line_error(capsys, ["sweep", "launch", str(spec), "--root", str(root), "--eval-stand-in"])
+        assert f"name {bad!r} must be one folder name under --root" in err, err
+    assert not root.exists() and not (tmp_path.parent / "escape").exists()

@@ -8,7 +8,9 @@ Evaluation is the stand-in (sweeps.standins.StandInEval): real rollouts need the
 """
 
 import json
+import os
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -23,6 +25,7 @@ from sweeps.launch import launch
 pytestmark = pytest.mark.slurm
 CLUSTER = Path(__file__).resolve().parents[1] / "sweeps" / "cluster"
 REAL = {"eval": STANDIN_TARGETS["eval"]}  # real cache and training, stand-in evaluation
+STANDINS = dict(STANDIN_TARGETS)
 
 
 @pytest.fixture(scope="module")
@@ -161,3 +164,95 @@ def test_a_two_task_training_job_is_one_data_parallel_run(cluster, assets, tmp_p
     assert a.keys() == b.keys()
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5, msg=k)
+
+
+def test_two_sweeps_sharing_a_cell_train_and_evaluate_it_once(cluster, assets, tmp_path):
+    """Real cache and training: the second sweep reuses the first one's cache, training and evaluations
+    (one checkpoint id), and both aggregates hold the shared cell's 4 protocol runs."""
+    first = _spec(tmp_path, assets, "share-a", axes={"align.weight": [0.5]})
+    second = _spec(tmp_path, assets, "share-b", axes={"align.weight": [0.5, 0.0]})
+    root = tmp_path / "slurm"
+    launch(first, "slurm", root, REAL)
+    states = wait_all("share-a", root, timeout=420)
+    assert {s["state"] for s in states.values()} == {"done"}, states
+    (cell,) = [k.split("/")[1] for k in states if k.startswith("train/")]
+    r = launch(second, "slurm", root, REAL)
+    assert not [k for k in r["submitted"] if k.startswith("cache/") or (cell in k and not k.startswith("aggregate/"))]
+    states = wait_all("share-b", root, timeout=420)
+    assert {s["state"] for s in states.values()} == {"done"}, states
+    assert len((root / "state" / f"train__{cell}.done.attempts.jsonl").read_text().splitlines()) == 1
+    evals = [read_eval(d) for d in iter_run_dirs(root / "results")]
+    assert len(evals) == 8 and len({(e.checkpoint_id, e.eval_seed, e.device_slot) for e in evals}) == 8
+    for sweep in ("share-a", "share-b"):
+        summary = json.loads((root / sweep / "cells" / f"{cell}.json").read_text())
+        assert len(summary["runs"]) == 4 and len({x["checkpoint_id"] for x in summary["runs"]}) == 1
+
+
+def _shim(folder: Path, name: str, body: str) -> Path:
+    folder.mkdir(exist_ok=True)
+    path = folder / name
+    path.write_text("#!/bin/bash\n" + body + "\n")
+    path.chmod(0o755)
+    return folder
+
+
+def _standin_spec(tmp, assets, name):
+    """One baseline cell, one slot: train -> 2 evals -> aggregate, all stand-ins (no torch in the jobs)."""
+    return write_spec(tmp, name=name, dataset=assets / "ds", teacher=assets / "teacher", slots=("a100",),
+                      axes={"align.weight": [0.0]})
+
+
+def test_a_failing_squeue_neither_fails_nor_resubmits_live_jobs(cluster, assets, tmp_path, monkeypatch):
+    from sweeps.launch import find_manifest, retry
+    from sweeps.state import node_states
+
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "20")  # exported to the jobs by sbatch
+    root = tmp_path / "slurm"
+    launch(_standin_spec(tmp_path, assets, "sq"), "slurm", root, STANDINS)
+    _, manifest = find_manifest("sq", root)
+    (tkey,) = [k for k in manifest["nodes"] if k.startswith("train/")]
+    end = time.time() + 120
+    while node_states(manifest, root)[tkey]["state"] != "running":
+        assert time.time() < end, "the training job never started"
+        time.sleep(0.5)
+    real_path = os.environ["PATH"]
+    monkeypatch.setenv("PATH", f"{_shim(tmp_path / 'bin', 'squeue', 'echo squeue: error: Socket timed out >&2; exit 1')}"
+                               f":{real_path}")
+    _, manifest = find_manifest("sq", root)
+    states = node_states(manifest, root)
+    assert not [k for k, s in states.items() if s["state"] in ("failed", "blocked", "not-submitted")], states
+    r = retry("sq", root)
+    assert r["retried"] == [] and r["submitted"] == [], r
+    monkeypatch.setenv("PATH", real_path)
+    states = wait_all("sq", root, timeout=300)
+    assert {s["state"] for s in states.values()} == {"done"}, states
+    _, manifest = find_manifest("sq", root)
+    assert manifest["history"] == [] and {j["attempt"] for j in manifest["jobs"].values()} == {1}
+
+
+def test_sigterm_during_sbatch_leaves_no_unrecorded_job(cluster, assets, tmp_path):
+    import signal
+
+    bin_dir = _shim(tmp_path / "bin", "sbatch", f'touch {tmp_path}/in-flight; sleep 3; exec /usr/bin/sbatch "$@"')
+    spec = _standin_spec(tmp_path, assets, "sb")
+    root = tmp_path / "slurm"
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "THAW_STANDIN_SLEEP": "60"}
+    thaw = Path(sys.executable).parent / "thaw"
+    proc = subprocess.Popen([str(thaw), "sweep", "launch", str(spec), "--profile", "slurm", "--root", str(root),
+                             "--target", f"train={STANDINS['train']}", "--eval-stand-in"], env=env,
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    end = time.time() + 60
+    while not (tmp_path / "in-flight").exists():
+        assert time.time() < end and proc.poll() is None, proc.communicate()[0]
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGTERM)  # the launcher and the sbatch it runs, as a closed terminal does
+    out = proc.communicate(timeout=60)[0]
+    assert proc.returncode == -signal.SIGTERM, out  # it still ends by the signal, once the ids are recorded
+    queued = subprocess.run(["squeue", "-h", "-r", "-o", "%i|%j"], capture_output=True, text=True, check=True).stdout
+    ours = {line.split("|")[0] for line in queued.splitlines() if line.split("|")[1].startswith("thaw-sb-")}
+    manifest = json.loads((root / "sb" / "manifest.json").read_text())
+    recorded = {str(j["job_id"]) for j in manifest["jobs"].values()}
+    assert ours and ours <= recorded, (ours, recorded)
+    from sweeps.launch import cancel
+
+    cancel("sb", root)

@@ -44,12 +44,20 @@ def resolve_checkpoint(path: str) -> Path:
 
 
 def checkpoint_id(folder: Path) -> str:
-    """Content identity: the same weights + config + statistics give the same id wherever they live."""
+    """Content identity: the same weights + config + statistics give the same id wherever they live.
+    policy.json's align.cache is where the teacher cache was on disk when training ran, not what the
+    weights are, so it is left out (two sweeps keeping one cache in two places train one checkpoint)."""
     h = hashlib.sha256()
     for name in ("policy.json", "model.safetensors", "normalization.json"):
         path = folder / name
         if path.is_file():
             h.update(name.encode())
+            if name == "policy.json":
+                meta = json.loads(path.read_text())
+                if isinstance(meta.get("align"), dict):
+                    meta["align"].pop("cache", None)
+                h.update(json.dumps(meta, sort_keys=True).encode())
+                continue
             with open(path, "rb") as f:
                 for block in iter(lambda: f.read(1 << 22), b""):
                     h.update(block)
