@@ -15,6 +15,7 @@ killed mid-run, for the resume tests.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import signal
 import sys
@@ -37,6 +38,7 @@ def run_episode(policy, task: str, episode: int, steps: int, replan: int, noise_
     size, views = int(meta["image_size"]), list(meta["views"])
     point = rng.uniform(-1, 1, registry.STATE_DIM).astype(np.float32)
     start, queue, calls = float(np.linalg.norm(point)), [], 0
+    digest = hashlib.sha256()
     for step in range(steps):
         if not queue:
             shade = np.uint8(int(128 + 100 * np.tanh(point[0])))
@@ -45,9 +47,11 @@ def run_episode(policy, task: str, episode: int, steps: int, replan: int, noise_
             out = policy.infer({"images": images, "state": point, "instruction": task.replace("_", " ")},
                                noise_seed=noise_seed + calls)
             queue, calls = list(out["actions"][:replan]), calls + 1
-        point[:registry.ACTION_DIM] -= 0.05 * np.asarray(queue.pop(0), np.float32) * np.sign(point[:registry.ACTION_DIM])
+        action = np.ascontiguousarray(queue.pop(0), dtype=np.float64)
+        digest.update(action.tobytes())
+        point[:registry.ACTION_DIM] -= 0.05 * action.astype(np.float32) * np.sign(point[:registry.ACTION_DIM])
     return {"success": bool(np.linalg.norm(point) < start), "steps": steps, "return": None,
-            "wall_s": time.perf_counter() - t0}
+            "wall_s": time.perf_counter() - t0, "queries": calls, "actions_sha": digest.hexdigest()[:16]}
 
 
 def evaluate(args: argparse.Namespace) -> str:

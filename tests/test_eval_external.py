@@ -125,7 +125,7 @@ def test_sharded_clients_cover_every_episode_once_and_a_killed_shard_resumes(sta
     with pytest.raises(ThawError, match=r"libero client \d of 2 failed \(exit -9\)"):
         evaluate(two, policy, 0, "local-a", tmp_path / "two")
     clients = tmp_path / "two" / whole / "clients"
-    before = {p.name: results.read_episodes(p) for p in clients.iterdir()}
+    before = {p.name: results.read_episodes(p) for p in clients.iterdir() if p.is_dir()}
     assert sorted(before) == [f"{whole}-shard0of2", f"{whole}-shard1of2"]
     assert not (tmp_path / "two" / whole / results.EVAL_FILE).exists()  # nothing merged from unfinished pieces
     killed = [rows for rows in before.values() if len(rows) == 2]

@@ -14,6 +14,7 @@ same command run again after a kill resumes where it stopped.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import sys
 import time
@@ -52,14 +53,18 @@ def run_episode(env, policy, init_state, instruction: str, max_steps: int, views
     for _ in range(registry.SETTLE_STEPS):
         obs, _, _, _ = env.step(list(registry.NOOP_ACTION))
     success, steps, queue, calls = False, 0, [], 0
+    digest = hashlib.sha256()  # of every executed action, as in-process rollouts record it
     while steps < max_steps and not success:
         if not queue:
             out = policy.infer(observation(obs, instruction, views), noise_seed=noise_seed + calls)
             queue, calls = list(out["actions"][:replan]), calls + 1
-        obs, _, done, _ = env.step(np.asarray(queue.pop(0), dtype=np.float64).tolist())
+        action = np.ascontiguousarray(queue.pop(0), dtype=np.float64)
+        digest.update(action.tobytes())
+        obs, _, done, _ = env.step(action.tolist())
         steps += 1
         success = bool(done)
-    return {"success": success, "steps": steps, "return": None, "wall_s": time.perf_counter() - t0}
+    return {"success": success, "steps": steps, "return": None, "wall_s": time.perf_counter() - t0,
+            "queries": calls, "actions_sha": digest.hexdigest()[:16]}
 
 
 def episode_plan(suites: list[registry.LiberoSuite], picked: list[str] | None, episodes: int):

@@ -15,6 +15,7 @@ kill resumes where it stopped.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib
 import sys
 import time
@@ -96,16 +97,20 @@ def run_episode(env, policy, scene_seed: int, max_steps: int, replan: int, noise
     t0 = time.perf_counter()
     obs, _ = env.reset(seed=scene_seed)
     success, steps, queue, calls = False, 0, [], 0
+    digest = hashlib.sha256()  # of every executed action, as in-process rollouts record it
     while steps < max_steps and not success:
         if not queue:
             out = policy.infer(observation(obs, video_key), noise_seed=noise_seed + calls)
             queue, calls = list(out["actions"][:replan]), calls + 1
-        obs, _, terminated, truncated, info = env.step(action_parts(queue.pop(0)))
+        action = np.ascontiguousarray(queue.pop(0), dtype=np.float64)
+        digest.update(action.tobytes())
+        obs, _, terminated, truncated, info = env.step(action_parts(action))
         steps += 1
         success = bool(info.get("success", False))
         if terminated or truncated:
             break
-    return {"success": success, "steps": steps, "return": None, "wall_s": time.perf_counter() - t0}
+    return {"success": success, "steps": steps, "return": None, "wall_s": time.perf_counter() - t0,
+            "queries": calls, "actions_sha": digest.hexdigest()[:16]}
 
 
 def eval_spec(args: argparse.Namespace, tasks: list[str]) -> dict:
