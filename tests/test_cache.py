@@ -143,6 +143,9 @@ def test_lookup_with_gaps_in_base_indices_and_sparse_trajectories(tmp_path):
         assert np.array_equal(cache.lookup(keys[order, 0], keys[order, 1]), feats[order]), name
         with pytest.raises(ThawError, match="no row for trajectory 0, base index 1"):
             cache.lookup([0], [1])
+        with pytest.raises(ThawError, match="no row for trajectory 0, base index 1"):
+            cache.rows([0, 0], [2, 1])
+        assert np.array_equal(cache.rows(keys[order, 0], keys[order, 1]), order)
         with pytest.raises(ThawError, match="no row for trajectory 5, base index 0"):
             cache.lookup([5], [0])
         with pytest.raises(ThawError, match="no row for trajectory 12, base index 0"):

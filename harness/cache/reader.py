@@ -32,7 +32,8 @@ class FeatureCache:
         self.meta = meta
         self._keys = keys  # packed, sorted int64 [rows]
         self._features: np.memmap | None = None
-        self._table: tuple[np.ndarray, int, int] | None = None  # (row of key, trajectories, width), lazily
+        self._rows_array: np.ndarray | None = None  # `features` as a plain array (no memmap subclass per read)
+        self._table: tuple[np.ndarray, tuple[int, int]] | None = None  # row of each key, built on first read
 
     # ---- opening ----------------------------------------------------------------------------
     @classmethod
@@ -74,7 +75,7 @@ class FeatureCache:
 
     def __getstate__(self):
         state = dict(self.__dict__)
-        state["_features"] = None  # memmaps are re-opened per process
+        state["_features"] = state["_rows_array"] = None  # memmaps are re-opened per process
         state["_table"] = None  # and the row table rebuilt there (no need to pickle it)
         return state
 
@@ -121,40 +122,45 @@ class FeatureCache:
         return (self._keys[pos] == keys) if len(self._keys) else np.zeros(keys.shape, bool)
 
     # ---- reads ------------------------------------------------------------------------------
-    def _row_table(self) -> tuple[np.ndarray, int, int]:
-        """(row of every (trajectory, base index) as a flat [trajectories x width] table, -1 where no
-        key; trajectories; width), or an empty table where keys are too sparse for one.
+    def _row_table(self) -> tuple[np.ndarray, tuple[int, int]]:
+        """Row of every (trajectory, base index) as a flat [trajectories x width] table and its shape;
+        an empty table where keys are too sparse for one. A slot without a key holds `len(self)`,
+        one past the last row, so gathering features at it fails like any out-of-range index.
 
         Datasets number frames 0..n-1 inside each episode, so the table is about as long as the
-        cache: a key's row is one multiply-add and one gather, instead of packing keys and a binary
-        search over all of them (whose scattered probes also evict the cache lines the feature
-        gather needs next). A lookup is then as cheap as indexing the raw rows, up to a few vector
-        operations per batch.
+        cache: a key's row is one bounds-checked ravel and one gather, instead of packing keys and
+        a binary search over all of them (whose scattered probes also evict the cache lines the
+        feature gather needs next).
         """
         if self._table is None:
             n = len(self._keys)
             traj, base = self._keys >> 32, self._keys & MAX_INDEX
-            trajectories = int(traj[-1]) + 1 if n else 0
-            width = int(base.max()) + 1 if n else 0
-            if trajectories * width > 4 * n + 1024:
-                self._table = (np.zeros(0, np.int64), 0, 0)
+            shape = (int(traj[-1]) + 1, int(base.max()) + 1) if n else (0, 0)
+            if shape[0] * shape[1] > 4 * n + 1024:
+                self._table = (np.zeros(0, np.int64), (0, 0))
             else:
-                table = np.full(trajectories * width, -1, np.int64)
-                table[traj * width + base] = np.arange(n, dtype=np.int64)
-                self._table = (table, trajectories, width)
+                table = np.full(shape[0] * shape[1], n, np.int64)
+                table[traj * shape[1] + base] = np.arange(n, dtype=np.int64)
+                self._table = (table, shape)
         return self._table
+
+    def _table_rows(self, t: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        """Rows from the table (`len(self)` where a key has none), or None for a key outside it."""
+        table, shape = self._row_table()
+        if not len(table) or t.shape != b.shape:
+            return None
+        try:  # ravel_multi_index bounds-checks both columns in one pass (negative ids included)
+            return table[np.ravel_multi_index((t, b), shape)]
+        except ValueError:
+            return None
 
     def rows(self, trajectory_ids, base_indices) -> np.ndarray:
         """Row numbers of the given keys; ThawError naming the first key that is not cached."""
         t = np.asarray(trajectory_ids, dtype=np.int64).reshape(-1)
         b = np.asarray(base_indices, dtype=np.int64).reshape(-1)
-        table, trajectories, width = self._row_table()
-        # viewed as unsigned, a negative id reads as huge: one max per column checks both bounds
-        if (t.size and t.shape == b.shape and len(table) and t.view(np.uint64).max() < trajectories
-                and b.view(np.uint64).max() < width):
-            pos = table[t * width + b]
-            if pos.min() >= 0:
-                return pos
+        pos = self._table_rows(t, b)
+        if pos is not None and (not pos.size or pos.max() < len(self._keys)):
+            return pos
         return self._search_rows(t, b)  # a key outside the table, a missing key, or a sparse cache
 
     def _search_rows(self, trajectory_ids, base_indices) -> np.ndarray:
@@ -177,8 +183,17 @@ class FeatureCache:
 
     def lookup(self, trajectory_ids, base_indices, dtype=None) -> np.ndarray:
         """Features [B, V, D_t] for B keys, in the cache's dtype unless `dtype` is given."""
-        rows = self.rows(trajectory_ids, base_indices)
-        out = self.features.view(np.ndarray)[rows]  # a plain array, not a memmap subclass per batch
+        if self._rows_array is None:
+            self._rows_array = self.features.view(np.ndarray)
+        t = np.asarray(trajectory_ids, dtype=np.int64).reshape(-1)
+        b = np.asarray(base_indices, dtype=np.int64).reshape(-1)
+        pos = self._table_rows(t, b)
+        try:  # a key without a row points one past the end: the gather's own bounds check finds it
+            out = None if pos is None else self._rows_array[pos]
+        except IndexError:
+            out = None
+        if out is None:
+            out = self._rows_array[self._search_rows(t, b)]
         return out if dtype is None else out.astype(dtype, copy=False)
 
     def verify(self) -> None:
