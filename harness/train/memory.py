@@ -247,21 +247,27 @@ def format_budgets(name: str, b: dict[str, Any]) -> str:
 
 # ---- measured: peak host memory of loading a saved student ------------------------------------
 _LOAD = """
-import json, resource, sys
+import json, sys
 import torch
+
+
+def hwm():  # this process's peak RSS (VmHWM starts afresh at exec; ru_maxrss would keep the parent's)
+    line = next(x for x in open("/proc/self/status") if x.startswith("VmHWM:"))
+    return int(line.split()[1]) * 1024
+
+
 from harness.config import load_config
 from harness.models.backbone import VLBackbone
 from harness.models.policy import QwenGR00T
 kind, folder, preset = sys.argv[1:4]
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+base = hwm()
 if kind == "backbone":  # the training path: model.backbone.weights, transformers' from_pretrained
     cfg = load_config(preset, overrides=[f"model.backbone.weights={folder}"])
     model = VLBackbone.build(cfg.model)
 else:  # the evaluation/export path: a policy folder
     model = QwenGR00T.from_pretrained(folder)
 weights = sum(p.numel() * p.element_size() for p in model.parameters())
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({"weights": weights, "peak_rss": peak * 1024, "before_load": base * 1024}))
+print(json.dumps({"weights": weights, "peak_rss": hwm(), "before_load": base}))
 """
 
 
@@ -297,6 +303,8 @@ def save_random_student(cfg: RunConfig, out: str) -> dict[str, str]:
 def format_load_peaks(name: str, peaks: dict[str, dict[str, float]]) -> str:
     lines = [f"{name}: peak host memory of loading the saved random-weight student in a fresh process"]
     for kind, r in peaks.items():
-        lines.append(f"  {kind:<9} weights {r['weights'] / 2**30:6.2f} GiB, peak RSS {r['peak_rss'] / 2**30:6.2f} GiB "
-                     f"({r['peak_rss'] / r['weights']:.2f}x the weights; {r['before_load'] / 2**30:.2f} GiB before loading)")
+        added = r["peak_rss"] - r["before_load"]  # what loading costs beyond the imported libraries
+        lines.append(f"  {kind:<9} weights {r['weights'] / 2**30:6.2f} GiB, peak RSS {r['peak_rss'] / 2**30:6.2f} GiB, "
+                     f"{added / 2**30:.2f} GiB above the {r['before_load'] / 2**30:.2f} GiB before loading "
+                     f"({added / r['weights']:.2f}x the weights)")
     return "\n".join(lines)
