@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from harness.cli.args import open_unit
 from harness.errors import ThawError
 
 
@@ -126,8 +127,8 @@ def register(verbs) -> None:
     p.add_argument("--results", default="results", help="results store folder")
     p.add_argument("--checkpoint", help="only this checkpoint id")
     p.add_argument("--gain", type=float, default=3.0, help="gain to detect, in success-rate points (default 3)")
-    p.add_argument("--power", type=float, default=0.8)
-    p.add_argument("--alpha", type=float, default=0.05, help="two-sided significance level")
+    p.add_argument("--power", type=open_unit, default=0.8)
+    p.add_argument("--alpha", type=open_unit, default=0.05, help="two-sided significance level")
     p.add_argument("--where", action="append", default=[], metavar="FILTER", help="run filter, e.g. benchmark=libero")
     p.add_argument("--compare", nargs=2, metavar=("A", "B"),
                    help="instead: paired bootstrap CI of checkpoint B minus A on the episodes both saw")

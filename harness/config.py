@@ -19,6 +19,7 @@ import yaml
 
 from harness.config_schema import RunConfig
 from harness.errors import ConfigError, ThawError, did_you_mean
+from harness.io import load_yaml
 
 PRESET_DIR = Path(__file__).parent / "presets"
 DEFAULT_BENCHMARK = "tabletop-mini"  # config_schema's defaults are its setup
@@ -49,10 +50,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file '{path}' does not exist")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file '{path}' is not valid YAML: {str(exc).splitlines()[0]}") from None
+    data = load_yaml(path, "config file", ConfigError) or {}
     if not isinstance(data, dict):
         raise ConfigError(f"config file '{path}' must hold a mapping at top level, got {type(data).__name__}")
     return data

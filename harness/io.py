@@ -27,6 +27,87 @@ def child_folder(root: str | Path, name: str, what: str) -> Path:
     return Path(root) / name
 
 
+def read_text(path: str | Path, what: str = "file") -> str:
+    """A UTF-8 text file's content; a missing file, a folder or bytes that are not UTF-8 are one
+    ThawError naming the file (a config saved in another encoding, a binary file given by mistake)."""
+    from harness.errors import ThawError
+
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ThawError(f"{what} '{path}' is not UTF-8 text (byte {exc.start} is {exc.object[exc.start]:#04x}); "
+                        "save it as UTF-8") from None
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        raise ThawError(f"{what} '{path}' cannot be read: {exc.strerror.lower()}") from None
+
+
+def load_yaml(path: str | Path, what: str = "YAML file", error: type[Exception] | None = None) -> Any:
+    """A YAML file (safe loader: no Python objects); a syntax error is one line with its position."""
+    import yaml
+
+    from harness.errors import ThawError
+
+    text = read_text(path, what)
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise (error or ThawError)(f"{what} '{path}' is not valid YAML{at}: {problem}") from None
+
+
+def read_json_file(path: str | Path, what: str = "JSON file") -> Any:
+    """A JSON file; invalid JSON is one ThawError naming the file and the position."""
+    from harness.errors import ThawError
+
+    try:
+        return json.loads(read_text(path, what))
+    except json.JSONDecodeError as exc:
+        raise ThawError(f"{what} '{path}' is not valid JSON ({exc.msg} at line {exc.lineno}); "
+                        "it is damaged: restore or regenerate it") from None
+
+
+def load_safetensors(path: str | Path, what: str = "weights") -> dict:
+    """Tensors of a safetensors file; a truncated, empty or forged file is one ThawError (safetensors
+    checks the header against the file size before reading any tensor)."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    from harness.errors import ThawError
+
+    path = Path(path)
+    if not path.is_file():
+        raise ThawError(f"{what} '{path}' not found")
+    try:
+        return load_file(str(path))
+    except (SafetensorError, OSError) as exc:
+        raise ThawError(f"{what} '{path}' is not a readable safetensors file ({exc}); "
+                        "it is damaged: restore, re-export or retrain it") from None
+
+
+def load_torch_state(path: str | Path, what: str = "training state") -> Any:
+    """A torch.save file of plain tensors and containers (weights_only: no code runs on load);
+    a damaged file, or one holding anything else, is one ThawError naming it."""
+    import pickle
+    import zipfile
+
+    import torch
+
+    from harness.errors import ThawError
+
+    path = Path(path)
+    if not path.is_file():
+        raise ThawError(f"{what} '{path}' not found")
+    try:
+        return torch.load(path, weights_only=True, map_location="cpu")
+    except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, ValueError) as exc:
+        reason = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+        raise ThawError(f"{what} '{path}' cannot be loaded ({reason}); it is damaged or not a training state: "
+                        "delete that checkpoint folder to resume from the one before") from None
+
+
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     """Call `write(tmp_path)` on a temporary sibling, fsync it, then rename it over `path`.
 

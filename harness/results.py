@@ -56,7 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import ThawError
-from harness.io import atomic_write_json, atomic_write_text
+from harness.io import atomic_write_json, atomic_write_text, read_text
 
 SCHEMA = 1
 RUN_FILE, EVAL_FILE, EPISODES_FILE, TRIALS_FILE = "run.json", "eval.json", "episodes.jsonl", "trials.jsonl"
@@ -81,12 +81,19 @@ class ResultsError(ThawError):
 
 # --- atomic file writes ------------------------------------------------------------------------
 
+def _text(path: Path) -> str:
+    try:
+        return read_text(path, "results file")
+    except ThawError as exc:
+        raise ResultsError(str(exc)) from None
+
+
 def read_json(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise ResultsError(f"{path}: file not found")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(_text(path))
     except json.JSONDecodeError as exc:
         raise ResultsError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
     if not isinstance(data, dict):
@@ -114,7 +121,7 @@ def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
     path = Path(path)
     if not path.is_file():
         raise ResultsError(f"{path}: file not found")
-    text = path.read_text(encoding="utf-8")
+    text = _text(path)
     lines = text.split("\n")
     rows = []
     for i, line in enumerate(lines, 1):

@@ -1,5 +1,6 @@
 """The policy server on 127.0.0.1: handshake, health, bad messages, and actions equal to in-process."""
 
+import re
 import urllib.request
 
 import numpy as np
@@ -68,3 +69,47 @@ def test_server_rejects_bad_messages_and_stays_up(served):
         assert client.infer(_obs(0, runner))["actions"].shape == (runner.chunk, 7)
     body = urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=10).read()
     assert body == b"ok\n"
+
+
+def _malformed(runner):
+    """(what, message) pairs a client could send; each must get an error reply on the same link."""
+    good = _obs(0, runner)
+    s, v0 = runner.image_size, runner.views[0]
+
+    def obs(**change):
+        return {"type": "infer", "obs": {**good, **change}}
+
+    return [
+        ("images as a list", obs(images=[good["images"][v0]]), "images must be a map"),
+        ("empty images", obs(images={}), "images has no"),
+        ("only an unknown view", obs(images={"top": good["images"][v0]}), "unknown view 'top'"),
+        ("a float image", obs(images={**good["images"], v0: good["images"][v0].astype(np.float32)}),
+         "dtype float32"),
+        ("a wrong image size", obs(images={**good["images"], v0: np.zeros((s + 1, s, 3), np.uint8)}),
+         "has shape"),
+        ("NaN state", obs(state=np.full(runner.state_dim, np.nan, np.float32)), "NaN or inf"),
+        ("inf state", obs(state=np.full(runner.state_dim, np.inf, np.float32)), "NaN or inf"),
+        ("a string state", obs(state="fast"), "has shape|dtype"),
+        ("a 5 MB instruction", obs(instruction="x" * 5_000_000), "max_str_len|at most 4096"),
+        ("a list instruction", obs(instruction=["pick"]), "instruction must be a string"),
+        ("noise_seed 1e300", {**obs(), "noise_seed": 1e300}, "noise_seed must be an integer"),
+        ("negative noise_seed", {**obs(), "noise_seed": -1}, "noise_seed must be an integer"),
+        ("a list longer than any state", obs(state=list(range(100_000))), "max_array_len|exceeds"),
+        ("not a map", [1, 2, 3], "a message is a map"),
+        ("no obs", {"type": "infer"}, "infer needs obs"),
+    ]
+
+
+def test_every_malformed_message_gets_an_error_and_the_connection_stays_open(served):
+    runner, port = served
+    with PolicyClient(f"ws://127.0.0.1:{port}") as client:
+        for what, msg, match in _malformed(runner):
+            client.ws.send(pack(msg))
+            reply = unpack(client.ws.recv(timeout=60))
+            assert reply.get("type") == "error", what
+            assert re.search(match, reply["message"]), (what, reply["message"])
+        client.ws.send(b"\xc1 not msgpack")
+        assert unpack(client.ws.recv(timeout=60))["type"] == "error"
+        # the same connection still serves a good request, with the same actions as in-process
+        local = runner.infer([{**_obs(0, runner), "noise_seed": 5}])[0]
+        assert np.array_equal(client.infer(_obs(0, runner), noise_seed=5)["actions"], local)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from harness.cli.args import add_config_args, dataset_from_args, layer_arg
+from harness.cli.args import add_config_args, dataset_from_args, layer_arg, positive_int
 from harness.errors import ThawError
 
 
@@ -137,10 +137,10 @@ def register(verbs) -> None:
     p.add_argument("--layer", help="where to read (default: the paper's layer for the teacher)")
     p.add_argument("--clip-frames", type=int, default=1, help="frames of history for video teachers")
     p.add_argument("--dataset", help="LeRobot dataset folder (default: data.dataset of the config)")
-    p.add_argument("--image-size", type=int, help="frame size the teacher sees (default: model.image_size)")
+    p.add_argument("--image-size", type=positive_int, help="frame size the teacher sees (default: model.image_size)")
     p.add_argument("--dtype", default="float16", choices=("float16", "float32"))
-    p.add_argument("--batch-size", type=int, default=16)
-    p.add_argument("--chunk-size", type=int, default=256, help="frames per committed chunk (resume granularity)")
+    p.add_argument("--batch-size", type=positive_int, default=16)
+    p.add_argument("--chunk-size", type=positive_int, default=256, help="frames per committed chunk (resume granularity)")
     p.add_argument("--shard", default="0/1", help="I/N: build shard I of N (then `thaw cache merge`)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--force", action="store_true", help="discard an existing or unfinished build first")
@@ -166,7 +166,7 @@ def register(verbs) -> None:
     p.add_argument("--rows", type=int, default=50_000)
     p.add_argument("--views", type=int, default=2)
     p.add_argument("--dim", type=int, action="append", help="D_t (repeatable; default 4096 and 1024)")
-    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--batch-size", type=positive_int, default=256)
     p.add_argument("--lookups", type=int, default=100_000, help="random keys read in total")
     p.add_argument("--folder", help="where to write the benchmark cache (default: a temp folder)")
     p.set_defaults(func=cmd_cache_bench)

@@ -18,8 +18,16 @@ from harness.errors import ThawError
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # weights come from local folders only
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line, like every other error of the harness (the usage
+    text is one `--help` away). Sub-parsers inherit the class."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="thaw", description="THAW harness: world-model alignment for VLA students")
+    parser = Parser(prog="thaw", description="THAW harness: world-model alignment for VLA students")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
     for entry in sorted(entry_points(group="thaw.commands"), key=lambda e: e.name):
         try:
@@ -31,13 +39,41 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """Parse `argv`; KEY=VALUE overrides may also follow options (`thaw eval CKPT --out X k=v`),
+    which argparse alone leaves unrecognised once a verb's positionals are filled."""
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        if hasattr(args, "overrides") and all("=" in x and not x.startswith("-") for x in extra):
+            args.overrides = [*(args.overrides or []), *extra]
+        else:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
+# Errors the operating system raises about a path a person gave (a folder where a file goes, a
+# file without write permission): one line naming the path. Others (FileNotFoundError among them)
+# are bugs more often than not and keep their traceback.
+PATH_ERRORS = (PermissionError, IsADirectoryError, NotADirectoryError, FileExistsError)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse(build_parser(), argv)
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # inside the try: a closed pipe is reported here, not at interpreter exit
+        return code
     except ThawError as exc:
         print(f"thaw: error: {exc}", file=sys.stderr)
         return 2
+    except PATH_ERRORS as exc:
+        if exc.filename is None:
+            raise
+        print(f"thaw: error: '{exc.filename}': {exc.strerror.lower()}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # `thaw ... | head` closed the pipe: stop writing, quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except KeyboardInterrupt:
         print("thaw: interrupted", file=sys.stderr)
         return 130

@@ -53,3 +53,25 @@ def subverbs(verbs, name: str, help: str, metavar: str = "ACTION"):
 def bench_verbs(verbs):
     """`thaw bench ...`: the benchmarks that print figures, added to by several packages."""
     return subverbs(verbs, "bench", "benchmarks that print figures", "BENCH")
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1 (a count of episodes, iterations, rows per batch)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def open_unit(text: str) -> float:
+    """An argparse type: a number strictly between 0 and 1 (a power, a significance level)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 1 (exclusive), got {value:g}")
+    return value

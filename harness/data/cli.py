@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from harness.cli.args import positive_int
+
 
 def _config(args):
     from harness.cli.args import load_from_args
@@ -94,14 +96,14 @@ def register(verbs) -> None:
     add_config_args(p)
     p.add_argument("--out", help="dataset folder (default: data.dataset or data/<benchmark>)")
     p.add_argument("--tasks", help="comma-separated task names (default: data.tasks, else all)")
-    p.add_argument("--episodes", type=int, help="episodes per task (default: data.episodes_per_task)")
+    p.add_argument("--episodes", type=positive_int, help="episodes per task (default: data.episodes_per_task)")
     p.add_argument("--workers", type=int, help="simulator processes (default: data.workers)")
     p.add_argument("--seed", type=int, help="generation seed (default: data.seed)")
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("experts", help="print each scripted expert's success rate over seeded episodes")
     p.add_argument("--tasks", help="comma-separated task names (default: all)")
-    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--episodes", type=positive_int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cameras", action="store_true", help="render cameras too (same physics, slower)")
     p.add_argument("--benchmark", default="tabletop-mini", help="simulated suite: tabletop-mini or gr1-tabletop")
@@ -125,6 +127,6 @@ def register(verbs) -> None:
     add_config_args(p)
     p.add_argument("--tasks", help="comma-separated task names (default: all)")
     p.add_argument("--steps", type=int, default=200, help="timed env steps per task")
-    p.add_argument("--episodes", type=int, default=4, help="episodes per task for the demos/min runs")
+    p.add_argument("--episodes", type=positive_int, default=4, help="episodes per task for the demos/min runs")
     p.add_argument("--workers", default="1,2", help="comma-separated worker counts")
     p.set_defaults(func=cmd_bench)

@@ -30,6 +30,27 @@ IMAGE_PREFIX = "observation.images."
 TASK_ANNOTATION = "annotation.human.action.task_description"  # GR00T/StarVLA GR1 datasets
 
 
+def _damaged(path, exc) -> ThawError:
+    reason = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+    return ThawError(f"dataset file '{path}' cannot be read ({reason}); the dataset is incomplete or damaged: "
+                     "copy it again or regenerate it")
+
+
+def _table(path, columns=None) -> pa.Table:
+    """A parquet table; a missing, truncated or foreign file is one line naming it."""
+    try:
+        return pq.read_table(path, columns=columns)
+    except (OSError, pa.ArrowException) as exc:
+        raise _damaged(path, exc) from None
+
+
+def _schema(path) -> pa.Schema:
+    try:
+        return pq.read_schema(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise _damaged(path, exc) from None
+
+
 @dataclass
 class EpisodeRecord:
     index: int  # episode_index: the sample's trajectory_id
@@ -124,7 +145,7 @@ class LeRobotDataset:
     def _read_tasks(self) -> dict[int, str]:
         meta = self.root / "meta"
         if (meta / "tasks.parquet").is_file():
-            t = pq.read_table(meta / "tasks.parquet").to_pydict()
+            t = _table(meta / "tasks.parquet").to_pydict()
             # lerobot writes the task text as the pandas index ("task" or __index_level_0__)
             text = t.get("task") or t.get("__index_level_0__")
             return dict(zip(map(int, t["task_index"]), map(str, text), strict=True))
@@ -169,7 +190,7 @@ class LeRobotDataset:
             files = sorted((meta / "episodes").glob("chunk-*/file-*.parquet"))
             if not files:
                 raise ThawError(f"dataset '{self.root}' (v3.0) has no meta/episodes/*/*.parquet")
-            rows = [r for f in files for r in pq.read_table(f).to_pylist() if "episode_index" in r]
+            rows = [r for f in files for r in _table(f).to_pylist() if "episode_index" in r]
             rows.sort(key=lambda r: r["episode_index"])
             by_file: dict[tuple[int, int], list[dict]] = {}
             for r in rows:
@@ -177,7 +198,7 @@ class LeRobotDataset:
             episodes = []
             for (chunk, file), file_rows in sorted(by_file.items()):
                 path = self.root / self.info["data_path"].format(chunk_index=chunk, file_index=file)
-                table = pq.read_table(path, columns=self._scalar_columns(pq.read_schema(path).names))
+                table = _table(path, columns=self._scalar_columns(_schema(path).names))
                 ep_col = table.column("episode_index").to_numpy()
                 for r in file_rows:
                     sel = np.flatnonzero(ep_col == r["episode_index"])
@@ -188,7 +209,7 @@ class LeRobotDataset:
         episodes = []
         for r in sorted(_jsonl(meta / "episodes.jsonl"), key=lambda r: r["episode_index"]):
             path = self._v2_path("data_path", r["episode_index"])
-            table = pq.read_table(path, columns=self._scalar_columns(pq.read_schema(path).names))
+            table = _table(path, columns=self._scalar_columns(_schema(path).names))
             episodes.append(self._episode(table, r))
         return episodes
 
@@ -247,10 +268,10 @@ class LeRobotDataset:
             r = ep.row
             path = self.root / self.info["data_path"].format(chunk_index=r["data/chunk_index"],
                                                              file_index=r["data/file_index"])
-            table = pq.read_table(path, columns=["episode_index", key])
+            table = _table(path, columns=["episode_index", key])
             table = table.take(np.flatnonzero(table.column("episode_index").to_numpy() == ep.index))
         else:
-            table = pq.read_table(self._v2_path("data_path", ep.index), columns=[key])
+            table = _table(self._v2_path("data_path", ep.index), columns=[key])
         out = []
         for cell in table.column(key).to_pylist():
             data = cell.get("bytes") if isinstance(cell, dict) else cell

@@ -57,6 +57,16 @@ def read_video(path: str | Path, start_s: float = 0.0, end_s: float | None = Non
     LeRobot v3.0 keeps many episodes in one file: an episode is the [from, to) timestamp
     window of its row in meta/episodes. Half a frame period of tolerance absorbs rounding.
     """
+    try:
+        return _read_video(path, start_s, end_s, fps)
+    except (FileNotFoundError, av.error.FFmpegError) as exc:  # missing, truncated or not a video
+        from harness.errors import ThawError
+
+        raise ThawError(f"video '{path}' cannot be decoded ({exc.strerror or exc}); the dataset is incomplete or "
+                        "damaged: copy it again or regenerate it") from None
+
+
+def _read_video(path, start_s, end_s, fps) -> np.ndarray:
     with av.open(str(path)) as container:
         stream = container.streams.video[0]
         eps = 0.5 / (fps or float(stream.average_rate or 30))

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from harness.cli.args import add_config_args, bench_verbs, load_from_args
+from harness.cli.args import add_config_args, bench_verbs, load_from_args, positive_int
+from harness.errors import ThawError
 
 
 def _summary(out_dir: Path, run_id: str, seconds: float | None = None) -> str:
@@ -54,12 +55,25 @@ def cmd_eval(args: argparse.Namespace) -> int:
         runs = protocol_runs(cfg)
     else:
         runs = [(args.seed if args.seed is not None else cfg.eval.seeds[0], args.slot or cfg.eval.device_slots[0])]
+    bad = [t for t in args.tag if "=" not in t or not t.split("=", 1)[0]]
+    if bad:
+        raise ThawError(f"--tag {bad[0]!r}: expected KEY=VALUE, e.g. --tag robot=franka")
     tags = dict(t.split("=", 1) for t in args.tag)
     for seed, slot in runs:
         t0 = time.perf_counter()
         run_id = evaluate(cfg, args.checkpoint, seed, slot, out_dir, tags=tags, progress=not args.quiet)
         print(_summary(out_dir, run_id, time.perf_counter() - t0))
     return 0
+
+
+def port_number(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number (0 to 65535)") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{port} is not a port number (0 to 65535)")
+    return port
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -139,7 +153,7 @@ def register(verbs) -> None:
     p = verbs.add_parser("serve", help="serve a policy over websocket + msgpack (handshake, timing, /healthz)")
     p.add_argument("checkpoint", help="policy folder or training run folder")
     p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--port", type=port_number, default=8000, help="TCP port, 0 to 65535 (0: any free one)")
     p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N]")
     p.add_argument("--seed", type=int, default=0, help="seeds the flow noise of requests that bring none")
     p.set_defaults(func=cmd_serve)
@@ -157,7 +171,7 @@ def register(verbs) -> None:
         p.add_argument("--threads", type=int, default=None)
         if name == "policy":
             p.add_argument("--batch", type=int, nargs="+", default=[1, 4, 16])
-            p.add_argument("--iters", type=int, default=10)
+            p.add_argument("--iters", type=positive_int, default=10)
         else:
             p.add_argument("--requests", type=int, default=50)
         p.set_defaults(func=func)

@@ -22,6 +22,7 @@ import numpy as np
 
 from harness.errors import ThawError
 from harness.eval.episodes import stable_seed
+from harness.io import read_json_file
 
 SCRIPTED = {"scripted:expert": "expert", "scripted:random": "random"}
 
@@ -53,7 +54,7 @@ def checkpoint_id(folder: Path) -> str:
         if path.is_file():
             h.update(name.encode())
             if name == "policy.json":
-                meta = json.loads(path.read_text())
+                meta = read_json_file(path, "policy metadata")
                 if isinstance(meta.get("align"), dict):
                     meta["align"].pop("cache", None)
                 h.update(json.dumps(meta, sort_keys=True).encode())

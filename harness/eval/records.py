@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -83,6 +84,16 @@ def open_run(out_dir: Path, run: results.RunRecord, record: results.EvalRecord, 
     if not episodes.is_file():
         return set()
     return {(r["task"], r["episode"]) for r in results.read_episodes(folder)}
+
+
+def abandon(out_dir: Path, run_id: str) -> None:
+    """An evaluation that failed: with no finished episode its folder goes (a failed start leaves
+    nothing behind); with some it stays, marked complete=false, for a re-run to resume."""
+    folder = results.run_dir(out_dir, run_id)
+    episodes = folder / results.EPISODES_FILE
+    if folder.is_dir() and not (episodes.is_file() and episodes.stat().st_size):
+        shutil.rmtree(folder, ignore_errors=True)
+    release_claim(folder)
 
 
 def append(out_dir: Path, run_id: str, row: dict[str, Any]) -> None:

@@ -7,7 +7,6 @@ of workers, the batching, the shard split or how often the run was interrupted.
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from harness.eval.fingerprint import device_fingerprint
 from harness.eval.perturb import check_perturbation
 from harness.eval.policies import SCRIPTED, PolicyRunner, checkpoint_id, resolve_checkpoint
 from harness.eval.shards import shard_run_id
+from harness.io import read_json_file
 from harness.sim.benchmarks import BENCHMARKS as SIM_BENCHMARKS
 from harness.sim.benchmarks import get_benchmark
 
@@ -55,7 +55,7 @@ def _policy_meta(checkpoint: str) -> dict[str, Any]:
     if checkpoint in SCRIPTED:
         return {"kind": SCRIPTED[checkpoint], "id": checkpoint.replace(":", "-"), "path": checkpoint}
     folder = resolve_checkpoint(checkpoint)
-    meta = json.loads((folder / "policy.json").read_text())
+    meta = read_json_file(folder / "policy.json", "policy metadata")
     head = meta["model"]["head"]
     step = re.search(r"step_(\d+)", str(folder))
     return {"kind": "model", "id": checkpoint_id(folder), "path": str(folder), "folder": folder,
@@ -98,7 +98,10 @@ def evaluation_base_id(cfg: RunConfig, checkpoint: str, eval_seed: int, device_s
 
 
 def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, out_dir: str | Path,
-             tags: dict[str, Any] | None = None, progress: bool = False, stats: dict | None = None) -> str:
+             tags: dict[str, Any] | None = None, progress: bool = False, stats: dict | None = None,
+             render_every_step: bool = False) -> str:
+    """`render_every_step` draws the cameras at every step, not only where the policy observes: the
+    same episodes at the cost they had before rendering on demand (benchmarks compare the two)."""
     e = cfg.eval
     if not SLOT.match(device_slot):
         raise ThawError(f"device slot {device_slot!r} must be letters, digits, '.', '_' or '-'")
@@ -126,16 +129,29 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
                                 eval_seed=eval_seed, device_slot=device_slot, device=device_fingerprint(device),
                                 episodes_per_task=e.episodes_per_task, replan_every=e.replan_every,
                                 complete=False)
-    done = records.open_run(out_dir, run, record, spec)
-    todo = [item for item in items if item not in done]
-
+    # the policy loads before the record exists: a checkpoint that cannot be read leaves no folder
     runner = PolicyRunner(meta["folder"], device) if meta["kind"] == "model" else None
+    done = records.open_run(out_dir, run, record, spec)
+    try:
+        _run_episodes(cfg, meta, eval_seed, out_dir, folder, run_id, items, done, runner, progress, stats,
+                      render_every_step)
+    except BaseException:
+        records.abandon(out_dir, run_id)
+        raise
+    records.finish(out_dir, record, items)
+    return run_id
+
+
+def _run_episodes(cfg, meta, eval_seed, out_dir, folder, run_id, items, done, runner, progress, stats,
+                  render_every_step) -> None:
+    e = cfg.eval
+    todo = [item for item in items if item not in done]
     exec_spec = EpisodeSpec(
         kind=meta["kind"], benchmark=cfg.data.benchmark, eval_seed=eval_seed, replan_every=e.replan_every,
         max_steps=e.max_steps, perturbation=e.perturbation,
         image_size=meta.get("image_size", cfg.data.camera_size), views=meta.get("views", ("agentview",)),
         chunk=meta.get("chunk", cfg.model.head.chunk), action_dim=cfg.model.head.action_dim,
-        video_episodes=e.video_episodes)
+        video_episodes=e.video_episodes, render_every_step=render_every_step)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -167,8 +183,6 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
     finally:
         if bar is not None:
             bar.close()
-    records.finish(out_dir, record, items)
-    return run_id
 
 
 def _evaluate_external(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, out_dir: Path,

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from harness.errors import ThawError
 from harness.eval.episodes import stable_seed
 from harness.eval.wire import PROTOCOL, pack, unpack
 
@@ -47,6 +48,24 @@ log = logging.getLogger("thaw.serve")
 OPENPI_KEYS = {"observation/image": "view:0", "observation/wrist_image": "view:wrist",
                "observation/state": "state", "prompt": "instruction"}
 VIEW_PREFIX = "observation/images/"
+MAX_INSTRUCTION_CHARS = 4096  # far above any benchmark's instruction; the tokenizer truncates anyway
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:37]}..."
+
+
+def _array(value: Any, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+    """`value` as an array of `shape`, refusing a wrong shape or a dtype that would not convert
+    exactly (a float image, a string state) instead of casting it."""
+    arr = value if isinstance(value, np.ndarray) else np.asarray(value)
+    if arr.shape != shape:
+        raise ValueError(f"{name} has shape {arr.shape}, the policy takes {shape} {np.dtype(dtype).name}")
+    if arr.dtype != dtype and not (arr.dtype.kind in "iu" and dtype == np.uint8 and arr.min() >= 0
+                                   and arr.max() <= 255) and not (arr.dtype.kind in "iuf" and dtype == np.float32):
+        raise ValueError(f"{name} has dtype {arr.dtype}, the policy takes {np.dtype(dtype).name}")
+    return arr.astype(dtype, copy=False)
 
 
 class PolicyServer:
@@ -84,21 +103,42 @@ class PolicyServer:
         return out
 
     def _request(self, msg: dict) -> dict:
+        """Check an infer message and make it a PolicyRunner request; ValueError names what is wrong.
+
+        Every check is cheap and comes before any computation, so a malformed message costs the
+        server nothing and never reaches the model (which would drop the connection)."""
         obs = msg.get("obs")
         if not isinstance(obs, dict) or not {"images", "state", "instruction"} <= set(obs):
             raise ValueError("infer needs obs = {images: {view: HxWx3 uint8}, state, instruction}")
         seed = msg.get("noise_seed")
         if seed is None:
             seed = stable_seed("serve", self.seed, self.requests)
-        images = {v: np.asarray(img, dtype=np.uint8) for v, img in obs["images"].items()}
-        size = self.runner.image_size
-        for v, img in images.items():
-            if img.shape != (size, size, 3):
-                raise ValueError(f"view '{v}' is {img.shape}, the policy takes ({size}, {size}, 3) uint8")
-        state = np.asarray(obs["state"], dtype=np.float32)
-        if state.shape != (self.runner.state_dim,):
-            raise ValueError(f"state has shape {state.shape}, the policy takes ({self.runner.state_dim},)")
-        return {"images": images, "state": state, "instruction": str(obs["instruction"]), "noise_seed": int(seed)}
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= int(seed) < 2**63:
+            raise ValueError(f"noise_seed must be an integer in [0, 2^63), got {_short(seed)}")
+        views, size = list(self.runner.views), self.runner.image_size
+        raw = obs["images"]
+        if not isinstance(raw, dict):
+            raise ValueError(f"images must be a map view -> HxWx3 uint8 array (views: {', '.join(views)}), "
+                             f"got a {type(raw).__name__}")
+        unknown = [v for v in raw if v not in views]
+        missing = [v for v in views if v not in raw]
+        if unknown or missing:
+            what = f"unknown view '{unknown[0]}'" if unknown else f"no '{missing[0]}' view"
+            raise ValueError(f"images has {what}; the policy takes exactly {', '.join(views)}")
+        images = {v: _array(raw[v], f"view '{v}'", (size, size, 3), np.uint8) for v in views}
+        state = _array(obs["state"], "state", (self.runner.state_dim,), np.float32)
+        if not np.isfinite(state).all():
+            raise ValueError("state holds NaN or inf; send finite values")
+        text = obs["instruction"]
+        if not isinstance(text, str) or len(text) > MAX_INSTRUCTION_CHARS:
+            got = f"{len(text)} characters" if isinstance(text, str) else f"a {type(text).__name__}"
+            raise ValueError(f"instruction must be a string of at most {MAX_INSTRUCTION_CHARS} characters, got {got}")
+        return {"images": images, "state": state, "instruction": text, "noise_seed": int(seed)}
+
+    def _infer(self, msg: dict) -> tuple[dict, np.ndarray]:
+        """Validate and compute, in a worker thread: the event loop keeps serving other clients."""
+        request = self._request(msg)
+        return request, np.asarray(self.runner.infer([request])[0], np.float32)
 
     async def _answer(self, msg: Any) -> dict:
         if not isinstance(msg, dict):
@@ -118,16 +158,15 @@ class PolicyServer:
         if kind != "infer":
             return {"type": "error", "message": f"unknown message type '{kind}' (infer | health | metadata)"}
         t0 = time.perf_counter()
-        try:
-            request = self._request(msg)
-        except (ValueError, TypeError) as exc:
-            return {"type": "error", "message": str(exc)}
         async with self._lock:
             t1 = time.perf_counter()
-            actions = await asyncio.to_thread(self.runner.infer, [request])
+            try:
+                request, actions = await asyncio.to_thread(self._infer, msg)
+            except (ValueError, TypeError, ThawError) as exc:
+                return {"type": "error", "message": str(exc)}
             t2 = time.perf_counter()
         self.requests += 1
-        return {"type": "actions", "actions": np.asarray(actions[0], np.float32), "noise_seed": request["noise_seed"],
+        return {"type": "actions", "actions": actions, "noise_seed": request["noise_seed"],
                 "timing": {"infer_ms": (t2 - t1) * 1e3, "server_ms": (time.perf_counter() - t0) * 1e3}}
 
     async def _handle(self, ws) -> None:
@@ -137,10 +176,16 @@ class PolicyServer:
             await ws.send(pack(self.metadata))
             async for data in ws:
                 try:
-                    msg = unpack(data) if isinstance(data, bytes) else None
-                except Exception:
-                    msg = None
-                reply = await self._answer(msg) if msg is not None else {"type": "error", "message": "not msgpack"}
+                    msg = unpack(data, limits=True) if isinstance(data, bytes) else None
+                except Exception as exc:  # not msgpack, or a nested size over the limits
+                    msg, why = None, str(exc) or type(exc).__name__
+                else:
+                    why = "not msgpack (send a msgpack map)"
+                try:
+                    reply = await self._answer(msg) if msg is not None else {"type": "error", "message": why}
+                except Exception as exc:  # a bug: logged with its traceback, the client told, the link kept
+                    log.exception("request failed")
+                    reply = {"type": "error", "message": f"internal server error: {type(exc).__name__}: {exc}"}
                 bare = isinstance(msg, dict) and "type" not in msg
                 if bare and reply.get("type") == "error":
                     await ws.send(reply["message"])  # openpi's client raises a text frame as the server's error
@@ -159,8 +204,11 @@ class PolicyServer:
     async def _start(self):
         from websockets.asyncio.server import serve
 
-        self._server = await serve(self._handle, self.host, self.port, process_request=self._http,
-                                   max_size=64 * 2**20, compression=None)
+        try:
+            self._server = await serve(self._handle, self.host, self.port, process_request=self._http,
+                                       max_size=64 * 2**20, compression=None)
+        except OSError as exc:  # port taken, no such host/address: the command line's fault, one line
+            raise ThawError(f"cannot serve on {self.host}:{self.port}: {exc.strerror or exc}") from None
         self.port = self._server.sockets[0].getsockname()[1]  # port 0: the OS chose one
         return self._server
 

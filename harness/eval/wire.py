@@ -50,6 +50,13 @@ def pack(obj: Any) -> bytes:
     return msgpack.packb(obj, default=_encode, use_bin_type=True)
 
 
-def unpack(data: bytes) -> Any:
+# What a server accepts from a client, checked by msgpack while it decodes: an observation is a few
+# arrays (as bytes) and short strings; a 60 MiB list of ints would otherwise become 2 GB of Python
+# objects before any check could look at it.
+LIMITS = {"max_array_len": 1 << 16, "max_map_len": 1 << 10, "max_str_len": 1 << 20, "max_bin_len": 64 << 20}
+
+
+def unpack(data: bytes, limits: bool = False) -> Any:
+    """Decode a message; with `limits`, nested sizes over LIMITS raise ValueError while decoding."""
     # strict_map_key=False: openpi's maps have byte keys, which msgpack refuses as keys by default
-    return msgpack.unpackb(data, object_hook=_decode, raw=False, strict_map_key=False)
+    return msgpack.unpackb(data, object_hook=_decode, raw=False, strict_map_key=False, **(LIMITS if limits else {}))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from harness.cli.args import add_config_args, bench_verbs, load_from_args, subverbs
+from harness.cli.args import add_config_args, bench_verbs, load_from_args, positive_int, subverbs
 from harness.errors import ThawError
 
 
@@ -77,7 +77,7 @@ def register(verbs) -> None:
     add_config_args(p)
     p.add_argument("--random-weights", action="store_true", help="build the preset's architecture with random weights")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
-    p.add_argument("--iters", type=int, default=50, help="timed calls per variant (median reported)")
+    p.add_argument("--iters", type=positive_int, default=50, help="timed calls per variant (median reported)")
     p.add_argument("--warmup", type=int, default=3, help="untimed calls first")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.set_defaults(func=cmd_bench)
@@ -86,7 +86,7 @@ def register(verbs) -> None:
         "init", help="save a random-weight backbone folder (loadable by from_pretrained)")
     p.add_argument("--family", default="qwen3_vl", help="qwen3_vl, qwen3_5 or internvl")
     p.add_argument("--arch", default="tiny", help="named architecture of that family")
-    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--image-size", type=positive_int, default=64)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("out", help="folder to write")
     p.set_defaults(func=cmd_backbone_init)

@@ -15,13 +15,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 
 from harness.batch import Batch
 from harness.config import check_alignment, config_to_dict, from_dict
 from harness.config_schema import AlignConfig, ModelConfig
 from harness.errors import ConfigError
+from harness.io import load_safetensors, read_json_file
 from harness.models.action_head import FlowActionHead, flow_interpolant, sample_tau
 from harness.models.align import Projector, alignment_loss
 from harness.models.backbone import VLBackbone, resolve_layer
@@ -154,14 +155,14 @@ class QwenGR00T(nn.Module):
         meta_path = folder / "policy.json"
         if not meta_path.is_file():
             raise ConfigError(f"'{folder}' is not a policy folder (no policy.json); pass a folder written by thaw export")
-        meta = json.loads(meta_path.read_text())
+        meta = read_json_file(meta_path, "policy metadata")
         if meta.get("format") != POLICY_FORMAT:
             raise ConfigError(f"'{meta_path}' has format {meta.get('format')!r}, expected {POLICY_FORMAT!r}")
         cfg = from_dict(ModelConfig, meta["model"], "model")
         align = from_dict(AlignConfig, meta["align"], "align") if meta.get("align") else None
         backbone = _backbone_from_folder(folder / "backbone", cfg)
         policy = cls(backbone, cfg, align)
-        policy.load_state_dict(load_file(str(folder / "model.safetensors")), strict=True)
+        policy.load_state_dict(load_safetensors(folder / "model.safetensors", "policy weights"), strict=True)
         return policy.to(device).eval()
 
 

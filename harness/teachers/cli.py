@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from harness.cli.args import add_config_args, dataset_from_args, layer_arg
+from harness.cli.args import add_config_args, dataset_from_args, layer_arg, positive_int
 
 
 def cmd_teacher_train(args) -> int:
@@ -58,7 +58,7 @@ def register(verbs) -> None:
     p.add_argument("--action-steps", type=int, default=4, help="actions a[t:t+S] fed to the decoder")
     p.add_argument("--latent-channels", type=int, default=4, help="D_t = this x 4 x 4 at 64 px")
     p.add_argument("--steps", type=int, default=1000)
-    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--batch-size", type=positive_int, default=32)
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--stride", type=int, default=1, help="use every N-th frame")
     p.add_argument("--seed", type=int, default=0)
@@ -67,7 +67,7 @@ def register(verbs) -> None:
     p = tv.add_parser("init", help="save a random-weight tiny teacher folder (tests, demos; no download)")
     p.add_argument("teacher", choices=("cosmos3-nano", "vjepa2-ac", "fast-wam"))
     p.add_argument("out")
-    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--image-size", type=positive_int, default=64)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_teacher_init)
 
@@ -75,9 +75,9 @@ def register(verbs) -> None:
     p.add_argument("teacher", help=names)
     p.add_argument("weights", help="teacher folder")
     p.add_argument("--layer")
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--batch-size", type=positive_int, default=8)
+    p.add_argument("--image-size", type=positive_int, default=64)
     p.add_argument("--clip-frames", type=int, default=1)
-    p.add_argument("--iters", type=int, default=5)
+    p.add_argument("--iters", type=positive_int, default=5)
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=cmd_teacher_bench)

@@ -14,7 +14,6 @@ from any frozen representation of the frames.
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from harness.errors import ThawError
+from harness.io import load_safetensors, read_json_file
 from harness.teachers.base import Teacher, TeacherInfo, as_tensor, weights_digest
 
 CONFIG_FILE, WEIGHTS_FILE = "teacher.json", "model.safetensors"
@@ -246,15 +246,13 @@ def train_teacher(run_cfg, ds, out: str | Path, kind: str = "world", horizon: in
 
 
 def load_world_model(folder: str | Path) -> FrameModel:
-    from safetensors.torch import load_file
-
     folder = Path(folder).expanduser()
     if not (folder / CONFIG_FILE).is_file():
         raise ThawError(f"'{folder}' is not a harness world-model folder (no {CONFIG_FILE}; train one with `thaw teacher train`)")
-    raw = json.loads((folder / CONFIG_FILE).read_text())["config"]
+    raw = read_json_file(folder / CONFIG_FILE, "world-model config")["config"]
     cfg = WorldModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
     model = FrameModel(cfg)
-    model.load_state_dict(load_file(str(folder / WEIGHTS_FILE)))
+    model.load_state_dict(load_safetensors(folder / WEIGHTS_FILE, "world-model weights"))
     return model.eval()
 
 

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from harness.io import atomic_dir, atomic_write_json
+from harness.io import atomic_dir, atomic_write_json, load_torch_state
 
 PREFIX = "step_"
 
@@ -87,6 +87,6 @@ def save(root: Path, step: int, policy, optimizer, scheduler, trainer: dict[str,
 
 
 def load_states(folder: Path, rank: int) -> tuple[dict, dict]:
-    opt = torch.load(folder / "optimizer.pt", weights_only=True, map_location="cpu")
-    rng = torch.load(folder / f"rng_rank{rank}.pt", weights_only=True)
+    opt = load_torch_state(folder / "optimizer.pt", "optimizer state")
+    rng = load_torch_state(folder / f"rng_rank{rank}.pt", "RNG state")
     return opt, rng

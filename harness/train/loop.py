@@ -27,7 +27,6 @@ from typing import Any
 import numpy as np
 import torch
 import yaml
-from safetensors.torch import load_file
 from tqdm import tqdm
 
 from harness.batch import collate
@@ -35,7 +34,14 @@ from harness.config import check_alignment, config_to_dict, first_result_differe
 from harness.config_schema import RunConfig
 from harness.errors import ConfigError, ThawError
 from harness.eval.fingerprint import node_name
-from harness.io import atomic_write_json, atomic_write_text
+from harness.io import (
+    atomic_write_json,
+    atomic_write_text,
+    child_folder,
+    load_safetensors,
+    load_yaml,
+    read_json_file,
+)
 from harness.models.policy import QwenGR00T
 from harness.tracking import MetricsLog, WandbMirror
 from harness.train import checkpoint as ckpt
@@ -106,12 +112,12 @@ def train(cfg: RunConfig, run_dir: str | Path | None = None, dataset=None, progr
     `on_validation(step, val_action_mse) -> bool` is called after each validation (rank 0);
     returning True stops the run there (checkpointed, `stopped_early` in the summary).
     """
-    run_dir = Path(run_dir or Path(cfg.out_dir) / cfg.name)
+    run_dir = Path(run_dir) if run_dir else child_folder(cfg.out_dir, cfg.name, "the run's name")
     done_file = run_dir / "done.json"
     if done_file.is_file():  # finished: the same run is not trained again; another one is refused
         config_file = run_dir / "config.yaml"
         if config_file.is_file():
-            check_same_config(yaml.safe_load(config_file.read_text()), config_to_dict(cfg), run_dir, finished=True)
+            check_same_config(load_yaml(config_file, "run config"), config_to_dict(cfg), run_dir, finished=True)
         return json.loads(done_file.read_text())
     info = dist_utils.setup(cfg.train.device)
     try:
@@ -184,9 +190,7 @@ def _setup(cfg: RunConfig, run_dir: Path, dataset, info: dist_utils.DistInfo) ->
     cfg_dict = config_to_dict(cfg)
     config_file = run_dir / "config.yaml"
     if config_file.is_file():
-        check_same_config(yaml.safe_load(config_file.read_text()), cfg_dict, run_dir)
-    elif info.is_main:
-        atomic_write_text(config_file, yaml.safe_dump(cfg_dict, sort_keys=False))
+        check_same_config(load_yaml(config_file, "run config"), cfg_dict, run_dir)
     dataset = dataset if dataset is not None else _default_dataset(cfg)
     cache, cfg = _open_cache(cfg, dataset)
 
@@ -205,6 +209,10 @@ def _setup(cfg: RunConfig, run_dir: Path, dataset, info: dist_utils.DistInfo) ->
     t = cfg.train
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda s: lr_factor(s, t.steps, t.warmup_steps, t.min_lr_ratio))
+    # written only now that dataset, cache and model are known to work: a start that fails above
+    # leaves no config behind to refuse the corrected command
+    if info.is_main and not config_file.is_file():
+        atomic_write_text(config_file, yaml.safe_dump(cfg_dict, sort_keys=False))
     return _Run(cfg, run_dir, info, accum, dataset, cache, normalization_of(dataset), policy, policy, optimizer,
                 scheduler, MetricsLog(run_dir / "metrics.jsonl"))
 
@@ -213,7 +221,7 @@ def _resume(run: _Run) -> None:
     """Load the latest checkpoint of the run folder, if any: weights, optimizer, schedule, RNG, step."""
     last = ckpt.latest(run.ckpt_root)
     if last is not None:
-        state = load_file(str(last / "policy" / "model.safetensors"))
+        state = load_safetensors(last / "policy" / "model.safetensors", "checkpoint weights")
         opt_state, rng = ckpt.load_states(last, run.info.rank)
         if fsdp.is_sharded(run.policy):  # the same full-state files, each rank keeping its shard
             fsdp.load_model_state(run.policy, state)
@@ -223,7 +231,7 @@ def _resume(run: _Run) -> None:
             run.optimizer.load_state_dict(opt_state["optimizer"])
         run.scheduler.load_state_dict(opt_state["scheduler"])
         ckpt.set_rng_state(rng)
-        run.start = int(json.loads((last / "trainer.json").read_text())["step"])
+        run.start = int(read_json_file(last / "trainer.json", "trainer state")["step"])
     wandb_id = None
     if run.info.is_main:
         run.metrics.truncate_after(run.start - 1)

@@ -21,6 +21,7 @@ anything runs, with the same messages as `thaw config`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,7 @@ import yaml
 from harness.config import apply_overrides, from_dict, load_config, preset_dict
 from harness.config_schema import RunConfig
 from harness.errors import ConfigError, ThawError, did_you_mean
+from harness.io import load_yaml
 from sweeps.spec import find_yaml
 
 SPEC_DIR = Path(__file__).parent / "specs"
@@ -101,6 +103,13 @@ def _one_of(value, options, where) -> str:
     return value
 
 
+def _count(data: dict, key: str, default: int, where: str, low: int = 1) -> int:
+    value = data.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise SearchSpecError(f"{where}: {key} must be an integer >= {low}, got {value!r}")
+    return value
+
+
 def _param(key: str, body: Any, where: str) -> Param:
     if not isinstance(body, dict):
         raise SearchSpecError(f"{where}: space.{key} must be a mapping like {{type: float, low: 0.1, high: 1}}")
@@ -119,8 +128,14 @@ def _param(key: str, body: Any, where: str) -> Param:
     log = bool(body.get("log", False))
     if log and low <= 0:
         raise SearchSpecError(f"{where}: space.{key} is log-scale, so low must be > 0 (got {low})")
+    step = body.get("step")
+    if step is not None and (isinstance(step, bool) or not isinstance(step, int | float) or not step > 0
+                             or not math.isfinite(step)):
+        raise SearchSpecError(f"{where}: space.{key}.step must be a number > 0, got {step!r}")
+    if not all(math.isfinite(v) for v in (low, high)):
+        raise SearchSpecError(f"{where}: space.{key} needs finite low and high, got low={low!r} high={high!r}")
     return Param(key, kind, float(low) if kind == "float" else int(low), float(high) if kind == "float" else int(high),
-                 log, body.get("step"))
+                 log, step)
 
 
 def _check_keys(spec: SearchSpec) -> None:
@@ -134,7 +149,7 @@ def _check_keys(spec: SearchSpec) -> None:
 
 def load_search_spec(name_or_path: str | Path) -> SearchSpec:
     p = find_yaml(name_or_path, SPEC_DIR, "search spec", SearchSpecError)
-    data = yaml.safe_load(p.read_text()) or {}
+    data = load_yaml(p, "search spec", SearchSpecError) or {}
     where = str(p)
     if not isinstance(data, dict):
         raise SearchSpecError(f"{where}: a search spec must be a mapping")
@@ -145,6 +160,9 @@ def load_search_spec(name_or_path: str | Path) -> SearchSpec:
     if not isinstance(space, dict) or not space:
         raise SearchSpecError(f"{where}: space must name at least one config key to search")
     objective = data.get("objective") or {}
+    if not isinstance(objective, dict):
+        raise SearchSpecError(f"{where}: objective must be a mapping like {{metric: val_action_mse, direction: "
+                              f"minimize}}, got {type(objective).__name__}")
     metric = _one_of(objective.get("metric", "val_action_mse"), list(METRICS), f"{where}: objective.metric")
     spec = SearchSpec(
         name=str(data.get("name", p.stem)), preset=str(data.get("preset", "tiny")), path=where,
@@ -152,14 +170,12 @@ def load_search_spec(name_or_path: str | Path) -> SearchSpec:
         overrides=tuple(data.get("overrides") or ()), metric=metric,
         direction=_one_of(objective.get("direction", METRICS[metric]), ["minimize", "maximize"],
                           f"{where}: objective.direction"),
-        trials=int(data.get("trials", 8)), workers=int(data.get("workers", 2)),
+        trials=_count(data, "trials", 8, where), workers=_count(data, "workers", 2, where),
         sampler=_one_of(data.get("sampler", "tpe"), SAMPLERS, f"{where}: sampler"),
         pruner=_one_of(data.get("pruner", "median"), PRUNERS, f"{where}: pruner"),
-        storage=str(data.get("storage", "auto")), seed=int(data.get("seed", 0)),
-        max_failures=int(data.get("max_failures", 3)), description=str(data.get("description", "")),
+        storage=str(data.get("storage", "auto")), seed=_count(data, "seed", 0, where, low=0),
+        max_failures=_count(data, "max_failures", 3, where, low=0), description=str(data.get("description", "")),
     )
-    if spec.trials < 1 or spec.workers < 1:
-        raise SearchSpecError(f"{where}: trials and workers must be >= 1")
     _check_keys(spec)
     if spec.sampler == "grid":
         spec.grid()

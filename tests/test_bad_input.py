@@ -1,0 +1,289 @@
+"""Bad input through the real CLI: exit 2, one line on stderr naming the key or file, nothing
+written or changed. One row per class of mistake; a new verb adds its rows here.
+
+Each row runs in its own folder holding copies of the artefacts it damages; the folder's whole
+tree (names, sizes, modification times) must be the same after the command as before it.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import socket
+import struct
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from eval_fixtures import save_tiny_policy
+
+from harness.cli import main
+
+NOT_UTF8 = b"name: caf\xe9\n"  # latin-1, as an editor set to another encoding saves it
+
+
+@dataclass
+class Row:
+    id: str
+    argv: list[str]  # {dir}, {policy}, {run}, {dataset}, {world} are filled in per row
+    expect: str  # a regex the error line must match: the key or file it names
+    prepare: object = None  # function(dir, world) run before the command: copies and damage
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """Healthy artefacts the rows copy: a policy folder, a LeRobot v3 dataset, a run with checkpoints."""
+    from harness.data.episode import Episode
+    from harness.data.lerobot_write import write_lerobot_v3
+
+    root = tmp_path_factory.mktemp("world")
+    save_tiny_policy(root / "policy")
+    rng = np.random.default_rng(0)
+    eps = [Episode(f"task {i}", rng.normal(size=(n, 9)).astype(np.float32), rng.uniform(-1, 1, (n, 7)).astype(np.float32),
+                   {v: rng.integers(0, 256, (n, 16, 16, 3), dtype=np.uint8) for v in ("agentview", "wrist")})
+           for i, n in enumerate((12, 10))]
+    write_lerobot_v3(root / "dataset", eps, fps=20)
+    assert main(["train", "--preset", "tiny", "--run-dir", str(root / "run"), f"data.dataset={root / 'dataset'}",
+                 "train.steps=2", "train.checkpoint_every=1", "train.per_device_batch=2", "train.batch_size=2",
+                 "track.wandb=disabled", "align.weight=0"]) == 0
+    return root
+
+
+def _copy(name):
+    def prepare(d, world):
+        shutil.copytree(world / name, d / name)
+    return prepare
+
+
+def _damage(name, rel, how):
+    """Copy artefact `name`, then damage its file `rel` (a glob): 'empty', 'truncate', 'garbage',
+    'huge-header', 'not-utf8', 'delete'."""
+    def prepare(d, world):
+        shutil.copytree(world / name, d / name)
+        (d / name / "done.json").unlink(missing_ok=True)  # a run killed after its last checkpoint resumes
+        targets = sorted((d / name).glob(rel))
+        assert targets, f"{name}/{rel} matched nothing"
+        for path in targets:
+            data = path.read_bytes()
+            if how == "empty":
+                path.write_bytes(b"")
+            elif how == "truncate":
+                path.write_bytes(data[: len(data) // 2])
+            elif how == "garbage":
+                path.write_bytes(b"\x00garbage, not what this file should hold" * 8)
+            elif how == "huge-header":  # a safetensors header length far beyond the file
+                path.write_bytes(struct.pack("<Q", 2**60) + data[8:])
+            elif how == "not-utf8":
+                path.write_bytes(NOT_UTF8)
+            elif how == "delete":
+                path.unlink()
+    return prepare
+
+
+def _write(rel, content: bytes | str, then=None):
+    def prepare(d, world):
+        if then is not None:
+            then(d, world)
+        path = d / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    return prepare
+
+
+def _episodes_not_utf8(d, world):
+    from harness import results
+
+    results.write_run(d / "results", results.RunRecord("eval-x", "eval", config={}, tags={}))
+    results.write_eval(d / "results", results.EvalRecord("eval-x", "ckpt-x", "tabletop-mini", 0, "local-a"))
+    (d / "results" / "eval-x" / "episodes.jsonl").write_bytes(b'{"task": "caf\xe9"}\n')
+
+
+def _episodes_nan(d, world):
+    from harness import results
+
+    results.write_run(d / "results", results.RunRecord("eval-x", "eval", config={}, tags={}))
+    results.write_eval(d / "results", results.EvalRecord("eval-x", "ckpt-x", "tabletop-mini", 0, "local-a"))
+    (d / "results" / "eval-x" / "episodes.jsonl").write_text(
+        '{"task": "lift", "suite": "tabletop-mini", "episode": 0, "seed": 0, "success": true, "steps": 3, '
+        '"return": NaN, "wall_s": 0.1}\n')
+
+
+def _spec(body: str):
+    return _write("spec.yaml", body)
+
+
+T, P, R, D = "{dir}", "{policy}", "{run}", "{dataset}"
+RESUME = ["train", "--preset", "tiny", "--run-dir", R, "data.dataset={world}/dataset", "train.steps=2", "train.checkpoint_every=1",
+          "train.per_device_batch=2", "train.batch_size=2", "track.wandb=disabled", "align.weight=0"]
+EVAL = ["eval", P, "--out", f"{T}/out"]
+
+ROWS = [
+    # --- config values outside their declared range (harness/config_ranges.py) ---
+    Row("lr-negative", ["config", "train.lr=-1"], r"train\.lr must be > 0"),
+    Row("lr-nan", ["config", "train.lr=.nan"], r"train\.lr must be"),
+    Row("steps-zero", ["config", "train.steps=0"], r"train\.steps must be >= 1"),
+    Row("steps-negative", ["config", "train.steps=-5"], r"train\.steps"),
+    Row("steps-huge", ["config", "train.steps=100000000000000000000000000"], r"train\.steps"),
+    Row("steps-float-text", ["config", "train.steps=1e26"], r"train\.steps must be an integer"),
+    Row("batch-zero", ["config", "train.batch_size=0"], r"train\.batch_size"),
+    Row("per-device-batch-zero", ["config", "train.per_device_batch=0"], r"train\.per_device_batch"),
+    Row("checkpoint-every-zero", ["config", "train.checkpoint_every=0"], r"train\.checkpoint_every"),
+    Row("log-every-zero", ["config", "train.log_every=0"], r"train\.log_every"),
+    Row("image-size-zero", ["config", "model.image_size=0"], r"model\.image_size"),
+    Row("flow-steps-huge", ["config", "model.head.flow_steps=1000000000000"], r"model\.head\.flow_steps"),
+    Row("seeds-empty", ["config", "eval.seeds=[]"], r"eval\.seeds must name at least one"),
+    Row("unknown-key", ["config", "train.stepz=3"], r"did you mean 'train\.steps'"),
+    Row("train-steps-zero", ["train", "--run-dir", f"{T}/run", f"data.dataset={D}", "train.steps=0", "align.weight=0"], r"train\.steps",
+        _copy("dataset")),
+    Row("train-name-escapes", ["train", f"out_dir={T}/runs", "name=../../escape", f"data.dataset={D}"], r"name",
+        _copy("dataset")),
+    Row("init-image-size-zero", ["init", "--out", f"{T}/p", "model.image_size=0"], r"model\.image_size"),
+    # --- arguments outside their range ---
+    Row("teacher-init-image-size-zero", ["teacher", "init", "vjepa2-ac", f"{T}/t", "--image-size", "0"],
+        r"--image-size: must be >= 1"),
+    Row("cache-batch-zero", ["cache", "build", "--teacher", "x", "--weights", "x", "--out", f"{T}/c",
+                             "--batch-size", "0"], r"--batch-size: must be >= 1"),
+    Row("cache-chunk-zero", ["cache", "build", "--teacher", "x", "--weights", "x", "--out", f"{T}/c",
+                             "--chunk-size", "0"], r"--chunk-size: must be >= 1"),
+    Row("experts-episodes-zero", ["data", "experts", "--episodes", "0"], r"--episodes: must be >= 1"),
+    Row("generate-episodes-zero", ["data", "generate", "--out", f"{T}/ds", "--episodes", "0"], r"--episodes"),
+    Row("latency-iters-zero", ["bench", "latency", "--iters", "0"], r"--iters: must be >= 1"),
+    Row("variance-power", ["variance", "--power", "2"], r"--power: must be between 0 and 1"),
+    Row("variance-alpha", ["variance", "--alpha", "-1"], r"--alpha"),
+    Row("serve-port-huge", ["serve", P, "--port", "99999"], r"--port: 99999 is not a port"),
+    Row("serve-port-negative", ["serve", P, "--port", "-1"], r"--port"),
+    Row("eval-tag", [*EVAL, "--tag", "foo"], r"--tag 'foo': expected KEY=VALUE", _copy("policy")),
+    # --- damaged checkpoints and policies ---
+    Row("eval-weights-empty", EVAL, r"policy weights .*model\.safetensors",
+        _damage("policy", "model.safetensors", "empty")),
+    Row("eval-weights-truncated", EVAL, r"model\.safetensors' is not a readable safetensors",
+        _damage("policy", "model.safetensors", "truncate")),
+    Row("eval-weights-huge-header", EVAL, r"model\.safetensors' is not a readable safetensors",
+        _damage("policy", "model.safetensors", "huge-header")),
+    Row("export-weights-truncated", ["export", P, f"{T}/exported"], r"model\.safetensors",
+        _damage("policy", "model.safetensors", "truncate")),
+    Row("serve-weights-truncated", ["serve", P, "--port", "0"], r"model\.safetensors",
+        _damage("policy", "model.safetensors", "truncate")),
+    Row("policy-json-corrupt", EVAL, r"policy\.json' is not valid JSON", _damage("policy", "policy.json", "truncate")),
+    Row("resume-optimizer-garbage", RESUME, r"optimizer state .*optimizer\.pt",
+        _damage("run", "checkpoints/*/optimizer.pt", "garbage")),
+    Row("resume-weights-truncated", RESUME, r"checkpoint weights .*model\.safetensors",
+        _damage("run", "checkpoints/*/policy/model.safetensors", "truncate")),
+    Row("resume-trainer-json-corrupt", RESUME, r"trainer\.json' is not valid JSON",
+        _damage("run", "checkpoints/*/trainer.json", "truncate")),
+    Row("resume-config-yaml-not-utf8", RESUME, r"config\.yaml' is not UTF-8", _damage("run", "config.yaml", "not-utf8")),
+    # --- damaged datasets ---
+    Row("dataset-parquet-missing", ["data", "info", D], r"dataset file .*\.parquet",
+        _damage("dataset", "data/*/*.parquet", "delete")),
+    Row("dataset-parquet-truncated", ["data", "info", D], r"dataset file .*\.parquet' cannot be read",
+        _damage("dataset", "data/*/*.parquet", "truncate")),
+    Row("dataset-video-missing", ["data", "show", D, "--out", f"{T}/strip.png"], r"video .*\.mp4' cannot be decoded",
+        _damage("dataset", "videos/*/*/*.mp4", "delete")),
+    # --- text that is not UTF-8, YAML that is not YAML ---
+    Row("config-not-utf8", ["config", "--config", f"{T}/bad.yaml"], r"bad\.yaml' is not UTF-8", _write("bad.yaml", NOT_UTF8)),
+    Row("config-yaml-syntax", ["config", "--config", f"{T}/bad.yaml"], r"bad\.yaml' is not valid YAML at line",
+        _write("bad.yaml", "train: {steps: [1,\n")),
+    Row("spec-not-utf8", ["sweep", "plan", f"{T}/spec.yaml"], r"spec\.yaml' is not UTF-8", _spec(NOT_UTF8)),
+    Row("episodes-not-utf8", ["tables", "--results", f"{T}/results", "--out", f"{T}/tables"],
+        r"episodes\.jsonl' is not UTF-8", _episodes_not_utf8),
+    Row("episodes-nan", ["tables", "--results", f"{T}/results", "--out", f"{T}/tables"], r"episodes\.jsonl.*finite",
+        _episodes_nan),
+    Row("trials-csv-not-utf8", ["trials", "import", "--results", f"{T}/results", f"{T}/t.csv"], r"t\.csv: not UTF-8",
+        _write("t.csv", b"policy,task,platform,success\ncaf\xe9,lift,franka,1\n")),
+    Row("profile-yaml-syntax", ["sweep", "plan", "tiny-main", "--root", f"{T}/sweeps", "--profile", f"{T}/p.yaml"],
+        r"p\.yaml' is not valid YAML", _write("p.yaml", "stages: [\n")),
+    # --- search specs ---
+    Row("search-yaml-syntax", ["search", f"{T}/spec.yaml", "--root", f"{T}/s"], r"spec\.yaml' is not valid YAML",
+        _spec("space: {train.lr: {type: float\n")),
+    Row("search-trials-text", ["search", f"{T}/spec.yaml", "--root", f"{T}/s"], r"trials must be an integer",
+        _spec("space: {train.lr: {type: float, low: 0.001, high: 0.01}}\ntrials: abc\n")),
+    Row("search-grid-step-zero", ["search", f"{T}/spec.yaml", "--root", f"{T}/s"], r"step must be a number > 0",
+        _spec("sampler: grid\nspace: {train.steps: {type: int, low: 1, high: 4, step: 0}}\n")),
+    Row("search-objective-list", ["search", f"{T}/spec.yaml", "--root", f"{T}/s"], r"objective must be a mapping",
+        _spec("space: {train.lr: {type: float, low: 0.001, high: 0.01}}\nobjective: [val_action_mse]\n")),
+    # --- paths ---
+    Row("init-out-is-a-file", ["init", "--out", f"{T}/file"], r"file", _write("file", "x")),
+    Row("init-out-under-a-file", ["init", "--out", f"{T}/file/policy"], r"file", _write("file", "x")),
+]
+
+
+def _tree(folder: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(folder.rglob("*"))
+            if p.is_file()} | {str(p.relative_to(folder)) + "/": (0, 0) for p in folder.rglob("*") if p.is_dir()}
+
+
+@pytest.mark.parametrize("row", ROWS, ids=[r.id for r in ROWS])
+def test_bad_input_is_one_line_and_changes_nothing(row, world, tmp_path, capsys):
+    if row.prepare is not None:
+        row.prepare(tmp_path, world)
+    subs = {"{dir}": str(tmp_path), "{policy}": str(tmp_path / "policy"), "{run}": str(tmp_path / "run"),
+            "{dataset}": str(tmp_path / "dataset"), "{world}": str(world)}
+    argv = [re.sub(r"\{\w+\}", lambda m: subs[m.group(0)], a) for a in row.argv]
+    before = _tree(tmp_path)
+    capsys.readouterr()
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's usage errors exit from inside the parser
+        code = exc.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2, (row.id, err)
+    assert len(err) == 1, (row.id, err)
+    assert re.search(row.expect, err[0]), (row.id, err[0])
+    assert "Traceback" not in err[0]
+    assert _tree(tmp_path) == before, row.id
+
+
+def test_serve_on_a_port_in_use_or_a_bad_host_is_one_line(world, capsys):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        for argv, expect in ((["--port", str(port)], f"127.0.0.1:{port}"),
+                             (["--host", "no-such-host.invalid", "--port", "0"], "no-such-host.invalid")):
+            assert main(["serve", str(world / "policy"), *argv]) == 2
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and "cannot serve on" in err[0] and expect in err[0], err
+
+
+def test_every_verb_help_renders():
+    import argparse
+
+    from harness.cli import build_parser
+
+    def walk(parser, path):
+        parser.format_help()  # raises on a bad help string (e.g. an unescaped %)
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    walk(sub, [*path, name])
+
+    walk(build_parser(), ["thaw"])
+
+
+def test_overrides_may_follow_options(world, tmp_path):
+    from harness.cli import build_parser, parse
+
+    args = parse(build_parser(), ["eval", str(world / "policy"), "--out", str(tmp_path), "eval.episodes_per_task=1"])
+    assert args.overrides == ["eval.episodes_per_task=1"] and args.out == str(tmp_path)
+    with pytest.raises(SystemExit):
+        parse(build_parser(), ["eval", str(world / "policy"), "--bogus"])
+
+
+def test_a_closed_pipe_ends_quietly():
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "presets"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # `| head -0`: the reader is gone before the first line
+    err = proc.stderr.read().decode()
+    assert proc.wait(60) == 141 and "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+def test_a_failed_train_start_leaves_no_config_behind(world, tmp_path):
+    run = tmp_path / "run"
+    assert main(["train", "--run-dir", str(run), f"data.dataset={tmp_path / 'missing'}", "train.steps=1"]) == 2
+    assert not (run / "config.yaml").exists()
+    shutil.copytree(world / "dataset", tmp_path / "dataset")
+    assert main(["train", "--run-dir", str(run), f"data.dataset={tmp_path / 'dataset'}", "train.steps=1",
+                 "train.per_device_batch=2", "train.batch_size=2", "track.wandb=disabled", "align.weight=0"]) == 0
