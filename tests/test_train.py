@@ -196,6 +196,21 @@ def test_cache_for_another_teacher_is_refused(tmp_path):
         train(cfg, tmp_path / "run", data, progress=False)
 
 
+def test_a_bit_flipped_cache_is_refused_before_training(tmp_path):
+    from harness.errors import ThawError
+
+    cfg = tiny_cfg("align.weight=0.5", "align.teacher=wm-tiny", f"align.cache={tmp_path / 'cache'}")
+    data = SyntheticDataset(cfg)
+    _cache_for(data, tmp_path / "cache")
+    features = tmp_path / "cache" / "features.bin"
+    raw = bytearray(features.read_bytes())
+    raw[len(raw) // 2] ^= 0x10  # same size, one bit different
+    features.write_bytes(bytes(raw))
+    with pytest.raises(ThawError, match=r"features\.bin does not match its checksum"):
+        train(cfg, tmp_path / "run", data, progress=False)
+    assert not (tmp_path / "run" / "config.yaml").exists()
+
+
 def test_cache_of_another_dataset_is_refused(tmp_path):
     from harness.errors import ThawError
 

@@ -93,6 +93,9 @@ def _open_cache(cfg: RunConfig, dataset):
     if cfg.align.teacher:
         expected["teacher"] = cfg.align.teacher
     cache.check(expected)
+    # every byte against meta.json's checksums, once per start: a flipped bit in features.bin would
+    # otherwise train silently (hashing runs at disk speed, seconds for a paper-size cache)
+    cache.verify()
     if cfg.align.teacher_dim not in (None, cache.teacher_dim):
         raise ConfigError(f"align.teacher_dim={cfg.align.teacher_dim} but the cache holds D_t={cache.teacher_dim}")
     align = dataclasses.replace(cfg.align, teacher_dim=cache.teacher_dim)
