@@ -270,6 +270,9 @@ def test_overrides_may_follow_options(world, tmp_path):
     assert args.overrides == ["eval.episodes_per_task=1"] and args.out == str(tmp_path)
     with pytest.raises(SystemExit):
         parse(build_parser(), ["eval", str(world / "policy"), "--bogus"])
+    # a list option keeps its counts and hands the overrides after it on
+    args = parse(build_parser(), ["bench", "eval", str(world / "policy"), "--workers", "1", "2", "eval.max_steps=5"])
+    assert args.workers == [1, 2] and args.overrides == ["eval.max_steps=5"]
 
 
 def test_a_closed_pipe_ends_quietly():

@@ -75,3 +75,22 @@ def open_unit(text: str) -> float:
     if not 0 < value < 1:
         raise argparse.ArgumentTypeError(f"must be between 0 and 1 (exclusive), got {value:g}")
     return value
+
+
+class CountsThenOverrides(argparse.Action):
+    """`--workers 1 2 train.steps=3`: a list option (nargs="+") would swallow the KEY=VALUE overrides
+    that follow it; this one keeps the counts and hands the overrides on to `args.overrides`."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        overrides = [v for v in values if "=" in v]
+        counts = []
+        for v in values:
+            if "=" not in v:
+                try:
+                    counts.append(positive_int(v))
+                except argparse.ArgumentTypeError as exc:
+                    parser.error(f"argument {option_string}: {exc}")
+        if not counts:
+            parser.error(f"argument {option_string}: give at least one count, e.g. {option_string} 1 2")
+        setattr(namespace, self.dest, counts)
+        namespace.overrides = [*(getattr(namespace, "overrides", None) or []), *overrides]

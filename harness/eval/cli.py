@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from harness.cli.args import add_config_args, bench_verbs, load_from_args, positive_int
+from harness.cli.args import CountsThenOverrides, add_config_args, bench_verbs, load_from_args, positive_int
 from harness.errors import ThawError
 
 
@@ -161,7 +161,10 @@ def register(verbs) -> None:
     p = bench.add_parser("eval", help="evaluation episodes/minute against the number of env workers")
     p.add_argument("checkpoint")
     add_config_args(p)
-    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--workers", nargs="+", action=CountsThenOverrides, default=[1, 2], help="worker counts, e.g. 1 2 4")
+    p.add_argument("--render-every-step", action="store_true",
+                   help="draw the cameras at every step (the cost before rendering on demand; same episodes)")
+    p.add_argument("--no-limits", action="store_true", help="skip measuring the physical limit")
     p.set_defaults(func=cmd_bench_eval)
     for name, func, what in (("policy", cmd_bench_policy, "policy observations/s against batch size"),
                              ("serve", cmd_bench_serve, "policy server latency vs in-process")):
