@@ -141,6 +141,8 @@ ROWS = [
     Row("train-name-escapes", ["train", f"out_dir={T}/runs", "name=../../escape", f"data.dataset={D}"], r"name",
         _copy("dataset")),
     Row("init-image-size-zero", ["init", "--out", f"{T}/p", "model.image_size=0"], r"model\.image_size"),
+    Row("init-image-size-off-the-patch-grid", ["init", "--out", f"{T}/p", "model.image_size=48"],
+        r"model\.image_size=48 must be a multiple of 32"),
     # --- arguments outside their range ---
     Row("teacher-init-image-size-zero", ["teacher", "init", "vjepa2-ac", f"{T}/t", "--image-size", "0"],
         r"--image-size: must be >= 1"),

@@ -43,6 +43,14 @@ class Family:
         merge = int(hf_config.vision_config.spatial_merge_size)
         return [int(g.prod()) // merge**2 for g in grid_thw]
 
+    def image_multiple(self, hf_config) -> int:
+        """The side a view's pixels must be a multiple of: patch x spatial merge (Qwen-VL), patch x the
+        2x2 pixel shuffle (InternVL). Any other size is resized or cropped by the processor, so the
+        model would not see the configured resolution."""
+        vc = hf_config.vision_config
+        patch = vc.patch_size[0] if isinstance(vc.patch_size, list | tuple) else vc.patch_size
+        return int(patch) * (int(vc.spatial_merge_size) if self.patch_grid else 2)
+
     def token_id_config(self, ids: dict[str, int]) -> dict[str, int]:
         """The special-token ids the transformers config of this family names."""
         if not self.patch_grid:

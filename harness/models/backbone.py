@@ -106,6 +106,10 @@ class VLBackbone(nn.Module):
     @classmethod
     def from_hf(cls, model: nn.Module, tokenizer, cfg: ModelConfig) -> VLBackbone:
         vlm = model.model  # the base model; the LM head is not used by a policy
+        multiple = family(cfg.backbone.family).image_multiple(model.config)
+        if cfg.image_size % multiple:
+            raise ConfigError(f"model.image_size={cfg.image_size} must be a multiple of {multiple} for "
+                              f"{cfg.backbone.family} (its patch grid), e.g. {max(multiple, cfg.image_size // multiple * multiple)}")
         if cfg.backbone.gradient_checkpointing:  # activations recomputed per decoder layer in backward
             # transformers 5 renamed the switch; its older 5.x releases only have the first name
             enable = getattr(model, "activation_checkpointing_enable", None) or model.gradient_checkpointing_enable
