@@ -103,3 +103,16 @@ def test_presets_command_lists_one_line_each(capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == len(list_presets())
     assert any(line.startswith("tiny ") for line in lines)
+
+
+def test_every_numeric_config_field_has_a_declared_range():
+    from harness.config_ranges import RANGES, numeric_fields
+    from harness.config_schema import RunConfig
+
+    fields = set(numeric_fields(RunConfig))
+    assert fields - set(RANGES) == set(), "give these fields a row in harness/config_ranges.RANGES"
+    assert set(RANGES) - fields == set(), "these RANGES rows name no config field"
+    for key, rng in RANGES.items():  # every preset's defaults sit inside the declared ranges
+        assert rng.lo <= rng.hi, key
+    for name in list_presets():
+        load_config(name)
