@@ -1,4 +1,5 @@
-"""Figures for the suite: expert success rates, env steps/s with cameras, demos/min per worker count."""
+"""Figures for the suite: expert success rates, env steps/s with cameras, demos/min per worker count
+beside the physical limit (harness.sim.limits) of the same demonstrations."""
 
 from __future__ import annotations
 
@@ -68,7 +69,44 @@ def demos_per_minute(cfg_spec, workers_list=(1, 2), progress: bool = True) -> li
             summary = generate(tmp / "ds", cfg_spec, workers=workers, progress=progress)
             total = time.perf_counter() - start
             rows.append({"workers": workers, "demos": summary["episodes"], "seconds": total,
-                         "demos_per_min": 60 * summary["episodes"] / total})
+                         "collect_seconds": summary["seconds"], "demos_per_min": 60 * summary["episodes"] / total,
+                         "frames_per_task": summary["frames_per_task"], "demos_per_task": summary["demos_per_task"]})
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     return rows
+
+
+def physical_limits(cfg_spec, rows: list[dict]) -> dict:
+    """One core's rates for each task, and each run's ideal demos/min: its own demos' work (a
+    reset, then physics and every view rendered at every recorded step) on min(workers, cores)
+    cores. Expert retries and writing the demos are outside the limit."""
+    from harness.sim import cpu_share, limits
+
+    sims = {t: limits.measure(cfg_spec.benchmark, t, cfg_spec.camera_size, cfg_spec.views) for t in cfg_spec.tasks}
+    cores = cpu_share.available_cores()
+    for r in rows:
+        # a recorded step renders every view (its frame), the reset renders the first
+        work = sum(sims[t].work_seconds(r["demos_per_task"][t], r["frames_per_task"][t], r["frames_per_task"][t])
+                   for t in cfg_spec.tasks)
+        r["ideal_per_min"] = limits.ideal_per_minute(work / r["demos"], r["workers"], cores) if r["demos"] else 0.0
+    return {"sims": sims, "cores": cores}
+
+
+def format_demos(rows: list[dict], limit: dict | None = None) -> str:
+    lines = []
+    if limit:
+        for sim in limit["sims"].values():
+            renders = ", ".join(f"{v} {r:.0f}/s" for v, r in sim.renders_per_s.items())
+            lines.append(f"one core, {sim.task}: physics-only {sim.physics_steps_per_s:.0f} steps/s | renders per view: "
+                         f"{renders} | reset {1e3 * sim.reset_s:.0f} ms")
+        lines.append(f"ideal = these rates on min(workers, {limit['cores']} cores), every recorded step rendering")
+    base = rows[0]["demos_per_min"]
+    for r in rows:
+        line = (f"generate {r['demos']} demos with {r['workers']} worker(s): {r['seconds']:.1f} s, "
+                f"{r['demos_per_min']:.1f} demos/min ({r['demos_per_min'] / base:.2f}x the first)")
+        if limit and r["ideal_per_min"]:
+            collecting = 60 * r["demos"] / r["collect_seconds"]
+            line += (f" | ideal {r['ideal_per_min']:.1f} demos/min: {r['demos_per_min'] / r['ideal_per_min']:.0%} "
+                     f"of it, {collecting / r['ideal_per_min']:.0%} while collecting (before packing the dataset)")
+        lines.append(line)
+    return "\n".join(lines)

@@ -71,7 +71,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from harness.data.bench import demos_per_minute, env_steps_per_second
+    from harness.data.bench import demos_per_minute, env_steps_per_second, format_demos, physical_limits
     from harness.data.generate import GenerateSpec
 
     cfg = _config(args)
@@ -80,9 +80,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(f"env steps/s ({cfg.data.benchmark}, cameras at {cfg.data.camera_size}px)  {r['task']:<16} "
               f"{r['steps_per_s']:6.1f}")
     spec = GenerateSpec.from_config(cfg, tasks, args.episodes)
-    for r in demos_per_minute(spec, [int(w) for w in args.workers.split(",")]):
-        print(f"generate {r['demos']} demos with {r['workers']} worker(s): {r['seconds']:.1f} s, "
-              f"{r['demos_per_min']:.1f} demos/min")
+    rows = demos_per_minute(spec, [int(w) for w in args.workers.split(",")])
+    print(format_demos(rows, None if args.no_limits else physical_limits(spec, rows)))
     return 0
 
 
@@ -123,10 +122,11 @@ def register(verbs) -> None:
     p.add_argument("dataset", help="LeRobot dataset folder")
     p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("bench", help="print env steps/s with cameras and demos/min with 1 and 2 workers")
+    p = sub.add_parser("bench", help="print env steps/s, demos/min per worker count and their physical limit")
     add_config_args(p)
     p.add_argument("--tasks", help="comma-separated task names (default: all)")
     p.add_argument("--steps", type=int, default=200, help="timed env steps per task")
     p.add_argument("--episodes", type=positive_int, default=4, help="episodes per task for the demos/min runs")
     p.add_argument("--workers", default="1,2", help="comma-separated worker counts")
+    p.add_argument("--no-limits", action="store_true", help="skip measuring the physical limit")
     p.set_defaults(func=cmd_bench)

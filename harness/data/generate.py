@@ -6,6 +6,10 @@ in flight and never leaves half of one. When all are staged they are packed, in 
 order (task order, then index), into `.<name>.building/`, which is renamed to the output in
 one step. Every episode depends only on (seed, task, index), so a resumed run ends with the
 same dataset as an uninterrupted one.
+
+Worker processes each get an equal share of the cores (harness.sim.cpu_share): rendering two
+cameras per step is CPU-bound, and N workers with a full-machine thread pool each would only
+trade cores back and forth.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from harness.data.episode import Episode
 from harness.errors import ThawError
 from harness.io import atomic_write_json as write_json
 from harness.locks import claim
+from harness.sim import cpu_share
 from harness.sim.benchmarks import get_benchmark
 
 MANIFEST = "thaw_generate.json"
@@ -114,26 +119,33 @@ def _generate(out: Path, spec: GenerateSpec, workers: int, progress: bool) -> di
 
     todo = [(t, i) for i in range(spec.episodes_per_task) for t in spec.tasks
             if not staged_path(staging, t, i).is_file()]
-    jobs = [(spec.as_json(), t, i, str(staging)) for t, i in todo]
-    start, frames = time.perf_counter(), 0
+    # longest tasks first (step limit as the measure), so the run does not end on one worker
+    # finishing a long demo while the others idle; the dataset's order is fixed in _finalize
+    limit = {t.name: t.max_steps for t in get_benchmark(spec.benchmark).resolve_tasks(spec.tasks)}
+    jobs = [(spec.as_json(), t, i, str(staging)) for t, i in sorted(todo, key=lambda job: -limit[job[0]])]
+    start, frames = time.perf_counter(), {t: 0 for t in spec.tasks}
     if jobs:
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), desc=f"demos -> {out.name}", unit="demo", disable=not progress)
         if workers <= 1:
-            for _, _, n in map(_run_job, jobs):
-                frames += n
+            for task, _, n in map(_run_job, jobs):
+                frames[task] += n
                 bar.update()
         else:
+            threads = cpu_share.threads_per_process(workers)
             # spawn, not fork: a forked MuJoCo/EGL context is not safe to reuse
-            with mp.get_context("spawn").Pool(workers) as pool:
-                for _, _, n in pool.imap_unordered(_run_job, jobs):
-                    frames += n
+            with cpu_share.children_threads(threads):
+                pool = mp.get_context("spawn").Pool(workers, cpu_share.limit_this_process, (threads,))
+            with pool:
+                for task, _, n in pool.imap_unordered(_run_job, jobs):
+                    frames[task] += n
                     bar.update()
         bar.close()
     seconds = time.perf_counter() - start
     _finalize(out, spec, staging, building)
-    return {"out": str(out), "episodes": len(jobs), "frames": frames, "seconds": seconds,
+    return {"out": str(out), "episodes": len(jobs), "frames": sum(frames.values()), "frames_per_task": frames,
+            "demos_per_task": {t: sum(1 for j in todo if j[0] == t) for t in spec.tasks}, "seconds": seconds,
             "demos_per_min": 60 * len(jobs) / seconds if jobs and seconds > 0 else None, "already_complete": False}
 
 

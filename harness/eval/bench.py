@@ -1,6 +1,7 @@
 """Evaluation benchmarks (they print figures; they are not tests).
 
-- episodes/minute with 1, 2, ... env workers: the demand side (how fast envs consume chunks)
+- episodes/minute with 1, 2, ... env workers: the demand side (how fast envs consume chunks),
+  beside the physical limit of the same episodes (harness.sim.limits: physics, renders, policy)
 - policy observations/s at batch 1, 4, 16: the supply side (how fast the policy answers)
 - server latency: in-process call vs websocket round trip for the same request
 Sizing as in vla-eval: add workers until their demand meets the policy's supply at the batch
@@ -19,32 +20,96 @@ import numpy as np
 from harness.config_schema import RunConfig
 
 
-def episodes_per_minute(cfg: RunConfig, checkpoint: str, workers: list[int]) -> list[dict]:
+def episodes_per_minute(cfg: RunConfig, checkpoint: str, workers: list[int], render_every_step: bool = False
+                        ) -> list[dict]:
+    from harness import results
     from harness.eval.runner import evaluate
 
     rows = []
     for w in workers:
         run_cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, workers=w))
-        n = len(cfg.eval.tasks or cfg.data.tasks or ()) or 3
         with tempfile.TemporaryDirectory(prefix="thaw-bench-eval-") as out:
             stats: dict = {}
             t0 = time.perf_counter()
-            evaluate(run_cfg, checkpoint, 0, "bench", out, stats=stats)
+            run_id = evaluate(run_cfg, checkpoint, 0, "bench", out, stats=stats, render_every_step=render_every_step)
             elapsed = time.perf_counter() - t0
-        episodes = cfg.eval.episodes_per_task * n
+            episodes = results.read_episodes(results.run_dir(out, run_id))
         sizes = stats.get("batch_sizes") or [1]
-        rows.append({"workers": w, "episodes": episodes, "seconds": elapsed, "episodes_per_min": 60 * episodes / elapsed,
-                     "mean_batch": float(np.mean(sizes))})
+        busy = sum(e["wall_s"] for e in episodes) / max(1, w)  # each worker's time inside episodes
+        rows.append({"workers": w, "episodes": len(episodes), "seconds": elapsed,
+                     "episodes_per_min": 60 * len(episodes) / elapsed,
+                     "in_episode_per_min": 60 * len(episodes) / busy, "mean_batch": float(np.mean(sizes)),
+                     "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]})
     return rows
 
 
-def format_episodes(rows: list[dict], label: str) -> str:
-    base = rows[0]["episodes_per_min"]
-    lines = [f"eval throughput, {label} (worker startup and env builds included)",
-             f"{'workers':>7}  {'episodes':>8}  {'seconds':>8}  {'episodes/min':>12}  {'vs first':>8}  {'mean batch':>10}"]
+def physical_limits(cfg: RunConfig, checkpoint: str, rows: list[dict], render_every_step: bool = False,
+                    runner=None) -> dict:
+    """The rate one core sustains for each part of these runs' episodes, and the ideal episodes/min
+    of each run: its own episodes' work (steps, renders, policy calls) spread over min(workers,
+    cores) cores with nothing else running. Policy calls are timed on one thread at the batch a
+    run's workers could at best form."""
+    from harness.eval.runner import _policy_meta
+    from harness.sim import cpu_share, limits
+
+    meta = _policy_meta(checkpoint)
+    views = meta.get("views", ("agentview",))
+    size = meta.get("image_size", cfg.data.camera_size)
+    tasks = sorted({e["task"] for r in rows for e in r["rows"]})
+    sims = {t: limits.measure(cfg.data.benchmark, t, size, views) for t in tasks}
+    policy: dict[int, float] = {}  # batch -> core-seconds per observation
+    if meta["kind"] == "model":
+        import torch
+
+        from harness.eval.policies import PolicyRunner
+
+        runner = runner or PolicyRunner(meta["folder"], "cpu")
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            for b in sorted({1, *(min(r["workers"] or 1, cfg.eval.max_batch) for r in rows)}):
+                policy[b] = 1 / policy_throughput(runner, [b], iters=10)[0]["obs_per_s"]
+        finally:
+            torch.set_num_threads(threads)
+    cores = cpu_share.available_cores()
+    replan = cfg.eval.replan_every
     for r in rows:
-        lines.append(f"{r['workers']:>7}  {r['episodes']:>8}  {r['seconds']:>8.1f}  {r['episodes_per_min']:>12.1f}  "
-                     f"{r['episodes_per_min'] / base:>7.2f}x  {r['mean_batch']:>10.2f}")
+        per_obs = policy.get(min(r["workers"] or 1, cfg.eval.max_batch), 0.0)
+        work = 0.0
+        for e in r["rows"]:
+            renders = e["steps"] if render_every_step else e["steps"] // replan  # beyond the reset's
+            work += sims[e["task"]].work_seconds(1, e["steps"], renders) + e["queries"] * per_obs
+        r["ideal_per_min"] = limits.ideal_per_minute(work / len(r["rows"]), r["workers"] or 1, cores)
+    return {"sims": sims, "policy_s": policy, "cores": cores}
+
+
+def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> str:
+    base = rows[0]["episodes_per_min"]
+    lines = [f"eval throughput, {label} (worker startup and env builds included)"]
+    if limit:
+        for sim in limit["sims"].values():
+            renders = ", ".join(f"{v} {r:.0f}/s" for v, r in sim.renders_per_s.items())
+            lines.append(f"  one core, {sim.task}: physics-only {sim.physics_steps_per_s:.0f} steps/s | renders per view: "
+                         f"{renders} | reset {1e3 * sim.reset_s:.0f} ms")
+        if limit["policy_s"]:
+            lines.append("  one core, policy: " + ", ".join(f"{1 / s:.0f} obs/s at batch {b}"
+                                                            for b, s in limit["policy_s"].items()))
+        lines.append(f"  ideal = these rates on min(workers, {limit['cores']} cores), nothing else running")
+    head = f"{'workers':>7}  {'episodes':>8}  {'seconds':>8}  {'episodes/min':>12}  {'vs first':>8}  {'mean batch':>10}"
+    if limit:
+        head += f"  {'ideal/min':>9}  {'of ideal':>8}  {'in episodes':>11}"
+    lines.append(head)
+    for r in rows:
+        line = (f"{r['workers']:>7}  {r['episodes']:>8}  {r['seconds']:>8.1f}  {r['episodes_per_min']:>12.1f}  "
+                f"{r['episodes_per_min'] / base:>7.2f}x  {r['mean_batch']:>10.2f}")
+        if limit:
+            ideal = r["ideal_per_min"]
+            line += (f"  {ideal:>9.1f}  {r['episodes_per_min'] / ideal:>8.0%}  "
+                     f"{r['in_episode_per_min'] / ideal:>11.0%}")
+        lines.append(line)
+    if limit:
+        lines.append("  of ideal: the whole run; in episodes: the time workers spent inside episodes "
+                     "(no start-up or env builds)")
     return "\n".join(lines)
 
 

@@ -102,9 +102,11 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     from harness.eval import bench
 
     cfg = load_from_args(args)
-    rows = bench.episodes_per_minute(cfg, args.checkpoint, args.workers)
+    rows = bench.episodes_per_minute(cfg, args.checkpoint, args.workers, args.render_every_step)
+    limit = None if args.no_limits else bench.physical_limits(cfg, args.checkpoint, rows, args.render_every_step)
+    mode = ", rendering every step" if args.render_every_step else ""
     print(bench.format_episodes(rows, f"{args.checkpoint}, {cfg.eval.episodes_per_task} episodes/task, "
-                                      f"max_steps {cfg.eval.max_steps}"))
+                                      f"max_steps {cfg.eval.max_steps}{mode}", limit))
     return 0
 
 

@@ -6,6 +6,9 @@ its request on one request queue and waits on its own reply queue; the evaluatin
 collects requests until `max_batch` are waiting or `max_wait_s` has passed since the first, runs
 one batched forward, and answers each. This is vla-eval's demand (env steps) / supply (policy
 batches) split: with enough workers the policy's batch fills and it runs at its batched rate.
+
+Each worker, and the policy here while they run, gets an equal share of the cores
+(harness.sim.cpu_share): N workers never start N x cores renderer and BLAS threads.
 """
 
 from __future__ import annotations
@@ -18,9 +21,11 @@ from collections.abc import Callable
 
 from harness.errors import ThawError
 from harness.eval.executor import EpisodeExecutor, EpisodeSpec
+from harness.sim import cpu_share
 
 
-def _worker_main(wid: int, spec: EpisodeSpec, items, requests, reply, results) -> None:
+def _worker_main(wid: int, spec: EpisodeSpec, items, requests, reply, results, threads: int) -> None:
+    cpu_share.limit_this_process(threads)
     executor = EpisodeExecutor(spec)
 
     def ask(request):
@@ -60,10 +65,15 @@ def run_in_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int
         item_q.put(item)
     for _ in range(workers):
         item_q.put(None)
-    procs = [ctx.Process(target=_worker_main, args=(w, spec, item_q, request_q, reply_qs[w], result_q), daemon=True)
-             for w in range(workers)]
-    for p in procs:
-        p.start()
+    # the policy's process is busy too: with one worker the two alternate, and a torch pool sized
+    # to the machine spins on the core the worker is rendering on
+    threads = cpu_share.threads_per_process(workers + 1)
+    procs = [ctx.Process(target=_worker_main, args=(w, spec, item_q, request_q, reply_qs[w], result_q, threads),
+                         daemon=True) for w in range(workers)]
+    with cpu_share.children_threads(threads):
+        for p in procs:
+            p.start()
+    policy_threads = cpu_share.limit_this_process(threads)  # the policy shares the cores with the workers
     batch_sizes: list[int] = []
     remaining, alive = len(items), set(range(workers))
     try:
@@ -72,7 +82,8 @@ def run_in_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int
             try:
                 batch.append(request_q.get(timeout=0.02))
                 deadline = time.perf_counter() + max_wait_s
-                while len(batch) < max_batch:
+                # no more requests can come than there are workers: do not wait for them
+                while len(batch) < min(max_batch, len(alive)):
                     left = deadline - time.perf_counter()
                     if left <= 0:
                         break
@@ -113,5 +124,9 @@ def run_in_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int
             if p.is_alive():
                 p.terminate()
             p.join(timeout=10)
+        if policy_threads is not None:
+            cpu_share.limit_this_process(policy_threads)
         if stats is not None:
             stats["batch_sizes"] = batch_sizes
+            stats["threads_per_worker"] = threads
+

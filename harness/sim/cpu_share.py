@@ -1,0 +1,70 @@
+"""How many threads each simulator process may use, so N processes never oversubscribe the cores.
+
+Every library in a worker sizes its thread pool to the whole machine by default: torch, the
+OpenMP/BLAS runtimes under numpy, and Mesa's llvmpipe rasterizer behind EGL/OSMesa. N workers
+(plus the evaluating process that runs the policy) then run N x cores threads on `cores` cores,
+and the context switches cost more than the threads gain at 64 px. Each process instead gets
+`cores // processes` threads (at least one).
+
+The pool sizes are read from the environment when each library loads, i.e. in the child, so
+they are set in the parent's environment while the children are spawned (spawned children
+inherit it) and restored afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from collections.abc import Iterator
+
+# OpenMP (torch's intra-op pool, MKL), OpenBLAS, numexpr, Apple's Accelerate, Mesa llvmpipe
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS", "LP_NUM_THREADS")
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its affinity mask, which SLURM and taskset narrow)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def threads_per_process(processes: int, cores: int | None = None) -> int:
+    """Each of `processes` busy processes gets an equal share of the cores, at least one thread."""
+    return max(1, (cores or available_cores()) // max(1, processes))
+
+
+def thread_env(threads: int) -> dict[str, str]:
+    # llvmpipe's LP_NUM_THREADS counts rasterizer threads besides the calling one; 0 rasterizes
+    # in the calling thread, which at one thread is the same work without the hand-offs
+    return {name: str(threads if name != "LP_NUM_THREADS" else (0 if threads == 1 else threads))
+            for name in THREAD_VARS}
+
+
+@contextlib.contextmanager
+def children_threads(threads: int) -> Iterator[None]:
+    """Processes spawned inside this block start with `threads` threads per pool."""
+    saved = {name: os.environ.get(name) for name in THREAD_VARS}
+    os.environ.update(thread_env(threads))
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def limit_this_process(threads: int) -> int | None:
+    """Bound the pools of a process that has already started: torch's, when it is loaded.
+    -> the size it had (to restore), None without torch."""
+    if "torch" not in sys.modules:
+        return None
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    return before

@@ -1,0 +1,79 @@
+"""The physical limit of one simulator process: what one core does per second, part by part.
+
+Benchmarks set a measured episodes/min beside the rate these parts allow (see
+`harness.eval.bench`, `harness.data.bench`): physics-only control steps/s, camera renders/s
+per view and the reset's cost, measured in a spawned process holding one core's share of
+threads (harness.sim.cpu_share), i.e. what a worker of a fully subscribed machine gets.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import asdict, dataclass
+
+from harness.sim import cpu_share
+
+
+@dataclass(frozen=True)
+class SimRates:
+    task: str
+    physics_steps_per_s: float  # control steps without rendering, the scripted expert acting
+    renders_per_s: dict[str, float]  # one camera view drawn (and read back) at the camera size
+    reset_s: float  # a seeded reset, including the first observation's renders
+
+    def work_seconds(self, resets: int, steps: int, renders_per_view: int) -> float:
+        """One core's time for `resets` resets, `steps` control steps and `renders_per_view` renders
+        of every view besides the resets' own."""
+        draw = sum(renders_per_view / r for r in self.renders_per_s.values())
+        return resets * self.reset_s + steps / self.physics_steps_per_s + draw
+
+
+def _measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...], steps: int,
+             renders: int) -> dict:
+    from harness.sim.benchmarks import get_benchmark
+
+    bench = get_benchmark(benchmark)
+    env = bench.make_env(task, image_size=image_size, views=views)
+    try:
+        env.reset(0)  # the first render builds the GL context: untimed
+        resets, seed, done, physics = [], 0, 0, 0.0
+        while done < steps:
+            t0 = time.perf_counter()
+            env.reset(seed)
+            resets.append(time.perf_counter() - t0)
+            expert = bench.make_expert(task, env, seed)
+            while done < steps:
+                action = expert.act(env.raw_obs)
+                t0 = time.perf_counter()
+                _, _, term, trunc, _ = env.step(action, render=False)
+                physics += time.perf_counter() - t0
+                done += 1
+                if term or trunc:
+                    break
+            seed += 1
+        sim, per_view = env.robosuite.sim, {}
+        for view in env.views:
+            camera = env.view_cameras[view]
+            t0 = time.perf_counter()
+            for _ in range(renders):
+                sim.render(camera_name=camera, width=image_size, height=image_size, depth=False)[::-1].copy()
+            per_view[view] = renders / (time.perf_counter() - t0)
+    finally:
+        env.close()
+    return asdict(SimRates(task, done / physics, per_view, sorted(resets)[len(resets) // 2]))
+
+
+def measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...], steps: int = 200,
+            renders: int = 100) -> SimRates:
+    """SimRates of `task`, measured in a fresh process limited to one thread per pool."""
+    with cpu_share.children_threads(1):
+        pool = mp.get_context("spawn").Pool(1, cpu_share.limit_this_process, (1,))
+    with pool:
+        rates = pool.apply(_measure, (benchmark, task, image_size, tuple(views), steps, renders))
+    return SimRates(**rates)
+
+
+def ideal_per_minute(core_seconds: float, workers: int, cores: int | None = None) -> float:
+    """Episodes/min when every busy core does nothing but its share of the episodes' work."""
+    return 60 * min(workers, cores or cpu_share.available_cores()) / core_seconds
