@@ -44,6 +44,7 @@ class Results:
     runs: pd.DataFrame
     episodes: pd.DataFrame
     trials: pd.DataFrame
+    notes: tuple[str, ...] = ()  # what the reading did to the data (analysis.replicates), said once
 
     @property
     def evals(self) -> pd.DataFrame:
@@ -88,9 +89,10 @@ def frames(run_rows: list[dict[str, Any]], episode_rows: list[dict[str, Any]],
     return Results(root=root, runs=runs, episodes=episodes, trials=trials)
 
 
-def load_results(root: str | Path, include_incomplete: bool = False) -> Results:
+def load_results(root: str | Path, include_incomplete: bool = False, collapse: bool = True) -> Results:
     """Every run under `root`. Eval runs whose record says incomplete are left out by default,
-    because a half-finished evaluation would bias its run's rate."""
+    because a half-finished evaluation would bias its run's rate. Eval runs on identical hardware
+    are one replicate (analysis.replicates) unless `collapse` is False."""
     from analysis.trials import read_trials
 
     root = Path(root)
@@ -106,4 +108,11 @@ def load_results(root: str | Path, include_incomplete: bool = False) -> Results:
                 ep = dict(ep)
                 ep["run_id"] = run.run_id
                 episode_rows.append(ep)
-    return frames(run_rows, episode_rows, read_trials(root), root=root)
+    res = frames(run_rows, episode_rows, read_trials(root), root=root)
+    if collapse:
+        from analysis.replicates import collapse_replicates
+
+        runs, episodes, note = collapse_replicates(res.runs, res.episodes)
+        if note:
+            res = Results(root=root, runs=runs, episodes=episodes, trials=res.trials, notes=(note,))
+    return res

@@ -168,6 +168,8 @@ def recipe_report(res: Results, groups: list[Group], title: str, stage_times: li
     rep.table(pd.DataFrame(rows))
     rep.text("Each run's score is the mean of its per-task success rates; mean and sample standard deviation "
              "(ddof=1) are over the protocol's runs (training seeds × evaluation seeds × device slots).")
+    for note in res.notes:  # e.g. device slots on identical hardware counted once
+        rep.text(f"Replication: {note}.")
     if per_task:
         rep.heading("Per-task success (%)")
         table = pd.concat(per_task, axis=1).round(1).reset_index()

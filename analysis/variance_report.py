@@ -25,7 +25,8 @@ def variance_report(res: Results, checkpoint: str | None = None, gain: float = 3
         evals = evals[evals["checkpoint_id"] == checkpoint]
     scores = run_scores(res.episodes, evals).join(evals.set_index("run_id")[["checkpoint_id", "benchmark",
                                                                              "eval_seed", "device_slot"]])
-    lines = [f"power settings: alpha={alpha} two-sided, power={power}, gain to detect {gain:+.1f} points", ""]
+    lines = [*(f"note: {n}" for n in res.notes),
+             f"power settings: alpha={alpha} two-sided, power={power}, gain to detect {gain:+.1f} points", ""]
     for ckpt, runs in scores.groupby("checkpoint_id", sort=True):
         s = summarize(runs["avg"])
         eps = int(runs["episodes"].mean())
@@ -41,7 +42,11 @@ def variance_report(res: Results, checkpoint: str | None = None, gain: float = 3
                          f"seed {c.seed:.3f}, device {c.device:.3f}, residual {c.residual:.3f}; "
                          f"total {c.total:.3f}; episode sampling alone {c.binomial:.3f}")
         except ThawError as exc:
-            lines.append(f"  variance decomposition skipped: {exc}")
+            if runs["device_slot"].nunique() == 1 and "+" in str(runs["device_slot"].iloc[0]):
+                lines.append("  variance decomposition: the device component is not measured (every slot ran on "
+                             "identical hardware); only seeds vary")
+            else:
+                lines.append(f"  variance decomposition skipped: {exc}")
         p = s.mean / 100
         if 0 < p < 1 and p + gain / 100 < 1:
             n_ep = stats.episodes_per_arm(p, p + gain / 100, alpha, power)
@@ -72,6 +77,6 @@ def compare_report(res: Results, a: str, b: str, n_boot: int = 2000, confidence:
             raise ThawError(f"no eval runs of checkpoint '{ck}'; checkpoints: {', '.join(known)[:300]}")
     d = stats.paired_bootstrap(eps[eps["checkpoint_id"] == a], eps[eps["checkpoint_id"] == b], n_boot=n_boot,
                                confidence=confidence)
-    return (f"{b} - {a}: {d.diff:+.2f} points, {100 * d.confidence:.0f}% paired bootstrap CI "
+    return "".join(f"note: {n}\n" for n in res.notes) + (f"{b} - {a}: {d.diff:+.2f} points, {100 * d.confidence:.0f}% paired bootstrap CI "
             f"[{d.low:+.2f}, {d.high:+.2f}] (se {d.se:.2f}; {d.pairs} seed x device pairs, {d.tasks} tasks, "
             f"{d.episodes:,} matched episodes, stratified by task, {n_boot} resamples)\n")

@@ -63,6 +63,8 @@ def cmd_tables(args: argparse.Namespace) -> int:
         scores = scores_for(res)
         for spec in tables:
             print(render.markdown(fill(spec, res, scores, tuple(args.where), dry_runs=args.dry_runs)))
+    for note in res.notes:
+        print(f"note: {note}")
     print(f"wrote {len(written)} files for tables {', '.join(t.id for t in tables)} to {args.out} "
           f"({len(res.evals)} eval runs, {len(res.episodes)} episodes, {len(res.trials)} trials)")
     return 0

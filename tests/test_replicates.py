@@ -1,0 +1,61 @@
+"""Honest replication: eval runs on identical hardware are one replicate in every statistic."""
+
+import random
+
+from results_fixtures import write_eval_run
+
+from analysis.aggregate import run_scores, summarize
+from analysis.load import load_results
+from analysis.report import Group, recipe_report
+from analysis.variance_report import compare_report, variance_report
+from harness import results as store
+
+
+def _store(root, same_hardware: bool):
+    """Two arms x 2 train seeds x 2 eval seeds x 2 slots; with `same_hardware` the two slots'
+    episodes are identical (what one machine replays) and so are their fingerprints."""
+    for variant, weight, k in (("base", 0.0, [10, 20]), ("dist", 0.5, [30, 35])):
+        for train_seed in (0, 1):
+            cfg = {"align": {"weight": weight}, "train": {"seed": train_seed}}
+            for seed in (0, 1):
+                for slot in ("local-a", "local-b"):
+                    rng = random.Random(f"{variant}{train_seed}{seed}" + ("" if same_hardware else slot))
+                    run_id = f"eval-{variant}-{train_seed}-s{seed}-{slot}"
+                    counts = [c + 5 * train_seed + 3 * seed for c in k]  # runs differ by seed
+                    write_eval_run(root, run_id, cfg, {}, "tabletop-mini", seed, slot, {"tabletop-mini": counts}, 40,
+                                   f"ckpt-{variant}-{train_seed}", rng=rng)
+                    if same_hardware:  # the fingerprint of one machine, whatever the slot's label
+                        folder = root / run_id
+                        ev = store.read_eval(folder)
+                        device = {"gpu": None, "cpu": "x86", "host": "laptop", "node": "laptop", "torch": "2.13.0"}
+                        store.write_eval(root, store.EvalRecord(**{**ev.__dict__, "device": device}))
+
+
+GROUPS = [Group("baseline", ("align.weight=0",)), Group("distilled", ("align.weight=0.5",))]
+
+
+def test_identical_fingerprints_collapse_n_std_and_ci(tmp_path):
+    _store(tmp_path / "one", same_hardware=True)
+    _store(tmp_path / "two", same_hardware=False)
+    one, two = load_results(tmp_path / "one"), load_results(tmp_path / "two")
+    raw = load_results(tmp_path / "one", collapse=False)
+    assert len(raw.evals) == 16 and len(one.evals) == 8 and len(two.evals) == 16
+    assert set(one.evals["device_slot"]) == {"local-a+local-b"} and not two.notes
+    assert "16 eval runs on identical hardware" in one.notes[0] and "count as 8 replicates" in one.notes[0]
+    def baseline_summary(res):
+        base = res.evals[res.evals["align.weight"] == 0]
+        return summarize(run_scores(res.episodes[res.episodes["run_id"].isin(base["run_id"])], base)["avg"])
+
+    s_one, s_raw = baseline_summary(one), baseline_summary(raw)
+    assert (s_one.n, s_raw.n) == (4, 8) and s_one.mean == s_raw.mean
+    assert s_one.std > s_raw.std  # the duplicate runs had shrunk the std
+    # the paired CI counts each matched episode once
+    rep = compare_report(one, "ckpt-base-0", "ckpt-dist-0")
+    assert "2 seed x device pairs" in rep and "160 matched episodes" in rep and rep.startswith("note: ")
+    rep_two = compare_report(two, "ckpt-base-0", "ckpt-dist-0")
+    assert "4 seed x device pairs" in rep_two and "320 matched episodes" in rep_two
+    # no device component is reported where none was measured; distinct hardware keeps it
+    assert "device component is not measured" in variance_report(one, "ckpt-base-0")
+    assert "seeds x 2 device slots" in variance_report(two, "ckpt-base-0")
+    md = recipe_report(one, GROUPS, "t").markdown(tmp_path)
+    assert "| baseline | " in md and "| 4 | 1 |" in md and "Replication: 16 eval runs" in md
