@@ -1,9 +1,11 @@
-"""Benchmark (not a test): time to plan a large grid and write its manifest.
+"""Benchmark (not a test): what planning and launching a large grid costs.
 
-`thaw sweep bench-plan --cells 10000` crosses four axes of a tiny-preset spec into N cells
+`thaw sweep bench-plan --cells 100 1000 10000` crosses four axes of a tiny-preset spec into N cells
 (2 seeds x 2 slots each), then times: spec parse, cell expansion + config validation + ids,
-graph building, manifest writing (atomic), and manifest reading + node states (what `status`
-and a re-`launch` pay). Prints the figures and the manifest's size.
+graph building, manifest writing (atomic), manifest reading + node states (what `status` and a
+re-`launch` pay), and the launch's bookkeeping on the slurm profile: the sbatch calls it makes
+(arrays per stage and slot, cut below MaxArraySize), one journal line per call, one manifest
+write at the end. sbatch itself is not called: its cost is the cluster's.
 """
 
 from __future__ import annotations
@@ -15,8 +17,9 @@ from pathlib import Path
 
 from sweeps.cells import plan_cells
 from sweeps.graph import STANDIN_TARGETS, build_graph, sweep_paths
-from sweeps.manifest import new_manifest, read_manifest, write_manifest
+from sweeps.manifest import journal_path, new_manifest, nodes, read_manifest, record_jobs, write_manifest
 from sweeps.profiles import load_profile
+from sweeps.slurm import chunks, sibling_groups
 from sweeps.spec import parse_spec
 from sweeps.state import node_states
 
@@ -29,6 +32,25 @@ def synthetic_spec(cells: int) -> dict:
                      "align.weight": [0.1 * (1 + i) for i in range(side)], "train.steps": [100 + i for i in range(a)]},
             "protocol": {"seeds": [0, 1], "device_slots": ["a100", "rtx5090"]},
             "teachers": {"cosmos3-nano": {"weights": "weights/tiny-cosmos3-nano"}}}
+
+
+def launch_bookkeeping(manifest: dict, path: Path, max_array_size: int) -> tuple[int, int, int, float]:
+    """(sbatch calls, largest array, journal bytes, seconds) of submitting every node: the journal lines
+    and the one manifest write a real launch makes, with made-up job ids in place of sbatch's."""
+    t0 = time.perf_counter()
+    calls = largest = 0
+    size = 0
+    for _, members in sibling_groups(nodes(manifest)):
+        for part in chunks(members, max_array_size - 1):
+            calls += 1
+            largest = max(largest, len(part))
+            records = {n.key: {"backend": "slurm", "job_id": f"{calls}_{i}", "folder": "logs/%j",
+                               "submitted": time.time(), "attempt": 1} for i, n in enumerate(part)}
+            manifest["jobs"].update(records)
+            record_jobs(path, records)
+    size = journal_path(path).stat().st_size
+    write_manifest(path, manifest)
+    return calls, largest, size, time.perf_counter() - t0
 
 
 def bench_plan(cells: int = 10_000, root: str | None = None) -> str:
@@ -46,6 +68,8 @@ def bench_plan(cells: int = 10_000, root: str | None = None) -> str:
     t.append(time.perf_counter())
     states = node_states(read_manifest(path), root_dir)
     t.append(time.perf_counter())
+    slurm = load_profile("slurm")
+    calls, largest, journal, launch_s = launch_bookkeeping(manifest, path, slurm.max_array_size)
     d = [b - a for a, b in zip(t, t[1:], strict=False)]
     lines = [f"plan + manifest for {len(planned):,} cells ({len(graph.nodes):,} jobs: "
              f"{sum(n.stage == 'eval' for n in graph.nodes.values()):,} eval) on this machine:",
@@ -54,5 +78,7 @@ def bench_plan(cells: int = 10_000, root: str | None = None) -> str:
              f"  graph                 {d[2]:9.2f} s",
              f"  write manifest        {d[3]:9.2f} s   ({path.stat().st_size / 2**20:.1f} MiB, atomic)",
              f"  read + node states    {d[4]:9.2f} s   ({len(states):,} nodes)",
-             f"  total                 {sum(d):9.2f} s"]
+             f"  launch bookkeeping    {launch_s:9.2f} s   ({calls:,} sbatch calls, largest array {largest:,} "
+             f"< MaxArraySize {slurm.max_array_size:,}; journal {journal / 2**20:.1f} MiB, 1 manifest write)",
+             f"  total                 {sum(d) + launch_s:9.2f} s"]
     return "\n".join(lines)

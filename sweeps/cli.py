@@ -91,7 +91,8 @@ def cmd_specs(args) -> int:
 def cmd_bench_plan(args) -> int:
     from sweeps.bench import bench_plan
 
-    print(bench_plan(args.cells, args.root))
+    for n in args.cells:
+        print(bench_plan(n, args.root))
     return 0
 
 
@@ -131,7 +132,7 @@ def register(verbs) -> None:
         q.set_defaults(func=fn)
     q = sub.add_parser("specs", help="list the shipped sweep specs")
     q.set_defaults(func=cmd_specs)
-    q = sub.add_parser("bench-plan", help="time planning + manifest writing for a large synthetic grid")
-    q.add_argument("--cells", type=int, default=10_000)
+    q = sub.add_parser("bench-plan", help="time planning, manifest writing and launch bookkeeping for large grids")
+    q.add_argument("--cells", type=int, nargs="+", default=[100, 1000, 10_000], help="grid sizes (100 1000 10000)")
     q.add_argument("--root", default=None, help="folder for the manifest (default: a temp folder)")
     q.set_defaults(func=cmd_bench_plan)

@@ -16,6 +16,7 @@ from sweeps import local, slurm
 from sweeps.cells import plan_cells
 from sweeps.graph import build_graph, sweep_paths
 from sweeps.manifest import merge_plan, new_manifest, read_manifest, write_manifest
+from sweeps.preflight import check_cluster
 from sweeps.profiles import load_profile
 from sweeps.spec import SpecError, load_spec
 from sweeps.stages import import_target
@@ -42,6 +43,8 @@ def check_targets(graph) -> None:
 def launch(spec_ref, profile_ref="local", root="runs/sweeps", targets=None) -> dict[str, Any]:
     spec, cells, profile, graph = plan(spec_ref, profile_ref, root, targets)
     check_targets(graph)
+    if profile.backend == "slurm":
+        check_cluster(graph, profile.settings())
     paths = sweep_paths(root, spec.name)
     manifest = new_manifest(spec, cells, profile, graph)
     if paths["manifest"].is_file():

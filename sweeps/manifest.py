@@ -10,6 +10,8 @@ live. Writes go through a temp file + rename, so a killed launcher leaves the pr
 
 from __future__ import annotations
 
+import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -25,11 +27,16 @@ SCHEMA = 1
 def new_manifest(spec, cells, profile, graph: Graph) -> dict[str, Any]:
     return {"schema": SCHEMA, "sweep": spec.name, "spec": spec.path, "spec_digest": spec.digest,
             "table": spec.table, "study": spec.study, "created": time.time(),
-            "profile": {"name": profile.name, "path": profile.path, "backend": profile.backend,
-                        "max_parallel": profile.max_parallel},
+            "profile": profile.settings(),
             "cells": {c.id: {"name": c.name, "labels": c.labels, "cache": c.cache.id if c.cache else None}
                       for c in cells},
             "nodes": {n.key: n.as_dict() for n in graph.order()}, "jobs": {}, "history": []}
+
+
+def journal_path(path: str | Path) -> Path:
+    """Submissions since the manifest was last written, one JSON line per sbatch call (append-only):
+    recording a job costs one short line, not a rewrite of a manifest of 10^4 cells."""
+    return Path(path).with_suffix(".jobs.jsonl")
 
 
 def read_manifest(path: str | Path) -> dict[str, Any]:
@@ -39,11 +46,33 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
         raise SpecError(f"no sweep here: {exc}") from None
     if data.get("schema") != SCHEMA:
         raise SpecError(f"{path}: manifest schema {data.get('schema')} is not {SCHEMA}")
+    journal = journal_path(path)
+    if journal.is_file():
+        for line in journal.read_text().splitlines():
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:  # a line torn by a kill mid-append: its sbatch is the last one
+                continue
+            for key, job in entry["jobs"].items():
+                old = data["jobs"].get(key)
+                if old and old.get("job_id") != job.get("job_id"):
+                    data["history"].append({"key": key, **old})
+                data["jobs"][key] = job
     return data
 
 
+def record_jobs(path: str | Path, jobs: dict[str, dict[str, Any]]) -> None:
+    """Append one sbatch call's job records to the journal, on disk before this returns."""
+    with open(journal_path(path), "a") as f:
+        f.write(json.dumps({"jobs": jobs}) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def write_manifest(path: str | Path, manifest: dict[str, Any]) -> None:
+    """The whole manifest, atomically; it holds every journal entry, so the journal starts afresh."""
     atomic_write_json(path, manifest)
+    journal_path(path).unlink(missing_ok=True)
 
 
 def merge_plan(old: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:

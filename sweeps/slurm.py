@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from sweeps.graph import Node, job_log_folder, tidy_log_folder
-from sweeps.manifest import nodes, write_manifest
+from sweeps.manifest import nodes, record_jobs, write_manifest
+from sweeps.spec import SpecError
 from sweeps.stages import StageCall
 
 RANK = {"cache": 0, "train": 1, "eval": 2, "aggregate": 3}
@@ -52,9 +53,15 @@ def signals_held():
             signal.raise_signal(s)
 
 
-def executor_params(res: dict[str, Any], name: str, dep_ids: list[str]) -> dict[str, Any]:
+def executor_params(res: dict[str, Any], name: str, dep_ids: list[str],
+                    settings: dict[str, Any] | None = None) -> dict[str, Any]:
+    """submitit parameters for one job (or array) of these resources; `settings` are the profile's."""
+    settings = settings or {}
     params: dict[str, Any] = {"timeout_min": int(res.get("time_min", 60)), "cpus_per_task": int(res.get("cpus", 1)),
-                              "slurm_job_name": name, "slurm_signal_delay_s": 30}
+                              "slurm_job_name": name, "slurm_signal_delay_s": 30,
+                              "slurm_array_parallelism": int(settings.get("array_parallelism", 256))}
+    if settings.get("setup"):
+        params["slurm_setup"] = list(settings["setup"])
     if res.get("partition"):
         params["slurm_partition"] = res["partition"]
     if res.get("constraint"):
@@ -82,19 +89,37 @@ def executor_params(res: dict[str, Any], name: str, dep_ids: list[str]) -> dict[
     return params
 
 
-def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
-           states: dict[str, dict[str, Any]]) -> list[str]:
-    """Submit every node not yet submitted whose parents are not failed; returns the submitted keys."""
-    import submitit
-
-    folder = str(job_log_folder(root, manifest["sweep"]))
-    # failed nodes stay failed until `retry` clears them: launch never resubmits on its own
-    todo = [n for n in nodes(manifest) if states[n.key]["state"] == "not-submitted"]
+def sibling_groups(todo: list[Node]) -> list[tuple[str, list[Node]]]:
+    """Nodes that go out as one array (same stage, resources and parents), in pipeline order."""
     groups: dict[str, list[Node]] = {}
     for n in sorted(todo, key=lambda n: (RANK[n.stage], n.group, n.key)):
         groups.setdefault(n.group, []).append(n)
+    return sorted(groups.items(), key=lambda g: (RANK[g[1][0].stage], g[0]))
+
+
+def chunks(members: list[Node], size: int) -> list[list[Node]]:
+    return [members[i:i + size] for i in range(0, len(members), size)]
+
+
+def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
+           states: dict[str, dict[str, Any]]) -> list[str]:
+    """Submit every node not yet submitted whose parents are not failed; returns the submitted keys.
+
+    Siblings go out as arrays of at most `max_array_size - 1` tasks (SLURM refuses an index at or
+    above MaxArraySize); at most `max_jobs` of the sweep's jobs are queued at once (a later launch
+    submits the rest). Each sbatch call's ids go to the append-only journal before the next call;
+    the manifest is written once, at the end."""
+    import submitit
+
+    settings = manifest["profile"]
+    folder = str(job_log_folder(root, manifest["sweep"]))
+    chunk = max(1, int(settings.get("max_array_size", 1001)) - 1)
+    room = int(settings.get("max_jobs", 5000)) - sum(s["state"] in ("pending", "running", "unknown")
+                                                     for s in states.values())
+    # failed nodes stay failed until `retry` clears them: launch never resubmits on its own
+    todo = [n for n in nodes(manifest) if states[n.key]["state"] == "not-submitted"]
     submitted: list[str] = []
-    for group, members in sorted(groups.items(), key=lambda g: (RANK[g[1][0].stage], g[0])):
+    for group, members in sibling_groups(todo):
         deps: list[str] = []
         ok = True
         for d in members[0].deps:  # siblings share their parents (the group key includes them)
@@ -104,28 +129,45 @@ def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
             if st in ("pending", "running") and states[d]["job_id"]:
                 deps.append(str(states[d]["job_id"]))
             else:
-                ok = False  # a failed/blocked parent: do not submit, status shows blocked
+                ok = False  # a failed/blocked/unsubmitted parent: do not submit, status shows why
         if not ok:
             continue
-        ex = submitit.AutoExecutor(folder=folder, cluster="slurm")
-        ex.update_parameters(**executor_params(members[0].resources, f"thaw-{manifest['sweep']}-{group}", deps))
+        ex = submitit.AutoExecutor(folder=folder, cluster="slurm", slurm_max_num_timeout=int(settings.get("requeue", 3)))
+        ex.update_parameters(**executor_params(members[0].resources, f"thaw-{manifest['sweep']}-{group}", deps,
+                                               settings))
         for n in members:
             Path(n.done_file).parent.mkdir(parents=True, exist_ok=True)
-        with signals_held():
-            with ex.batch():
-                jobs = [ex.submit(StageCall(n.key, n.target, n.kwargs, n.done_file, int(n.resources.get("cpus", 1))))
-                        for n in members]
-            tidy_log_folder(Path(folder))
-            now = time.time()
-            for n, job in zip(members, jobs, strict=True):
-                old = manifest["jobs"].get(n.key)
-                if old:
-                    manifest["history"].append({"key": n.key, **old})
-                manifest["jobs"][n.key] = {"backend": "slurm", "job_id": job.job_id, "folder": folder,
-                                           "submitted": now, "attempt": (old or {}).get("attempt", 0) + 1}
-                states[n.key] = {"state": "pending", "job_id": job.job_id, "log": None}
-                submitted.append(n.key)
-            write_manifest(manifest_path, manifest)
+        for part in chunks(members, chunk):
+            part = part[:max(room, 0)]
+            if not part:
+                break
+            with signals_held():
+                try:
+                    with ex.batch():
+                        jobs = [ex.submit(StageCall(n.key, n.target, n.kwargs, n.done_file,
+                                                    int(n.resources.get("cpus", 1)))) for n in part]
+                except submitit.core.utils.FailedJobError as exc:  # what pre-flight could not foresee
+                    lines = [x for x in str(exc).splitlines() if x.strip()]
+                    reason = (lines[-1] if lines else "no reason given").split("error: ")[-1].strip()
+                    raise SpecError(f"sbatch refused stage {part[0].stage}, slot {part[0].slot or '-'} "
+                                    f"({len(part)} jobs; {len(submitted)} submitted before it are recorded): "
+                                    f"{reason}") from None
+                tidy_log_folder(Path(folder))
+                now = time.time()
+                records = {}
+                for n, job in zip(part, jobs, strict=True):
+                    old = manifest["jobs"].get(n.key)
+                    if old:
+                        manifest["history"].append({"key": n.key, **old})
+                    records[n.key] = {"backend": "slurm", "job_id": job.job_id, "folder": folder, "submitted": now,
+                                      "attempt": (old or {}).get("attempt", 0) + 1}
+                    states[n.key] = {"state": "pending", "job_id": job.job_id, "log": None}
+                    submitted.append(n.key)
+                manifest["jobs"].update(records)
+                record_jobs(manifest_path, records)
+            room -= len(part)
+    if submitted:
+        write_manifest(manifest_path, manifest)
     return submitted
 
 

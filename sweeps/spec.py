@@ -33,6 +33,7 @@ from typing import Any
 
 from harness.errors import ThawError, did_you_mean
 from harness.io import load_yaml
+from sweeps.resources import check_resources
 
 SPEC_DIR = Path(__file__).parent / "specs"
 TOP_KEYS = ("name", "description", "table", "study", "base", "set", "axes", "include", "exclude",
@@ -191,9 +192,10 @@ def parse_spec(data: dict[str, Any], path: str = "<spec>") -> SweepSpec:
         if not isinstance(body.get("weights"), str):
             raise SpecError(f"{path}: teachers.{t}.weights is required (the teacher's local weights folder)")
     resources = _mapping(f"{path}: resources", data.get("resources"))
-    for stage in resources:
+    for stage, body in resources.items():
         if stage not in STAGES:
             raise SpecError(f"{path}: resources.{stage}: unknown stage (stages: {', '.join(STAGES)})")
+        check_resources(f"{path}: resources.{stage}", body)
     digest = hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:12]
     return SweepSpec(
         name=data["name"], path=path, base=data["base"], description=str(data.get("description", "")),

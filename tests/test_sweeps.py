@@ -358,3 +358,56 @@ def test_a_sweep_name_cannot_leave_the_root(tmp_path, capsys):
         err = _one_line_error(capsys, ["sweep", "launch", str(spec), "--root", str(root), "--eval-stand-in"])
         assert f"name {bad!r} must be one folder name under --root" in err, err
     assert not root.exists() and not (tmp_path.parent / "escape").exists()
+
+
+def test_resources_are_checked_against_one_schema(tmp_path, capsys):
+    """Spec and profile resources: unknown keys get did-you-mean, values must be non-negative numbers."""
+    root = tmp_path / "root"
+    spec = yaml.safe_load(write_spec(tmp_path).read_text())
+    cases = {
+        "gpu": ({"train": {"gpu": 4}}, "resources.train: unknown resource 'gpu' (did you mean 'gpus'?)"),
+        "memory": ({"train": {"memory_gb": 64}}, "unknown resource 'memory_gb' (did you mean 'mem_gb'?)"),
+        "negative": ({"eval": {"gpus": -1}}, "resources.eval.gpus must be an integer >= 0, got -1"),
+        "text": ({"train": {"time_min": "abc"}}, "resources.train.time_min must be an integer >= 1, got 'abc'"),
+    }
+    for name, (resources, message) in cases.items():
+        path = tmp_path / f"res-{name}.yaml"
+        path.write_text(yaml.safe_dump({**spec, "resources": resources}))
+        err = _one_line_error(capsys, ["sweep", "plan", str(path), "--root", str(root)])
+        assert message in err, (name, err)
+    profile = tmp_path / "p.yaml"
+    for body, message in (({"backend": "slurm", "stages": {"train": {"ntasks_per_node": 2}}},
+                           "unknown resource 'ntasks_per_node' (did you mean 'tasks_per_node'?)"),
+                          ({"backend": "slurm", "max_job": 3}, "unknown profile key 'max_job' (did you mean 'max_jobs'?)"),
+                          ({"backend": "slurm", "requeue": -1}, "requeue must be an integer >= 0, got -1"),
+                          ({"backend": "slurm", "setup": "module load cuda"}, "setup must be a list of shell lines")):
+        profile.write_text(yaml.safe_dump(body))
+        err = _one_line_error(capsys, ["sweep", "plan", str(tmp_path / "t4.yaml"), "--profile", str(profile),
+                                       "--root", str(root)])
+        assert message in err, err
+    assert not root.exists()
+
+
+def test_paper_eval_jobs_are_sized_from_episodes_and_step_limits():
+    from sweeps.resources import eval_budget
+
+    for name in ("paper-main", "paper-students", "paper-layer", "paper-teacher", "paper-lambda"):
+        spec = load_spec(name)
+        res = spec.resources["eval"]
+        for bench in {c.get("data.benchmark") for c in plan_cells(spec)}:
+            need = eval_budget(bench, res["cpus"])
+            assert res["time_min"] >= need["time_min"] and res["mem_gb"] >= need["mem_gb"], (name, bench, need)
+    assert eval_budget("libero", 16) == {"time_min": 172, "mem_gb": 24}  # 660,000 steps at 80 steps/s, x1.25
+
+
+def test_the_example_site_profile_plans_the_paper_sweeps(tmp_path):
+    from sweeps.graph import build_graph
+    from sweeps.profiles import load_profile
+
+    profile = load_profile("site-example")
+    assert profile.setup and profile.max_jobs == 4000 and profile.requeue == 3
+    spec = load_spec("paper-main")
+    graph = build_graph(spec, plan_cells(spec), profile, tmp_path)
+    evals = [n for n in graph.nodes.values() if n.stage == "eval"]
+    assert {n.resources["partition"] for n in evals} == {"a100", "rtx5090"}
+    assert all(n.resources["time_min"] == spec.resources["eval"]["time_min"] for n in evals)  # the spec's budget

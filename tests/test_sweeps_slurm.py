@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from sweep_fixtures import wait_all, write_profile, write_spec
 
 from harness.results import iter_run_dirs, read_episodes, read_eval, read_run
@@ -256,3 +257,63 @@ def test_sigterm_during_sbatch_leaves_no_unrecorded_job(cluster, assets, tmp_pat
     from sweeps.launch import cancel
 
     cancel("sb", root)
+
+
+def test_bad_resources_and_impossible_requests_are_one_line_refusals(cluster, assets, tmp_path, capsys):
+    """Checked before anything is submitted: a resource typo against the schema, an impossible request
+    against the cluster itself (`sbatch --test-only`), naming stage, slot and SLURM's reason."""
+    from harness.cli import main as thaw
+
+    root = tmp_path / "slurm"
+    cases = {"typo": ({"train": {"gpu": 1}}, "resources.train: unknown resource 'gpu' (did you mean 'gpus'?)"),
+             "memory": ({"eval": {"mem_gb": 100000}}, "pre-flight: stage eval, slot a100: SLURM refuses "),
+             "gpus": ({"train": {"gres": "gpu:a100:8", "partition": "gpu_a100"}},
+                      "pre-flight: stage train, slot -: SLURM refuses ")}
+    for name, (resources, message) in cases.items():
+        spec = write_spec(tmp_path, name=f"pf-{name}", dataset=assets / "ds", teacher=assets / "teacher",
+                          slots=("a100",), axes={"align.weight": [0.0]}, extra={"resources": resources})
+        rc = thaw(["sweep", "launch", str(spec), "--profile", "slurm", "--root", str(root), "--eval-stand-in"])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and len(err.splitlines()) == 1, err
+        assert message in err, err
+        if name != "typo":
+            assert "Requested node configuration is not available" in err, err
+        assert not (root / f"pf-{name}").exists()  # nothing written, nothing submitted
+    queued = subprocess.run(["squeue", "-h", "-o", "%j"], capture_output=True, text=True, check=True).stdout
+    assert "thaw-pf-" not in queued
+
+
+def test_arrays_are_cut_below_max_array_size_and_the_queue_capped(cluster, assets, tmp_path):
+    """A profile with max_array_size 3 and max_jobs 5: 4 sibling trainings go out as arrays of 2, at most
+    5 of the sweep's jobs are queued at once, and launching again as jobs finish completes the sweep."""
+    from sweeps.launch import find_manifest
+    from sweeps.state import node_states
+
+    body = yaml.safe_load((CLUSTER.parent / "profiles" / "slurm.yaml").read_text())
+    profile = tmp_path / "capped.yaml"
+    profile.write_text(yaml.safe_dump({**body, "name": "capped", "max_array_size": 3, "max_jobs": 5}))
+    spec = write_spec(tmp_path, name="cap", dataset=assets / "ds", teacher=assets / "teacher", slots=("a100",),
+                      axes={"train.seed": [0, 1, 2, 3], "align.weight": [0.0]}, extra={"protocol": {"seeds": [0],
+                                                                                          "device_slots": ["a100"]}})
+    root = tmp_path / "slurm"
+    first = launch(spec, profile, root, STANDINS)
+    assert len(first["submitted"]) == 5
+    _, manifest = find_manifest("cap", root)
+    arrays: dict[str, int] = {}
+    for key, job in manifest["jobs"].items():
+        if key.startswith("train/"):
+            base = str(job["job_id"]).split("_")[0]
+            arrays[base] = arrays.get(base, 0) + 1
+    assert sorted(arrays.values()) == [2, 2], arrays
+    end = time.time() + 300
+    while True:
+        _, manifest = find_manifest("cap", root)
+        states = node_states(manifest, root)
+        assert sum(s["state"] in ("pending", "running") for s in states.values()) <= 5
+        if all(s["state"] == "done" for s in states.values()):
+            break
+        assert time.time() < end, states
+        assert not [k for k, s in states.items() if s["state"] in ("failed", "blocked")], states
+        launch(spec, profile, root, STANDINS)
+        time.sleep(1)
+    assert len(list(iter_run_dirs(root / "results"))) == 4

@@ -14,3 +14,9 @@ teachers:
 resources:
   cache: {gpus: 4, time_min: 120}
   train: {gpus: 4, cpus: 32, mem_gb: 320, time_min: 720}
+  # eval: one job evaluates one checkpoint once (seed x slot); sized by sweeps.resources.eval_budget:
+  # RoboCasa-GR1 (24 tasks x 20 episodes, limit 720):
+  # 345,600 control steps if every episode runs to its limit,
+  # at 5 steps/s per core on 16 cores, x1.25 for policy calls and resets = 90 min;
+  # memory: 1 GB per simulator process + 8 GB = 24 GB.
+  eval: {cpus: 16, mem_gb: 24, time_min: 90}

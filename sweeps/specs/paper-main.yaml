@@ -17,3 +17,9 @@ teachers:
 resources:
   cache: {gpus: 4, time_min: 120}
   train: {gpus: 4, cpus: 32, mem_gb: 320, time_min: 2880}
+  # eval: one job evaluates one checkpoint once (seed x slot); sized by sweeps.resources.eval_budget:
+  # LIBERO (4 suites x 10 tasks x 50 episodes, limits 220/280/300/520), the longer of its two
+  # benchmarks: 660,000 control steps if every episode runs to its limit,
+  # at 5 steps/s per core on 16 cores, x1.25 for policy calls and resets = 172 min;
+  # memory: 1 GB per simulator process + 8 GB = 24 GB.
+  eval: {cpus: 16, mem_gb: 24, time_min: 172}
