@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import shutil
 import socket
 import sys
 import time
@@ -69,8 +70,11 @@ class StageCall:
         with open(done.with_suffix(".attempts.jsonl"), "a") as f:  # one line per (re)start
             f.write(json.dumps(attempt) + "\n")
         result = self._job()
-        atomic_write_json(done, {"key": self.key, "result": _jsonable(result), "wall_s": time.time() - started,
-                                 **where_am_i()})
+        # a job of several tasks (data-parallel training, a sharded cache) is done when its rank 0 is:
+        # the other ranks finish their part earlier and must not mark the stage done for it
+        if job_tasks()[0] == 0:
+            atomic_write_json(done, {"key": self.key, "result": _jsonable(result), "wall_s": time.time() - started,
+                                     **where_am_i()})
         return result
 
     def checkpoint(self, *args, **kwargs):
@@ -99,24 +103,58 @@ class CacheStage:
     def __call__(self) -> dict[str, Any]:
         import dataclasses
 
+        from harness.cache import merge_caches
+        from harness.cache.writer import is_finished
         from harness.config import from_dict
         from harness.config_schema import RunConfig
         from harness.data.dataset import dataset_from_config
-        from harness.teachers.extract import build_cache, dataset_identity, with_clips
+        from harness.teachers.extract import build_cache, dataset_identity, shard_folder, with_clips
         from harness.teachers.registry import load_teacher
         from harness.train.distributed import resolve_device
 
+        if is_finished(self.out):
+            return {"cache": self.out}
+        rank, tasks, local = job_tasks()
         cfg = from_dict(RunConfig, self.config)
         if self.image_size:
             cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, image_size=self.image_size))
         ds = dataset_from_config(cfg)
         teacher = load_teacher(self.teacher, self.weights, cfg.model.views, layer=self.layer,
                                clip_frames=self.clip_frames)
-        teacher.to(resolve_device(self.device, 0))
+        teacher.to(resolve_device(self.device, local))  # task k of a node on its GPU k
         name, version = dataset_identity(cfg.data.dataset)
+        # N tasks (one per GPU) each build the shard (rank, N); rank 0 merges once every shard is done.
+        # Shards resume on their own, so a requeued job redoes only what no task had committed.
         build_cache(self.out, teacher, with_clips(ds, teacher.info.clip_frames), cfg.model.views, dataset=name,
-                    dataset_version=version, dtype=self.dtype, progress=False)
-        return {"cache": self.out}
+                    dataset_version=version, dtype=self.dtype, shard=(rank, tasks), progress=False)
+        if tasks == 1:
+            return {"cache": self.out}
+        shards = [shard_folder(Path(self.out), (i, tasks)) for i in range(tasks)]
+        if rank != 0:
+            return {"cache": self.out, "shard": rank}
+        deadline = time.time() + SHARD_WAIT_S
+        while not all(is_finished(p) for p in shards):
+            if time.time() > deadline:
+                late = [str(p) for p in shards if not is_finished(p)]
+                raise ThawError(f"cache shards unfinished after {SHARD_WAIT_S} s: {', '.join(late)}")
+            time.sleep(2)
+        merge_caches(shards, self.out)
+        shutil.rmtree(shards[0].parent, ignore_errors=True)  # the merged cache holds every row; free the disk
+        return {"cache": self.out, "shards": tasks}
+
+
+SHARD_WAIT_S = 24 * 3600  # rank 0 waits for its sibling tasks at most this long (they run in the same job)
+
+
+def job_tasks() -> tuple[int, int, int]:
+    """(global rank, number of tasks, local rank) of this process in its submitit job; (0, 1, 0) outside one."""
+    try:
+        import submitit
+
+        env = submitit.JobEnvironment()
+        return int(env.global_rank), int(env.num_tasks), int(env.local_rank)
+    except (ImportError, RuntimeError):
+        return 0, 1, 0
 
 
 class TrainStage:
