@@ -213,7 +213,9 @@ def test_a_multi_gpu_training_stage_runs_one_task_per_gpu(tmp_path):
     train = profile.resources("train", None, {"train": {"gpus": 4, "nodes": 2}})
     params = executor_params(train, "t", [])
     assert (params["tasks_per_node"], params["gpus_per_node"], params["nodes"]) == (4, 4, 2)
-    assert "tasks_per_node" not in executor_params(profile.resources("cache", None, {"cache": {"gpus": 4}}), "c", [])
+    # a cache job builds one shard per GPU too; evaluation and aggregation keep one task
+    assert executor_params(profile.resources("cache", None, {"cache": {"gpus": 4}}), "c", [])["tasks_per_node"] == 4
+    assert "tasks_per_node" not in executor_params(profile.resources("eval", "a100", {"eval": {"gpus": 2}}), "e", [])
     explicit = profile.resources("train", None, {"train": {"gpus": 4, "tasks_per_node": 1}})
     assert executor_params(explicit, "t", [])["tasks_per_node"] == 1
     cells = plan_cells(load_spec("paper-main"))
