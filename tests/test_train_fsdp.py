@@ -43,7 +43,8 @@ def _wait(procs):
 
 
 def _losses(run_dir):
-    return [json.loads(x)["loss"] for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [r["loss"] for r in rows if "loss" in r]
 
 
 def _cache(tmp_path, overrides):
@@ -99,3 +100,4 @@ def test_fsdp_two_ranks_killed_and_resumed_equal_one_process_with_accumulation(t
     assert list(a) == list(b) and not any(k.startswith("projector.") for k in b)
     for k in a:
         torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-5, msg=k)
+
