@@ -10,7 +10,7 @@ from harness.teachers.base import Teacher
 # name -> (what it is, default layer); the paper's three teachers and the harness's own two
 TEACHERS = {
     "cosmos3-nano": ("Qwen3-VL-architecture reasoner, LM layer image tokens mean-pooled per view", 24),
-    "vjepa2-ac": ("V-JEPA 2 predictor pre-projection hidden, present tubelet pooled per view", "predictor_norm"),
+    "vjepa2-ac": ("V-JEPA 2-AC action-conditioned predictor hidden, present frame pooled per view", "predictor_norm"),
     "fast-wam": ("Wan2.2-style video DiT, frame-0 hidden state at a middle layer, pooled per view", 15),
     "thaw-wm": ("harness-trained action-conditioned world model, encoder latent per view", "latent"),
     "thaw-control": ("harness-trained same-size autoencoder (no future target), encoder latent", "latent"),
@@ -31,7 +31,7 @@ def load_teacher(name: str, weights: str | Path, views, layer=None, clip_frames:
     if name == "vjepa2-ac":
         from harness.teachers.vjepa2 import VJEPA2Teacher
 
-        return VJEPA2Teacher.from_pretrained(weights, clip_frames=clip_frames)
+        return VJEPA2Teacher.from_pretrained(weights, clip_frames=clip_frames, layer=layer)
     if name == "fast-wam":
         from harness.teachers.fast_wam import FastWAMTeacher
 
