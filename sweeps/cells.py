@@ -108,6 +108,10 @@ def _cache_key(spec: SweepSpec, cfg: RunConfig, where: str) -> CacheKey | None:
         listed = ", ".join(spec.teachers) or "none"
         raise SpecError(f"{where}: needs teacher '{teacher}', but the spec's teachers: lists {listed}")
     t = spec.teachers[teacher]
+    if teacher == "vjepa2-ac":  # D_t is the checkpoint's predictor width: a spec declaring another fails here
+        from harness.teachers.vjepa2 import check_declared_dim
+
+        check_declared_dim(t["weights"], cfg.align.teacher_dim, where)
     body = {"teacher": teacher, "weights": t["weights"], "layer": t.get("layer"),
             "clip_frames": int(t.get("clip_frames", 1)), "image_size": int(t.get("image_size", cfg.model.image_size)),
             "dtype": str(t.get("dtype", "float16")), "dataset": cfg.data.dataset, "views": list(cfg.model.views),

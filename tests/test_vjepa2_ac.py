@@ -130,3 +130,18 @@ def test_a_declared_d_t_other_than_the_checkpoints_fails_at_plan_time(ac_dir, tm
     with pytest.raises(ThawError, match=f"cell teacher=vjepa2-ac: align.teacher_dim=1024 but the vjepa2-ac "
                                         f"checkpoint in .* is {WIDTH} wide"):
         check_declared_dim(ac_dir, 1024, "cell teacher=vjepa2-ac")
+
+
+def test_planning_a_spec_that_declares_another_d_t_fails_in_one_line(ac_dir, tmp_path):
+    import yaml
+
+    from sweeps.cells import plan_cells
+    from sweeps.spec import load_spec, resolve_spec_path
+
+    body = yaml.safe_load(resolve_spec_path("paper-teacher").read_text())  # declares the paper's D_t 1024
+    body["teachers"]["vjepa2-ac"]["weights"] = str(ac_dir)
+    path = tmp_path / "teacher.yaml"
+    path.write_text(yaml.safe_dump(body))
+    with pytest.raises(ThawError, match=f"cell teacher=vjepa2-ac: align.teacher_dim=1024 but .* is {WIDTH} wide") as exc:
+        plan_cells(load_spec(path))
+    assert "\n" not in str(exc.value)
