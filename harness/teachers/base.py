@@ -31,6 +31,7 @@ class TeacherInfo:
     clip_frames: int = 1  # T of `clip` it wants (1: the current frame only)
     weights: str = ""  # digest of the weights folder (config + file sizes), for the fingerprint
     version: str = "1"  # bump when the feature extraction code changes what it returns
+    text: str = ""  # how the instruction is read, where a teacher can read it ("" for teachers that never do)
 
     def to_dict(self) -> dict:
         return asdict(self)

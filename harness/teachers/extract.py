@@ -36,7 +36,8 @@ def fingerprint(teacher: Teacher, views, dataset: str, dataset_version: str, dty
     info = teacher.info
     return {"dataset": dataset, "dataset_version": dataset_version, "teacher": info.name, "layer": info.layer,
             "views": list(views), "teacher_dim": info.dim, "dtype": dtype, "clip_frames": info.clip_frames,
-            "teacher_weights": info.weights, "code_version": code_version(teacher)}
+            "teacher_weights": info.weights, "code_version": code_version(teacher),
+            **({"text": info.text} if info.text else {})}  # absent for teachers that never read text
 
 
 def parse_shard(text: str) -> tuple[int, int]:
