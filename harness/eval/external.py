@@ -71,20 +71,17 @@ def check_interface(meta: dict[str, Any], benchmark: str) -> None:
                         f"{list(reg.views)}")
 
 
-THREAD_VARS = ("LP_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
-
-
 def client_env(clients: int = 1) -> dict[str, str]:
     """A client's environment: ours, less an empty CUDA_VISIBLE_DEVICES (what submitit's local jobs
     without GPUs set), which robosuite's EGL renderer would parse as a device list and fail on, and
-    with its share of this job's cores for every thread pool. Mesa's llvmpipe renderer (LP_*) and
-    the BLAS pools otherwise each start one thread per core in every client, and N clients then
-    fight over the cores they should split."""
+    with its share of this job's cores for every thread pool (harness.sim.cpu_share): Mesa's
+    llvmpipe and the BLAS pools otherwise size themselves to the whole machine in every client."""
+    from harness.sim import cpu_share
+
     env = dict(os.environ)
     if env.get("CUDA_VISIBLE_DEVICES", None) == "":
         del env["CUDA_VISIBLE_DEVICES"]
-    share = str(max(1, len(os.sched_getaffinity(0)) // clients))
-    env.update(dict.fromkeys(THREAD_VARS, share))
+    env.update(cpu_share.thread_env(cpu_share.threads_per_process(clients)))
     return env
 
 
