@@ -234,7 +234,9 @@ def test_a_failing_squeue_neither_fails_nor_resubmits_live_jobs(cluster, assets,
 def test_sigterm_during_sbatch_leaves_no_unrecorded_job(cluster, assets, tmp_path):
     import signal
 
-    bin_dir = _shim(tmp_path / "bin", "sbatch", f'touch {tmp_path}/in-flight; sleep 3; exec /usr/bin/sbatch "$@"')
+    # slow real submissions; the pre-flight's `sbatch --test-only` (which queues nothing) passes straight through
+    bin_dir = _shim(tmp_path / "bin", "sbatch", '[ "$1" = --test-only ] && exec /usr/bin/sbatch "$@"\n'
+                    f'touch {tmp_path}/in-flight; sleep 3; exec /usr/bin/sbatch "$@"')
     spec = _standin_spec(tmp_path, assets, "sb")
     root = tmp_path / "slurm"
     env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "THAW_STANDIN_SLEEP": "60"}
