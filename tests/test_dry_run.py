@@ -35,7 +35,8 @@ def test_paper_main_dry_run_on_the_local_profile(tmp_path, monkeypatch, capsys):
                  "--table", "II"]) == 0
     for table in ("I", "II"):
         md = (tmp_path / "dry" / f"table_{table}.md").read_text()
-        assert "DRY RUN" in md.splitlines()[0] and "(n=4)" in md
+        # the local profile's two slots are one machine: its 4 protocol runs are 2 replicates
+        assert "DRY RUN" in md.splitlines()[0] and "(n=2 of 4)" in md
         assert "DRY RUN" in (tmp_path / "dry" / f"table_{table}.tex").read_text()
 
 
