@@ -14,10 +14,11 @@ VIEWS = ("agentview", "wrist")
 def _batch(n=2, size=64, seed=0):
     g = torch.Generator().manual_seed(seed)
     return {"images": torch.randint(0, 256, (n, len(VIEWS), size, size, 3), dtype=torch.uint8, generator=g),
+            "actions": torch.randn(n, 4, 7, generator=g), "state": torch.randn(n, 7, generator=g),  # vjepa2-ac reads them
             "instruction": ["pick up the cube"] * n}
 
 
-@pytest.mark.parametrize("name, layer", [("cosmos3-nano", 1), ("fast-wam", 2)])
+@pytest.mark.parametrize("name, layer", [("cosmos3-nano", 1), ("fast-wam", 2), ("vjepa2-ac", None)])
 def test_teacher_to_device_moves_modules_and_inputs(tmp_path, name, layer):
     save_tiny_teacher(name, tmp_path / name, image_size=64)
     teacher = load_teacher(name, tmp_path / name, VIEWS, layer=layer)

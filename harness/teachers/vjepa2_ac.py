@@ -213,7 +213,11 @@ def load_predictor(folder: str | Path) -> ACPredictor:
     path = checkpoint_file(folder)
     state = _released_state_dict(path)
     model = ACPredictor(read_config(folder, state))
-    result = model.load_state_dict(state, strict=False)
+    try:
+        result = model.load_state_dict(state, strict=False)
+    except RuntimeError as exc:  # shapes off the layout (e.g. a state width other than the action width)
+        first = str(exc).splitlines()[1].strip() if "\n" in str(exc) else str(exc)
+        raise ThawError(f"'{path}' does not match the V-JEPA 2-AC predictor layout: {first}") from None
     if result.missing_keys or result.unexpected_keys:
         raise ThawError(f"'{path}' does not match the V-JEPA 2-AC predictor layout: missing "
                         f"{result.missing_keys[:3]}, unexpected {result.unexpected_keys[:3]}")
