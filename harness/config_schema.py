@@ -124,7 +124,7 @@ class TrainConfig:
     precision: Literal["fp32", "bf16"] = "fp32"
     # data parallelism over the processes of a multi-GPU job: "ddp" replicates the student on every
     # rank; "fsdp" (FSDP2) shards its parameters, gradients and optimizer state over the ranks (what
-    # a 4B student needs on 80 GB cards). Both compute the same steps; checkpoints are interchangeable.
+    # a 4B student needs on 80 GB cards). Both compute the same steps and write the same checkpoint layout.
     strategy: Literal["ddp", "fsdp"] = "ddp"
     log_every: int = 10
     # held-out validation: a seeded fraction of trajectories never trained on; every val_every
