@@ -108,11 +108,13 @@ def build_teachers(spec_path: Path, dims: dict[str, int]) -> list[Path]:
     from harness.teachers.tiny import save_tiny_teacher
 
     spec = load_spec(spec_path)
+    # V-JEPA2-AC reads the robot state: post-trained on the benchmark, its state encoder is that wide
+    states = {c.cache.teacher: int(c.get("model.head.state_dim")) for c in plan_cells(spec) if c.cache is not None}
     made = []
     for name, dim in dims.items():
         folder = Path(spec.teachers[name]["weights"])
         if not (folder / ".complete").is_file():
-            save_tiny_teacher(name, folder, image_size=TEACHER_IMAGE_SIZE, dim=dim)
+            save_tiny_teacher(name, folder, image_size=TEACHER_IMAGE_SIZE, dim=dim, state_dim=states.get(name))
             (folder / ".complete").write_text("")
         made.append(folder)
     return made

@@ -10,10 +10,12 @@ from harness.errors import ThawError
 
 
 def save_tiny_teacher(name: str, out: str | Path, image_size: int = 64, seed: int = 0, dim: int | None = None,
-                      text_encoder: bool = False) -> Path:
+                      text_encoder: bool = False, state_dim: int | None = None) -> Path:
     """`dim`: the per-view feature width D_t the teacher gives (None: its tiny default), so a dry run
     caches features exactly as wide as the paper's teacher gives them. `text_encoder`: give Fast-WAM a
-    tiny umT5 text encoder and tokenizer (without one it reads a zero text token, and says so)."""
+    tiny umT5 text encoder and tokenizer (without one it reads a zero text token, and says so).
+    `state_dim`: V-JEPA2-AC's robot-state width, as if post-trained on a dataset with that state
+    (None: the published 7, its action width)."""
     out = Path(out)
     torch.manual_seed(seed)
     if name == "cosmos3-nano":
@@ -35,7 +37,7 @@ def save_tiny_teacher(name: str, out: str | Path, image_size: int = 64, seed: in
         width = dim or 24
         heads = 16 if width % 16 == 0 and width // 16 >= 6 else 2
         pc = ACPredictorConfig(embed_dim=32, width=width, depth=2, mlp_hidden=2 * width, action_dim=7,
-                               num_heads=heads, img_size=image_size, patch_size=16)
+                               num_heads=heads, img_size=image_size, patch_size=16, state_dim=state_dim)
         save_released(ACPredictor(pc), out)
         return out
     if name == "fast-wam":

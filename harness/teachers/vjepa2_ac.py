@@ -38,6 +38,9 @@ class ACPredictorConfig:
     mlp_hidden: int
     action_dim: int  # 7: end-effector position, orientation, gripper
     num_heads: int = 16
+    # the robot state's width: the published checkpoint's is its action width (7); one post-trained
+    # on a target dataset reads that dataset's state (LIBERO: 8), so it is read from the checkpoint
+    state_dim: int | None = None
     img_size: int = 256
     patch_size: int = 16
     ln_eps: float = 1e-6
@@ -140,7 +143,7 @@ class ACPredictor(nn.Module):
         self.cfg = cfg
         self.predictor_embed = nn.Linear(cfg.embed_dim, cfg.width)
         self.action_encoder = nn.Linear(cfg.action_dim, cfg.width)
-        self.state_encoder = nn.Linear(cfg.action_dim, cfg.width)
+        self.state_encoder = nn.Linear(cfg.state_dim or cfg.action_dim, cfg.width)
         # in the released layout though unused there (use_extrinsics=False): kept so the load is strict
         self.extrinsics_encoder = nn.Linear(cfg.action_dim - 1, cfg.width)
         self.predictor_blocks = nn.ModuleList(ACBlock(cfg) for _ in range(cfg.depth))
@@ -196,6 +199,7 @@ def read_config(folder: str | Path, state: dict[str, torch.Tensor] | None = None
     try:
         width, embed_dim = state["predictor_embed.weight"].shape
         action_dim = state["action_encoder.weight"].shape[1]
+        state_dim = state["state_encoder.weight"].shape[1]
         mlp_hidden = state["predictor_blocks.0.mlp.fc1.weight"].shape[0]
     except KeyError as exc:
         raise ThawError(f"'{folder}': the predictor state dict lacks {exc.args[0]}; not the V-JEPA 2-AC layout") from None
@@ -206,7 +210,8 @@ def read_config(folder: str | Path, state: dict[str, torch.Tensor] | None = None
     if unknown:
         raise ThawError(f"{side}: unknown keys {sorted(unknown)} (valid: num_heads, img_size, patch_size)")
     return ACPredictorConfig(embed_dim=int(embed_dim), width=int(width), depth=depth, mlp_hidden=int(mlp_hidden),
-                             action_dim=int(action_dim), **{k: int(v) for k, v in extra.items()})
+                             action_dim=int(action_dim), state_dim=int(state_dim),
+                             **{k: int(v) for k, v in extra.items()})
 
 
 def load_predictor(folder: str | Path) -> ACPredictor:

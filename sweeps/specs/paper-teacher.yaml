@@ -16,7 +16,7 @@ protocol: {seeds: [0, 1], device_slots: [a100, rtx5090]}
 teachers:
   cosmos3-nano: {weights: weights/Cosmos3-Nano-reasoner, layer: 24, image_size: 224}
   fast-wam: {weights: weights/Fast-WAM, layer: 15, image_size: 224}
-  vjepa2-ac: {weights: weights/vjepa2-ac-libero, image_size: 256, clip_frames: 4}
+  vjepa2-ac: {weights: weights/vjepa2-ac-libero, image_size: 256, clip_frames: 1}
 resources:
   cache: {gpus: 4, time_min: 240}
   train: {gpus: 4, cpus: 32, mem_gb: 320, time_min: 2880}

@@ -13,4 +13,4 @@ protocol: {seeds: [0, 1], device_slots: [a100, rtx5090]}
 teachers:
   cosmos3-nano: {weights: weights/tiny-cosmos3-nano, layer: 1, image_size: 64}
   fast-wam: {weights: weights/tiny-fast-wam, layer: 2, image_size: 64}
-  vjepa2-ac: {weights: weights/tiny-vjepa2-ac, image_size: 64, clip_frames: 4}
+  vjepa2-ac: {weights: weights/tiny-vjepa2-ac, image_size: 64, clip_frames: 1}
