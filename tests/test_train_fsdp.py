@@ -101,3 +101,28 @@ def test_fsdp_two_ranks_killed_and_resumed_equal_one_process_with_accumulation(t
     for k in a:
         torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-5, msg=k)
 
+
+def test_a_ddp_run_resumes_under_fsdp(tmp_path):
+    """train.strategy is result-neutral: a run killed on 2 DDP ranks resumes on 2 FSDP ranks and
+    ends where an uninterrupted one-process run ends; held-out validation samples through the
+    sharded policy."""
+    overrides = [*RUN, "align.weight=0", "train.val_fraction=0.25", "train.val_every=4", "train.val_samples=4"]
+    full = tmp_path / "full"
+    _wait([_worker(full, overrides)])
+    run = tmp_path / "run"
+    procs = _two_ranks(run, overrides)
+    deadline = time.time() + 180
+    while time.time() < deadline and all(p.poll() is None for p in procs):
+        if (run / "metrics.jsonl").is_file() and len(_losses(run)) >= 3:
+            break
+        time.sleep(0.01)
+    for p in procs:
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+    assert not (run / "done.json").exists(), "the run finished before it could be killed"
+    _wait(_two_ranks(run, [*overrides, "train.strategy=fsdp"]))
+    summary = json.loads((run / "done.json").read_text())
+    assert all(r["resumed_from"] > 0 for r in summary["ranks"])
+    torch.testing.assert_close(_losses(run), _losses(full), rtol=1e-5, atol=1e-6)
+    assert summary["val_action_mse"] == pytest.approx(json.loads((full / "done.json").read_text())["val_action_mse"],
+                                                      rel=1e-4)

@@ -48,6 +48,11 @@ class DiTBlock(nn.Module):
         h = self.norm3(x) * (1 + s2) + b2
         return x + g2 * self.mlp(h)
 
+    def modulation(self, cond: torch.Tensor) -> torch.Tensor:
+        """adaLN-zero's shift/scale/gate of the time embedding cond [..., d] -> [..., 6d]. A method, not a
+        call of `ada` from outside, so a sharded block (FSDP) gathers its weights for it."""
+        return self.ada(cond)
+
     def context_kv(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Cross-attention keys and values of the backbone context [B, L, d] -> 2 x [B, heads, L, d/heads].
 
@@ -123,7 +128,7 @@ class FlowActionHead(nn.Module):
         whole batch), the state token, and each block's cross-attention keys and values."""
         taus = torch.tensor([1.0 - i * (1.0 / steps) for i in range(steps)], device=context.device)
         cond = self.time_mlp(time_embedding(taus, self.cfg.hidden))  # [steps, d]
-        modulation = [block.ada(cond) for block in self.blocks]  # per block: [steps, 6d]
+        modulation = [block.modulation(cond) for block in self.blocks]  # per block: [steps, 6d]
         kv = [block.context_kv(context) for block in self.blocks]
         attend = (context_mask != 0)[:, None, None, :]
         state_token = self.state_encoder(state.float()).unsqueeze(1)

@@ -58,8 +58,13 @@ def shard(policy: nn.Module, info: DistInfo, precision: str) -> nn.Module:
     # the root's inputs are the raw batch: its float actions/state are targets, never cast to bf16
     root_mp = MixedPrecisionPolicy(param_dtype=blocks_mp.param_dtype, reduce_dtype=blocks_mp.reduce_dtype,
                                    cast_forward_inputs=False)
+    from harness.models.action_head import DiTBlock
+
     for block in block_modules(policy):
         fully_shard(block, mesh=mesh, mp_policy=blocks_mp)
+        if isinstance(block, DiTBlock):  # sampling calls these, not forward: each gathers the block's weights
+            for method in ("modulation", "context_kv", "step"):
+                register_fsdp_forward_method(block, method)
     fully_shard(policy, mesh=mesh, mp_policy=root_mp)
     # validation samples actions through predict_action, not forward: it unshards the root too
     register_fsdp_forward_method(policy, "predict_action")
