@@ -91,7 +91,8 @@ def frames(run_rows: list[dict[str, Any]], episode_rows: list[dict[str, Any]],
 
 def load_results(root: str | Path, include_incomplete: bool = False, collapse: bool = True) -> Results:
     """Every run under `root`. Eval runs whose record says incomplete are left out by default,
-    because a half-finished evaluation would bias its run's rate. Eval runs on identical hardware
+    because a half-finished evaluation would bias its run's rate; so are the shard slices of a sharded
+    evaluation (BASE-shardKofN), whose merged run is BASE. Eval runs on identical hardware
     are one replicate (analysis.replicates) unless `collapse` is False."""
     from analysis.trials import read_trials
 
@@ -99,6 +100,8 @@ def load_results(root: str | Path, include_incomplete: bool = False, collapse: b
     run_rows, episode_rows = [], []
     for folder in store.iter_run_dirs(root):
         run = store.read_run(folder)
+        if run.kind == "eval" and store.SHARD_RUN.match(run.run_id):
+            continue  # a slice of an evaluation: its episodes are in the merged run (or it is not finished)
         ev = store.read_eval(folder) if run.kind == "eval" else None
         if ev is not None and not ev.complete and not include_incomplete:
             continue

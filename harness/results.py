@@ -62,6 +62,9 @@ SCHEMA = 1
 RUN_FILE, EVAL_FILE, EPISODES_FILE, TRIALS_FILE = "run.json", "eval.json", "episodes.jsonl", "trials.jsonl"
 KINDS = ("train", "eval")
 RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+# one slice of a sharded evaluation (harness.eval.shards writes them, then merges them into BASE):
+# a part of a run, never a run of its own
+SHARD_RUN = re.compile(r"^(?P<base>.+)-shard(?P<i>\d+)of(?P<n>\d+)$")
 # Episode fields: name -> accepted Python types (None allowed where listed).
 EPISODE_FIELDS: dict[str, tuple[type, ...]] = {
     "task": (str,),

@@ -59,3 +59,16 @@ def test_identical_fingerprints_collapse_n_std_and_ci(tmp_path):
     assert "seeds x 2 device slots" in variance_report(two, "ckpt-base-0")
     md = recipe_report(one, GROUPS, "t").markdown(tmp_path)
     assert "| baseline | " in md and "| 4 | 1 |" in md and "Replication: 16 eval runs" in md
+
+
+def test_shard_slices_beside_their_merged_run_are_not_runs(tmp_path):
+    import shutil
+
+    _store(tmp_path, same_hardware=False)
+    base = "eval-base-0-s0-local-a"
+    for i in range(2):  # the slices a sharded evaluation leaves beside the run it merged into
+        shutil.copytree(tmp_path / base, tmp_path / f"{base}-shard{i}of2")
+        run = store.read_run(tmp_path / f"{base}-shard{i}of2")
+        store.write_run(tmp_path, store.RunRecord(**{**run.__dict__, "run_id": f"{base}-shard{i}of2"}))
+    res = load_results(tmp_path)
+    assert len(res.evals) == 16 and not res.evals["run_id"].str.contains("-shard").any()

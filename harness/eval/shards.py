@@ -16,7 +16,6 @@ is re-run.
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import asdict
 from pathlib import Path
 
@@ -25,7 +24,7 @@ from harness.errors import ThawError
 from harness.eval import records
 from harness.io import atomic_write_json
 
-SHARD = re.compile(r"^(?P<base>.+)-shard(?P<i>\d+)of(?P<n>\d+)$")
+SHARD = results.SHARD_RUN
 
 
 def shard_run_id(base: str, shard: int, shards: int) -> str:
