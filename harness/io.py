@@ -12,6 +12,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from harness.errors import ThawError
+
 # A name that becomes one folder: no separator (it would climb out of its root), no leading dot
 # ('..', or a folder hidden from listings), no control characters
 FOLDER_NAME = re.compile(r"^[^./\\\x00-\x1f][^/\\\x00-\x1f]*$")
@@ -19,8 +21,6 @@ FOLDER_NAME = re.compile(r"^[^./\\\x00-\x1f][^/\\\x00-\x1f]*$")
 
 def child_folder(root: str | Path, name: str, what: str) -> Path:
     """`root/name` for a user-given `name`, refused in one line when it would not stay inside root."""
-    from harness.errors import ThawError
-
     if not isinstance(name, str) or not FOLDER_NAME.match(name):
         raise ThawError(f"{what} {name!r} becomes a folder under '{root}': it may not contain '/' or '\\', "
                         "start with '.' or be empty")
@@ -30,8 +30,6 @@ def child_folder(root: str | Path, name: str, what: str) -> Path:
 def read_text(path: str | Path, what: str = "file") -> str:
     """A UTF-8 text file's content; a missing file, a folder or bytes that are not UTF-8 are one
     ThawError naming the file (a config saved in another encoding, a binary file given by mistake)."""
-    from harness.errors import ThawError
-
     path = Path(path)
     try:
         return path.read_text(encoding="utf-8")
@@ -46,8 +44,6 @@ def load_yaml(path: str | Path, what: str = "YAML file", error: type[Exception] 
     """A YAML file (safe loader: no Python objects); a syntax error is one line with its position."""
     import yaml
 
-    from harness.errors import ThawError
-
     text = read_text(path, what)
     try:
         return yaml.safe_load(text)
@@ -60,8 +56,6 @@ def load_yaml(path: str | Path, what: str = "YAML file", error: type[Exception] 
 
 def read_json_file(path: str | Path, what: str = "JSON file") -> Any:
     """A JSON file; invalid JSON is one ThawError naming the file and the position."""
-    from harness.errors import ThawError
-
     try:
         return json.loads(read_text(path, what))
     except json.JSONDecodeError as exc:
@@ -74,8 +68,6 @@ def load_safetensors(path: str | Path, what: str = "weights") -> dict:
     checks the header against the file size before reading any tensor)."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file
-
-    from harness.errors import ThawError
 
     path = Path(path)
     if not path.is_file():
@@ -94,8 +86,6 @@ def load_torch_state(path: str | Path, what: str = "training state") -> Any:
     import zipfile
 
     import torch
-
-    from harness.errors import ThawError
 
     path = Path(path)
     if not path.is_file():

@@ -44,11 +44,6 @@ def serialized(target: str | Path, timeout: float = 600.0):
         lock.release()
 
 
-def _refusal(target: Path, what: str) -> ThawError:
-    return ThawError(f"{what} '{target}' is being written by another process; wait for it to finish "
-                     "(or stop it), or write somewhere else")
-
-
 def acquire_claim(target: str | Path, what: str) -> None:
     """Claim `target` for this process until `release_claim` (or the process ends), or refuse."""
     target = Path(target).absolute()
@@ -60,7 +55,8 @@ def acquire_claim(target: str | Path, what: str) -> None:
     try:
         lock.acquire()
     except Timeout:
-        raise _refusal(target, what) from None
+        raise ThawError(f"{what} '{target}' is being written by another process; wait for it to finish "
+                        "(or stop it), or write somewhere else") from None
     _HELD[target] = lock
 
 

@@ -56,7 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import ThawError
-from harness.io import atomic_write_json, atomic_write_text, read_text
+from harness.io import atomic_write_json, atomic_write_text, read_json_file, read_text
 
 SCHEMA = 1
 RUN_FILE, EVAL_FILE, EPISODES_FILE, TRIALS_FILE = "run.json", "eval.json", "episodes.jsonl", "trials.jsonl"
@@ -96,9 +96,9 @@ def read_json(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise ResultsError(f"{path}: file not found")
     try:
-        data = json.loads(_text(path))
-    except json.JSONDecodeError as exc:
-        raise ResultsError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        data = read_json_file(path, "results file")
+    except ThawError as exc:
+        raise ResultsError(str(exc)) from None
     if not isinstance(data, dict):
         raise ResultsError(f"{path}: expected a JSON object, got {type(data).__name__}")
     return data

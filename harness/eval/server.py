@@ -56,14 +56,23 @@ def _short(value: Any) -> str:
     return text if len(text) <= 40 else f"{text[:37]}..."
 
 
+def _converts_exactly(arr: np.ndarray, dtype) -> bool:
+    """Whether `arr` becomes `dtype` without a value changing: integers within 0..255 for a uint8
+    image, any real number for a float32 state."""
+    if arr.dtype == dtype:
+        return True
+    if dtype == np.uint8:
+        return arr.dtype.kind in "iu" and arr.min() >= 0 and arr.max() <= 255
+    return arr.dtype.kind in "iuf"
+
+
 def _array(value: Any, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
     """`value` as an array of `shape`, refusing a wrong shape or a dtype that would not convert
     exactly (a float image, a string state) instead of casting it."""
     arr = value if isinstance(value, np.ndarray) else np.asarray(value)
     if arr.shape != shape:
         raise ValueError(f"{name} has shape {arr.shape}, the policy takes {shape} {np.dtype(dtype).name}")
-    if arr.dtype != dtype and not (arr.dtype.kind in "iu" and dtype == np.uint8 and arr.min() >= 0
-                                   and arr.max() <= 255) and not (arr.dtype.kind in "iuf" and dtype == np.float32):
+    if not _converts_exactly(arr, dtype):
         raise ValueError(f"{name} has dtype {arr.dtype}, the policy takes {np.dtype(dtype).name}")
     return arr.astype(dtype, copy=False)
 
