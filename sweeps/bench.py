@@ -4,8 +4,8 @@
 (2 seeds x 2 slots each), then times: spec parse, cell expansion + config validation + ids,
 graph building, manifest writing (atomic), manifest reading + node states (what `status` and a
 re-`launch` pay), and the launch's bookkeeping on the slurm profile: the sbatch calls it makes
-(arrays per stage and slot, cut below MaxArraySize), one journal line per call, one manifest
-write at the end. sbatch itself is not called: its cost is the cluster's.
+(one array per stage and role, lined up with its parents' arrays and cut below MaxArraySize),
+three journal lines per call (intent, ids, release), one manifest write at the end. sbatch itself is not called: its cost is the cluster's.
 """
 
 from __future__ import annotations
@@ -17,9 +17,18 @@ from pathlib import Path
 
 from sweeps.cells import plan_cells
 from sweeps.graph import STANDIN_TARGETS, build_graph, sweep_paths
-from sweeps.manifest import journal_path, new_manifest, nodes, read_manifest, record_jobs, write_manifest
+from sweeps.manifest import (
+    journal_path,
+    new_manifest,
+    nodes,
+    read_manifest,
+    record_intent,
+    record_jobs,
+    record_released,
+    write_manifest,
+)
 from sweeps.profiles import load_profile
-from sweeps.slurm import chunks, sibling_groups
+from sweeps.slurm import RANK, batches
 from sweeps.spec import parse_spec
 from sweeps.state import node_states
 
@@ -35,19 +44,25 @@ def synthetic_spec(cells: int) -> dict:
 
 
 def launch_bookkeeping(manifest: dict, path: Path, max_array_size: int) -> tuple[int, int, int, float]:
-    """(sbatch calls, largest array, journal bytes, seconds) of submitting every node: the journal lines
-    and the one manifest write a real launch makes, with made-up job ids in place of sbatch's."""
+    """(sbatch calls, largest array, journal bytes, seconds) of submitting every node: the calls
+    `sweeps.slurm.submit` makes (stage by stage, arrays lined up with their parents' arrays), their
+    journal lines and the one manifest write, with made-up job ids in place of sbatch's."""
     t0 = time.perf_counter()
     calls = largest = 0
-    size = 0
-    for _, members in sibling_groups(nodes(manifest)):
-        for part in chunks(members, max_array_size - 1):
+    states = {n.key: {"state": "not-submitted", "job_id": None, "log": None} for n in nodes(manifest)}
+    for stage in RANK:
+        for batch in batches([n for n in nodes(manifest) if n.stage == stage], states, max_array_size - 1):
             calls += 1
-            largest = max(largest, len(part))
+            largest = max(largest, len(batch.members))
+            token = f"t{calls}"
+            record_intent(path, manifest, token, f"thaw-bench-{token}", "logs/%j", [n.key for n in batch.members])
             records = {n.key: {"backend": "slurm", "job_id": f"{calls}_{i}", "folder": "logs/%j",
-                               "submitted": time.time(), "attempt": 1} for i, n in enumerate(part)}
+                               "submitted": time.time(), "attempt": 1} for i, n in enumerate(batch.members)}
+            for key, rec in records.items():
+                states[key] = {"state": "pending", "job_id": rec["job_id"], "log": None}
             manifest["jobs"].update(records)
-            record_jobs(path, records)
+            record_jobs(path, records, token, manifest)
+            record_released(path, manifest, token)
     size = journal_path(path).stat().st_size
     write_manifest(path, manifest)
     return calls, largest, size, time.perf_counter() - t0

@@ -54,12 +54,11 @@ def cmd_launch(args) -> int:
 
 
 def cmd_status(args) -> int:
-    from sweeps.launch import find_manifest
-    from sweeps.state import node_states
+    from sweeps.launch import current_states
     from sweeps.status import status_table
 
-    _, manifest = find_manifest(args.sweep, args.root)
-    print(status_table(manifest, node_states(manifest, args.root)))
+    manifest, states = current_states(args.sweep, args.root)
+    print(status_table(manifest, states))
     return 0
 
 

@@ -8,13 +8,16 @@ before the manifest is written or anything is submitted.
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from harness.errors import ThawError
+from harness.locks import serialized
 from sweeps import local, slurm
 from sweeps.cells import plan_cells
 from sweeps.graph import build_graph, sweep_paths
+from sweeps.ledger import borrow_shared_jobs, lend_shared_jobs
 from sweeps.manifest import merge_plan, new_manifest, read_manifest, write_manifest
 from sweeps.preflight import check_cluster
 from sweeps.profiles import load_profile
@@ -40,11 +43,34 @@ def check_targets(graph) -> None:
             raise SpecError(f"stage target '{target}' cannot be imported") from None
 
 
+SUBMIT_WAIT_S = 3600.0  # a concurrent launch of 10^4 cells takes minutes; wait for it rather than race it
+
+
+@contextmanager
+def submitting(root: str | Path):
+    """The results root's submission lock: one launcher at a time decides what to submit and records
+    it, so two sweeps launched at once that share a cell submit it once (the second sees the first's
+    job in the ledger and waits for it)."""
+    with serialized(submissions_lock(root), timeout=SUBMIT_WAIT_S):
+        yield
+
+
+def submissions_lock(root: str | Path) -> Path:
+    return sweep_paths(root, "-")["done"] / "submissions"
+
+
 def launch(spec_ref, profile_ref="local", root="runs/sweeps", targets=None) -> dict[str, Any]:
     spec, cells, profile, graph = plan(spec_ref, profile_ref, root, targets)
     check_targets(graph)
     if profile.backend == "slurm":
         check_cluster(graph, profile.settings())
+    with submitting(root):
+        return _launch(spec, cells, profile, graph, root)
+
+
+def _launch(spec, cells, profile, graph, root) -> dict[str, Any]:
+    from sweeps.adopt import adopt
+
     paths = sweep_paths(root, spec.name)
     manifest = new_manifest(spec, cells, profile, graph)
     if paths["manifest"].is_file():
@@ -54,6 +80,7 @@ def launch(spec_ref, profile_ref="local", root="runs/sweeps", targets=None) -> d
                             f"{old['profile']['backend']} backend; cancel it or use another --root")
         manifest = merge_plan(old, manifest)
         manifest["retried"] = old.get("retried", {})
+        manifest["intents"] = old.get("intents", {})
         if old.get("cancelled"):  # a launch after a cancel submits the cancelled work again
             manifest["history"] += [{"key": k, **v} for k, v in manifest["jobs"].items()
                                     if not Path(manifest["nodes"][k]["done_file"]).is_file()]
@@ -61,12 +88,20 @@ def launch(spec_ref, profile_ref="local", root="runs/sweeps", targets=None) -> d
                                 if Path(manifest["nodes"][k]["done_file"]).is_file()}
     paths["sweep"].mkdir(parents=True, exist_ok=True)
     write_manifest(paths["manifest"], manifest)
-    states = node_states(manifest, root)
+    if profile.backend == "slurm":
+        adopt(manifest, paths["manifest"])  # what a launcher killed mid-sbatch left, before anything is decided
+        own = dict(manifest["jobs"])
+        states = borrow_shared_jobs(manifest, root)
+        if manifest["jobs"] != own:  # `status` from any shell shows the borrowed jobs
+            write_manifest(paths["manifest"], manifest)
+    else:
+        states = node_states(manifest, root)
     counts: dict[str, int] = {}
     for s in states.values():
         counts[s["state"]] = counts.get(s["state"], 0) + 1
     if profile.backend == "slurm":
         submitted = slurm.submit(manifest, root, paths["manifest"], states)
+        lend_shared_jobs(manifest, root, submitted)
         runner = None
     else:
         submitted = [k for k, s in states.items() if s["state"] == "not-submitted"]
@@ -86,6 +121,22 @@ def find_manifest(sweep_ref: str, root: str | Path) -> tuple[Path, dict[str, Any
     if not path.is_file():
         raise SpecError(f"no launched sweep '{sweep_ref}' under {Path(root).resolve()} (launch it first)")
     return path, read_manifest(path)
+
+
+def current_states(sweep_ref: str, root="runs/sweeps") -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """The manifest and its node states, for `status`: a launcher's unfinished submission is adopted
+    first, unless a launch holds the root's submission lock right now (then it is that launch's)."""
+    from sweeps.adopt import adopt
+
+    path, manifest = find_manifest(sweep_ref, root)
+    if manifest["profile"]["backend"] == "slurm" and manifest.get("intents"):
+        try:
+            with serialized(submissions_lock(root), timeout=0):
+                path, manifest = find_manifest(sweep_ref, root)
+                adopt(manifest, path)
+        except ThawError:
+            pass
+    return manifest, node_states(manifest, root)
 
 
 def retry(sweep_ref: str, root="runs/sweeps") -> dict[str, Any]:

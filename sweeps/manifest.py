@@ -2,10 +2,16 @@
 
     {"schema": 1, "sweep": ..., "spec": path, "spec_digest": ..., "profile": {...},
      "cells": {id: {"name", "labels", "cache"}}, "nodes": {key: Node.as_dict()},
-     "jobs": {key: {"backend", "job_id", "folder", "submitted", "attempt"}}, "history": [...]}
+     "jobs": {key: {"backend", "job_id", "folder", "submitted", "attempt"}}, "history": [...],
+     "intents": {token: {"keys", "name", "folder", "jobs"}}}
 
 `status` reads it from any shell; `launch` reads it to submit only what is neither done nor
 live. Writes go through a temp file + rename, so a killed launcher leaves the previous manifest.
+
+Each sbatch call is a small transaction in the append-only journal: an intent (its token, job name
+and keys, in array order) before the call, the job ids after it, and a release once the held jobs
+may start. An intent still open when the manifest is read is a launcher killed mid-call; what it
+left is found by its job name and adopted (sweeps.adopt).
 """
 
 from __future__ import annotations
@@ -53,20 +59,55 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
                 entry = json.loads(line)
             except json.JSONDecodeError:  # a line torn by a kill mid-append: its sbatch is the last one
                 continue
-            for key, job in entry["jobs"].items():
-                old = data["jobs"].get(key)
-                if old and old.get("job_id") != job.get("job_id"):
-                    data["history"].append({"key": key, **old})
-                data["jobs"][key] = job
+            apply_entry(data, entry)
     return data
 
 
-def record_jobs(path: str | Path, jobs: dict[str, dict[str, Any]]) -> None:
-    """Append one sbatch call's job records to the journal, on disk before this returns."""
+def apply_entry(data: dict[str, Any], entry: dict[str, Any]) -> None:
+    """One journal line into the manifest: an intent opens, job ids are recorded, a release closes it."""
+    intents = data.setdefault("intents", {})
+    if "intent" in entry and "keys" in entry:
+        intents[entry["intent"]] = {"keys": entry["keys"], "name": entry["name"], "folder": entry["folder"],
+                                    "jobs": None}
+    for key, job in entry.get("jobs", {}).items():
+        old = data["jobs"].get(key)
+        if old and old.get("job_id") != job.get("job_id"):
+            data["history"].append({"key": key, **old})
+        data["jobs"][key] = job
+    if "jobs" in entry and entry.get("intent") in intents:
+        intents[entry["intent"]]["jobs"] = sorted({str(j["job_id"]).partition("_")[0] for j in entry["jobs"].values()})
+    if "released" in entry:
+        intents.pop(entry["released"], None)
+
+
+def _append(path: str | Path, entry: dict[str, Any]) -> None:
     with open(journal_path(path), "a") as f:
-        f.write(json.dumps({"jobs": jobs}) + "\n")
+        f.write(json.dumps(entry) + "\n")
         f.flush()
         os.fsync(f.fileno())
+
+
+def record_intent(path: str | Path, manifest: dict[str, Any], token: str, name: str, folder: str,
+                  keys: list[str]) -> None:
+    """Before an sbatch call: what it is about to submit, on disk before sbatch runs."""
+    entry = {"intent": token, "name": name, "folder": folder, "keys": keys}
+    _append(path, entry)
+    apply_entry(manifest, entry)
+
+
+def record_jobs(path: str | Path, jobs: dict[str, dict[str, Any]], token: str | None = None,
+                manifest: dict[str, Any] | None = None) -> None:
+    """Append one sbatch call's job records to the journal, on disk before this returns."""
+    entry: dict[str, Any] = {"jobs": jobs, **({"intent": token} if token else {})}
+    _append(path, entry)
+    if manifest is not None:  # idempotent where the caller has put the jobs in already
+        apply_entry(manifest, entry)
+
+
+def record_released(path: str | Path, manifest: dict[str, Any], token: str) -> None:
+    """The call's held jobs were released: its transaction is closed."""
+    _append(path, {"released": token})
+    apply_entry(manifest, {"released": token})
 
 
 def write_manifest(path: str | Path, manifest: dict[str, Any]) -> None:

@@ -1,12 +1,15 @@
 """SLURM backend: submit-and-exit through submitit.
 
-Siblings (same stage, resources and parents) go out as one job array (`executor.batch()`);
-stages are chained with `--dependency=afterok:<parent ids>` plus `--kill-on-invalid-dep=yes`,
-so the children of a failed job leave the queue instead of pending forever. A parent that is
-already done adds no dependency; a parent that failed keeps its children unsubmitted (blocked).
-Training is requeued on preemption/timeout through StageCall.checkpoint (submitit's hook).
-Each array is recorded in the manifest right after sbatch returns, with SIGINT/SIGTERM/SIGHUP
-held off in between, so killing the launching shell cannot lose a submitted job.
+Jobs go out as job arrays (`executor.batch()`), stage by stage: the nodes of one role across cells
+(every cell's training; every cell's evaluation for one seed and slot) form one array whose task i
+waits for task i of its parents' arrays (`--dependency=aftercorr`); what cannot line up goes out
+with its siblings (same stage, resources and parents) under `afterok:<parent ids>`. Both with
+`--kill-on-invalid-dep=yes`, so the children of a failed job leave the queue instead of pending
+forever. A parent that is already done adds no dependency; a parent that failed keeps its children
+unsubmitted (blocked). Training is requeued on preemption/timeout through StageCall.checkpoint
+(submitit's hook). Each call is queued held and released once its ids are in the journal, with
+SIGINT/SIGTERM/SIGHUP held off in between, so killing the launching shell cannot lose a job, and a
+SIGKILL leaves held jobs that the next launch or status adopts (sweeps.adopt).
 """
 
 from __future__ import annotations
@@ -14,12 +17,14 @@ from __future__ import annotations
 import signal
 import threading
 import time
+import uuid
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from sweeps.graph import Node, job_log_folder, tidy_log_folder
-from sweeps.manifest import nodes, record_jobs, write_manifest
+from sweeps.manifest import nodes, record_intent, record_jobs, record_released, write_manifest
 from sweeps.spec import SpecError
 from sweeps.stages import StageCall
 
@@ -53,9 +58,10 @@ def signals_held():
             signal.raise_signal(s)
 
 
-def executor_params(res: dict[str, Any], name: str, dep_ids: list[str],
-                    settings: dict[str, Any] | None = None) -> dict[str, Any]:
-    """submitit parameters for one job (or array) of these resources; `settings` are the profile's."""
+def executor_params(res: dict[str, Any], name: str, dependency: str | None,
+                    settings: dict[str, Any] | None = None, hold: bool = False) -> dict[str, Any]:
+    """submitit parameters for one job (or array) of these resources; `settings` are the profile's;
+    `hold`: queued held, to start once released."""
     settings = settings or {}
     params: dict[str, Any] = {"timeout_min": int(res.get("time_min", 60)), "cpus_per_task": int(res.get("cpus", 1)),
                               "slurm_job_name": name, "slurm_signal_delay_s": 30,
@@ -80,24 +86,93 @@ def executor_params(res: dict[str, Any], name: str, dep_ids: list[str],
         params["slurm_account"] = res["account"]
     if res.get("qos"):
         params["slurm_qos"] = res["qos"]
-    extra: dict[str, Any] = {}
-    if dep_ids:
-        extra["dependency"] = "afterok:" + ":".join(dep_ids)
+    extra: dict[str, Any] = {"hold": True} if hold else {}
+    if dependency:
+        extra["dependency"] = dependency
         extra["kill-on-invalid-dep"] = "yes"
     if extra:
         params["slurm_additional_parameters"] = extra
     return params
 
 
-def sibling_groups(todo: list[Node]) -> list[tuple[str, list[Node]]]:
-    """Nodes that go out as one array (same stage, resources and parents), in pipeline order."""
-    groups: dict[str, list[Node]] = {}
-    for n in sorted(todo, key=lambda n: (RANK[n.stage], n.group, n.key)):
-        groups.setdefault(n.group, []).append(n)
-    return sorted(groups.items(), key=lambda g: (RANK[g[1][0].stage], g[0]))
+@dataclass
+class Batch:
+    """One sbatch call: its members (array task i is members[i]) and the dependency they share."""
+    members: list[Node]
+    dependency: str | None
 
 
-def chunks(members: list[Node], size: int) -> list[list[Node]]:
+def _live_parents(n: Node, states: dict[str, dict[str, Any]]) -> list[str] | None:
+    """The job ids of a node's parents still to finish; None if a parent is neither done nor live."""
+    ids = []
+    for d in n.deps:
+        st = states[d]["state"]
+        if st == "done":
+            continue
+        if st in ("pending", "running") and states[d]["job_id"]:
+            ids.append(str(states[d]["job_id"]))
+        else:
+            return None  # a failed/blocked/unsubmitted parent: do not submit, status shows why
+    return ids
+
+
+def _element(job_id: str) -> tuple[str, int] | None:
+    """'123_4' -> ('123', 4): a task of an array; None for a plain job."""
+    array, sep, index = job_id.partition("_")
+    return (array, int(index)) if sep and index.isdigit() else None
+
+
+def _role(n: Node) -> str:
+    """What a node is within its cell (an evaluation's seed and slot): nodes of one role across cells
+    form one array."""
+    return n.key.split("/", 2)[2] if n.stage == "eval" else ""
+
+
+def batches(todo: list[Node], states: dict[str, dict[str, Any]], chunk: int) -> list[Batch]:
+    """One stage's submittable nodes as sbatch calls.
+
+    A node whose live parents are all task i of their arrays becomes task i of an array with
+    `aftercorr` on those arrays (task i starts once task i of each parent array succeeded; a failed
+    parent task cancels only its own child): one array per role, resources and parent arrays,
+    whatever the number of cells, so 10^4 cells evaluate in a few calls per slot, not one per cell.
+    Nodes that cannot line up with their parents' indices (a parent that is one plain job, or a part
+    of a stage resubmitted on its own) go out with their siblings (same group: stage, resources,
+    parents) under `afterok` on the parents, cut below MaxArraySize."""
+    from sweeps.cells import digest
+
+    lined_up: dict[tuple, dict[int, tuple[Node, list[str]]]] = {}
+    siblings: dict[str, list[tuple[Node, list[str]]]] = {}
+    for n in sorted(todo, key=lambda n: n.key):
+        ids = _live_parents(n, states)
+        if ids is None:
+            continue
+        elements = [_element(i) for i in ids]
+        if ids and all(elements) and len({e[1] for e in elements}) == 1:
+            key = (_role(n), digest(n.resources, 8), tuple(sorted({e[0] for e in elements})))
+            slots = lined_up.setdefault(key, {})
+            if elements[0][1] not in slots:
+                slots[elements[0][1]] = (n, ids)
+                continue
+        siblings.setdefault(n.group, []).append((n, ids))
+    out: list[Batch] = []
+    for (_, _, arrays), slots in sorted(lined_up.items()):
+        k = 0
+        while k in slots and k < chunk:  # array task i must be parent task i: indices 0..k-1 exactly
+            k += 1
+        if k > 1:
+            out.append(Batch([slots[i][0] for i in range(k)], "aftercorr:" + ":".join(arrays)))
+        for i in sorted(slots):
+            if i >= k or k == 1:
+                siblings.setdefault(slots[i][0].group, []).append(slots[i])
+    for _, members in sorted(siblings.items()):
+        members.sort(key=lambda m: m[0].key)
+        deps = members[0][1]  # siblings share their parents (the group key includes them)
+        for part in chunks(members, chunk):
+            out.append(Batch([m[0] for m in part], "afterok:" + ":".join(deps) if deps else None))
+    return out
+
+
+def chunks(members: list, size: int) -> list[list]:
     return [members[i:i + size] for i in range(0, len(members), size)]
 
 
@@ -105,10 +180,11 @@ def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
            states: dict[str, dict[str, Any]]) -> list[str]:
     """Submit every node not yet submitted whose parents are not failed; returns the submitted keys.
 
-    Siblings go out as arrays of at most `max_array_size - 1` tasks (SLURM refuses an index at or
-    above MaxArraySize); at most `max_jobs` of the sweep's jobs are queued at once (a later launch
-    submits the rest). Each sbatch call's ids go to the append-only journal before the next call;
-    the manifest is written once, at the end."""
+    Stage by stage (a stage's arrays need their parents' job ids), in the calls `batches` makes; at
+    most `max_jobs` of the sweep's jobs are queued at once (a later launch submits the rest). Each
+    call is held (`--hold`) until its ids are in the journal, then released: a launcher killed at
+    any point leaves at most held jobs that the journal's open intent names (sweeps.adopt). The
+    manifest is written once, at the end."""
     import submitit
 
     settings = manifest["profile"]
@@ -119,29 +195,22 @@ def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
     # failed nodes stay failed until `retry` clears them: launch never resubmits on its own
     todo = [n for n in nodes(manifest) if states[n.key]["state"] == "not-submitted"]
     submitted: list[str] = []
-    for group, members in sibling_groups(todo):
-        deps: list[str] = []
-        ok = True
-        for d in members[0].deps:  # siblings share their parents (the group key includes them)
-            st = states[d]["state"]
-            if st == "done":
-                continue
-            if st in ("pending", "running") and states[d]["job_id"]:
-                deps.append(str(states[d]["job_id"]))
-            else:
-                ok = False  # a failed/blocked/unsubmitted parent: do not submit, status shows why
-        if not ok:
-            continue
-        ex = submitit.AutoExecutor(folder=folder, cluster="slurm", slurm_max_num_timeout=int(settings.get("requeue", 3)))
-        ex.update_parameters(**executor_params(members[0].resources, f"thaw-{manifest['sweep']}-{group}", deps,
-                                               settings))
-        for n in members:
-            Path(n.done_file).parent.mkdir(parents=True, exist_ok=True)
-        for part in chunks(members, chunk):
-            part = part[:max(room, 0)]
+    for stage in RANK:
+        for batch in batches([n for n in todo if n.stage == stage], states, chunk):
+            part = batch.members[:max(room, 0)]  # a prefix: array task i stays its parents' task i
             if not part:
                 break
+            first = part[0]
+            token = uuid.uuid4().hex[:10]
+            name = f"thaw-{manifest['sweep']}-{first.group}-{token}"
+            ex = submitit.AutoExecutor(folder=folder, cluster="slurm",
+                                       slurm_max_num_timeout=int(settings.get("requeue", 3)))
+            ex.update_parameters(**executor_params(first.resources, name, batch.dependency, settings,
+                                                   hold=True))
+            for n in part:
+                Path(n.done_file).parent.mkdir(parents=True, exist_ok=True)
             with signals_held():
+                record_intent(manifest_path, manifest, token, name, folder, [n.key for n in part])
                 try:
                     with ex.batch():
                         jobs = [ex.submit(StageCall(n.key, n.target, n.kwargs, n.done_file,
@@ -149,7 +218,8 @@ def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
                 except submitit.core.utils.FailedJobError as exc:  # what pre-flight could not foresee
                     lines = [x for x in str(exc).splitlines() if x.strip()]
                     reason = (lines[-1] if lines else "no reason given").split("error: ")[-1].strip()
-                    raise SpecError(f"sbatch refused stage {part[0].stage}, slot {part[0].slot or '-'} "
+                    record_released(manifest_path, manifest, token)  # nothing was queued
+                    raise SpecError(f"sbatch refused stage {first.stage}, slot {first.slot or '-'} "
                                     f"({len(part)} jobs; {len(submitted)} submitted before it are recorded): "
                                     f"{reason}") from None
                 tidy_log_folder(Path(folder))
@@ -164,17 +234,33 @@ def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
                     states[n.key] = {"state": "pending", "job_id": job.job_id, "log": None}
                     submitted.append(n.key)
                 manifest["jobs"].update(records)
-                record_jobs(manifest_path, records)
+                record_jobs(manifest_path, records, token, manifest)
+                release(sorted({str(j.job_id).partition("_")[0] for j in jobs}))
+                record_released(manifest_path, manifest, token)
             room -= len(part)
     if submitted:
         write_manifest(manifest_path, manifest)
     return submitted
 
 
+def release(array_ids: list[str]) -> None:
+    """Let held jobs start. A failure is loud: held jobs never run, and the journal's open intent
+    says which to release (the next launch or status retries)."""
+    import subprocess
+
+    out = subprocess.run(["scontrol", "release", *array_ids], capture_output=True, text=True, timeout=60)
+    if out.returncode != 0:
+        raise SpecError(f"scontrol release {' '.join(array_ids)} failed: "
+                        f"{(out.stderr or out.stdout).strip().splitlines()[-1:] or ['no reason given']}; "
+                        "`thaw sweep status` releases them once SLURM answers")
+
+
 def cancel(manifest: dict[str, Any], states: dict[str, dict[str, Any]]) -> list[str]:
     import subprocess
 
-    ids = [str(s["job_id"]) for s in states.values() if s["state"] in ("pending", "running") and s["job_id"]]
+    # a job borrowed from another sweep of the root (sweeps.ledger) is that sweep's to cancel
+    ids = [str(s["job_id"]) for k, s in states.items() if s["state"] in ("pending", "running") and s["job_id"]
+           and not manifest["jobs"].get(k, {}).get("owner")]
     if ids:
         subprocess.run(["scancel", *ids], check=False, timeout=60)
     return ids

@@ -54,7 +54,16 @@ class StageCall:
         self._job = None
 
     def __call__(self) -> dict[str, Any]:
+        from harness.locks import serialized
+
         done = Path(self.done_file)
+        # two jobs of one shared node (two sweeps of a root launched at once; a duplicate submit) run it
+        # one after the other: the second waits for the first and then finds it done. One lock per task
+        # rank, so the tasks of one multi-process job do not wait for each other
+        with serialized(done.with_suffix(f".rank{job_tasks()[0]}"), timeout=-1):
+            return self._run(done)
+
+    def _run(self, done: Path) -> dict[str, Any]:
         if done.is_file():  # a finished stage run again (retry, duplicate submit) does nothing
             return json.loads(done.read_text())
         # one thread per allotted CPU: stable timing, and the same float sums on every backend.

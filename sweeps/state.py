@@ -74,7 +74,7 @@ SLURM_LIVE = {"RUNNING": "running", "COMPLETING": "running", "CONFIGURING": "run
 QUERY_TRIES = 3  # a controller busy for a moment (a timed-out RPC) answers the next call
 
 
-def _query(cmd: list[str], timeout: float = 30) -> str | None:
+def query_slurm(cmd: list[str], timeout: float = 30) -> str | None:
     """stdout of a SLURM query, retried on a transient failure; None when it keeps failing."""
     for attempt in range(QUERY_TRIES):
         try:
@@ -93,7 +93,7 @@ def _query(cmd: list[str], timeout: float = 30) -> str | None:
 def squeue_states() -> dict[str, str] | None:
     """job id (array elements expanded, '123_4') -> SLURM state, for this user's queued jobs;
     None when squeue cannot be read (then nothing may be concluded from a job's absence)."""
-    out = _query(["squeue", "-h", "-r", "-o", "%i|%T"])
+    out = query_slurm(["squeue", "-h", "-r", "-o", "%i|%T"])
     if out is None:
         return None
     states = {}
@@ -108,7 +108,7 @@ def sacct_states(job_ids: list[str]) -> dict[str, str] | None:
     None without accounting or when sacct keeps failing."""
     states: dict[str, str] = {}
     for i in range(0, len(job_ids), 200):
-        out = _query(["sacct", "-n", "-P", "-X", "-o", "JobID,State", "-j", ",".join(job_ids[i:i + 200])])
+        out = query_slurm(["sacct", "-n", "-P", "-X", "-o", "JobID,State", "-j", ",".join(job_ids[i:i + 200])])
         if out is None:
             return None
         for line in out.splitlines():
