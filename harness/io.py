@@ -75,8 +75,45 @@ def load_safetensors(path: str | Path, what: str = "weights") -> dict:
     try:
         return load_file(str(path))
     except (SafetensorError, OSError) as exc:
-        raise ThawError(f"{what} '{path}' is not a readable safetensors file ({exc}); "
-                        "it is damaged: restore, re-export or retrain it") from None
+        raise _unreadable_safetensors(path, what, exc) from None
+
+
+def read_safetensors_as(path: str | Path, dtypes: dict, what: str = "weights") -> dict:
+    """The tensors of a safetensors file, each in `dtypes[key]` (a key without an entry keeps its
+    own dtype), with one tensor more than the result in memory at any time: a tensor stored in its
+    wanted dtype stays a view of the file's mapping; one to convert is read into its own buffer
+    (pread) and dropped once converted, so a float32 file loads as bfloat16 without the float32
+    copy of the whole file beside it."""
+    from safetensors import SafetensorError, safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise ThawError(f"{what} '{path}' not found")
+    try:
+        with safe_open(str(path), framework="pt") as mapped, \
+                safe_open(str(path), framework="pt", backend="pread") as read:
+            out = {}
+            for key in mapped.keys():
+                want = dtypes.get(key)
+                if want is None or mapped.get_slice(key).get_dtype() == _safetensors_dtypes().get(want):
+                    out[key] = mapped.get_tensor(key)
+                else:
+                    out[key] = read.get_tensor(key).to(want)
+            return out
+    except (SafetensorError, OSError) as exc:
+        raise _unreadable_safetensors(path, what, exc) from None
+
+
+def _safetensors_dtypes() -> dict:
+    import torch
+
+    # the names safetensors' header gives the float dtypes a model is built in
+    return {torch.float32: "F32", torch.bfloat16: "BF16", torch.float16: "F16", torch.float64: "F64"}
+
+
+def _unreadable_safetensors(path: Path, what: str, exc: Exception) -> ThawError:
+    return ThawError(f"{what} '{path}' is not a readable safetensors file ({exc}); "
+                     "it is damaged: restore, re-export or retrain it")
 
 
 def load_torch_state(path: str | Path, what: str = "training state") -> Any:

@@ -22,10 +22,11 @@ from harness.batch import Batch
 from harness.config import check_alignment, config_to_dict, from_dict
 from harness.config_schema import AlignConfig, ModelConfig
 from harness.errors import ConfigError
-from harness.io import load_safetensors, read_json_file
+from harness.io import read_json_file
 from harness.models.action_head import FlowActionHead, flow_interpolant, sample_tau
 from harness.models.align import Projector, alignment_loss
 from harness.models.backbone import VLBackbone, resolve_layer
+from harness.models.meta import assign_saved, parameters_on_meta
 from harness.models.spans import pool_views
 
 POLICY_FORMAT = "thaw-policy/1"
@@ -160,9 +161,9 @@ class QwenGR00T(nn.Module):
             raise ConfigError(f"'{meta_path}' has format {meta.get('format')!r}, expected {POLICY_FORMAT!r}")
         cfg = from_dict(ModelConfig, meta["model"], "model")
         align = from_dict(AlignConfig, meta["align"], "align") if meta.get("align") else None
-        backbone = _backbone_from_folder(folder / "backbone", cfg)
-        policy = cls(backbone, cfg, align)
-        policy.load_state_dict(load_safetensors(folder / "model.safetensors", "policy weights"), strict=True)
+        with parameters_on_meta():  # no random init: the saved tensors become the parameters
+            policy = cls(_backbone_from_folder(folder / "backbone", cfg), cfg, align)
+        assign_saved(policy, folder / "model.safetensors", "policy weights")
         return policy.to(device).eval()
 
 

@@ -246,6 +246,25 @@ def format_budgets(name: str, b: dict[str, Any]) -> str:
 
 
 # ---- measured: peak host memory of loading a saved student ------------------------------------
+def allocation_peak(fn):
+    """`fn()` and the most bytes of tensor memory it held at once beyond what was held before it,
+    from the CPU allocator's own records (the profiler's memory events: every tensor allocation and
+    free, and the file mappings safetensors hands torch). Unlike RSS it does not move with the
+    imported libraries or the allocator's caching. Blind to buffers torch does not allocate (a
+    pread buffer safetensors fills before converting it: one tensor at a time)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+        out = fn()
+    events = sorted(((e.start_ns(), e.nbytes()) for e in prof.profiler.kineto_results.events()
+                     if e.name() == "[memory]"), key=lambda e: e[0])
+    live = peak = 0
+    for _, nbytes in events:
+        live += nbytes
+        peak = max(peak, live)
+    return out, peak
+
+
 _LOAD = """
 import json, sys
 import torch
@@ -258,16 +277,22 @@ def hwm():  # this process's peak RSS (VmHWM starts afresh at exec; ru_maxrss wo
 
 from harness.config import load_config
 from harness.models.backbone import VLBackbone
+from harness.models.meta import weight_bytes
 from harness.models.policy import QwenGR00T
+from harness.train.memory import allocation_peak
 kind, folder, preset = sys.argv[1:4]
+
+
+def load():
+    if kind == "backbone":  # the training path: model.backbone.weights, transformers' from_pretrained
+        cfg = load_config(preset, overrides=[f"model.backbone.weights={folder}"])
+        return VLBackbone.build(cfg.model)
+    return QwenGR00T.from_pretrained(folder)  # the evaluation/export path: a policy folder
+
+
 base = hwm()
-if kind == "backbone":  # the training path: model.backbone.weights, transformers' from_pretrained
-    cfg = load_config(preset, overrides=[f"model.backbone.weights={folder}"])
-    model = VLBackbone.build(cfg.model)
-else:  # the evaluation/export path: a policy folder
-    model = QwenGR00T.from_pretrained(folder)
-weights = sum(p.numel() * p.element_size() for p in model.parameters())
-print(json.dumps({"weights": weights, "peak_rss": hwm(), "before_load": base}))
+model, tensors = allocation_peak(load)
+print(json.dumps({"weights": weight_bytes(model), "peak_rss": hwm(), "before_load": base, "peak_tensors": tensors}))
 """
 
 
@@ -306,5 +331,6 @@ def format_load_peaks(name: str, peaks: dict[str, dict[str, float]]) -> str:
         added = r["peak_rss"] - r["before_load"]  # what loading costs beyond the imported libraries
         lines.append(f"  {kind:<9} weights {r['weights'] / 2**30:6.2f} GiB, peak RSS {r['peak_rss'] / 2**30:6.2f} GiB, "
                      f"{added / 2**30:.2f} GiB above the {r['before_load'] / 2**30:.2f} GiB before loading "
-                     f"({added / r['weights']:.2f}x the weights)")
+                     f"({added / r['weights']:.2f}x the weights); tensors at once "
+                     f"{r['peak_tensors'] / 2**30:.2f} GiB ({r['peak_tensors'] / r['weights']:.2f}x)")
     return "\n".join(lines)
