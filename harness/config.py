@@ -352,6 +352,16 @@ def validate(cfg: RunConfig) -> None:
         raise ConfigError(
             f"model.head.hidden ({cfg.model.head.hidden}) must be divisible by model.head.heads ({cfg.model.head.heads})"
         )
+    head = cfg.model.head
+    if head.kind == "gr00t_n15":
+        g = head.gr00t
+        if g.add_pos_embed and head.chunk > g.max_seq_len:
+            raise ConfigError(f"model.head.chunk ({head.chunk}) exceeds model.head.gr00t.max_seq_len ({g.max_seq_len}), "
+                              "the rows of GR00T's action position embedding")
+        tokens = int(g.use_state) + g.future_tokens + head.chunk
+        if g.block_positions == "sinusoidal" and tokens > g.max_block_positions:
+            raise ConfigError(f"GR00T's DiT sequence (state + {g.future_tokens} future tokens + {head.chunk} actions = "
+                              f"{tokens}) exceeds model.head.gr00t.max_block_positions ({g.max_block_positions})")
     if cfg.train.batch_size % cfg.train.per_device_batch:
         raise ConfigError(
             f"train.batch_size ({cfg.train.batch_size}) must be a multiple of train.per_device_batch "

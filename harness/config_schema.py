@@ -27,9 +27,36 @@ class BackboneConfig:
 
 
 @dataclass(frozen=True)
-class HeadConfig:
-    """GR00T-style flow-matching action expert."""
+class Gr00tHeadConfig:
+    """What GR00T N1.5's flow-matching head (`model.head.kind: gr00t_n15`) needs beyond the shared
+    fields, named after StarVLA's `framework.action_model` keys. The shared fields of `HeadConfig`
+    size the rest: hidden = heads x attention_head_dim (the DiT width, StarVLA's
+    input_embedding_dim), layers (num_layers), heads (num_attention_heads), mlp_ratio (the
+    feed-forward's width over hidden), chunk (action_horizon), flow_steps (num_inference_timesteps),
+    beta_alpha / beta_beta / beta_s (noise_beta_alpha / noise_beta_beta / noise_s)."""
 
+    mlp_hidden: int = 64  # hidden_size: inner width of the state encoder and action decoder MLPs
+    output_dim: int = 64  # diffusion_model_cfg.output_dim: the DiT's output width (the decoder's input)
+    future_tokens: int = 4  # num_target_vision_tokens: learned tokens between the state and action tokens
+    add_pos_embed: bool = True  # a learned position embedding over the action tokens
+    max_seq_len: int = 32  # its rows
+    interleave_self_attention: bool = True  # odd blocks self-attend instead of cross-attending
+    # diffusion_model_cfg.positional_embeddings: a sinusoidal table added inside every block
+    block_positions: Literal["none", "sinusoidal"] = "none"
+    max_block_positions: int = 512  # max_num_positional_embeddings: that table's rows
+    use_state: bool = True  # a state token leads the sequence (StarVLA: state_dim set)
+    dropout: float = 0.0  # diffusion_model_cfg.dropout, in training only (StarVLA's default: 0.2)
+    final_dropout: bool = True  # also drop after attention and at the feed-forward's end
+    attention_bias: bool = True
+    timestep_buckets: int = 1000  # num_timestep_buckets: the flow time is discretised to these
+
+
+@dataclass(frozen=True)
+class HeadConfig:
+    """The flow-matching action expert: this harness's DiT ("thaw") or GR00T N1.5's ("gr00t_n15",
+    the head StarVLA's QwenGR00T uses, so its released checkpoints import weight for weight)."""
+
+    kind: Literal["thaw", "gr00t_n15"] = "thaw"
     hidden: int = 64
     layers: int = 2
     heads: int = 4
@@ -43,6 +70,7 @@ class HeadConfig:
     time_sampling: Literal["uniform", "beta"] = "uniform"
     beta_alpha: float = 1.5
     beta_beta: float = 1.0
+    beta_s: float = 0.999  # GR00T's noise_s: t = (s - u) / s, u ~ Beta(alpha, beta) clipped at s
     # L_act's reduction. "mean": over batch x chunk x action dims (GR00T's and StarVLA's practice,
     # and what lambda_align = 0.5 is balanced against). "squared_norm": the paper's Eq. (1) read
     # literally, ||v - (eps - a)||^2 summed over the chunk and action dims, averaged over the batch;
@@ -51,6 +79,7 @@ class HeadConfig:
     action_loss: Literal["mean", "squared_norm"] = "mean"
     # Backbone layer the action head attends to: an index, a depth fraction, or "final".
     layer: int | str = "final"
+    gr00t: Gr00tHeadConfig = field(default_factory=Gr00tHeadConfig)  # kind gr00t_n15 only
 
 
 @dataclass(frozen=True)

@@ -150,21 +150,27 @@ class FlowActionHead(nn.Module):
         return x
 
 
-GR00T_NOISE_S = 0.999  # GR00T's flow-time cutoff ("noise_s")
-
-
 def sample_tau(cfg: HeadConfig, batch: int, generator: torch.Generator | None, device) -> torch.Tensor:
     """Training flow times in the paper convention (tau = 1 is pure noise)."""
     if cfg.time_sampling == "uniform":
         return torch.rand(batch, generator=generator, device=device)
-    # GR00T's data-time (t = 1 at data) is t = (s - u) / s with u ~ Beta(alpha, beta), s = 0.999:
+    # GR00T's data-time (t = 1 at data) is t = (s - u) / s with u ~ Beta(alpha, beta), s = beta_s (0.999):
     # the Beta draw sits on the noise side, so E[t] ~ 0.40 and E[tau] = E[1 - t] ~ 0.60 for (1.5, 1).
     # u is drawn through two Gammas so it follows `generator` (Distribution.sample cannot); tau is
     # clipped at 1 (GR00T's t reaches -0.001 when u > s).
     g1 = torch._standard_gamma(torch.full((batch,), cfg.beta_alpha, device=device), generator=generator)
     g2 = torch._standard_gamma(torch.full((batch,), cfg.beta_beta, device=device), generator=generator)
-    t = (GR00T_NOISE_S - g1 / (g1 + g2)) / GR00T_NOISE_S
+    t = (cfg.beta_s - g1 / (g1 + g2)) / cfg.beta_s
     return (1.0 - t).clamp(max=1.0)
+
+
+def build_head(cfg: HeadConfig, context_dim: int) -> nn.Module:
+    """The head `model.head.kind` names; both take and return the paper's convention (tau = 1 is noise)."""
+    if cfg.kind == "gr00t_n15":
+        from harness.models.gr00t_head import Gr00tN15Head
+
+        return Gr00tN15Head(cfg, context_dim)
+    return FlowActionHead(cfg, context_dim)
 
 
 def flow_interpolant(actions: torch.Tensor, noise: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:

@@ -23,7 +23,7 @@ from harness.config import check_alignment, config_to_dict, from_dict
 from harness.config_schema import AlignConfig, ModelConfig
 from harness.errors import ConfigError
 from harness.io import read_json_file
-from harness.models.action_head import FlowActionHead, flow_interpolant, sample_tau
+from harness.models.action_head import build_head, flow_interpolant, sample_tau
 from harness.models.align import Projector, alignment_loss
 from harness.models.backbone import VLBackbone, resolve_layer
 from harness.models.meta import assign_saved, parameters_on_meta
@@ -38,7 +38,7 @@ class QwenGR00T(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.backbone = backbone
-        self.head = FlowActionHead(cfg.head, backbone.hidden_size)
+        self.head = build_head(cfg.head, backbone.hidden_size)  # model.head.kind: thaw | gr00t_n15
         self.head_layer = resolve_layer(cfg.head.layer, backbone.num_layers, "model.head.layer")
         self.align_cfg = align if align is not None and align.weight > 0 else None
         self.projector: Projector | None = None  # a true baseline has no projector at all
