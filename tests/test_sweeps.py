@@ -333,6 +333,29 @@ def test_two_sweeps_sharing_a_cell_run_it_once(tmp_path, monkeypatch):
         assert [(x["eval_seed"], x["device_slot"]) for x in summary["runs"]] == [(0, "a100"), (1, "a100")]
 
 
+def test_two_local_sweeps_running_at_once_run_a_shared_cell_once(tmp_path, monkeypatch):
+    """Two sweeps launched together on the local profile, each with its own runner: the shared cell's
+    jobs run one after the other (a stage job waits for the one already running it and finds it done),
+    so the cell is trained once, each evaluation is one record, and both aggregates hold its runs."""
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "3")
+    root = tmp_path / "root"
+    profile = write_profile(tmp_path)
+    specs = [write_spec(tmp_path, name=name, slots=("a100",), axes={"train.seed": [0], "align.weight": weights})
+             for name, weights in (("now-a", [0.5]), ("now-b", [0.5, 0.0]))]
+    for spec in specs:
+        launch(spec, profile, root, STANDINS)
+    for name in ("now-a", "now-b"):
+        states = wait_all(name, root, timeout=180)
+        assert {s["state"] for s in states.values()} == {"done"}, (name, states)
+    (cell,) = {c.id for c in plan(specs[0], profile, root, STANDINS)[1]}
+    for key in (f"train__{cell}", f"eval__{cell}__s0-a100", f"eval__{cell}__s1-a100"):
+        assert len((root / "state" / f"{key}.done.attempts.jsonl").read_text().splitlines()) == 1, key
+    runs = [read_eval(d) for d in iter_run_dirs(root / "results")]
+    assert len(runs) == 4 and len({(e.checkpoint_id, e.eval_seed, e.device_slot) for e in runs}) == 4
+    for sweep in ("now-a", "now-b"):
+        assert len(json.loads((root / sweep / "cells" / f"{cell}.json").read_text())["runs"]) == 2
+
+
 def test_a_checkpoint_id_does_not_depend_on_where_the_cache_was(tmp_path):
     from harness.eval.policies import checkpoint_id
 

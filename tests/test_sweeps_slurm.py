@@ -321,3 +321,129 @@ def test_arrays_are_cut_below_max_array_size_and_the_queue_capped(cluster, asset
         launch(spec, profile, root, STANDINS)
         time.sleep(1)
     assert len(list(iter_run_dirs(root / "results"))) == 4
+
+
+def _array_of(job_id) -> str:
+    return str(job_id).partition("_")[0]
+
+
+def test_each_stage_and_role_is_one_array_and_a_failed_training_cancels_only_its_cell(cluster, assets, tmp_path):
+    """3 cells x 2 eval seeds: one training array, one evaluation array per (seed, slot) whose task i waits
+    for training task i (aftercorr), one aggregate array: 5 sbatch calls, not one per cell. A training
+    told to fail takes only its own cell's evaluations and aggregate down; the others finish; after a
+    retry the whole sweep is done."""
+    from sweeps.launch import find_manifest, plan, retry
+
+    spec = write_spec(tmp_path, name="corr", dataset=assets / "ds", teacher=assets / "teacher", slots=("a100",),
+                      axes={"train.seed": [0, 1, 2], "align.weight": [0.0]})
+    root = tmp_path / "slurm"
+    *_, graph = plan(spec, "slurm", root, STANDINS)
+    bad = sorted((n for n in graph.nodes.values() if n.stage == "train"), key=lambda n: n.key)[1]
+    Path(bad.kwargs["run_dir"]).mkdir(parents=True)
+    (Path(bad.kwargs["run_dir"]) / "FAIL").touch()
+    launch(spec, "slurm", root, STANDINS)
+    _, manifest = find_manifest("corr", root)
+    by_role: dict[tuple, set] = {}
+    for key, job in manifest["jobs"].items():
+        stage, _, rest = key.partition("/")
+        role = rest.partition("/")[2]
+        by_role.setdefault((stage, role), set()).add(_array_of(job["job_id"]))
+    assert {k: len(v) for k, v in by_role.items()} == {("train", ""): 1, ("eval", "s0-a100"): 1,
+                                                       ("eval", "s1-a100"): 1, ("aggregate", ""): 1}, by_role
+    cell_of_task: dict[str, set] = {}  # task i of every array is the same cell
+    for key, job in manifest["jobs"].items():
+        cell_of_task.setdefault(str(job["job_id"]).partition("_")[2], set()).add(key.split("/")[1])
+    assert all(len(c) == 1 for c in cell_of_task.values()), cell_of_task
+    states = wait_all("corr", root, timeout=300)
+    bad_cell = bad.cells[0]
+    for key, s in states.items():
+        if bad_cell in key:
+            assert s["state"] == ("failed" if key.startswith("train/") else "blocked"), (key, s)
+        else:
+            assert s["state"] == "done", (key, s)
+    (Path(bad.kwargs["run_dir"]) / "FAIL").unlink()
+    r = retry("corr", root)
+    assert sorted(r["retried"]) == sorted(k for k in states if bad_cell in k)
+    states = wait_all("corr", root, timeout=300)
+    assert {s["state"] for s in states.values()} == {"done"}, states
+
+
+def test_a_launcher_killed_after_sbatch_answered_leaves_held_jobs_that_status_adopts(cluster, assets, tmp_path):
+    """SIGKILL (nothing can hold it off) after sbatch queued the training but before its id reached the
+    journal: the job waits held, `thaw sweep status` finds it by the intent's job name, moves its pickle
+    where submitit would have, records and releases it; the relaunch submits nothing twice and the sweep
+    finishes with one attempt per job."""
+    import signal
+
+    from harness.cli import main as thaw
+    from sweeps.launch import find_manifest
+
+    bin_dir = _shim(tmp_path / "bin", "sbatch", '[ "$1" = --test-only ] && exec /usr/bin/sbatch "$@"\n'
+                    f'out=$(/usr/bin/sbatch "$@") || exit $?; touch {tmp_path}/queued; sleep 60; echo "$out"')
+    spec = _standin_spec(tmp_path, assets, "sk")
+    root = tmp_path / "slurm"
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}"}
+    thaw_exe = Path(sys.executable).parent / "thaw"
+    proc = subprocess.Popen([str(thaw_exe), "sweep", "launch", str(spec), "--profile", "slurm", "--root", str(root),
+                             "--target", f"train={STANDINS['train']}", "--eval-stand-in"], env=env,
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    end = time.time() + 60
+    while not (tmp_path / "queued").exists():
+        assert time.time() < end and proc.poll() is None, proc.communicate()[0]
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    queued = subprocess.run(["squeue", "-h", "-r", "-o", "%i|%j|%r"], capture_output=True, text=True,
+                            check=True).stdout
+    ours = [line.split("|") for line in queued.splitlines() if line.split("|")[1].startswith("thaw-sk-")]
+    assert len(ours) == 1 and ours[0][2] == "JobHeldUser", queued  # the training, held, nothing else
+    _, manifest = find_manifest("sk", root)
+    assert manifest["jobs"] == {} and len(manifest["intents"]) == 1, manifest  # the journal has the intent only
+    assert thaw(["sweep", "status", "sk", "--root", str(root)]) == 0
+    _, manifest = find_manifest("sk", root)
+    (tkey,) = [k for k in manifest["nodes"] if k.startswith("train/")]
+    assert manifest["jobs"][tkey]["job_id"] == ours[0][0] and manifest["jobs"][tkey]["adopted"], manifest["jobs"]
+    assert manifest["intents"] == {}
+    r = launch(spec, "slurm", root, STANDINS)
+    assert tkey not in r["submitted"], r
+    states = wait_all("sk", root, timeout=300)
+    assert {s["state"] for s in states.values()} == {"done"}, states
+    _, manifest = find_manifest("sk", root)
+    assert manifest["history"] == [] and {j["attempt"] for j in manifest["jobs"].values()} == {1}
+    strays = list((root / "sk" / "logs").glob("*.pkl"))
+    assert strays == [], strays
+
+
+def test_two_sweeps_launched_at_once_sharing_a_cell_submit_it_once(cluster, assets, tmp_path):
+    """Two launchers started together (separate processes, slow sbatch): the root's submission lock makes
+    one wait for the other, which borrows the first one's jobs for the shared cell from the ledger."""
+    from sweeps.launch import find_manifest
+
+    bin_dir = _shim(tmp_path / "bin", "sbatch", '[ "$1" = --test-only ] && exec /usr/bin/sbatch "$@"\n'
+                    'sleep 1; exec /usr/bin/sbatch "$@"')
+    specs = {name: write_spec(tmp_path, name=name, dataset=assets / "ds", teacher=assets / "teacher",
+                              slots=("a100",), axes={"align.weight": weights})
+             for name, weights in (("at-a", [0.0]), ("at-b", [0.0, 0.5]))}
+    root = tmp_path / "slurm"
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "THAW_STANDIN_SLEEP": "5"}
+    thaw_exe = Path(sys.executable).parent / "thaw"
+    procs = [subprocess.Popen([str(thaw_exe), "sweep", "launch", str(s), "--profile", "slurm", "--root", str(root),
+                               "--target", f"train={STANDINS['train']}", "--target", f"cache={STANDINS['cache']}",
+                               "--eval-stand-in"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True) for s in specs.values()]
+    for p in procs:
+        out = p.communicate(timeout=180)[0]
+        assert p.returncode == 0, out
+    manifests = {name: find_manifest(name, root)[1] for name in specs}
+    shared = {k for k in set(manifests["at-a"]["nodes"]) & set(manifests["at-b"]["nodes"])
+              if not k.startswith("aggregate/")}  # an aggregate summarises a cell for its own sweep
+    assert any(k.startswith("train/") for k in shared), shared
+    for key in shared:
+        ids = {m["jobs"][key]["job_id"] for m in manifests.values()}
+        assert len(ids) == 1, (key, ids)  # one job, submitted by one sweep and borrowed by the other
+    for name in specs:
+        states = wait_all(name, root, timeout=300)
+        assert {s["state"] for s in states.values()} == {"done"}, (name, states)
+    for key in shared:
+        attempts = root / "state" / (key.replace("/", "__") + ".done.attempts.jsonl")
+        assert len(attempts.read_text().splitlines()) == 1, key
