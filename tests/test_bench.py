@@ -5,14 +5,28 @@ from eval_fixtures import save_tiny_policy
 from harness.cli import main
 
 
-def test_latency_bench_prints_both_variants_and_ratio(capsys):
-    assert main(["bench", "latency", "--preset", "tiny", "--iters", "3", "--warmup", "1"]) == 0
+def test_latency_bench_prints_both_variants_ratio_and_kernel_path(tmp_path, capsys):
+    """Tiny Qwen3.5 on CPU: no flash-linear-attention / causal-conv1d, so transformers' fallbacks ran."""
+    import json
+
+    out_json = tmp_path / "latency.json"
+    assert main(["bench", "latency", "--preset", "tiny-qwen35", "--iters", "3", "--warmup", "1",
+                 "--json", str(out_json)]) == 0
     out = capsys.readouterr().out
     rows = {m.group(1): float(m.group(2)) for m in re.finditer(r"^(baseline|distilled)\s+[\d,]+\s+([\d.]+)", out, re.M)}
     assert set(rows) == {"baseline", "distilled"} and all(v > 0 for v in rows.values())
     ratio = re.search(r"distilled/baseline: latency ([\d.]+), memory ([\d.]+), params ([\d.]+)", out)
     assert ratio and ratio.group(3) == "1.00"
     assert "peak GiB" in out
+    line = next(x for x in out.splitlines() if x.startswith("kernels: "))
+    assert "attention: sdpa" in line
+    assert "chunk_gated_delta_rule: torch reference (flash-linear-attention not installed)" in line
+    assert "causal_conv1d: torch reference (causal-conv1d not installed)" in line
+    record = json.loads(out_json.read_text())
+    assert [v["variant"] for v in record["variants"]] == ["baseline", "distilled"]
+    for variant in record["variants"]:
+        assert variant["kernels"]["chunk_gated_delta_rule"].startswith("torch reference")
+        assert variant["kernels"]["attention"] == "sdpa"
 
 
 def test_latency_bench_peak_memory_is_the_kernel_high_water_mark_in_gib():
@@ -35,3 +49,26 @@ def test_eval_bench_prints_the_physical_limit_beside_the_measured_rate(tmp_path,
     assert row, out
     measured, ideal, whole, inside = float(row[1]), float(row[2]), int(row[3]), int(row[4])
     assert ideal > measured > 0 and 0 < whole <= inside
+
+
+def test_kernel_observer_credits_the_package_whose_code_ran(tmp_path, monkeypatch):
+    """Where the fused package runs (CUDA), its own code is what the observer sees: a stand-in `fla` here."""
+    import importlib
+    import sys
+    from types import SimpleNamespace
+
+    from torch import nn
+
+    from harness.models.kernels import observe_kernels
+
+    (tmp_path / "fla").mkdir()
+    (tmp_path / "fla" / "__init__.py").write_text("def chunk_gated_delta_rule(x):\n    return x\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    hf_config = SimpleNamespace(text_config=SimpleNamespace(layer_types=["linear_attention"], _attn_implementation="sdpa"))
+    fla = importlib.import_module("fla")
+    try:
+        report = observe_kernels(nn.Linear(2, 2), hf_config, lambda: fla.chunk_gated_delta_rule(1))
+    finally:  # no later import (transformers' kernel lookup) may find the stand-in
+        sys.modules.pop("fla", None)
+    assert report == {"attention": "sdpa", "chunk_gated_delta_rule": "flash-linear-attention",
+                      "causal_conv1d": "not called (a hub kernel, or no linear-attention layer ran)"}

@@ -3,7 +3,9 @@
 Each variant is built as trained (the distilled one with its projector) and exported (projector
 dropped) in a process of its own; what is measured is the export loaded back, as deployed.
 Peak memory: each export alone in its own process. Latency: both exports in one process with
-their calls interleaved, so the ratio is measured side by side.
+their calls interleaved, so the ratio is measured side by side. Which kernels ran (Qwen3.5's
+fused linear-attention packages or transformers' PyTorch fallbacks, the attention implementation)
+is observed on the first call of each export (`harness.models.kernels`).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any
 import torch
 
 from harness.config import load_config
+from harness.models.kernels import format_kernels, observe_kernels
 
 GIB = 2**30
 
@@ -73,11 +76,14 @@ def _memory(folder, device, warmup) -> dict[str, Any]:
     if device.startswith("cuda"):
         torch.cuda.reset_peak_memory_stats()
     inputs = _inputs(cfg)
-    for _ in range(max(warmup, 1)):
+    # the first warm-up call, watched: which kernels (fused packages or transformers' fallbacks) ran
+    kernels = observe_kernels(policy.backbone.vlm, policy.backbone.hf_config,
+                              lambda: _timed_call(policy, inputs, device))
+    for _ in range(max(warmup, 1) - 1):
         _timed_call(policy, inputs, device)
     peak = torch.cuda.max_memory_allocated() / GIB if device.startswith("cuda") else _peak_rss_gib()
     return {"params": sum(p.numel() for p in policy.parameters()), "peak_gib": peak,
-            "peak_kind": "CUDA allocated" if device.startswith("cuda") else "process peak RSS"}
+            "peak_kind": "CUDA allocated" if device.startswith("cuda") else "process peak RSS", "kernels": kernels}
 
 
 def _latency(folders, device, iters, warmup) -> dict[str, list[float]]:
@@ -143,4 +149,7 @@ def format_latency(results: list[dict[str, Any]], label: str, device: str) -> st
     lines.append(f"distilled/baseline: latency {dist['median_ms'] / base['median_ms']:.2f}, "
                  f"memory {dist['peak_gib'] / base['peak_gib']:.2f}, params {dist['params'] / base['params']:.2f} "
                  f"(median of {base['iters']} calls each)")
+    lines.append(format_kernels(base["kernels"]))
+    if dist["kernels"] != base["kernels"]:
+        lines.append(f"distilled {format_kernels(dist['kernels'])}")
     return "\n".join(lines)

@@ -50,6 +50,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     results = bench.latency(args.preset, overrides, device=args.device, iters=args.iters, warmup=args.warmup,
                             threads=args.threads)
     print(bench.format_latency(results, label, args.device))
+    if args.json:
+        from harness.io import atomic_write_json
+
+        atomic_write_json(args.json, {"preset": args.preset, "label": label, "device": args.device,
+                                      "variants": results})
+        print(f"wrote {args.json}")
     return 0
 
 
@@ -80,6 +86,8 @@ def register(verbs) -> None:
     p.add_argument("--iters", type=positive_int, default=50, help="timed calls per variant (median reported)")
     p.add_argument("--warmup", type=int, default=3, help="untimed calls first")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--json", default=None, metavar="PATH",
+                   help="also write the figures and the kernels that ran, per variant, to this JSON file")
     p.set_defaults(func=cmd_bench)
 
     p = subverbs(verbs, "backbone", "backbone utilities").add_parser(
