@@ -7,10 +7,14 @@
         rng_rank{r}.pt   torch / numpy / python RNG states of every process
 
 Everything is loaded with `weights_only=True`; nothing user-supplied is unpickled.
+Weights and optimizer state are full (unsharded) states, so a checkpoint resumes on any number of
+ranks; a rank the checkpoint has no RNG state for (resumed on more ranks than wrote it) seeds its
+RNGs from (seed, step, rank) instead.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import random
 import shutil
@@ -86,7 +90,26 @@ def save(root: Path, step: int, policy, optimizer, scheduler, trainer: dict[str,
     return final
 
 
-def load_states(folder: Path, rank: int) -> tuple[dict, dict]:
+def saved_world(folder: Path) -> int:
+    """How many ranks wrote a checkpoint (trainer.json says; one written before it did: its RNG files)."""
+    from harness.io import read_json_file
+
+    world = read_json_file(folder / "trainer.json", "trainer state").get("world_size")
+    return int(world) if world is not None else len(list(folder.glob("rng_rank*.pt")))
+
+
+def load_states(folder: Path, rank: int) -> tuple[dict, dict | None]:
+    """(optimizer + scheduler state, this rank's RNG state or None where the checkpoint has no such rank)."""
     opt = load_torch_state(folder / "optimizer.pt", "optimizer state")
-    rng = load_torch_state(folder / f"rng_rank{rank}.pt", "RNG state")
-    return opt, rng
+    if rank >= saved_world(folder):
+        return opt, None
+    return opt, load_torch_state(folder / f"rng_rank{rank}.pt", "RNG state")
+
+
+def derive_rng_state(seed: int, step: int, rank: int) -> None:
+    """Seed this process's torch / numpy / python RNGs from (seed, step, rank): a rank with no saved
+    state still resumes the same way every time."""
+    value = int.from_bytes(hashlib.sha256(f"thaw-rng/{seed}/{step}/{rank}".encode()).digest()[:8], "little")
+    torch.manual_seed(value)  # every CUDA device too
+    np.random.seed(value % 2**32)
+    random.seed(value)

@@ -18,6 +18,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -189,7 +190,7 @@ class _Run:
 
 def _setup(cfg: RunConfig, run_dir: Path, dataset, info: dist_utils.DistInfo) -> _Run:
     """Config check, dataset, cache, policy, optimizer and schedule of a run (nothing trained yet)."""
-    accum = accumulation_steps(cfg, info.world)
+    accum = _resumable_accumulation(cfg, run_dir, info.world)
     cfg_dict = config_to_dict(cfg)
     config_file = run_dir / "config.yaml"
     if config_file.is_file():
@@ -220,9 +221,38 @@ def _setup(cfg: RunConfig, run_dir: Path, dataset, info: dist_utils.DistInfo) ->
                 scheduler, MetricsLog(run_dir / "metrics.jsonl"))
 
 
+def _resumable_accumulation(cfg: RunConfig, run_dir: Path, world: int) -> int:
+    """Micro-batches per rank and step. The global batch and its sample order do not depend on the
+    world size (harness.train.sampler), so a run resumes on any number of ranks that divides
+    train.batch_size into whole per-device micro-batches; on any other it is refused here."""
+    try:
+        return accumulation_steps(cfg, world)
+    except ConfigError as exc:
+        last = ckpt.latest(run_dir / "checkpoints")
+        saved = ckpt.saved_world(last) if last is not None else world
+        if saved == world:
+            raise
+        raise ConfigError(f"run folder {run_dir} was checkpointed on {saved} ranks and cannot resume on {world}: "
+                          f"{exc}") from None
+
+
+def _world_change(run: _Run, saved: int, step: int) -> str:
+    """The one line a resume on another world size logs: the batch is kept, where the RNG comes from."""
+    t, world = run.cfg.train, run.info.world
+    rng = (f"ranks {saved}..{world - 1} seed their RNGs from (seed, step, rank)" if world > saved
+           else f"the RNG states of ranks {world}..{saved - 1} are not used")
+    return (f"thaw: {run.run_dir}: world size changed from {saved} to {world} ranks at step {step}: same global "
+            f"batch {t.batch_size} and sample order ({t.per_device_batch} per device x {world} ranks x {run.accum} "
+            f"accumulation); {rng}")
+
+
 def _resume(run: _Run) -> None:
-    """Load the latest checkpoint of the run folder, if any: weights, optimizer, schedule, RNG, step."""
+    """Load the latest checkpoint of the run folder, if any: weights, optimizer, schedule, RNG, step.
+
+    The checkpoint may come from another world size: its states are full ones, each rank it has an
+    RNG state for restores it, and any other rank derives one from (seed, step, rank)."""
     last = ckpt.latest(run.ckpt_root)
+    history = [[0, run.info.world]]  # [first step, world size] of each stretch of the run
     if last is not None:
         state = load_safetensors(last / "policy" / "model.safetensors", "checkpoint weights")
         opt_state, rng = ckpt.load_states(last, run.info.rank)
@@ -233,8 +263,18 @@ def _resume(run: _Run) -> None:
             run.policy.load_state_dict(state, strict=True)
             run.optimizer.load_state_dict(opt_state["optimizer"])
         run.scheduler.load_state_dict(opt_state["scheduler"])
-        ckpt.set_rng_state(rng)
-        run.start = int(read_json_file(last / "trainer.json", "trainer state")["step"])
+        trainer = read_json_file(last / "trainer.json", "trainer state")
+        run.start = int(trainer["step"])
+        saved = ckpt.saved_world(last)
+        if rng is not None:
+            ckpt.set_rng_state(rng)
+        else:
+            ckpt.derive_rng_state(run.cfg.train.seed, run.start, run.info.rank)
+        history = [list(h) for h in trainer.get("world_history", [[0, saved]])]
+        if saved != run.info.world:
+            history.append([run.start, run.info.world])
+            if run.info.is_main:
+                print(_world_change(run, saved, run.start), file=sys.stderr, flush=True)
     wandb_id = None
     if run.info.is_main:
         run.metrics.truncate_after(run.start - 1)
@@ -243,7 +283,7 @@ def _resume(run: _Run) -> None:
         wandb_id = wandb_file.read_text().strip() if wandb_file.is_file() else None
     strategy = "fsdp" if fsdp.is_sharded(run.policy) else "ddp" if run.info.world > 1 else "single"
     run.trainer_meta = {"wandb_id": wandb_id, "world_size": run.info.world, "accumulation": run.accum,
-                        "strategy": strategy}
+                        "strategy": strategy, "world_history": history}
     # which process ran each rank, where, from which step, and the parameter bytes it holds (its
     # shard under FSDP)
     run.ranks = dist_utils.gather_objects({"rank": run.info.rank, "node": node_name(), "pid": os.getpid(),
