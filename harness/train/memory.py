@@ -292,13 +292,17 @@ def load():
 
 base = hwm()
 model, tensors = allocation_peak(load)
+with torch.no_grad():  # weights mapped from the file are paged in on first use: read each once
+    for t in [*model.parameters(), *model.buffers()]:
+        t.sum()
 print(json.dumps({"weights": weight_bytes(model), "peak_rss": hwm(), "before_load": base, "peak_tensors": tensors}))
 """
 
 
 def load_peak(kind: str, folder: str, preset: str) -> dict[str, float]:
     """Peak RSS of a fresh process loading `folder` ("backbone": an HF weights folder through the
-    preset; "policy": a policy folder), against the bytes of weights it ends up holding."""
+    preset; "policy": a policy folder) and reading every weight once, against the bytes of weights
+    it ends up holding; and the peak of tensor memory held at once while loading (`allocation_peak`)."""
     import json
     import subprocess
     import sys
@@ -326,7 +330,8 @@ def save_random_student(cfg: RunConfig, out: str) -> dict[str, str]:
 
 
 def format_load_peaks(name: str, peaks: dict[str, dict[str, float]]) -> str:
-    lines = [f"{name}: peak host memory of loading the saved random-weight student in a fresh process"]
+    lines = [f"{name}: peak host memory of loading the saved random-weight student in a fresh process "
+             "(RSS: after reading every weight once)"]
     for kind, r in peaks.items():
         added = r["peak_rss"] - r["before_load"]  # what loading costs beyond the imported libraries
         lines.append(f"  {kind:<9} weights {r['weights'] / 2**30:6.2f} GiB, peak RSS {r['peak_rss'] / 2**30:6.2f} GiB, "
