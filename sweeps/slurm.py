@@ -202,7 +202,7 @@ def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
                 break
             first = part[0]
             token = uuid.uuid4().hex[:10]
-            name = f"thaw-{manifest['sweep']}-{first.group}-{token}"
+            name = f"thaw-{manifest['sweep']}-{'-'.join(filter(None, (stage, _role(first))))}-{token}"
             ex = submitit.AutoExecutor(folder=folder, cluster="slurm",
                                        slurm_max_num_timeout=int(settings.get("requeue", 3)))
             ex.update_parameters(**executor_params(first.resources, name, batch.dependency, settings,

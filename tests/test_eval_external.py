@@ -112,6 +112,9 @@ def test_sharded_clients_cover_every_episode_once_and_a_killed_shard_resumes(sta
     from harness.eval.shards import merge_shards
 
     cfg, policy = standin_libero
+    # one request per forward: the server's answers are then bit-identical whichever shard asks (batched
+    # forwards round differently; the batched case is checked at the end)
+    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, max_batch=1))
     whole = evaluate(cfg, policy, 0, "local-a", tmp_path / "one")  # one client, the sequential order
     expected = results.read_episodes(tmp_path / "one" / whole)
     assert [(r["task"], r["episode"]) for r in expected][:4] == [
@@ -154,6 +157,13 @@ def test_sharded_clients_cover_every_episode_once_and_a_killed_shard_resumes(sta
     assert ids == [f"{whole}-shard0of2", f"{whole}-shard1of2"]
     assert merge_shards(tmp_path / "array", ids) == whole
     assert strip_time(results.read_episodes(tmp_path / "array" / whole)) == strip_time(expected)
+
+    # the server batching the two clients' requests (the default): the same episodes and outcomes
+    batched = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, workers=2, max_batch=16, max_wait_ms=50.0))
+    run = evaluate(batched, policy, 0, "local-a", tmp_path / "batched")
+    outcome = ("task", "suite", "episode", "seed", "success", "steps", "queries")
+    assert [{k: r[k] for k in outcome} for r in results.read_episodes(tmp_path / "batched" / run)] == [
+        {k: r[k] for k in outcome} for r in expected]
 
 
 @pytest.mark.libero

@@ -113,3 +113,50 @@ def test_every_malformed_message_gets_an_error_and_the_connection_stays_open(ser
         # the same connection still serves a good request, with the same actions as in-process
         local = runner.infer([{**_obs(0, runner), "noise_seed": 5}])[0]
         assert np.array_equal(client.infer(_obs(0, runner), noise_seed=5)["actions"], local)
+
+
+def test_concurrent_clients_are_answered_in_one_batch(tmp_path):
+    """Four clients that ask at once (a sharded benchmark's client processes) are answered by batched
+    forwards, each with its own request's actions (equal to batch-1 up to float rounding); a lone client
+    gets batch-1 actions bit for bit."""
+    import threading
+
+    folder = tmp_path / "policy"
+    save_tiny_policy(folder)
+    runner = PolicyRunner(folder)
+    server = PolicyServer(runner, "127.0.0.1", 0, max_batch=4, max_wait_ms=3000.0)
+    port = server.start_in_thread()
+    try:
+        clients = [PolicyClient(f"ws://127.0.0.1:{port}") for _ in range(4)]
+        replies: dict[int, dict] = {}
+        start = threading.Barrier(4)
+
+        def ask(i):
+            start.wait()
+            replies[i] = clients[i].infer(_obs(i, runner), noise_seed=500 + i)
+
+        threads = [threading.Thread(target=ask, args=(i,)) for i in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+        assert sorted(replies) == [0, 1, 2, 3]
+        assert max(r["timing"]["batch"] for r in replies.values()) > 1
+        for i, reply in replies.items():
+            alone = runner.infer([{**_obs(i, runner), "noise_seed": 500 + i}])[0]
+            assert np.allclose(reply["actions"], alone, atol=1e-5), i
+        health = clients[0].health()
+        assert health["largest_batch"] > 1 and health["batches"] < 4 and health["requests"] == 4
+        for c in clients:
+            c.close()
+    finally:
+        server.stop()
+    lone = PolicyServer(runner, "127.0.0.1", 0)  # default: no waiting, batches only of what is waiting
+    port = lone.start_in_thread()
+    try:
+        with PolicyClient(f"ws://127.0.0.1:{port}") as client:
+            reply = client.infer(_obs(7, runner), noise_seed=9)
+            assert reply["timing"]["batch"] == 1
+            assert np.array_equal(reply["actions"], runner.infer([{**_obs(7, runner), "noise_seed": 9}])[0])
+    finally:
+        lone.stop()

@@ -259,6 +259,7 @@ def test_two_client_shards_equal_the_sequential_run_and_a_killed_shard_resumes(t
     assert results.read_eval(tmp_path / "two" / whole).complete and not clients.exists()
     if strip_time(merged) != strip_time(expected):
         # measured: the first episode of each task matches action for action, a later one does not
-        # when it runs in a fresh env instead of after its predecessors (a resumed client too)
+        # when it runs in a fresh env instead of after its predecessors (a resumed client too); and the
+        # server's batched forwards (eval.max_batch > 1) round differently from one request at a time
         pytest.xfail("LIBERO episodes depend on what ran before in the same env: executed actions differ "
                      f"({[r['actions_sha'] for r in merged]} vs {[r['actions_sha'] for r in expected]})")

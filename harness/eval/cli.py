@@ -89,7 +89,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     logging.getLogger("thaw.serve").addHandler(handler)
     logging.getLogger("thaw.serve").setLevel(logging.INFO)
     runner = PolicyRunner(resolve_checkpoint(args.checkpoint), resolve_device(args.device))
-    server = PolicyServer(runner, args.host, args.port, seed=args.seed)
+    server = PolicyServer(runner, args.host, args.port, seed=args.seed, max_batch=args.max_batch,
+                          max_wait_ms=args.max_wait_ms)
     meta = runner.metadata()
     print(f"serving {args.checkpoint} on ws://{args.host}:{args.port} (chunk {meta['chunk']}, action_dim "
           f"{meta['action_dim']}, views {', '.join(meta['views'])}); health: http://{args.host}:{args.port}/healthz",
@@ -158,6 +159,10 @@ def register(verbs) -> None:
     p.add_argument("--port", type=port_number, default=8000, help="TCP port, 0 to 65535 (0: any free one)")
     p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N]")
     p.add_argument("--seed", type=int, default=0, help="seeds the flow noise of requests that bring none")
+    p.add_argument("--max-batch", type=positive_int, default=16,
+                   help="concurrent clients' requests answered in one forward, at most this many (1: one at a time)")
+    p.add_argument("--max-wait-ms", type=float, default=0.0,
+                   help="wait this long for more requests to join a batch (0: only those already waiting)")
     p.set_defaults(func=cmd_serve)
 
     p = bench.add_parser("eval", help="evaluation episodes/minute against the number of env workers")

@@ -102,15 +102,31 @@ def selection_args(cfg: RunConfig) -> list[str]:
     return out if whole else [*out, "--tasks", ",".join(tasks)]
 
 
+def recorded_config(cfg: RunConfig, meta: dict[str, Any]) -> dict[str, Any]:
+    """The config an eval run records: the evaluation's, except that an imported (released) checkpoint's
+    model section is its own policy.json's, since its architecture is what it is whichever preset
+    framed the evaluation (Table II's dagger row selects on model.backbone.family)."""
+    from harness.config import config_to_dict
+
+    config = config_to_dict(cfg)
+    if meta.get("source") == "released" and meta.get("model"):
+        config["model"] = meta["model"]
+    return config
+
+
 def client_command(cfg: RunConfig, python: Path, url: str, checkpoint_id: str, eval_seed: int, device_slot: str,
-                   out_dir: Path, run_id: str, tags: dict[str, Any], shard: tuple[int, int] = (0, 1)) -> list[str]:
+                   out_dir: Path, run_id: str, tags: dict[str, Any], shard: tuple[int, int] = (0, 1),
+                   source: str = "trained") -> list[str]:
     """The client's command line; `url` may be filled in later (it is the argument after --url);
-    `shard` (k, K): the client runs items[k::K] of the (task, episode) list."""
+    `shard` (k, K): the client runs items[k::K] of the (task, episode) list; `source`: the checkpoint's
+    provenance the client records ("released" for an imported published checkpoint)."""
     e = cfg.eval
     cmd = [str(python), "-m", benchmarks.get(cfg.data.benchmark).client, "--url", url, "--out", str(out_dir),
            "--checkpoint-id", checkpoint_id, "--episodes", str(e.episodes_per_task), "--seed", str(eval_seed),
            "--slot", device_slot, "--replan", str(e.replan_every), "--run-id", run_id,
            "--shard", f"{shard[0]}/{shard[1]}", *selection_args(cfg)]
+    if source != "trained":  # the client's default; trained runs keep their command line
+        cmd += ["--checkpoint-source", source]
     if e.max_steps is not None:
         if cfg.data.benchmark == "libero":
             raise ThawError("eval.max_steps does not apply to libero: each suite has its fixed step limit")
@@ -183,9 +199,13 @@ def evaluate_external(cfg: RunConfig, meta: dict[str, Any], device: str, eval_se
     # every argument is checked before the weights are loaded; only the server's port comes later
     python = client_python(cfg)
     pieces = client_pieces(cfg, out_dir, run_id)
-    cmds = [client_command(cfg, python, "", meta["id"], eval_seed, device_slot, root, rid, tags, shard=piece)
-            for root, rid, piece in pieces]
-    server = PolicyServer(PolicyRunner(meta["folder"], device), "127.0.0.1", 0)
+    cmds = [client_command(cfg, python, "", meta["id"], eval_seed, device_slot, root, rid, tags, shard=piece,
+                           source=meta.get("source", "trained")) for root, rid, piece in pieces]
+    # the client records the served metadata's config as its run's: the evaluated checkpoint's config
+    # the client shards' requests are answered in batches, as in-process workers' are
+    server = PolicyServer(PolicyRunner(meta["folder"], device), "127.0.0.1", 0,
+                          metadata={"config": recorded_config(cfg, meta)}, max_batch=cfg.eval.max_batch,
+                          max_wait_ms=cfg.eval.max_wait_ms if len(pieces) > 1 else 0.0)
     port = server.start_in_thread()
     for cmd in cmds:
         cmd[cmd.index("--url") + 1] = f"ws://127.0.0.1:{port}"

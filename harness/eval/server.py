@@ -8,13 +8,20 @@ robot has its own stack) connects, reads the handshake, and sends observations:
   client -> server             {"type": "infer", "obs": {"images": {view: uint8 HxWx3},
                                  "state": float32[S], "instruction": str}, "noise_seed": int?}
   server -> client             {"type": "actions", "actions": float32[K, A] (raw units),
-                                 "noise_seed": int, "timing": {"infer_ms", "server_ms"}}
-  client -> server             {"type": "health"}  ->  {"type": "health", "ok", "requests", "uptime_s"}
+                                 "noise_seed": int, "timing": {"infer_ms", "server_ms", "batch"}}
+  client -> server             {"type": "health"}  ->  {"type": "health", "ok", "requests", "uptime_s",
+                                 "batches", "largest_batch"}
   HTTP GET /healthz            200 "ok" (for load balancers and `curl`)
 
 Bad messages get {"type": "error", "message"} and the connection stays open. The actions come
 from the same PolicyRunner as in-process evaluation, so equal requests give equal actions.
 Without a noise_seed the server draws one from its own seeded counter (and returns it).
+
+Concurrent clients (the shards of a sharded benchmark evaluation) are answered in batches: one
+inference loop takes every request waiting when the model becomes free (up to `max_batch`,
+waiting at most `max_wait_ms` for more to arrive) and runs one batched forward. A lone client
+never waits and always gets batch-1 actions; a batched request's actions equal its batch-1 ones
+up to float rounding (batched matmuls are not batch-invariant), as with in-process workers.
 
 openpi's clients (`openpi_client.WebsocketClientPolicy`, `ActionChunkBroker`) work unchanged:
 a message without a "type" is a bare observation and an inference request; its errors come back
@@ -78,12 +85,20 @@ def _array(value: Any, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
 
 
 class PolicyServer:
-    def __init__(self, runner, host: str = "127.0.0.1", port: int = 8000, seed: int = 0, metadata: dict | None = None):
+    def __init__(self, runner, host: str = "127.0.0.1", port: int = 8000, seed: int = 0, metadata: dict | None = None,
+                 max_batch: int = 16, max_wait_ms: float = 0.0):
+        if max_batch < 1 or not 0 <= max_wait_ms < 10_000:
+            raise ThawError(f"the server's max_batch must be >= 1 and max_wait_ms in [0, 10000), got {max_batch} "
+                            f"and {max_wait_ms}")
         self.runner, self.host, self.port, self.seed = runner, host, port, seed
+        self.max_batch, self.max_wait_s = int(max_batch), float(max_wait_ms) / 1000
         self.metadata = {"type": "metadata", "protocol": PROTOCOL, **runner.metadata(), **(metadata or {})}
         self.requests = 0
+        self.drawn = 0  # noise seeds drawn for requests that brought none
+        self.batch_sizes: dict[int, int] = {}
         self.started = time.time()
-        self._lock = asyncio.Lock()  # one forward at a time: the model is not re-entrant
+        self._queue: asyncio.Queue | None = None  # (request, future) pairs for the inference loop
+        self._batcher: asyncio.Task | None = None
         self._server = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
@@ -121,7 +136,7 @@ class PolicyServer:
             raise ValueError("infer needs obs = {images: {view: HxWx3 uint8}, state, instruction}")
         seed = msg.get("noise_seed")
         if seed is None:
-            seed = stable_seed("serve", self.seed, self.requests)
+            seed = stable_seed("serve", self.seed, self.drawn)
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= int(seed) < 2**63:
             raise ValueError(f"noise_seed must be an integer in [0, 2^63), got {_short(seed)}")
         views, size = list(self.runner.views), self.runner.image_size
@@ -142,12 +157,44 @@ class PolicyServer:
         if not isinstance(text, str) or len(text) > MAX_INSTRUCTION_CHARS:
             got = f"{len(text)} characters" if isinstance(text, str) else f"a {type(text).__name__}"
             raise ValueError(f"instruction must be a string of at most {MAX_INSTRUCTION_CHARS} characters, got {got}")
+        if msg.get("noise_seed") is None:
+            self.drawn += 1
         return {"images": images, "state": state, "instruction": text, "noise_seed": int(seed)}
 
-    def _infer(self, msg: dict) -> tuple[dict, np.ndarray]:
-        """Validate and compute, in a worker thread: the event loop keeps serving other clients."""
-        request = self._request(msg)
-        return request, np.asarray(self.runner.infer([request])[0], np.float32)
+    async def _infer_loop(self) -> None:
+        """The one consumer of the model (it is not re-entrant): each round takes what is waiting, up to
+        max_batch (and what arrives within max_wait_ms), and answers it with one forward, computed in a
+        worker thread so the event loop keeps reading other clients' requests meanwhile."""
+        loop = asyncio.get_running_loop()
+        while True:
+            batch = [await self._queue.get()]
+            deadline = loop.time() + self.max_wait_s
+            while len(batch) < self.max_batch:
+                try:
+                    batch.append(self._queue.get_nowait())
+                    continue
+                except asyncio.QueueEmpty:
+                    pass
+                left = deadline - loop.time()
+                if left <= 0:
+                    break
+                try:
+                    batch.append(await asyncio.wait_for(self._queue.get(), left))
+                except TimeoutError:
+                    break
+            t0 = time.perf_counter()
+            try:
+                actions = await asyncio.to_thread(self.runner.infer, [r for r, _ in batch])
+            except Exception as exc:  # noqa: BLE001 - handed to each request's handler, which answers it
+                for _, fut in batch:
+                    if not fut.done():
+                        fut.set_exception(exc)
+                continue
+            ms = (time.perf_counter() - t0) * 1e3
+            self.batch_sizes[len(batch)] = self.batch_sizes.get(len(batch), 0) + 1
+            for (_, fut), a in zip(batch, actions, strict=True):
+                if not fut.done():  # its client may have left meanwhile
+                    fut.set_result((np.asarray(a, np.float32), ms, len(batch)))
 
     async def _answer(self, msg: Any) -> dict:
         if not isinstance(msg, dict):
@@ -161,22 +208,23 @@ class PolicyServer:
         kind = msg["type"]
         if kind == "health":
             return {"type": "health", "ok": True, "requests": self.requests,
-                    "uptime_s": round(time.time() - self.started, 3)}
+                    "uptime_s": round(time.time() - self.started, 3), "batches": sum(self.batch_sizes.values()),
+                    "largest_batch": max(self.batch_sizes, default=0)}
         if kind == "metadata":
             return self.metadata
         if kind != "infer":
             return {"type": "error", "message": f"unknown message type '{kind}' (infer | health | metadata)"}
         t0 = time.perf_counter()
-        async with self._lock:
-            t1 = time.perf_counter()
-            try:
-                request, actions = await asyncio.to_thread(self._infer, msg)
-            except (ValueError, TypeError, ThawError) as exc:
-                return {"type": "error", "message": str(exc)}
-            t2 = time.perf_counter()
+        try:
+            request = self._request(msg)  # cheap checks: a malformed message never reaches the model
+            future = asyncio.get_running_loop().create_future()
+            self._queue.put_nowait((request, future))
+            actions, infer_ms, size = await future
+        except (ValueError, TypeError, ThawError) as exc:
+            return {"type": "error", "message": str(exc)}
         self.requests += 1
         return {"type": "actions", "actions": actions, "noise_seed": request["noise_seed"],
-                "timing": {"infer_ms": (t2 - t1) * 1e3, "server_ms": (time.perf_counter() - t0) * 1e3}}
+                "timing": {"infer_ms": infer_ms, "server_ms": (time.perf_counter() - t0) * 1e3, "batch": size}}
 
     async def _handle(self, ws) -> None:
         from websockets.exceptions import ConnectionClosedError
@@ -218,6 +266,8 @@ class PolicyServer:
                                        max_size=64 * 2**20, compression=None)
         except OSError as exc:  # port taken, no such host/address: the command line's fault, one line
             raise ThawError(f"cannot serve on {self.host}:{self.port}: {exc.strerror or exc}") from None
+        self._queue = asyncio.Queue()
+        self._batcher = asyncio.create_task(self._infer_loop())
         self.port = self._server.sockets[0].getsockname()[1]  # port 0: the OS chose one
         return self._server
 
@@ -251,6 +301,7 @@ class PolicyServer:
         async def close():
             self._server.close()
             await self._server.wait_closed()
+            self._batcher.cancel()
 
         asyncio.run_coroutine_threadsafe(close(), self._loop).result(10)
         self._loop.call_soon_threadsafe(self._loop.stop)
