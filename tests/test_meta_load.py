@@ -51,6 +51,12 @@ def test_meta_load_equals_the_random_init_load(family_preset, tmp_path):
     _assert_same_policy(_load_with_random_init(folder), loaded, cfg)
 
 
+def test_meta_load_of_the_gr00t_n15_head_equals_the_random_init_load(tmp_path):
+    cfg, policy = build_policy("tiny", ["model.head.kind=gr00t_n15"])
+    folder = policy.eval().save_pretrained(tmp_path / "policy")
+    _assert_same_policy(_load_with_random_init(folder), QwenGR00T.from_pretrained(folder), cfg)
+
+
 def test_float32_masters_load_in_the_deployment_dtype_as_before(tmp_path):
     """A checkpoint's float32 weights under a bfloat16 model.backbone.dtype convert on read, as the copy did."""
     cfg, _ = build_policy("tiny", ["model.backbone.dtype=bfloat16"])
