@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from harness.config_schema import RunConfig
+from harness.errors import ThawError
 
 GB = 1e9
 CARDS = {"A100-80GB": 80 * GB, "RTX5090-32GB": 32 * GB}
@@ -307,8 +308,10 @@ def load_peak(kind: str, folder: str, preset: str) -> dict[str, float]:
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-c", _LOAD, kind, folder, preset], capture_output=True, text=True,
-                         check=True)
+    out = subprocess.run([sys.executable, "-c", _LOAD, kind, folder, preset], capture_output=True, text=True)
+    if out.returncode != 0:  # the child's own last line says why, not the script it ran
+        last = (out.stderr.strip().splitlines() or ["no output"])[-1]
+        raise ThawError(f"loading the {kind} folder '{folder}' failed in its measuring process: {last}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
