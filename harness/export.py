@@ -10,8 +10,13 @@ from harness.models.policy import QwenGR00T
 def export_policy(source: str | Path, out: str | Path) -> Path:
     """Read a training checkpoint folder, write the deployable policy (projector dropped)."""
     from harness.eval.normalization import copy_normalization
+    from harness.io import read_json_file
 
     policy = QwenGR00T.from_pretrained(source)
-    folder = policy.save_pretrained(out, deploy=True, extra={"exported_from": str(Path(source).resolve())})
+    meta = read_json_file(Path(source) / "policy.json", "policy metadata")
+    # an imported checkpoint stays what it is: its provenance travels with every copy
+    provenance = {k: meta[k] for k in ("source", "imported") if k in meta}
+    folder = policy.save_pretrained(out, deploy=True, extra={"exported_from": str(Path(source).resolve()),
+                                                             **provenance})
     copy_normalization(source, folder)  # the deployed policy un-normalises its actions with these
     return folder

@@ -34,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser, episodes: int, replan: int) -> Non
     p.add_argument("--url", default="ws://127.0.0.1:8000")
     p.add_argument("--out", required=True, help="results store root")
     p.add_argument("--checkpoint-id", required=True)
+    p.add_argument("--checkpoint-source", default="trained", choices=("trained", "released"),
+                   help="recorded as checkpoint.source: released for a published checkpoint (Table II's dagger row)")
     p.add_argument("--episodes", type=int, default=episodes, help=f"per task (default {episodes})")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (policy sampling)")
     p.add_argument("--slot", default="local", help="device slot recorded with the run")
@@ -80,7 +82,7 @@ def open_run(args: argparse.Namespace, run_id: str, benchmark: str, client: str,
     from harness.eval import records
 
     run = results.RunRecord(run_id, "eval", config=meta.get("config", {}), tags={"benchmark": benchmark,
-                            **dict(args.tag)}, checkpoint={"id": args.checkpoint_id})
+                            **dict(args.tag)}, checkpoint={"id": args.checkpoint_id, "source": args.checkpoint_source})
     record = results.EvalRecord(run_id, args.checkpoint_id, benchmark, args.seed, args.slot,
                                 device={"client": client, "host": socket.gethostname(), "node": node_name(),
                                         "mujoco_gl": os.environ.get("MUJOCO_GL"), **device},

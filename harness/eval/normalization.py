@@ -25,7 +25,8 @@ def find_normalization(folder: str | Path) -> Path | None:
 
 
 def write_normalization(folder: str | Path, state: dict, action: dict) -> Path:
-    """`state`/`action`: {"mode": one of harness.data.stats.MODES, "stats": {mean, std, min, ...}}."""
+    """`state`/`action`: {"mode": one of harness.data.stats.MODES, "stats": {mean, std, min, ...}},
+    optionally "clip": true and a "mask" among the stats (harness.data.stats.Normalizer)."""
     return atomic_write_json(Path(folder) / FILE, {"state": state, "action": action})
 
 
@@ -48,8 +49,9 @@ def load_normalization(folder: str | Path) -> tuple[Normalizer, Normalizer, Path
                         "statistics (thaw train writes them into each checkpoint; thaw export copies them)")
     data = json.loads(path.read_text())
     try:
-        return (Normalizer(data["state"]["stats"], data["state"]["mode"]),
-                Normalizer(data["action"]["stats"], data["action"]["mode"]), path)
+        return (Normalizer(data["state"]["stats"], data["state"]["mode"], bool(data["state"].get("clip", False))),
+                Normalizer(data["action"]["stats"], data["action"]["mode"], bool(data["action"].get("clip", False))),
+                path)
     except (KeyError, TypeError, ValueError) as exc:
         raise ThawError(f"{path}: malformed normalisation statistics ({exc})") from None
 

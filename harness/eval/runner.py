@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 from harness import results
-from harness.config import config_to_dict
 from harness.config_schema import RunConfig
 from harness.errors import ThawError
 from harness.eval import external, records
@@ -57,9 +56,13 @@ def _policy_meta(checkpoint: str) -> dict[str, Any]:
     folder = resolve_checkpoint(checkpoint)
     meta = read_json_file(folder / "policy.json", "policy metadata")
     head = meta["model"]["head"]
-    step = re.search(r"step_(\d+)", str(folder))
+    imported = meta.get("imported") or {}
+    found = re.search(r"step_(\d+)", str(folder))
+    step = imported.get("step") if imported else int(found.group(1)) if found else None
+    # "released": a published checkpoint imported here (thaw import), what Table II's dagger row selects
     return {"kind": "model", "id": checkpoint_id(folder), "path": str(folder), "folder": folder,
-            "step": int(step.group(1)) if step else None, "action_dim": head["action_dim"],
+            "source": meta.get("source", "trained"), "model": meta["model"], "step": step,
+            "action_dim": head["action_dim"],
             "state_dim": head["state_dim"], "chunk": head["chunk"], "views": tuple(meta["model"]["views"]),
             "image_size": meta["model"]["image_size"]}
 
@@ -122,9 +125,9 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
         return run_id
 
     device = resolve_device(e.device)
-    run = results.RunRecord(run_id=run_id, kind="eval", config=config_to_dict(cfg), tags=dict(tags or {}),
+    run = results.RunRecord(run_id=run_id, kind="eval", config=external.recorded_config(cfg, meta), tags=dict(tags or {}),
                             checkpoint={"id": meta["id"], "path": meta["path"], "step": meta.get("step"),
-                                        "source": "scripted" if meta["kind"] != "model" else "trained"})
+                                        "source": meta.get("source", "scripted")})
     record = results.EvalRecord(run_id=run_id, checkpoint_id=meta["id"], benchmark=cfg.data.benchmark,
                                 eval_seed=eval_seed, device_slot=device_slot, device=device_fingerprint(device),
                                 episodes_per_task=e.episodes_per_task, replan_every=e.replan_every,
