@@ -235,7 +235,8 @@ def test_two_client_shards_equal_the_sequential_run_and_a_killed_shard_resumes(t
     expected = results.read_episodes(tmp_path / "one" / whole)
     assert len(expected) == 4
 
-    cmd = _eval_cmd(tmp_path / "policy", tmp_path / "two", python, "eval.workers=2")
+    # eval.max_batch=1: one request per forward, so the served actions are bit-identical to one client's
+    cmd = _eval_cmd(tmp_path / "policy", tmp_path / "two", python, "eval.workers=2", "eval.max_batch=1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
     try:
         first = next((line for line in proc.stdout if " episode " in line), "")  # one episode is on disk
@@ -257,9 +258,7 @@ def test_two_client_shards_equal_the_sequential_run_and_a_killed_shard_resumes(t
     assert [{k: r[k] for k in outcome} for r in merged] == [{k: r[k] for k in outcome} for r in expected]
     assert all(row in merged for row in kept)  # wall_s and all: kept from before the kill
     assert results.read_eval(tmp_path / "two" / whole).complete and not clients.exists()
-    if strip_time(merged) != strip_time(expected):
-        # measured: the first episode of each task matches action for action, a later one does not
-        # when it runs in a fresh env instead of after its predecessors (a resumed client too); and the
-        # server's batched forwards (eval.max_batch > 1) round differently from one request at a time
-        pytest.xfail("LIBERO episodes depend on what ran before in the same env: executed actions differ "
-                     f"({[r['actions_sha'] for r in merged]} vs {[r['actions_sha'] for r in expected]})")
+    # action for action: each episode's reset is seeded by the episode, so a fresh env (a shard, a resumed
+    # client) gives it the scene the sequential client's reused env does
+    assert strip_time(merged) == strip_time(expected), ([r["actions_sha"] for r in merged],
+                                                        [r["actions_sha"] for r in expected])

@@ -5,8 +5,12 @@
 
 Needs only numpy, msgpack, websockets and pyyaml from the harness side (the project is installed
 there with --no-deps by `thaw env libero`), plus hf-libero. Episode e of a task starts from
-LIBERO's fixed init state e (mod their number), so every checkpoint and seed faces the same
-scenes; the evaluation seed only drives the policy's sampling noise. The run folder is written
+LIBERO's fixed init state e (mod their number), and its reset is seeded with e: the init state
+sets the joints only, while the reset places the fixtures (their body positions) from numpy's
+global RNG, so without the seed an episode's scene would depend on how many resets its env ran
+before it (a shard or a resumed client starts a fresh env). So every checkpoint, seed, shard and
+resume faces the same scenes (episode 0's is the one LIBERO's env gives after `seed(0)`); the
+evaluation seed only drives the policy's sampling noise. The run folder is written
 by harness.eval.records, as `thaw eval` writes its own: one line per finished episode, and the
 same command run again after a kill resumes where it stopped.
 """
@@ -46,8 +50,10 @@ def observation(obs: dict, instruction: str, views: tuple[str, ...]) -> dict:
     return {"images": images, "state": state.astype(np.float32), "instruction": instruction}
 
 
-def run_episode(env, policy, init_state, instruction: str, max_steps: int, views, replan: int, noise_seed: int) -> dict:
+def run_episode(env, policy, init_state, instruction: str, max_steps: int, views, replan: int, noise_seed: int,
+                scene_seed: int) -> dict:
     t0 = time.perf_counter()
+    env.seed(scene_seed)  # the fixtures' placement: a function of the episode, not of the env's history
     env.reset()
     obs = env.set_init_state(init_state)
     for _ in range(registry.SETTLE_STEPS):
@@ -141,10 +147,9 @@ def evaluate(args: argparse.Namespace) -> str:
                     init_states = s.get_task_init_states(t)
                     bddl = os.path.join(get_libero_path("bddl_files"), task.problem_folder, task.bddl_file)
                     env = OffScreenRenderEnv(bddl_file_name=bddl, camera_heights=size, camera_widths=size)
-                    env.seed(0)
                     env_key = (suite.name, t)
                 row = run_episode(env, policy, init_states[e % len(init_states)], task.language, suite.max_steps,
-                                  views, args.replan, stable_seed("policy", args.seed, name, e))
+                                  views, args.replan, stable_seed("policy", args.seed, name, e), scene_seed=e)
                 records.append(out, run_id, {"task": name, "suite": suite.name, "episode": e, "seed": e, **row})
                 print(f"{suite.name} task {t} episode {e}: {'success' if row['success'] else 'failure'} "
                       f"in {row['steps']} steps", flush=True)
