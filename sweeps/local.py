@@ -37,7 +37,9 @@ def start_runner(root: str | Path, sweep: str) -> int | None:
         return None
     p["logs"].mkdir(parents=True, exist_ok=True)
     log = open(p["logs"] / "runner.log", "a")
-    proc = subprocess.Popen([sys.executable, "-m", "sweeps.local", str(Path(root).resolve()), sweep],
+    # -P: the working directory stays off sys.path, so a results root there named like a package
+    # (`--root sweeps`, whose `state/` folder would shadow sweeps.state) cannot stand in for the project
+    proc = subprocess.Popen([sys.executable, "-P", "-m", "sweeps.local", str(Path(root).resolve()), sweep],
                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                             start_new_session=True, cwd=os.getcwd())
     # claim the sweep for the new runner now, so a launch right after this one sees it alive
