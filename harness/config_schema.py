@@ -188,7 +188,10 @@ class EvalConfig:
     shards: int = 1
     shard: int = 0  # which slice of the (task, episode) list this job runs, 0 <= shard < shards
     max_batch: int = 16  # the policy answers up to this many worker requests at once
-    max_wait_ms: float = 5.0  # ... waiting at most this long for a batch to fill
+    # ... and waits at most this long for more to arrive (0: batches only what is already waiting, which
+    # fills batches while a forward runs; measured on 2 cores, 2 workers: 2.05x one worker's episodes/min
+    # at 0 ms, 1.81x at 5 ms, where the requests of two workers almost never meet)
+    max_wait_ms: float = 0.0
     perturbation: str = "none"  # none | camera | lighting | distractor (see harness.eval.perturb)
     video_episodes: int = 0  # write an mp4 of the first N episodes per task
     device: str = "auto"  # torch device of the policy: auto = cuda when available, else cpu

@@ -3,8 +3,8 @@
 The evaluating process owns the policy (one copy, on its device); N spawned workers each own
 their envs and pull (task, episode) items from a shared queue. A worker that needs a chunk puts
 its request on one request queue and waits on its own reply queue; the evaluating process
-collects requests until `max_batch` are waiting or `max_wait_s` has passed since the first, runs
-one batched forward, and answers each. This is vla-eval's demand (env steps) / supply (policy
+takes every request already waiting (up to `max_batch`; and, if `max_wait_s` > 0, what arrives
+that long after the first), runs one batched forward, and answers each. This is vla-eval's demand (env steps) / supply (policy
 batches) split: with enough workers the policy's batch fills and it runs at its batched rate.
 
 Each worker, and the policy here while they run, gets an equal share of the cores
@@ -82,8 +82,15 @@ def run_in_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int
             try:
                 batch.append(request_q.get(timeout=0.02))
                 deadline = time.perf_counter() + max_wait_s
-                # no more requests can come than there are workers: do not wait for them
+                # no more requests can come than there are workers: do not wait for them. What is
+                # already waiting joins at once; only then is there any waiting (max_wait_s), since a
+                # worker blocked on its reply is a core doing nothing
                 while len(batch) < min(max_batch, len(alive)):
+                    try:
+                        batch.append(request_q.get_nowait())
+                        continue
+                    except queue.Empty:
+                        pass
                     left = deadline - time.perf_counter()
                     if left <= 0:
                         break
