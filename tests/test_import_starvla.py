@@ -296,6 +296,29 @@ def test_export_keeps_the_policy_and_its_provenance(imported, tmp_path):
     assert (out / "normalization.json").read_bytes() == (imported / "normalization.json").read_bytes()
 
 
+def test_one_checkpoint_imported_from_two_copies_is_one_checkpoint(starvla_run, imported, tmp_path):
+    """The checkpoint id is content: the import's recorded folders (run, weights, base VLM) differ, the id
+    does not; another step of the run is another checkpoint."""
+    import shutil
+
+    from harness.eval.policies import checkpoint_id
+
+    run, base, *_ = starvla_run
+    copy = tmp_path / "elsewhere" / "run"
+    shutil.copytree(run, copy)
+    shutil.copytree(base, tmp_path / "elsewhere" / "base_vlm")
+    again = tmp_path / "again"
+    assert main(["import", "starvla", str(copy), "--out", str(again),
+                 "--base-vlm", str(tmp_path / "elsewhere" / "base_vlm")]) == 0
+    recorded = [json.loads((p / "policy.json").read_text())["imported"] for p in (imported, again)]
+    assert recorded[0]["run"] != recorded[1]["run"] and recorded[0]["base_vlm"] != recorded[1]["base_vlm"]
+    assert checkpoint_id(imported) == checkpoint_id(again)
+    other = tmp_path / "step10"
+    assert main(["import", "starvla", str(copy / "checkpoints" / "steps_10_pytorch_model.pt"), "--out", str(other),
+                 "--base-vlm", str(tmp_path / "elsewhere" / "base_vlm")]) == 0
+    assert checkpoint_id(other) != checkpoint_id(imported)
+
+
 def test_an_evaluation_of_the_import_records_source_released(imported, tmp_path):
     from analysis.load import load_results
     from harness import results

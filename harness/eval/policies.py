@@ -44,10 +44,15 @@ def resolve_checkpoint(path: str) -> Path:
     raise ThawError(f"'{path}' is neither a policy folder (policy.json) nor a finished run folder (done.json)")
 
 
+IMPORT_LOCATIONS = ("run", "weights", "base_vlm")  # where an imported checkpoint's files were, not what they are
+
+
 def checkpoint_id(folder: Path) -> str:
     """Content identity: the same weights + config + statistics give the same id wherever they live.
     policy.json's align.cache is where the teacher cache was on disk when training ran, not what the
-    weights are, so it is left out (two sweeps keeping one cache in two places train one checkpoint)."""
+    weights are, so it is left out (two sweeps keeping one cache in two places train one checkpoint);
+    so are an imported checkpoint's folders (one released checkpoint imported from two copies is one
+    checkpoint; its step and how it was converted stay in)."""
     h = hashlib.sha256()
     for name in ("policy.json", "model.safetensors", "normalization.json"):
         path = folder / name
@@ -57,6 +62,9 @@ def checkpoint_id(folder: Path) -> str:
                 meta = read_json_file(path, "policy metadata")
                 if isinstance(meta.get("align"), dict):
                     meta["align"].pop("cache", None)
+                if isinstance(meta.get("imported"), dict):
+                    for where in IMPORT_LOCATIONS:
+                        meta["imported"].pop(where, None)
                 h.update(json.dumps(meta, sort_keys=True).encode())
                 continue
             with open(path, "rb") as f:
