@@ -231,6 +231,22 @@ def test_a_failing_squeue_neither_fails_nor_resubmits_live_jobs(cluster, assets,
     assert manifest["history"] == [] and {j["attempt"] for j in manifest["jobs"].values()} == {1}
 
 
+def _launcher(spec, root, bin_dir, *env_vars, cache=False) -> subprocess.Popen:
+    """`thaw sweep launch` on the slurm profile in its own session, with the shims in bin_dir first on PATH."""
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", **dict(v.split("=", 1) for v in env_vars)}
+    targets = ["--target", f"train={STANDINS['train']}"] + (["--target", f"cache={STANDINS['cache']}"] if cache else [])
+    return subprocess.Popen([str(Path(sys.executable).parent / "thaw"), "sweep", "launch", str(spec), "--profile",
+                             "slurm", "--root", str(root), *targets, "--eval-stand-in"], env=env,
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _wait_for(marker: Path, proc: subprocess.Popen, timeout: float = 60) -> None:
+    end = time.time() + timeout
+    while not marker.exists():
+        assert time.time() < end and proc.poll() is None, proc.communicate()[0]
+        time.sleep(0.05)
+
+
 def test_sigterm_during_sbatch_leaves_no_unrecorded_job(cluster, assets, tmp_path):
     import signal
 
@@ -239,15 +255,8 @@ def test_sigterm_during_sbatch_leaves_no_unrecorded_job(cluster, assets, tmp_pat
                     f'touch {tmp_path}/in-flight; sleep 3; exec /usr/bin/sbatch "$@"')
     spec = _standin_spec(tmp_path, assets, "sb")
     root = tmp_path / "slurm"
-    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "THAW_STANDIN_SLEEP": "60"}
-    thaw = Path(sys.executable).parent / "thaw"
-    proc = subprocess.Popen([str(thaw), "sweep", "launch", str(spec), "--profile", "slurm", "--root", str(root),
-                             "--target", f"train={STANDINS['train']}", "--eval-stand-in"], env=env,
-                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    end = time.time() + 60
-    while not (tmp_path / "in-flight").exists():
-        assert time.time() < end and proc.poll() is None, proc.communicate()[0]
-        time.sleep(0.05)
+    proc = _launcher(spec, root, bin_dir, "THAW_STANDIN_SLEEP=60")
+    _wait_for(tmp_path / "in-flight", proc)
     os.killpg(proc.pid, signal.SIGTERM)  # the launcher and the sbatch it runs, as a closed terminal does
     out = proc.communicate(timeout=60)[0]
     assert proc.returncode == -signal.SIGTERM, out  # it still ends by the signal, once the ids are recorded
@@ -382,15 +391,8 @@ def test_a_launcher_killed_after_sbatch_answered_leaves_held_jobs_that_status_ad
                     f'out=$(/usr/bin/sbatch "$@") || exit $?; touch {tmp_path}/queued; sleep 60; echo "$out"')
     spec = _standin_spec(tmp_path, assets, "sk")
     root = tmp_path / "slurm"
-    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}"}
-    thaw_exe = Path(sys.executable).parent / "thaw"
-    proc = subprocess.Popen([str(thaw_exe), "sweep", "launch", str(spec), "--profile", "slurm", "--root", str(root),
-                             "--target", f"train={STANDINS['train']}", "--eval-stand-in"], env=env,
-                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    end = time.time() + 60
-    while not (tmp_path / "queued").exists():
-        assert time.time() < end and proc.poll() is None, proc.communicate()[0]
-        time.sleep(0.05)
+    proc = _launcher(spec, root, bin_dir)
+    _wait_for(tmp_path / "queued", proc)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=30)
     queued = subprocess.run(["squeue", "-h", "-r", "-o", "%i|%j|%r"], capture_output=True, text=True,
@@ -425,12 +427,7 @@ def test_two_sweeps_launched_at_once_sharing_a_cell_submit_it_once(cluster, asse
                               slots=("a100",), axes={"align.weight": weights})
              for name, weights in (("at-a", [0.0]), ("at-b", [0.0, 0.5]))}
     root = tmp_path / "slurm"
-    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "THAW_STANDIN_SLEEP": "5"}
-    thaw_exe = Path(sys.executable).parent / "thaw"
-    procs = [subprocess.Popen([str(thaw_exe), "sweep", "launch", str(s), "--profile", "slurm", "--root", str(root),
-                               "--target", f"train={STANDINS['train']}", "--target", f"cache={STANDINS['cache']}",
-                               "--eval-stand-in"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              text=True) for s in specs.values()]
+    procs = [_launcher(s, root, bin_dir, "THAW_STANDIN_SLEEP=5", cache=True) for s in specs.values()]
     for p in procs:
         out = p.communicate(timeout=180)[0]
         assert p.returncode == 0, out
