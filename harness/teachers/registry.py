@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from harness.errors import ThawError
-from harness.teachers.base import Teacher
+
+if TYPE_CHECKING:
+    from harness.teachers.base import Teacher
 
 # name -> (what it is, default layer); the paper's three teachers and the harness's own two
 TEACHERS = {
