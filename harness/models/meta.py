@@ -54,8 +54,16 @@ def assign_saved(module: nn.Module, path: str | Path, what: str = "weights") -> 
     every key of its state dict, no other). Tied parameters stay one object; a tie saved under
     one of its names only is filled for the others."""
     expected = module.state_dict(keep_vars=True)
+    return assign_state(module, read_safetensors_as(path, {k: v.dtype for k, v in expected.items()}, what), what)
+
+
+def assign_state(module: nn.Module, state: dict, what: str = "weights") -> nn.Module:
+    """`assign_saved` for tensors already in memory (a state dict read from a .pt checkpoint): each one
+    becomes the parameter itself, converted where its dtype is not the module's."""
+    expected = module.state_dict(keep_vars=True)
+    state = {k: v.to(expected[k].dtype) if k in expected and v.dtype != expected[k].dtype else v
+             for k, v in state.items()}
     ties = _tie_groups(module)
-    state = read_safetensors_as(path, {k: v.dtype for k, v in expected.items()}, what)
     for names in ties:
         saved = next((n for n in names if n in state), None)
         for name in names if saved is not None else ():

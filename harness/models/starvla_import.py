@@ -41,6 +41,7 @@ import torch
 from harness.config_schema import Gr00tHeadConfig, HeadConfig
 from harness.errors import ConfigError, ThawError
 from harness.io import load_safetensors, load_yaml, read_json_file
+from harness.models.meta import assign_state, parameters_on_meta
 
 FRAMEWORK = "QwenGR00T"
 BACKBONE_PREFIX = "qwen_vl_interface.model."
@@ -446,10 +447,11 @@ def import_policy(run: StarVLARun, out: str | Path, base_vlm: str | Path | None 
     except ConfigError as exc:
         raise ThawError(f"framework.action_model does not form a valid harness head: {exc}") from None
     _, model_cls = family(fam).classes()
-    model = model_cls._from_config(hf_config, dtype=DTYPES[dtype])
+    with parameters_on_meta():  # no random init beside the checkpoint's tensors: about 1x the weights, not 2x
+        model = model_cls._from_config(hf_config, dtype=DTYPES[dtype])
     prefix = "model."  # the ForConditionalGeneration's base model; its LM head is no part of a policy
-    model.model.load_state_dict({k[len(prefix):]: v for k, v in backbone_state.items() if k.startswith(prefix)},
-                                strict=True)
+    assign_state(model.model, {k[len(prefix):]: v for k, v in backbone_state.items() if k.startswith(prefix)},
+                 "StarVLA backbone weights")
     backbone = VLBackbone.from_hf(model, AutoTokenizer.from_pretrained(str(base)), model_cfg)
     policy = QwenGR00T(backbone, model_cfg)
     policy.head.load_state_dict(head_state, strict=True)
