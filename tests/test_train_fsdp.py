@@ -126,3 +126,25 @@ def test_a_ddp_run_resumes_under_fsdp(tmp_path):
     torch.testing.assert_close(_losses(run), _losses(full), rtol=1e-5, atol=1e-6)
     assert summary["val_action_mse"] == pytest.approx(json.loads((full / "done.json").read_text())["val_action_mse"],
                                                       rel=1e-4)
+
+
+def test_fsdp_shards_the_gr00t_head_block_by_block_and_matches_one_process(tmp_path):
+    """model.head.kind=gr00t_n15 (an imported StarVLA policy fine-tuned further): its DiT blocks are
+    sharded one by one like the thaw head's, and 2 FSDP ranks take the steps of one process with 2x
+    accumulation (dropout off, so the two runs draw the same)."""
+    from harness.models.gr00t_head import _Block
+    from harness.models.policy import QwenGR00T
+    from harness.train.fsdp import block_modules
+
+    overrides = [*RUN, "train.steps=3", "align.weight=0", "model.head.kind=gr00t_n15", "model.head.gr00t.dropout=0"]
+    cfg = load_config("tiny", overrides=overrides)
+    policy = QwenGR00T.build(cfg.model, cfg.align)
+    assert sum(isinstance(m, _Block) for m in block_modules(policy)) == cfg.model.head.layers
+    single = tmp_path / "single"
+    _wait([_worker(single, overrides)])
+    sharded = tmp_path / "fsdp"
+    _wait(_two_ranks(sharded, [*overrides, "train.strategy=fsdp"]))
+    torch.testing.assert_close(_losses(sharded), _losses(single), rtol=1e-5, atol=1e-6)
+    summary = json.loads((sharded / "done.json").read_text())
+    full = sum(t.numel() * 4 for t in load_file(str(Path(summary["final_checkpoint"]) / "model.safetensors")).values())
+    assert all(r["param_bytes"] < 0.6 * full for r in summary["ranks"])

@@ -87,6 +87,8 @@ def _heads(t: torch.Tensor, heads: int) -> torch.Tensor:
 
 
 class FlowActionHead(nn.Module):
+    block_type = DiTBlock  # what FSDP shards one by one (harness.train.fsdp)
+
     def __init__(self, cfg: HeadConfig, context_dim: int):
         super().__init__()
         self.cfg = cfg

@@ -229,6 +229,8 @@ class _ActionEncoder(nn.Module):
 
 
 class Gr00tN15Head(nn.Module):
+    block_type = _Block  # what FSDP shards one by one (harness.train.fsdp)
+
     def __init__(self, cfg: HeadConfig, context_dim: int):
         super().__init__()
         self.cfg = cfg

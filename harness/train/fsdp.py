@@ -36,13 +36,11 @@ def available() -> bool:
 
 def block_modules(policy: nn.Module) -> list[nn.Module]:
     """The modules sharded one by one: transformer blocks of the backbone and the head, the embedding."""
-    from harness.models.action_head import DiTBlock
-
     vlm = policy.backbone.vlm
     names = set(getattr(vlm, "_no_split_modules", None) or [])
     blocks = [m for m in vlm.modules() if type(m).__name__ in names]
     blocks.append(vlm.get_input_embeddings())
-    blocks += [m for m in policy.head.modules() if isinstance(m, DiTBlock)]
+    blocks += [m for m in policy.head.modules() if isinstance(m, policy.head.block_type)]  # either head kind
     return blocks
 
 
