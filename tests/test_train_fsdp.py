@@ -63,6 +63,7 @@ def test_strategy_is_validated():
     assert load_config("paper-qwen3vl-4b").train.strategy == "fsdp"
 
 
+@pytest.mark.slow  # 2 gloo processes, over 15 s: run by .ci/run's slow step
 def test_fsdp_two_ranks_killed_and_resumed_equal_one_process_with_accumulation(tmp_path):
     overrides = [*RUN, f"align.cache={tmp_path / 'cache'}"]
     _cache(tmp_path, overrides)
@@ -102,6 +103,7 @@ def test_fsdp_two_ranks_killed_and_resumed_equal_one_process_with_accumulation(t
         torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-5, msg=k)
 
 
+@pytest.mark.slow  # 2 gloo processes, over 15 s: run by .ci/run's slow step
 def test_a_ddp_run_resumes_under_fsdp(tmp_path):
     """train.strategy is result-neutral: a run killed on 2 DDP ranks resumes on 2 FSDP ranks and
     ends where an uninterrupted one-process run ends; held-out validation samples through the
@@ -128,6 +130,7 @@ def test_a_ddp_run_resumes_under_fsdp(tmp_path):
                                                       rel=1e-4)
 
 
+@pytest.mark.slow  # 2 gloo processes, over 15 s: run by .ci/run's slow step
 def test_fsdp_shards_the_gr00t_head_block_by_block_and_matches_one_process(tmp_path):
     """model.head.kind=gr00t_n15 (an imported StarVLA policy fine-tuned further): its DiT blocks are
     sharded one by one like the thaw head's, and 2 FSDP ranks take the steps of one process with 2x

@@ -39,6 +39,7 @@ def _final_weights(run_dir):
     return summary, load_file(f"{summary['final_checkpoint']}/model.safetensors")
 
 
+@pytest.mark.slow  # 2 gloo processes, about 30 s: run by .ci/run's slow step
 def test_resume_on_another_world_size_ends_where_one_process_ends(tmp_path):
     single, two = tmp_path / "single", tmp_path / "two"
     _wait([_worker(single, RUN)])  # 1 rank, accumulation 2
