@@ -50,11 +50,12 @@ def stray_pickles(folder: str) -> dict[str, Path]:
     return out
 
 
-def remove_strays(folder: str, keys: list[str]) -> None:
-    """The pickles of these keys (a call that queued nothing) and submitit's stray submission files."""
+def remove_strays(folder: str, keys: list[str], pickles: dict[str, Path] | None = None) -> None:
+    """The pickles of these keys (`pickles`: what `stray_pickles` found, if already read) and submitit's
+    stray submission files."""
     from submitit.core.utils import JobPaths
 
-    for key, path in stray_pickles(folder).items():
+    for key, path in (stray_pickles(folder) if pickles is None else pickles).items():
         if key in keys:
             path.unlink(missing_ok=True)
     top = JobPaths.get_first_id_independent_folder(folder)
@@ -110,7 +111,7 @@ def adopt(manifest: dict[str, Any], manifest_path: str | Path) -> list[str]:
         record_jobs(manifest_path, records, token, manifest)
         if records:
             release([array])
-        remove_strays(intent["folder"], intent["keys"])
+        remove_strays(intent["folder"], intent["keys"], pickles)  # the moved ones are gone already
         record_released(manifest_path, manifest, token)
         adopted += list(records)
     write_manifest(manifest_path, manifest)

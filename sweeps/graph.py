@@ -84,7 +84,12 @@ def sweep_paths(root: str | Path, sweep: str) -> dict[str, Path]:
     base = Path(root).resolve()
     return {"sweep": base / sweep, "manifest": base / sweep / "manifest.json", "cells": base / sweep / "cells",
             "state": base / sweep / "state", "logs": base / sweep / "logs", "caches": base / "caches",
-            "runs": base / "runs", "done": base / "state", "results": base / "results"}
+            "runs": base / "runs", "done": shared_state_dir(root), "results": base / "results"}
+
+
+def shared_state_dir(root: str | Path) -> Path:
+    """The root's own state, shared by all its sweeps: done markers, the submission lock, the ledger."""
+    return Path(root).resolve() / "state"
 
 
 def job_log_folder(root: str | Path, sweep: str) -> Path:

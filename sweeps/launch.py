@@ -16,7 +16,7 @@ from harness.errors import ThawError
 from harness.locks import serialized
 from sweeps import local, slurm
 from sweeps.cells import plan_cells
-from sweeps.graph import build_graph, sweep_paths
+from sweeps.graph import build_graph, shared_state_dir, sweep_paths
 from sweeps.ledger import borrow_shared_jobs, lend_shared_jobs
 from sweeps.manifest import merge_plan, new_manifest, read_manifest, write_manifest
 from sweeps.preflight import check_cluster
@@ -56,7 +56,7 @@ def submitting(root: str | Path):
 
 
 def submissions_lock(root: str | Path) -> Path:
-    return sweep_paths(root, "-")["done"] / "submissions"
+    return shared_state_dir(root) / "submissions"
 
 
 def launch(spec_ref, profile_ref="local", root="runs/sweeps", targets=None) -> dict[str, Any]:

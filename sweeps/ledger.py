@@ -14,14 +14,14 @@ import os
 from pathlib import Path
 from typing import Any
 
-from sweeps.graph import sweep_paths
+from sweeps.graph import shared_state_dir
 from sweeps.state import LIVE, node_states
 
 SHARED_STAGES = ("cache", "train", "eval")
 
 
 def ledger_path(root: str | Path) -> Path:
-    return sweep_paths(root, "-")["done"] / "jobs.jsonl"
+    return shared_state_dir(root) / "jobs.jsonl"
 
 
 def read_ledger(root: str | Path) -> dict[str, dict[str, Any]]:
