@@ -21,6 +21,7 @@ from harness.models.pixels import BatchedPixels
 from harness.models.positions import mrope_position_ids
 from harness.models.spans import view_token_masks
 from harness.models.tokenizer import PAD_TOKEN, build_byte_tokenizer, special_ids
+from harness.models.vision_attention import batch_equal_images
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 DEPTH_FRACTIONS = {"1/3": 1 / 3, "1/2": 1 / 2, "2/3": 2 / 3, "final": 1.0}
@@ -117,6 +118,7 @@ class VLBackbone(nn.Module):
         if cfg.backbone.freeze_vision:
             for p in _vision_tower(vlm).parameters():
                 p.requires_grad_(False)
+        batch_equal_images(vlm)  # a batch's same-size views attended in one call, not image by image
         return cls(vlm, model.config, tokenizer, cfg)
 
     # ---- inputs -----------------------------------------------------------------------------
