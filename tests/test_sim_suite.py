@@ -139,6 +139,26 @@ def test_generate_round_trip_and_resume(tmp_path):
         generate(tmp_path / "ds", GenerateSpec(("lift",), 3, seed=7, camera_size=32), progress=False)
 
 
+def test_play_corpus_keeps_failed_and_capped_rollouts_at_each_noise_level(tmp_path):
+    from harness.data.collect import PLAY_NOISE, collect_play
+
+    spec = GenerateSpec(tasks=("lift",), episodes_per_task=3, seed=5, camera_size=32, kind="play", max_steps=25)
+    generate(tmp_path / "play", spec, workers=1, progress=False)
+    ds = LeRobotDataset(tmp_path / "play")
+    assert len(ds) == 3
+    # lift's expert needs more than 25 steps: every play episode is kept although none succeeded
+    assert [len(ep.action) for ep in ds.episodes] == [25, 25, 25]
+    env = TabletopEnv("lift", image_size=32, max_steps=25)
+    for i, noise in enumerate(PLAY_NOISE):
+        ep = collect_play(env, spec.seed, i)
+        assert ep.meta["noise"] == noise and ep.meta["success"] is False
+        np.testing.assert_array_equal(ds.episodes[i].action, ep.action)
+    env.close()
+    assert GenerateSpec(("lift",), 2).as_json().keys().isdisjoint({"kind", "max_steps"})  # older manifests still match
+    with pytest.raises(ThawError, match="unknown dataset kind 'noisy'; choose one of demos, play"):
+        GenerateSpec(("lift",), 2, kind="noisy")
+
+
 @pytest.mark.sim
 def test_killed_generate_subprocess_resumes_to_the_same_dataset(tmp_path):
     args = [sys.executable, "-m", "harness.cli", "data", "generate", "--tasks", "lift", "--episodes", "4",

@@ -21,7 +21,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from harness.data.generate import GenerateSpec, generate
 
     cfg = _config(args)
-    spec = GenerateSpec.from_config(cfg, _tasks(args.tasks), args.episodes, args.seed)
+    spec = GenerateSpec.from_config(cfg, _tasks(args.tasks), args.episodes, args.seed, args.kind, args.max_steps)
     out = args.out or cfg.data.dataset or f"data/{cfg.data.benchmark}"
     workers = args.workers or cfg.data.workers
     s = generate(out, spec, workers=workers)
@@ -98,6 +98,10 @@ def register(verbs) -> None:
     p.add_argument("--episodes", type=positive_int, help="episodes per task (default: data.episodes_per_task)")
     p.add_argument("--workers", type=int, help="simulator processes (default: data.workers)")
     p.add_argument("--seed", type=int, help="generation seed (default: data.seed)")
+    p.add_argument("--kind", choices=("demos", "play"), default="demos",
+                   help="demos: successful expert demonstrations; play: noisy expert rollouts kept whatever "
+                        "their outcome, e.g. a corpus for a world-model teacher (default demos)")
+    p.add_argument("--max-steps", type=positive_int, help="step cap per episode (default: the task's limit)")
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("experts", help="print each scripted expert's success rate over seeded episodes")

@@ -11,6 +11,11 @@ from harness.sim.benchmarks import benchmark_of
 from harness.sim.env import TabletopEnv
 
 MAX_ATTEMPTS = 10  # an expert failure is retried from the next seed of that episode
+# Play episodes cycle through these expert noise levels (std of the Gaussian added to every
+# translation command, in units of the clipped action): mostly-competent attempts, perturbed
+# attempts that often fail, and motion close to random. A world model trained on them sees the
+# scenes' dynamics far from the demonstrations' narrow path.
+PLAY_NOISE = (0.1, 0.4, 1.0)
 
 
 def episode_seed(base_seed: int, task: str, index: int, attempt: int = 0) -> int:
@@ -52,3 +57,13 @@ def collect_demo(env: TabletopEnv, base_seed: int, index: int, noise: float) -> 
             ep.meta.update(index=index, attempt=attempt)
             return ep
     raise RuntimeError(f"expert for {env.spec.name} failed {MAX_ATTEMPTS} times on episode {index}")
+
+
+def collect_play(env: TabletopEnv, base_seed: int, index: int) -> Episode:
+    """A play episode for `index`: the expert at noise PLAY_NOISE[index % 3], recorded whatever its
+    outcome, until success or the env's step limit. Deterministic in its arguments."""
+    seed = episode_seed(base_seed, env.spec.name, index)
+    noise = PLAY_NOISE[index % len(PLAY_NOISE)]
+    _, ep, _ = rollout(env, seed, noise)
+    ep.meta.update(index=index, attempt=0, noise=noise)
+    return ep

@@ -1,4 +1,4 @@
-"""`thaw data generate`: scripted demonstrations -> a LeRobot v3.0 dataset, resumable.
+"""`thaw data generate`: scripted demonstrations (or play rollouts) -> a LeRobot v3.0 dataset, resumable.
 
 Each finished demonstration is written at once, atomically, as one .npz in a staging folder
 beside the output (`.<name>.staging/<task>/<index>.npz`); a kill loses at most the episodes
@@ -29,6 +29,7 @@ from harness.sim import cpu_share
 from harness.sim.benchmarks import get_benchmark
 
 MANIFEST = "thaw_generate.json"
+KINDS = ("demos", "play")
 
 
 @dataclass(frozen=True)
@@ -42,21 +43,36 @@ class GenerateSpec:
     storage: str = "video"
     codec: str = "libx264rgb"
     benchmark: str = "tabletop-mini"
+    # "demos": successful expert demonstrations (a failed attempt is retried from the next seed);
+    # "play": noisy expert rollouts kept whatever their outcome (collect.PLAY_NOISE), a corpus
+    # for training a world model on more than the demonstrations show
+    kind: str = "demos"
+    max_steps: int | None = None  # per-episode step cap (default: the task's limit)
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ThawError(f"unknown dataset kind '{self.kind}'; choose one of {', '.join(KINDS)}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ThawError(f"max_steps must be a positive number of steps, got {self.max_steps}")
 
     def as_json(self) -> dict:
         d = json.loads(json.dumps(asdict(self)))
-        if d["benchmark"] == "tabletop-mini":
-            del d["benchmark"]  # manifests written before GR1 existed stay valid
+        # manifests written before these fields existed stay valid
+        for key, default in (("benchmark", "tabletop-mini"), ("kind", "demos"), ("max_steps", None)):
+            if d[key] == default:
+                del d[key]
         return d
 
     @classmethod
-    def from_config(cls, cfg, tasks=None, episodes=None, seed=None) -> GenerateSpec:
+    def from_config(cls, cfg, tasks=None, episodes=None, seed=None, kind: str = "demos",
+                    max_steps: int | None = None) -> GenerateSpec:
         d = cfg.data
         bench = get_benchmark(d.benchmark)
         names = tuple(t.name for t in bench.resolve_tasks(tuple(tasks or d.tasks)))
         bench.check_views(cfg.model.views)
         return cls(names, episodes if episodes is not None else d.episodes_per_task, d.seed if seed is None else seed,
-                   d.camera_size, tuple(cfg.model.views), d.expert_noise, d.storage, d.video_codec, d.benchmark)
+                   d.camera_size, tuple(cfg.model.views), d.expert_noise, d.storage, d.video_codec, d.benchmark,
+                   kind, max_steps)
 
 
 def _paths(out: Path) -> tuple[Path, Path]:
@@ -73,15 +89,19 @@ _ENVS: dict = {}
 
 def _run_job(job: tuple[dict, str, int, str]) -> tuple[str, int, int]:
     """In a worker: make (or reuse) the task's env, collect one demo, stage it. Returns its length."""
-    from harness.data.collect import collect_demo
+    from harness.data.collect import collect_demo, collect_play
 
     spec_json, task, index, staging = job
     spec = GenerateSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec_json.items()})
-    env = _ENVS.get(task)
+    # one env per distinct build, so two generations in one process (demos, then a capped corpus)
+    # never share an env built for the other's settings
+    key = (spec.benchmark, task, spec.camera_size, spec.views, spec.max_steps)
+    env = _ENVS.get(key)
     if env is None:
         bench = get_benchmark(spec.benchmark)
-        env = _ENVS[task] = bench.make_env(task, image_size=spec.camera_size, views=spec.views)
-    ep = collect_demo(env, spec.seed, index, spec.noise)
+        env = _ENVS[key] = bench.make_env(task, image_size=spec.camera_size, views=spec.views,
+                                          max_steps=spec.max_steps)
+    ep = collect_play(env, spec.seed, index) if spec.kind == "play" else collect_demo(env, spec.seed, index, spec.noise)
     ep.save(staged_path(Path(staging), task, index))
     return task, index, len(ep)
 
@@ -121,7 +141,8 @@ def _generate(out: Path, spec: GenerateSpec, workers: int, progress: bool) -> di
             if not staged_path(staging, t, i).is_file()]
     # longest tasks first (step limit as the measure), so the run does not end on one worker
     # finishing a long demo while the others idle; the dataset's order is fixed in _finalize
-    limit = {t.name: t.max_steps for t in get_benchmark(spec.benchmark).resolve_tasks(spec.tasks)}
+    limit = {t.name: min(t.max_steps, spec.max_steps or t.max_steps)
+             for t in get_benchmark(spec.benchmark).resolve_tasks(spec.tasks)}
     jobs = [(spec.as_json(), t, i, str(staging)) for t, i in sorted(todo, key=lambda job: -limit[job[0]])]
     start, frames = time.perf_counter(), {t: 0 for t in spec.tasks}
     if jobs:
