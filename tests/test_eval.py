@@ -165,6 +165,8 @@ def test_workers_and_batching_give_the_in_process_episodes(policy_dir, tmp_path)
     three = evaluate(eval_cfg(cfg, workers=2, max_batch=2, max_wait_ms=1500.0), policy_dir, 0, "local-a",
                      tmp_path / "three", stats=stats)
     assert max(stats["batch_sizes"]) == 2
+    # each worker built the env of its first task on start and said when
+    assert len(stats["worker_ready_s"]) == 2
     outcome = [(r["task"], r["episode"], r["success"], r["steps"]) for r in ref]
     assert [(r["task"], r["episode"], r["success"], r["steps"]) for r in _episodes(tmp_path / "three", three)] == outcome
 

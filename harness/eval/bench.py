@@ -20,25 +20,40 @@ import numpy as np
 from harness.config_schema import RunConfig
 
 
-def episodes_per_minute(cfg: RunConfig, checkpoint: str, workers: list[int], render_every_step: bool = False
-                        ) -> list[dict]:
+def _timed_evaluation(cfg: RunConfig, checkpoint: str, render_every_step: bool) -> dict:
+    """One evaluation as `thaw eval` runs it, timed from the start of its process's work."""
+    t0 = time.perf_counter()
     from harness import results
     from harness.eval.runner import evaluate
+
+    with tempfile.TemporaryDirectory(prefix="thaw-bench-eval-") as out:
+        stats: dict = {}
+        run_id = evaluate(cfg, checkpoint, 0, "bench", out, stats=stats, render_every_step=render_every_step)
+        elapsed = time.perf_counter() - t0
+        episodes = results.read_episodes(results.run_dir(out, run_id))
+    return {"seconds": elapsed, "episodes": episodes, "stats": stats}
+
+
+def episodes_per_minute(cfg: RunConfig, checkpoint: str, workers: list[int], render_every_step: bool = False
+                        ) -> list[dict]:
+    """Each worker count evaluated in a fresh process: every row pays the same imports, policy load,
+    worker start-up and env builds (in one process the first row would pay the imports alone)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
 
     rows = []
     for w in workers:
         run_cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, workers=w))
-        with tempfile.TemporaryDirectory(prefix="thaw-bench-eval-") as out:
-            stats: dict = {}
-            t0 = time.perf_counter()
-            run_id = evaluate(run_cfg, checkpoint, 0, "bench", out, stats=stats, render_every_step=render_every_step)
-            elapsed = time.perf_counter() - t0
-            episodes = results.read_episodes(results.run_dir(out, run_id))
+        with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+            run = pool.submit(_timed_evaluation, run_cfg, checkpoint, render_every_step).result()
+        episodes, stats, elapsed = run["episodes"], run["stats"], run["seconds"]
         sizes = stats.get("batch_sizes") or [1]
         busy = sum(e["wall_s"] for e in episodes) / max(1, w)  # each worker's time inside episodes
+        ready = stats.get("worker_ready_s") or [0.0]
         rows.append({"workers": w, "episodes": len(episodes), "seconds": elapsed,
                      "episodes_per_min": 60 * len(episodes) / elapsed,
                      "in_episode_per_min": 60 * len(episodes) / busy, "mean_batch": float(np.mean(sizes)),
+                     "startup_s": max(ready),
                      "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]})
     return rows
 
@@ -85,7 +100,8 @@ def physical_limits(cfg: RunConfig, checkpoint: str, rows: list[dict], render_ev
 
 def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> str:
     base = rows[0]["episodes_per_min"]
-    lines = [f"eval throughput, {label} (worker startup and env builds included)"]
+    lines = [f"eval throughput, {label} (each row a fresh process: imports, policy load, worker start-up and "
+             "env builds included)"]
     if limit:
         for sim in limit["sims"].values():
             renders = ", ".join(f"{v} {r:.0f}/s" for v, r in sim.renders_per_s.items())
@@ -95,12 +111,14 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
             lines.append("  one core, policy: " + ", ".join(f"{1 / s:.0f} obs/s at batch {b}"
                                                             for b, s in limit["policy_s"].items()))
         lines.append(f"  ideal = these rates on min(workers, {limit['cores']} cores), nothing else running")
-    head = f"{'workers':>7}  {'episodes':>8}  {'seconds':>8}  {'episodes/min':>12}  {'vs first':>8}  {'mean batch':>10}"
+    head = (f"{'workers':>7}  {'episodes':>8}  {'seconds':>8}  {'start-up s':>10}  {'episodes/min':>12}  "
+            f"{'vs first':>8}  {'mean batch':>10}")
     if limit:
         head += f"  {'ideal/min':>9}  {'of ideal':>8}  {'in episodes':>11}"
     lines.append(head)
     for r in rows:
-        line = (f"{r['workers']:>7}  {r['episodes']:>8}  {r['seconds']:>8.1f}  {r['episodes_per_min']:>12.1f}  "
+        line = (f"{r['workers']:>7}  {r['episodes']:>8}  {r['seconds']:>8.1f}  {r['startup_s']:>10.1f}  "
+                f"{r['episodes_per_min']:>12.1f}  "
                 f"{r['episodes_per_min'] / base:>7.2f}x  {r['mean_batch']:>10.2f}")
         if limit:
             ideal = r["ideal_per_min"]
@@ -110,6 +128,7 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
     if limit:
         lines.append("  of ideal: the whole run; in episodes: the time workers spent inside episodes "
                      "(no start-up or env builds)")
+    lines.append("  start-up: from the workers' spawn to the last one's first env built (the policy loads meanwhile)")
     return "\n".join(lines)
 
 
@@ -122,17 +141,22 @@ def _request(runner, seed: int) -> dict:
 
 
 def policy_throughput(runner, batches: list[int], iters: int = 10, warmup: int = 2) -> list[dict]:
+    """Median time per call at each batch size. The sizes take turns call by call, so a machine
+    whose speed drifts during the measurement (other work, clock changes) slows every size alike
+    and the ratios between them hold."""
+    requests = {b: [_request(runner, i) for i in range(b)] for b in batches}
+    for b in batches:
+        for _ in range(warmup):
+            runner.infer(requests[b])
+    times: dict[int, list[float]] = {b: [] for b in batches}
+    for _ in range(iters):
+        for b in batches:
+            t0 = time.perf_counter()
+            runner.infer(requests[b])
+            times[b].append(time.perf_counter() - t0)
     rows = []
     for b in batches:
-        requests = [_request(runner, i) for i in range(b)]
-        for _ in range(warmup):
-            runner.infer(requests)
-        times = []
-        for _ in range(iters):
-            t0 = time.perf_counter()
-            runner.infer(requests)
-            times.append(time.perf_counter() - t0)
-        med = statistics.median(times)
+        med = statistics.median(times[b])
         rows.append({"batch": b, "median_ms": med * 1e3, "obs_per_s": b / med})
     return rows
 

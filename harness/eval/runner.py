@@ -124,37 +124,59 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
     if records.is_complete(folder):
         return run_id
 
-    device = resolve_device(e.device)
-    run = results.RunRecord(run_id=run_id, kind="eval", config=external.recorded_config(cfg, meta), tags=dict(tags or {}),
-                            checkpoint={"id": meta["id"], "path": meta["path"], "step": meta.get("step"),
-                                        "source": meta.get("source", "scripted")})
-    record = results.EvalRecord(run_id=run_id, checkpoint_id=meta["id"], benchmark=cfg.data.benchmark,
-                                eval_seed=eval_seed, device_slot=device_slot, device=device_fingerprint(device),
-                                episodes_per_task=e.episodes_per_task, replan_every=e.replan_every,
-                                complete=False)
-    # the policy loads before the record exists: a checkpoint that cannot be read leaves no folder
-    runner = PolicyRunner(meta["folder"], device) if meta["kind"] == "model" else None
-    done = records.open_run(out_dir, run, record, spec)
+    exec_spec = _episode_spec(cfg, meta, eval_seed, render_every_step)
+    # env workers start first: they build their envs (seconds each) while this process imports
+    # torch and loads the policy
+    pool = _start_workers(exec_spec, items, e.workers)
     try:
-        _run_episodes(cfg, meta, eval_seed, out_dir, folder, run_id, items, done, runner, progress, stats,
-                      render_every_step)
-    except BaseException:
-        records.abandon(out_dir, run_id)
-        raise
+        device = resolve_device(e.device)
+        run = results.RunRecord(run_id=run_id, kind="eval", config=external.recorded_config(cfg, meta),
+                                tags=dict(tags or {}),
+                                checkpoint={"id": meta["id"], "path": meta["path"], "step": meta.get("step"),
+                                            "source": meta.get("source", "scripted")})
+        record = results.EvalRecord(run_id=run_id, checkpoint_id=meta["id"], benchmark=cfg.data.benchmark,
+                                    eval_seed=eval_seed, device_slot=device_slot, device=device_fingerprint(device),
+                                    episodes_per_task=e.episodes_per_task, replan_every=e.replan_every,
+                                    complete=False)
+        # the policy loads before the record exists: a checkpoint that cannot be read leaves no folder
+        runner = PolicyRunner(meta["folder"], device) if meta["kind"] == "model" else None
+        done = records.open_run(out_dir, run, record, spec)
+        try:
+            _run_episodes(cfg, exec_spec, out_dir, folder, run_id, items, done, runner, pool, progress, stats)
+        except BaseException:
+            records.abandon(out_dir, run_id)
+            raise
+    finally:
+        if pool is not None:
+            pool.close()
     records.finish(out_dir, record, items)
     return run_id
 
 
-def _run_episodes(cfg, meta, eval_seed, out_dir, folder, run_id, items, done, runner, progress, stats,
-                  render_every_step) -> None:
+def _episode_spec(cfg: RunConfig, meta: dict[str, Any], eval_seed: int, render_every_step: bool) -> EpisodeSpec:
     e = cfg.eval
-    todo = [item for item in items if item not in done]
-    exec_spec = EpisodeSpec(
+    return EpisodeSpec(
         kind=meta["kind"], benchmark=cfg.data.benchmark, eval_seed=eval_seed, replan_every=e.replan_every,
         max_steps=e.max_steps, perturbation=e.perturbation,
         image_size=meta.get("image_size", cfg.data.camera_size), views=meta.get("views", ("agentview",)),
         chunk=meta.get("chunk", cfg.model.head.chunk), action_dim=cfg.model.head.action_dim,
         video_episodes=e.video_episodes, render_every_step=render_every_step)
+
+
+def _start_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int):
+    """The env worker pool for `items` (None in-process): started before anything is known to be
+    left to do, since a resumed run's finished episodes are read only once the record is open."""
+    if workers == 0 or not items:
+        return None
+    from harness.eval.workers import EnvWorkerPool, warm_tasks
+
+    n = min(workers, len(items))
+    return EnvWorkerPool(spec, n, warm_tasks(items, n))
+
+
+def _run_episodes(cfg, exec_spec, out_dir, folder, run_id, items, done, runner, pool, progress, stats) -> None:
+    e = cfg.eval
+    todo = [item for item in items if item not in done]
     bar = None
     if progress:
         from tqdm import tqdm
@@ -170,7 +192,7 @@ def _run_episodes(cfg, meta, eval_seed, out_dir, folder, run_id, items, done, ru
             bar.set_postfix(success=row["success"])
 
     try:
-        if e.workers == 0:
+        if pool is None:
             executor = EpisodeExecutor(exec_spec)
             ask = (lambda request: runner.infer([request])[0]) if runner else None
             try:
@@ -178,11 +200,10 @@ def _run_episodes(cfg, meta, eval_seed, out_dir, folder, run_id, items, done, ru
                     on_episode(item, *executor.run(item[0], item[1], ask))
             finally:
                 executor.close()
-        elif todo:
-            from harness.eval.workers import run_in_workers
-
-            run_in_workers(exec_spec, todo, min(e.workers, len(todo)), runner.infer if runner else None, on_episode,
-                           max_batch=e.max_batch, max_wait_s=e.max_wait_ms / 1000, stats=stats)
+        else:
+            # a resumed run may have less left than workers started: the idle ones just exit
+            pool.run(todo, runner.infer if runner else None, on_episode, max_batch=e.max_batch,
+                     max_wait_s=e.max_wait_ms / 1000, stats=stats)
     finally:
         if bar is not None:
             bar.close()

@@ -7,6 +7,11 @@ takes every request already waiting (up to `max_batch`; and, if `max_wait_s` > 0
 that long after the first), runs one batched forward, and answers each. This is vla-eval's demand (env steps) / supply (policy
 batches) split: with enough workers the policy's batch fills and it runs at its batched rate.
 
+The pool starts before the policy loads (`EnvWorkerPool`, then `run`): each worker builds the env
+of the task it will most likely run first while the evaluating process imports and loads the
+policy, so a worker's start-up (interpreter, robosuite, the scene's compile and render context:
+seconds on a CPU) is not added to the policy's.
+
 Each worker, and the policy here while they run, gets an equal share of the cores
 (harness.sim.cpu_share): N workers never start N x cores renderer and BLAS threads.
 """
@@ -24,7 +29,8 @@ from harness.eval.executor import EpisodeExecutor, EpisodeSpec
 from harness.sim import cpu_share
 
 
-def _worker_main(wid: int, spec: EpisodeSpec, items, requests, reply, results, threads: int) -> None:
+def _worker_main(wid: int, spec: EpisodeSpec, warm_task: str | None, items, requests, reply, results,
+                 threads: int) -> None:
     cpu_share.limit_this_process(threads)
     executor = EpisodeExecutor(spec)
 
@@ -36,6 +42,9 @@ def _worker_main(wid: int, spec: EpisodeSpec, items, requests, reply, results, t
         return answer
 
     try:
+        if warm_task is not None:
+            executor.env(warm_task)
+        results.put(("ready", wid, None, time.time(), None))
         while True:
             item = items.get()
             if item is None:
@@ -51,89 +60,138 @@ def _worker_main(wid: int, spec: EpisodeSpec, items, requests, reply, results, t
             results.put(("exit", wid, None, None, None))
 
 
-def run_in_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int,
-                   infer: Callable[[list[dict]], list] | None,
-                   on_episode: Callable[[tuple[str, int], dict, list], None],
-                   max_batch: int = 16, max_wait_s: float = 0.005, stats: dict | None = None) -> None:
-    """Run `items` on `workers` spawned processes; `on_episode` is called here, in finish order."""
-    if workers < 1:
-        raise ValueError("run_in_workers needs workers >= 1")
-    ctx = mp.get_context("spawn")  # fork would copy torch threads and GL state into children
-    item_q, request_q, result_q = ctx.Queue(), ctx.Queue(), ctx.Queue()
-    reply_qs = [ctx.Queue() for _ in range(workers)]
-    for item in items:
-        item_q.put(item)
-    for _ in range(workers):
-        item_q.put(None)
-    # the policy's process is busy too: with one worker the two alternate, and a torch pool sized
-    # to the machine spins on the core the worker is rendering on
-    threads = cpu_share.threads_per_process(workers + 1)
-    procs = [ctx.Process(target=_worker_main, args=(w, spec, item_q, request_q, reply_qs[w], result_q, threads),
-                         daemon=True) for w in range(workers)]
-    with cpu_share.children_threads(threads):
-        for p in procs:
-            p.start()
-    policy_threads = cpu_share.limit_this_process(threads)  # the policy shares the cores with the workers
-    batch_sizes: list[int] = []
-    remaining, alive = len(items), set(range(workers))
-    try:
-        while remaining or alive:
-            batch = []
-            try:
-                batch.append(request_q.get(timeout=0.02))
-                deadline = time.perf_counter() + max_wait_s
-                # no more requests can come than there are workers: do not wait for them. What is
-                # already waiting joins at once; only then is there any waiting (max_wait_s), since a
-                # worker blocked on its reply is a core doing nothing
-                while len(batch) < min(max_batch, len(alive)):
-                    try:
-                        batch.append(request_q.get_nowait())
-                        continue
-                    except queue.Empty:
-                        pass
-                    left = deadline - time.perf_counter()
-                    if left <= 0:
-                        break
-                    batch.append(request_q.get(timeout=left))
-            except queue.Empty:
-                pass
-            if batch:
-                if infer is None:
-                    raise ThawError("a worker asked for actions but this evaluation has no policy to answer")
-                try:
-                    answers = infer([r for _, r in batch])
-                except Exception as exc:
-                    for wid, _ in batch:
-                        reply_qs[wid].put(f"policy failed: {type(exc).__name__}: {exc}")
-                    raise
-                batch_sizes.append(len(batch))
-                for (wid, _), answer in zip(batch, answers, strict=True):
-                    reply_qs[wid].put(answer)
-            while True:
-                try:
-                    kind, wid, item, payload, frames = result_q.get_nowait()
-                except queue.Empty:
-                    break
-                if kind == "episode":
-                    remaining -= 1
-                    on_episode(item, payload, frames)
-                elif kind == "error":
-                    raise ThawError(f"env worker {wid} failed: {payload.strip().splitlines()[-1]}")
-                else:
-                    alive.discard(wid)
-            dead = [w for w in alive if not procs[w].is_alive() and procs[w].exitcode not in (0, None)]
-            if dead:
-                raise ThawError(f"env worker {dead[0]} died (exit code {procs[dead[0]].exitcode})")
-            if not alive and remaining:
-                raise ThawError(f"all env workers exited with {remaining} episodes not run")
-    finally:
-        for p in procs:
+class EnvWorkerPool:
+    """`workers` spawned env processes, started at once; `run` gives them their items.
+
+    `warm_tasks[w]` (if given) is the task worker w builds its env for as soon as it starts, before
+    any item arrives: the evaluating process can load its policy meanwhile."""
+
+    def __init__(self, spec: EpisodeSpec, workers: int, warm_tasks: list[str] | None = None):
+        if workers < 1:
+            raise ValueError("EnvWorkerPool needs workers >= 1")
+        ctx = mp.get_context("spawn")  # fork would copy torch threads and GL state into children
+        self.workers = workers
+        self.item_q, self.request_q, self.result_q = ctx.Queue(), ctx.Queue(), ctx.Queue()
+        self.reply_qs = [ctx.Queue() for _ in range(workers)]
+        # the policy's process is busy too: with one worker the two alternate, and a torch pool sized
+        # to the machine spins on the core the worker is rendering on
+        self.threads = cpu_share.threads_per_process(workers + 1)
+        warm = list(warm_tasks or [])
+        self.started = time.time()
+        self.ready_s: dict[int, float] = {}  # worker -> seconds from the pool's start to its env built
+        self.procs = [ctx.Process(target=_worker_main, daemon=True,
+                                  args=(w, spec, warm[w] if w < len(warm) else None, self.item_q, self.request_q,
+                                        self.reply_qs[w], self.result_q, self.threads))
+                      for w in range(workers)]
+        with cpu_share.children_threads(self.threads):
+            for p in self.procs:
+                p.start()
+
+    def __enter__(self) -> EnvWorkerPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for p in self.procs:
             if p.is_alive():
                 p.terminate()
             p.join(timeout=10)
-        if policy_threads is not None:
-            cpu_share.limit_this_process(policy_threads)
-        if stats is not None:
-            stats["batch_sizes"] = batch_sizes
-            stats["threads_per_worker"] = threads
 
+    def run(self, items: list[tuple[str, int]], infer: Callable[[list[dict]], list] | None,
+            on_episode: Callable[[tuple[str, int], dict, list], None], max_batch: int = 16,
+            max_wait_s: float = 0.0, stats: dict | None = None) -> None:
+        """Run `items` on the workers; `on_episode` is called here, in finish order. Once per pool."""
+        for item in items:
+            self.item_q.put(item)
+        for _ in range(self.workers):
+            self.item_q.put(None)
+        policy_threads = cpu_share.limit_this_process(self.threads)  # the policy shares the cores with the workers
+        batch_sizes: list[int] = []
+        remaining, alive = len(items), set(range(self.workers))
+        try:
+            while remaining or alive:
+                batch = self._next_batch(max_batch, len(alive), max_wait_s)
+                if batch:
+                    self._answer(batch, infer)
+                    batch_sizes.append(len(batch))
+                remaining -= self._collect(alive, on_episode)
+                dead = [w for w in alive if not self.procs[w].is_alive() and self.procs[w].exitcode not in (0, None)]
+                if dead:
+                    raise ThawError(f"env worker {dead[0]} died (exit code {self.procs[dead[0]].exitcode})")
+                if not alive and remaining:
+                    raise ThawError(f"all env workers exited with {remaining} episodes not run")
+        finally:
+            if policy_threads is not None:
+                cpu_share.limit_this_process(policy_threads)
+            if stats is not None:
+                stats["batch_sizes"] = batch_sizes
+                stats["threads_per_worker"] = self.threads
+                stats["worker_ready_s"] = [self.ready_s[w] for w in sorted(self.ready_s)]
+
+    def _next_batch(self, max_batch: int, alive: int, max_wait_s: float) -> list:
+        batch = []
+        try:
+            batch.append(self.request_q.get(timeout=0.02))
+            deadline = time.perf_counter() + max_wait_s
+            # no more requests can come than there are workers: do not wait for them. What is
+            # already waiting joins at once; only then is there any waiting (max_wait_s), since a
+            # worker blocked on its reply is a core doing nothing
+            while len(batch) < min(max_batch, alive):
+                try:
+                    batch.append(self.request_q.get_nowait())
+                    continue
+                except queue.Empty:
+                    pass
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    break
+                batch.append(self.request_q.get(timeout=left))
+        except queue.Empty:
+            pass
+        return batch
+
+    def _answer(self, batch: list, infer) -> None:
+        if infer is None:
+            raise ThawError("a worker asked for actions but this evaluation has no policy to answer")
+        try:
+            answers = infer([r for _, r in batch])
+        except Exception as exc:
+            for wid, _ in batch:
+                self.reply_qs[wid].put(f"policy failed: {type(exc).__name__}: {exc}")
+            raise
+        for (wid, _), answer in zip(batch, answers, strict=True):
+            self.reply_qs[wid].put(answer)
+
+    def _collect(self, alive: set, on_episode) -> int:
+        """Handle every worker message waiting; -> episodes finished."""
+        finished = 0
+        while True:
+            try:
+                kind, wid, item, payload, frames = self.result_q.get_nowait()
+            except queue.Empty:
+                return finished
+            if kind == "episode":
+                finished += 1
+                on_episode(item, payload, frames)
+            elif kind == "ready":
+                self.ready_s[wid] = payload - self.started
+            elif kind == "error":
+                raise ThawError(f"env worker {wid} failed: {payload.strip().splitlines()[-1]}")
+            else:
+                alive.discard(wid)
+
+
+def warm_tasks(items: list[tuple[str, int]], workers: int) -> list[str]:
+    """The task each worker most likely runs first: the queue hands out items in order."""
+    return [items[min(w, len(items) - 1)][0] for w in range(workers)] if items else []
+
+
+def run_in_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int,
+                   infer: Callable[[list[dict]], list] | None,
+                   on_episode: Callable[[tuple[str, int], dict, list], None],
+                   max_batch: int = 16, max_wait_s: float = 0.0, stats: dict | None = None) -> None:
+    """Start a pool, run `items` on it, close it; `on_episode` is called here, in finish order."""
+    with EnvWorkerPool(spec, workers, warm_tasks(items, workers)) as pool:
+        pool.run(items, infer, on_episode, max_batch, max_wait_s, stats)
