@@ -138,19 +138,25 @@ def comparison(res: Results, base: Group, other: Group, confidence: float = 0.95
                 f"With this many episodes the smallest gain a two-proportion test resolves at 80% power is "
                 f"about {resolvable:.1f} points." if resolvable == resolvable else
                 "At this base rate no gain is resolvable with this many episodes."))
-    return {"label": other.label, "diff": d.diff, "low": d.low, "high": d.high, "resolved": resolved, "text": text}
+    return {"label": other.label, "diff": d.diff, "low": d.low, "high": d.high, "half_width": (d.high - d.low) / 2,
+            "episodes": d.episodes, "tasks": d.tasks, "resolvable": resolvable, "resolved": resolved, "text": text}
 
 
 def recipe_report(res: Results, groups: list[Group], title: str, stage_times: list[tuple[str, float]] = (),
                   figures: list[tuple[Path, str]] = (), notes: list[str] = (),
-                  compare: list[tuple[str, str]] = ()) -> Report:
+                  compare: list[tuple[str, str]] = (), summary: list[str] = ()) -> Report:
     """Success per group (mean ± std over protocol runs, n, ddof), per-task rates, paired CIs.
 
     `compare` lists (group, reference group) labels; by default every group against the first.
+    `summary`: plain statements of what the run resolved, shown first under their own heading.
     """
     rep = Report(title)
     for note in notes:
         rep.text(note)
+    if summary:
+        rep.heading("What this run resolved")
+        for line in summary:
+            rep.text(line)
     if stage_times:
         rep.heading("Stages")
         rep.table(pd.DataFrame([{"stage": s, "seconds": f"{t:.1f}"} for s, t in stage_times]

@@ -1,0 +1,50 @@
+"""The reproduction report's plain statements follow the evidence: a resolved gain is called one,
+the control comparison is stated, floor tasks are named, and the CI width is checked against its target."""
+
+import random
+
+from results_fixtures import write_eval_run
+
+from analysis.load import load_results
+from analysis.report import Group
+from reproduce.conclusion import conclusions
+
+GROUPS = {"baseline": Group("baseline", ("align.weight=0",)),
+          "distilled-wm": Group("distilled-wm", ("align.teacher=thaw-wm",)),
+          "distilled-control": Group("distilled-control", ("align.teacher=thaw-control",))}
+
+
+def _store(root, counts: dict[str, list[int]], per_task=40):
+    rng = random.Random(0)
+    for variant, (weight, teacher) in {"baseline": (0.0, None), "distilled-wm": (0.5, "thaw-wm"),
+                                       "distilled-control": (0.5, "thaw-control")}.items():
+        for train_seed in (0, 1):
+            cfg = {"align": {"weight": weight, "teacher": teacher}, "train": {"seed": train_seed}}
+            for seed in (0, 1):
+                write_eval_run(root, f"eval-{variant}-{train_seed}-{seed}", cfg, {"study": "reproduce"},
+                               "tabletop-mini", seed, "local-a", {"tabletop-mini": counts[variant]}, per_task,
+                               f"ckpt-{variant}-{train_seed}", rng=rng)
+    return load_results(root)
+
+
+def test_a_clear_gain_over_both_references_is_called_resolved(tmp_path):
+    res = _store(tmp_path, {"baseline": [8, 0, 0], "distilled-wm": [36, 0, 0], "distilled-control": [9, 0, 0]})
+    lines = conclusions(res, GROUPS, "a lot.", target=8.0)
+    text = "\n".join(lines)
+    assert "distilled-wm − baseline: +23.3 points" in text  # (36 - 8) / 40 / 3 tasks
+    assert "resolved: aligning to the world model raised success" in text
+    assert "resolved: the world model beats the control teacher" in text
+    # two of three tasks never succeed: named, since they carry no information about the difference
+    assert "On 2 of 3 task(s) all three policies had the same outcome" in text
+    assert "tabletop-mini_task1 (no episode succeeded), tabletop-mini_task2 (no episode succeeded)" in text
+    assert "matched episodes" in text and "at most 8 points; this run's is" in text
+    assert lines[-1] == "What the miniature lacks relative to the paper: a lot."
+
+
+def test_no_difference_is_said_plainly_with_what_it_rules_out(tmp_path):
+    res = _store(tmp_path, {"baseline": [20, 10, 5], "distilled-wm": [21, 9, 5], "distilled-control": [20, 10, 6]})
+    text = "\n".join(conclusions(res, GROUPS, "x", target=8.0))
+    assert text.count("not resolved: the interval includes 0") == 2
+    assert "it rules out a gain above" in text and "same outcome" not in text
+    half = float(text.split("(half-width ")[1].split(")")[0])
+    assert f"this run's is {half:.1f} ({'met' if half <= 8 else 'not met'})" in text
