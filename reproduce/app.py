@@ -8,12 +8,17 @@ sweeps, harness`).
 Stages (each idempotent; `stages.json` records which finished and how long they took, so an
 interrupted run resumes at the first unfinished one and `--fresh` starts over):
 
-    demos        scripted demonstrations in robosuite (`thaw data generate`)
-    teachers     the world model and the same-size control teacher (`thaw teacher train`)
-    sweep        teacher caches -> baseline / distilled-WM / distilled-control students x training
-                 seeds -> the 2-seed x device-slot protocol -> per-cell aggregates, all as one
-                 sweep spec launched on the local profile (the path a SLURM run takes)
-    perturbed    every checkpoint evaluated once more under a perturbation (same EvalJob)
+    demos        the student's few scripted demonstrations of the evaluated tasks (`thaw data generate`)
+    corpus       the teachers' "elsewhere": play rollouts of every task at several noise levels, kept
+                 whatever their outcome, from initial states the demonstrations never use
+                 (`thaw data generate --kind play`); the student never trains on them
+    teachers     the world model and the same-size control teacher, trained on the corpus
+                 (`thaw teacher train`)
+    sweep        teacher caches of the demonstrations -> baseline / distilled-WM / distilled-control
+                 students x training seeds -> evaluation seeds x device slots -> per-cell aggregates,
+                 all as one sweep spec launched on the local profile (the path a SLURM run takes)
+    perturbed    every checkpoint evaluated once more under a perturbation (same EvalJob); a
+                 preset without a perturbation records the stage as skipped
     analysis     tables, figures, training curves and the one-page report (Markdown + HTML)
 
 """
@@ -34,7 +39,7 @@ from tqdm import tqdm
 from harness.errors import ThawError
 from harness.io import atomic_write_json, atomic_write_text
 
-STAGES = ("demos", "teachers", "sweep", "perturbed", "analysis")
+STAGES = ("demos", "corpus", "teachers", "sweep", "perturbed", "analysis")
 VARIANTS = {  # label -> (align.weight, teacher); the report compares each to the first
     "baseline": (0.0, None),
     "distilled-wm": (0.5, "thaw-wm"),
@@ -47,26 +52,37 @@ class Budget:
     """How much of everything a reproduce preset runs."""
 
     tasks: tuple[str, ...]
-    demos_per_task: int
+    demos_per_task: int  # the student's demonstrations of each evaluated task
+    corpus_per_task: int  # the teachers' play episodes of each task
+    corpus_max_steps: int  # step cap of a play episode
     demo_workers: int
     teacher_steps: int
     student_steps: int
+    student_lr: float
     train_seeds: tuple[int, ...]
     eval_seeds: tuple[int, ...]
     device_slots: tuple[str, ...]
     episodes_per_task: int
     max_steps: int | None
-    perturbation: str = "camera"
+    perturbation: str | None = "camera"  # None: no perturbed stage
     description: str = ""
+
+# The corpus is generated with its own seed, so its initial states are not the demonstrations'
+# (nor the evaluation's, whose episodes are seeded by the eval seed).
+CORPUS_SEED = 1
 
 
 BUDGETS = {
-    "tiny": Budget(tasks=("lift",), demos_per_task=12, demo_workers=2, teacher_steps=300, student_steps=300,
-                   train_seeds=(0, 1), eval_seeds=(0, 1), device_slots=("local-a", "local-b"), episodes_per_task=3,
-                   max_steps=None, description="the default: about 15-20 minutes on 2 CPU cores"),
-    "quick": Budget(tasks=("lift",), demos_per_task=3, demo_workers=2, teacher_steps=20, student_steps=8,
-                    train_seeds=(0,), eval_seeds=(0, 1), device_slots=("local-a",), episodes_per_task=1,
-                    max_steps=12, description="a smoke run of every stage, a few minutes (the test suite runs it)"),
+    # Sizes chosen by measurement on 2 cores (docs/miniature.md says why); the
+    # paired CI's width, not the outcome, is what they were chosen for.
+    "tiny": Budget(tasks=("lift", "stack", "can-to-bin"), demos_per_task=8, corpus_per_task=6, corpus_max_steps=60,
+                   demo_workers=2, teacher_steps=300, student_steps=900, student_lr=1e-3, train_seeds=(0, 1),
+                   eval_seeds=(0, 1), device_slots=("local-a",), episodes_per_task=4, max_steps=None,
+                   perturbation=None, description="the default: about 20 minutes on 2 CPU cores"),
+    "quick": Budget(tasks=("lift",), demos_per_task=3, corpus_per_task=2, corpus_max_steps=30, demo_workers=2,
+                    teacher_steps=20, student_steps=8, student_lr=3e-4, train_seeds=(0,), eval_seeds=(0, 1),
+                    device_slots=("local-a",), episodes_per_task=1, max_steps=12,
+                    description="a smoke run of every stage, a few minutes (the test suite runs it)"),
 }
 
 
@@ -77,6 +93,7 @@ class Reproduction:
         self.name, self.b = budget_name, BUDGETS[budget_name]
         self.out = Path(out).resolve()
         self.data = self.out / "data" / "tabletop-mini"
+        self.corpus = self.out / "data" / "tabletop-mini-play"
         self.teachers = {"thaw-wm": self.out / "teachers" / "world-model",
                          "thaw-control": self.out / "teachers" / "control"}
         self.sweeps = self.out / "sweeps"
@@ -92,12 +109,20 @@ class Reproduction:
         spec = GenerateSpec.from_config(load_config("tiny"), self.b.tasks, self.b.demos_per_task, None)
         generate(self.data, spec, workers=self.b.demo_workers)
 
+    def corpus_stage(self) -> None:
+        from harness.config import load_config
+        from harness.data.generate import GenerateSpec, generate
+
+        spec = GenerateSpec.from_config(load_config("tiny"), None, self.b.corpus_per_task, CORPUS_SEED, kind="play",
+                                        max_steps=self.b.corpus_max_steps)  # every task of the suite
+        generate(self.corpus, spec, workers=self.b.demo_workers)
+
     def teachers_stage(self) -> None:
         from harness.config import load_config
         from harness.data.dataset import dataset_from_config
         from harness.teachers.world_model import train_teacher
 
-        cfg = load_config("tiny", overrides=[f"data.dataset={self.data}"])
+        cfg = load_config("tiny", overrides=[f"data.dataset={self.corpus}"])
         for name, folder in self.teachers.items():
             if (folder / "config.json").is_file() or (folder / "model.safetensors").is_file():
                 continue  # trained by an earlier, interrupted run
@@ -112,6 +137,7 @@ class Reproduction:
             "study": "reproduce",
             "base": "tiny",
             "set": {"data.benchmark": "tabletop-mini", "data.dataset": str(self.data), "train.steps": b.student_steps,
+                    "train.lr": b.student_lr,
                     "train.checkpoint_every": max(b.student_steps // 2, 1), "align.teacher_dim": 64,
                     "eval.episodes_per_task": b.episodes_per_task, "eval.max_steps": b.max_steps,
                     "eval.tasks": list(b.tasks), "track.wandb": "disabled"},
@@ -166,6 +192,8 @@ class Reproduction:
     def perturbed(self) -> None:
         from harness.eval import EvalJob
 
+        if self.b.perturbation is None:
+            return
         seed, slot = self.b.eval_seeds[0], self.b.device_slots[0]
         for config, run_dir in self.trained_runs():
             cfg = json.loads(json.dumps(config))
@@ -180,6 +208,7 @@ class Reproduction:
         from paper_tables.cli import FORMATS, write_tables
         from paper_tables.figures import write_figures
         from paper_tables.specs import TABLES
+        from reproduce.conclusion import HALF_WIDTH_TARGET, conclusions
 
         reports = self.out / "report"
         figures = reports / "figures"
@@ -196,22 +225,55 @@ class Reproduction:
 
         b = self.b
         groups = [Group(label, filters(w, t, "none")) for label, (w, t) in VARIANTS.items()]
-        groups += [Group(f"{label} ({b.perturbation})", filters(w, t, b.perturbation))
-                   for label, (w, t) in VARIANTS.items()]
-        note = (f"thaw reproduce --preset {self.name}: {len(b.tasks)} task(s) ({', '.join(b.tasks)}), "
-                f"{b.demos_per_task} scripted demonstrations per task, teachers trained {b.teacher_steps} steps, "
-                f"students {b.student_steps} steps x {len(b.train_seeds)} training seed(s), evaluated with "
-                f"{b.episodes_per_task} episode(s) per task under {len(b.eval_seeds)} eval seed(s) x "
-                f"{len(b.device_slots)} device slot(s), and once under the '{b.perturbation}' perturbation.")
-        compare = [pair for label in list(VARIANTS)[1:]
-                   for pair in ((label, "baseline"), (f"{label} ({b.perturbation})", f"baseline ({b.perturbation})"))]
+        compare = [(label, "baseline") for label in list(VARIANTS)[1:]] + [("distilled-wm", "distilled-control")]
+        if b.perturbation:
+            groups += [Group(f"{label} ({b.perturbation})", filters(w, t, b.perturbation))
+                       for label, (w, t) in VARIANTS.items()]
+            compare += [(f"{label} ({b.perturbation})", f"baseline ({b.perturbation})") for label in list(VARIANTS)[1:]]
+        perturbed = (f", and once under the '{b.perturbation}' perturbation" if b.perturbation else
+                     "; no perturbed evaluation in this preset")
+        note = (f"thaw reproduce --preset {self.name}: {len(b.tasks)} task(s) ({', '.join(b.tasks)}); the student "
+                f"trains on {b.demos_per_task} scripted demonstrations per task, {b.student_steps} steps at lr {b.student_lr:g} x "
+                f"{len(b.train_seeds)} training seed(s); the teachers train {b.teacher_steps} steps on a play corpus "
+                f"of {self._corpus_summary()} the student never sees; evaluated with {b.episodes_per_task} episode(s) "
+                f"per task under {len(b.eval_seeds)} eval seed(s) x {len(b.device_slots)} device slot(s){perturbed}.")
+        if len(b.device_slots) == 1:
+            note += (" One device slot: slots on one machine would be one replicate (same hardware, same episodes), "
+                     "so the device factor is not measured here; it needs two kinds of hardware (the slurm "
+                     "profile's slots).")
+        res = load_results(self.results)
+        summary = conclusions(res, {g.label: g for g in groups}, self._lacks(),
+                              target=HALF_WIDTH_TARGET if self.name == "tiny" else None)
         shown = [(figures / "training_curves.png", "training losses of every student")]
         spread = figures / "seed_device_spread.png"
         if spread.is_file():
             shown.append((spread, "success of every protocol run, by eval seed and device slot"))
-        rep = recipe_report(load_results(self.results), groups, f"THAW reproduction ({self.name})",
-                            stage_times=[tuple(t) for t in times], figures=shown, notes=[note], compare=compare)
+        rep = recipe_report(res, groups, f"THAW reproduction ({self.name})", stage_times=[tuple(t) for t in times],
+                            figures=shown, notes=[note, self._teacher_summary()], compare=compare, summary=summary)
         rep.write(reports)
+
+    def _corpus_summary(self) -> str:
+        info = json.loads((self.corpus / "meta" / "info.json").read_text())
+        return f"{info['total_episodes']} episodes ({info['total_frames']} frames, every task of the suite)"
+
+    def _teacher_summary(self) -> str:
+        saved = {name: json.loads((folder / "teacher.json").read_text()) for name, folder in self.teachers.items()}
+        wm, control = saved["thaw-wm"]["metrics"], saved["thaw-control"]["metrics"]
+        k = saved["thaw-wm"]["config"]["horizon"]
+        return (f"On {wm['heldout_frames']} held-out corpus frames the world model predicts the frame {k} steps ahead "
+                f"with MSE {wm['heldout_future_mse']:.5f}, against {wm['heldout_copy_present']:.5f} for copying the "
+                f"present frame ({wm['heldout_future_mse'] / wm['heldout_copy_present']:.2f}x); the control teacher "
+                f"reconstructs the present frame (held-out MSE {control['heldout_loss']:.5f}) and never sees a future one.")
+
+    def _lacks(self) -> str:
+        from harness.teachers.world_model import load_world_model
+
+        frames = json.loads((self.corpus / "meta" / "info.json").read_text())["total_frames"]
+        params = sum(t.numel() for t in load_world_model(self.teachers["thaw-wm"]).parameters())
+        return (f"the teacher is a {params:,}-parameter frame predictor trained on {frames} frames of play in the "
+                "same scenes, not a video world model pretrained on large-scale video; the student is a ~1M-parameter "
+                "randomly initialised backbone, not a pretrained VLM; and both train for minutes on a CPU. A null "
+                "result here says the mechanism does not show at this scale, not that it fails at the paper's.")
 
     # ---- bookkeeping ----------------------------------------------------------------------------
     def state(self) -> dict[str, dict[str, Any]]:
@@ -244,7 +306,7 @@ class Reproduction:
         self.out.mkdir(parents=True, exist_ok=True)
         if not progress:  # the stages' own bars too (tqdm reads this), in this process and the jobs it starts
             os.environ["TQDM_DISABLE"] = "1"
-        stages = [("demos", self.demos), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
+        stages = [("demos", self.demos), ("corpus", self.corpus_stage), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
                   ("perturbed", self.perturbed), ("analysis", self.analysis)]
         log(f"thaw reproduce --preset {self.name} -> {self.out} ({self.b.description})")
         bar = tqdm(total=len(stages), desc="reproduce", unit="stage", disable=not progress, dynamic_ncols=True)

@@ -15,7 +15,7 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     out = tmp_path / "repro"
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     stages = json.loads((out / "stages.json").read_text())
-    assert set(stages) == {"demos", "teachers", "sweep", "perturbed", "analysis"}
+    assert set(stages) == {"demos", "corpus", "teachers", "sweep", "perturbed", "analysis"}
     assert all(s["done"] and s["seconds"] > 0 for s in stages.values())
 
     report = (out / "report" / "report.md").read_text()
@@ -26,7 +26,9 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
         assert int(n) >= 1 and int(episodes) >= 1  # n stated, with the episodes behind it
         mean = float(sr.split()[0])
         assert 0.0 <= mean <= 100.0
-    assert report.count("paired bootstrap CI") == 4
+    assert report.count("paired bootstrap CI") == 5  # each arm vs baseline (plain and perturbed), wm vs control
+    assert "## What this run resolved" in report and "distilled-wm − distilled-control" in report
+    assert "play corpus of 6 episodes" in report  # the teachers' own data: 2 per task of the suite
     html = (out / "report" / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 1
     curves = out / "report" / "figures" / "training_curves.png"
@@ -36,7 +38,7 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     capsys.readouterr()
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     again = capsys.readouterr().out
-    assert again.count("already done") == 5
+    assert again.count("already done") == 6
 
 
 @pytest.mark.slow
@@ -56,9 +58,9 @@ def test_reproduce_killed_during_training_resumes_without_repeating_stages(tmp_p
     os.killpg(proc.pid, signal.SIGKILL)  # reproduce, its sweep runner and the training jobs
     proc.wait()
     before = json.loads((out / "stages.json").read_text())
-    assert set(before) == {"demos", "teachers"}
+    assert set(before) == {"demos", "corpus", "teachers"}
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert again.returncode == 0, again.stdout[-3000:]
-    assert "[1/5] demos: already done" in again.stdout and "[2/5] teachers: already done" in again.stdout
+    assert "[1/6] demos: already done" in again.stdout and "[3/6] teachers: already done" in again.stdout
     after = json.loads((out / "stages.json").read_text())
     assert {k: after[k] for k in before} == before  # finished stages were not run again
