@@ -78,7 +78,7 @@ BUDGETS = {
     "tiny": Budget(tasks=("lift", "stack", "can-to-bin"), demos_per_task=8, corpus_per_task=6, corpus_max_steps=60,
                    demo_workers=2, teacher_steps=300, student_steps=900, student_lr=1e-3, train_seeds=(0, 1),
                    eval_seeds=(0, 1), device_slots=("local-a",), episodes_per_task=4, max_steps=None,
-                   perturbation=None, description="the default: about 20 minutes on 2 CPU cores"),
+                   perturbation=None, description="the default: about 18 minutes on 2 CPU cores"),
     "quick": Budget(tasks=("lift",), demos_per_task=3, corpus_per_task=2, corpus_max_steps=30, demo_workers=2,
                     teacher_steps=20, student_steps=8, student_lr=3e-4, train_seeds=(0,), eval_seeds=(0, 1),
                     device_slots=("local-a",), episodes_per_task=1, max_steps=12,
