@@ -45,7 +45,9 @@ def test_eval_bench_prints_the_physical_limit_beside_the_measured_rate(tmp_path,
     out = capsys.readouterr().out
     assert re.search(r"one core, lift: physics-only \d+ steps/s \| renders per view: agentview \d+/s, wrist \d+/s", out)
     assert re.search(r"one core, policy: \d+ obs/s at batch 1", out)
-    row = re.search(r"^\s+1\s+1\s+[\d.]+\s+([\d.]+)\s+1\.00x\s+[\d.]+\s+([\d.]+)\s+(\d+)%\s+(\d+)%$", out, re.M)
+    # workers, episodes, seconds, start-up s, episodes/min, vs first, mean batch, ideal/min, of ideal, in episodes
+    row = re.search(r"^\s+1\s+1\s+[\d.]+\s+\S+\s+([\d.]+)\s+1\.00x\s+[\d.]+\s+([\d.]+)\s+(\d+)%\s+(\d+)%$", out,
+                    re.M)
     assert row, out
     measured, ideal, whole, inside = float(row[1]), float(row[2]), int(row[3]), int(row[4])
     assert ideal > measured > 0 and 0 < whole <= inside

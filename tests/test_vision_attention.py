@@ -83,3 +83,23 @@ def test_images_of_different_sizes_keep_transformers_path(pair):
         got = bb.vlm.visual(pixels, grid_thw=grid).last_hidden_state
         want = ref.visual(pixels, grid_thw=grid).last_hidden_state
     assert torch.equal(got, want)
+
+
+def test_a_patched_backbone_is_freed_by_reference_counting_alone():
+    """The class-swap patch holds no reference back to its module: dropping the last reference frees
+    the patched modules at once (a bound-method patch would keep each alive in a reference cycle,
+    with its weights, until the cyclic collector ran)."""
+    import gc
+    import weakref
+
+    _, bb = build_backbone("tiny")
+    attention = [m for m in bb.vlm.modules() if getattr(m, "_equal_images_batched", False)]
+    assert attention and type(attention[0]).__module__ == "transformers.models.qwen3_vl.modeling_qwen3_vl"
+    patched = [weakref.ref(m) for m in attention]
+    del attention
+    gc.disable()
+    try:
+        del bb
+        assert all(ref() is None for ref in patched)
+    finally:
+        gc.enable()

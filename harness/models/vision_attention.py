@@ -20,35 +20,21 @@ Each (image, head) is still attended on its own, so outputs equal the loop's
 from __future__ import annotations
 
 import sys
-import types
 
 import torch
 from torch import nn
 
+from harness.models.patching import base_forward, loaded_classes, override_forward
+
+MARKER = "_equal_images_batched"
 # the vision attention classes whose forward loops over images (same code in both families)
 _CLASSES = (("transformers.models.qwen3_vl.modeling_qwen3_vl", "Qwen3VLVisionAttention"),
             ("transformers.models.qwen3_5.modeling_qwen3_5", "Qwen3_5VisionAttention"))
 
 
-def _looping_classes() -> tuple[type, ...]:
-    found = []
-    for module_name, class_name in _CLASSES:
-        module = sys.modules.get(module_name)  # a model of that family is loaded only if its module is
-        if module is not None and hasattr(module, class_name):
-            found.append(getattr(module, class_name))
-    return tuple(found)
-
-
 def batch_equal_images(model: nn.Module) -> int:
     """Install the one-call forward on every looping vision attention module; -> how many. Idempotent."""
-    classes = _looping_classes()
-    count = 0
-    for module in model.modules():
-        if classes and isinstance(module, classes) and not getattr(module, "_equal_images_batched", False):
-            module.forward = types.MethodType(_forward, module)
-            module._equal_images_batched = True
-            count += 1
-    return count
+    return override_forward(model, loaded_classes(_CLASSES), _forward, MARKER)
 
 
 def _equal_lengths(cu_seqlens: torch.Tensor) -> int | None:
@@ -64,7 +50,7 @@ def _forward(self, hidden_states: torch.Tensor, cu_seqlens: torch.Tensor,
              position_embeddings: tuple[torch.Tensor, torch.Tensor] | None = None,
              max_seqlen: int | None = None, **kwargs) -> torch.Tensor:
     own = sys.modules[type(self).__module__]  # the modeling module this class came from
-    looped = type(self).forward  # transformers' forward, unbound
+    looped = base_forward(self, MARKER)  # transformers' forward, unbound
     if (own.is_flash_attention_requested(self.config) or (self.training and self.attention_dropout > 0)
             or kwargs.get("output_attentions")):
         return looped(self, hidden_states, cu_seqlens, position_embeddings, max_seqlen, **kwargs)
