@@ -218,7 +218,8 @@ class Reproduction:
         runs = [str(d) for _, d in sorted(self.trained_runs(), key=lambda x: str(x[1]))]
         plot_curves(runs, figures / "training_curves")
         state = self.state()
-        times = [(k, state[k]["seconds"]) for k in STAGES if "seconds" in state.get(k, {})]
+        skipped = {"perturbed"} if self.b.perturbation is None else set()  # the note says it was not run
+        times = [(k, state[k]["seconds"]) for k in STAGES if "seconds" in state.get(k, {}) and k not in skipped]
         atomic_write_json(reports / "stage_times.json", times)
         def filters(w: float, t: str | None, perturbation: str) -> tuple[str, ...]:
             return (f"align.weight={w:g}", f"eval.perturbation={perturbation}", *([f"align.teacher={t}"] if t else ()))
