@@ -231,19 +231,20 @@ class Reproduction:
             groups += [Group(f"{label} ({b.perturbation})", filters(w, t, b.perturbation))
                        for label, (w, t) in VARIANTS.items()]
             compare += [(f"{label} ({b.perturbation})", f"baseline ({b.perturbation})") for label in list(VARIANTS)[1:]]
+        corpus = self._corpus_info()
         perturbed = (f", and once under the '{b.perturbation}' perturbation" if b.perturbation else
                      "; no perturbed evaluation in this preset")
         note = (f"thaw reproduce --preset {self.name}: {len(b.tasks)} task(s) ({', '.join(b.tasks)}); the student "
                 f"trains on {b.demos_per_task} scripted demonstrations per task, {b.student_steps} steps at lr {b.student_lr:g} x "
                 f"{len(b.train_seeds)} training seed(s); the teachers train {b.teacher_steps} steps on a play corpus "
-                f"of {self._corpus_summary()} the student never sees; evaluated with {b.episodes_per_task} episode(s) "
+                f"of {self._corpus_summary(corpus)} the student never sees; evaluated with {b.episodes_per_task} episode(s) "
                 f"per task under {len(b.eval_seeds)} eval seed(s) x {len(b.device_slots)} device slot(s){perturbed}.")
         if len(b.device_slots) == 1:
             note += (" One device slot: slots on one machine would be one replicate (same hardware, same episodes), "
                      "so the device factor is not measured here; it needs two kinds of hardware (the slurm "
                      "profile's slots).")
         res = load_results(self.results)
-        summary = conclusions(res, {g.label: g for g in groups}, self._lacks(),
+        summary = conclusions(res, {g.label: g for g in groups}, self._lacks(corpus),
                               target=HALF_WIDTH_TARGET if self.name == "tiny" else None)
         shown = [(figures / "training_curves.png", "training losses of every student")]
         spread = figures / "seed_device_spread.png"
@@ -253,8 +254,10 @@ class Reproduction:
                             figures=shown, notes=[note, self._teacher_summary()], compare=compare, summary=summary)
         rep.write(reports)
 
-    def _corpus_summary(self) -> str:
-        info = json.loads((self.corpus / "meta" / "info.json").read_text())
+    def _corpus_info(self) -> dict[str, Any]:
+        return json.loads((self.corpus / "meta" / "info.json").read_text())
+
+    def _corpus_summary(self, info: dict[str, Any]) -> str:
         return f"{info['total_episodes']} episodes ({info['total_frames']} frames, every task of the suite)"
 
     def _teacher_summary(self) -> str:
@@ -266,10 +269,10 @@ class Reproduction:
                 f"present frame ({wm['heldout_future_mse'] / wm['heldout_copy_present']:.2f}x); the control teacher "
                 f"reconstructs the present frame (held-out MSE {control['heldout_loss']:.5f}) and never sees a future one.")
 
-    def _lacks(self) -> str:
+    def _lacks(self, info: dict[str, Any]) -> str:
         from harness.teachers.world_model import load_world_model
 
-        frames = json.loads((self.corpus / "meta" / "info.json").read_text())["total_frames"]
+        frames = info["total_frames"]
         params = sum(t.numel() for t in load_world_model(self.teachers["thaw-wm"]).parameters())
         return (f"the teacher is a {params:,}-parameter frame predictor trained on {frames} frames of play in the "
                 "same scenes, not a video world model pretrained on large-scale video; the student is a ~1M-parameter "

@@ -87,12 +87,6 @@ class EnvWorkerPool:
             for p in self.procs:
                 p.start()
 
-    def __enter__(self) -> EnvWorkerPool:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
     def close(self) -> None:
         for p in self.procs:
             if p.is_alive():
@@ -187,11 +181,3 @@ def warm_tasks(items: list[tuple[str, int]], workers: int) -> list[str]:
     """The task each worker most likely runs first: the queue hands out items in order."""
     return [items[min(w, len(items) - 1)][0] for w in range(workers)] if items else []
 
-
-def run_in_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int,
-                   infer: Callable[[list[dict]], list] | None,
-                   on_episode: Callable[[tuple[str, int], dict, list], None],
-                   max_batch: int = 16, max_wait_s: float = 0.0, stats: dict | None = None) -> None:
-    """Start a pool, run `items` on it, close it; `on_episode` is called here, in finish order."""
-    with EnvWorkerPool(spec, workers, warm_tasks(items, workers)) as pool:
-        pool.run(items, infer, on_episode, max_batch, max_wait_s, stats)
