@@ -22,6 +22,7 @@ from harness.models.positions import mrope_position_ids
 from harness.models.spans import view_token_masks
 from harness.models.tokenizer import PAD_TOKEN, build_byte_tokenizer, special_ids
 from harness.models.vision_attention import batch_equal_images
+from harness.models.vision_inputs import VisionInputs
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 DEPTH_FRACTIONS = {"1/3": 1 / 3, "1/2": 1 / 2, "2/3": 2 / 3, "final": 1.0}
@@ -72,6 +73,7 @@ class VLBackbone(nn.Module):
         self.pad_token_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0
         self.processor = self.family.image_processor(hf_config, cfg.backbone.image_mean, cfg.backbone.image_std)
         self.pixels = BatchedPixels(self.processor, self.family.patch_grid)  # the processor, batched
+        self.vision_inputs = VisionInputs(_vision_tower(vlm))  # grid-derived tower inputs, once per grid
         text = hf_config.text_config
         self.num_layers = int(text.num_hidden_layers)
         self.hidden_size = int(text.hidden_size)
@@ -161,6 +163,7 @@ class VLBackbone(nn.Module):
                                                                    for g in grid[:V]])
             # 1 marks image positions; required with image_grid_thw for multimodal RoPE
             inputs["mm_token_type_ids"] = (input_ids == self.image_token_id).long()
+            inputs.update(self.vision_inputs(grid))
         return inputs
 
     def view_masks(self, input_ids: torch.Tensor) -> torch.Tensor:
