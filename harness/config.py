@@ -28,7 +28,8 @@ DEFAULT_BENCHMARK = "tabletop-mini"  # config_schema's defaults are its setup
 # same run. A key ending in "." covers its whole section. Everything else changes the result.
 RESULT_NEUTRAL = ("name", "description", "out_dir", "track.", "align.cache", "train.device", "data.num_workers",
                   "train.strategy",  # DDP and FSDP compute the same steps, into the same checkpoints
-                  "eval.device", "eval.client_python", "eval.workers", "eval.max_batch", "eval.max_wait_ms")
+                  "eval.device", "eval.client_python", "eval.workers", "eval.max_batch", "eval.max_wait_ms",
+                  "eval.env_slots")
 
 __all__ = [
     "RunConfig",

@@ -105,6 +105,7 @@ RANGES: dict[str, Range] = {
     "eval.shard": _r(0, 10**6),
     "eval.max_batch": _r(1, 65536),
     "eval.max_wait_ms": _r(0, 60_000),
+    "eval.env_slots": _r(1, 64),
     "eval.video_episodes": _r(0, 10**6),
 }
 

@@ -192,6 +192,9 @@ class EvalConfig:
     # fills batches while a forward runs; measured on 2 cores, 2 workers: 2.05x one worker's episodes/min
     # at 0 ms, 1.81x at 5 ms, where the requests of two workers almost never meet)
     max_wait_ms: float = 0.0
+    # episodes each env worker keeps in flight: while one waits for its chunk the worker steps another, so
+    # its core never idles on the policy, and more requests wait together to be batched
+    env_slots: int = 2
     perturbation: str = "none"  # none | camera | lighting | distractor (see harness.eval.perturb)
     video_episodes: int = 0  # write an mp4 of the first N episodes per task
     device: str = "auto"  # torch device of the policy: auto = cuda when available, else cpu

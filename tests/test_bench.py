@@ -40,17 +40,33 @@ def test_latency_bench_peak_memory_is_the_kernel_high_water_mark_in_gib():
 
 def test_eval_bench_prints_the_physical_limit_beside_the_measured_rate(tmp_path, capsys):
     save_tiny_policy(tmp_path / "policy")
-    assert main(["bench", "eval", str(tmp_path / "policy"), "eval.tasks=[lift]", "eval.episodes_per_task=1",
-                 "eval.max_steps=8", "--workers", "1"]) == 0
+    assert main(["bench", "eval", str(tmp_path / "policy"), "eval.tasks=[lift]", "eval.episodes_per_task=2",
+                 "eval.max_steps=8", "--workers", "1", "--slots", "1", "2"]) == 0
     out = capsys.readouterr().out
     assert re.search(r"one core, lift: physics-only \d+ steps/s \| renders per view: agentview \d+/s, wrist \d+/s", out)
-    assert re.search(r"one core, policy: \d+ obs/s at batch 1", out)
-    # workers, episodes, seconds, start-up s, episodes/min, vs first, mean batch, ideal/min, of ideal, in episodes
-    row = re.search(r"^\s+1\s+1\s+[\d.]+\s+\S+\s+([\d.]+)\s+1\.00x\s+[\d.]+\s+([\d.]+)\s+(\d+)%\s+(\d+)%$", out,
-                    re.M)
-    assert row, out
-    measured, ideal, whole, inside = float(row[1]), float(row[2]), int(row[3]), int(row[4])
-    assert ideal > measured > 0 and 0 < whole <= inside
+    assert re.search(r"one core, policy: \d+ obs/s at batch 1, \d+ obs/s at batch 2", out)
+    # workers, slots, episodes, seconds, start-up s, before s, after s, episodes/min, vs first, mean batch,
+    # ideal/min, of ideal, in episodes
+    for slots in (1, 2):
+        row = re.search(rf"^\s+1\s+{slots}\s+2\s+[\d.]+\s+\S+\s+[\d.]+\s+[\d.]+\s+([\d.]+)\s+1\.00x\s+[\d.]+\s+([\d.]+)\s+(\d+)%\s+"
+                        r"(\d+)%$", out, re.M)
+        assert row, out
+        measured, ideal, whole, inside = float(row[1]), float(row[2]), int(row[3]), int(row[4])
+        assert ideal > measured > 0 and 0 < whole <= inside
+
+
+def test_ideal_rate_counts_the_policy_process_only_when_workers_do_not_wait_for_it():
+    from harness.sim.limits import ideal_per_minute
+
+    # 3 s of env work and 1 s of policy work per episode
+    assert ideal_per_minute(3.0, 1, cores=2, policy_seconds=1.0) == 60 / 4  # one after the other
+    assert ideal_per_minute(3.0, 2, cores=2, policy_seconds=1.0) == 60 * 2 / 4
+    # a worker stepping other episodes meanwhile: the policy runs on the second core, the env work
+    # of one worker on its one core bounds the rate
+    assert ideal_per_minute(3.0, 1, cores=2, policy_seconds=1.0, overlapped=True) == 60 / 3
+    # two workers on two cores: all four core-seconds share the two cores either way
+    assert ideal_per_minute(3.0, 2, cores=2, policy_seconds=1.0, overlapped=True) == 60 * 2 / 4
+    assert ideal_per_minute(3.0, 2, cores=4, policy_seconds=1.0, overlapped=True) == 60 * 2 / 3
 
 
 def test_kernel_observer_credits_the_package_whose_code_ran(tmp_path, monkeypatch):

@@ -156,9 +156,15 @@ def test_workers_and_batching_give_the_in_process_episodes(policy_dir, tmp_path)
     cfg = eval_cfg(tasks=("lift", "stack"), episodes_per_task=2, max_steps=6)
     one = evaluate(cfg, policy_dir, 0, "local-a", tmp_path / "one")
     ref = strip_time(_episodes(tmp_path / "one", one))
-    # unbatched workers: bit-identical actions (the worker path changes nothing)
-    two = evaluate(eval_cfg(cfg, workers=2, max_batch=1), policy_dir, 0, "local-a", tmp_path / "two")
-    assert strip_time(_episodes(tmp_path / "two", two)) == ref
+    # unbatched workers, one or several episodes in flight in each: bit-identical actions (the
+    # worker path and the interleaving of a worker's episodes change nothing)
+    for workers, slots in ((2, 1), (2, 2), (1, 3)):
+        out = tmp_path / f"w{workers}-s{slots}"
+        stats = {}
+        run = evaluate(eval_cfg(cfg, workers=workers, max_batch=1, env_slots=slots), policy_dir, 0, "local-a", out,
+                       stats=stats)
+        assert strip_time(_episodes(out, run)) == ref, (workers, slots)
+        assert len(stats["worker_busy_s"]) == workers and min(stats["worker_busy_s"]) > 0
     # batched: two workers' requests answered in one forward. Batched matmuls round differently
     # from single ones (float, not batch-invariant), so only the outcomes are compared here.
     stats = {}

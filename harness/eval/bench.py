@@ -22,7 +22,7 @@ from harness.config_schema import RunConfig
 
 def _timed_evaluation(cfg: RunConfig, checkpoint: str, render_every_step: bool) -> dict:
     """One evaluation as `thaw eval` runs it, timed from the start of its process's work."""
-    t0 = time.perf_counter()
+    t0, wall0 = time.perf_counter(), time.time()
     from harness import results
     from harness.eval.runner import evaluate
 
@@ -31,39 +31,54 @@ def _timed_evaluation(cfg: RunConfig, checkpoint: str, render_every_step: bool) 
         run_id = evaluate(cfg, checkpoint, 0, "bench", out, stats=stats, render_every_step=render_every_step)
         elapsed = time.perf_counter() - t0
         episodes = results.read_episodes(results.run_dir(out, run_id))
+    if stats.get("worker_span_s"):  # what of the run came before the first episode, and after the last
+        offset = stats["pool_started"] - wall0
+        stats["before_s"] = offset + min(a for a, _ in stats["worker_span_s"])
+        stats["after_s"] = elapsed - offset - max(b for _, b in stats["worker_span_s"])
     return {"seconds": elapsed, "episodes": episodes, "stats": stats}
 
 
-def episodes_per_minute(cfg: RunConfig, checkpoint: str, workers: list[int], render_every_step: bool = False
-                        ) -> list[dict]:
-    """Each worker count evaluated in a fresh process: every row pays the same imports, policy load,
-    worker start-up and env builds (in one process the first row would pay the imports alone)."""
+def episodes_per_minute(cfg: RunConfig, checkpoint: str, workers: list[int], render_every_step: bool = False,
+                        slots: list[int] | None = None) -> list[dict]:
+    """Each (env slots, worker count) evaluated in a fresh process: every row pays the same imports,
+    policy load, worker start-up and env builds (in one process the first row would pay the imports
+    alone)."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     rows = []
-    for w in workers:
-        run_cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, workers=w))
-        with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-            run = pool.submit(_timed_evaluation, run_cfg, checkpoint, render_every_step).result()
-        episodes, stats, elapsed = run["episodes"], run["stats"], run["seconds"]
-        sizes = stats.get("batch_sizes") or [1]
-        busy = sum(e["wall_s"] for e in episodes) / max(1, w)  # each worker's time inside episodes
-        ready = stats.get("worker_ready_s") or [0.0]
-        rows.append({"workers": w, "episodes": len(episodes), "seconds": elapsed,
-                     "episodes_per_min": 60 * len(episodes) / elapsed,
-                     "in_episode_per_min": 60 * len(episodes) / busy, "mean_batch": float(np.mean(sizes)),
-                     "startup_s": max(ready),
-                     "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]})
+    for s in slots or [cfg.eval.env_slots]:
+        for w in workers:
+            run_cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, workers=w, env_slots=s))
+            with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+                run = pool.submit(_timed_evaluation, run_cfg, checkpoint, render_every_step).result()
+            episodes, stats, elapsed = run["episodes"], run["stats"], run["seconds"]
+            sizes = stats.get("batch_sizes") or [1]
+            # each worker's time from its first episode's start to its last one's end (in-process: the
+            # episodes' own times); with several slots a worker's episodes overlap, so their sum is not it
+            busy = float(np.mean(stats["worker_busy_s"])) if stats.get("worker_busy_s") else \
+                sum(e["wall_s"] for e in episodes)
+            ready = stats.get("worker_ready_s") or [0.0]
+            rows.append({"workers": w, "slots": stats.get("env_slots", 1), "episodes": len(episodes), "seconds": elapsed,
+                         "episodes_per_min": 60 * len(episodes) / elapsed,
+                         "in_episode_per_min": 60 * len(episodes) / busy, "mean_batch": float(np.mean(sizes)),
+                         "startup_s": max(ready), "before_s": stats.get("before_s", 0.0),
+                         "after_s": stats.get("after_s", 0.0),
+                         "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]})
     return rows
+
+
+def best_batch(row: dict, max_batch: int) -> int:
+    """The largest batch a run's requests could form: one per episode in flight."""
+    return min(max(1, row["workers"]) * row["slots"], max_batch)
 
 
 def physical_limits(cfg: RunConfig, checkpoint: str, rows: list[dict], render_every_step: bool = False,
                     runner=None) -> dict:
     """The rate one core sustains for each part of these runs' episodes, and the ideal episodes/min
-    of each run: its own episodes' work (steps, renders, policy calls) spread over min(workers,
-    cores) cores with nothing else running. Policy calls are timed on one thread at the batch a
-    run's workers could at best form."""
+    of each run: its own episodes' work (steps, renders, policy calls) spread over the cores it can
+    keep busy at once with nothing else running (harness.sim.limits.ideal_per_minute). Policy calls
+    are timed on one thread at the batch a run's episodes in flight could at best form."""
     from harness.eval.runner import _policy_meta
     from harness.sim import cpu_share, limits
 
@@ -82,24 +97,30 @@ def physical_limits(cfg: RunConfig, checkpoint: str, rows: list[dict], render_ev
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            for b in sorted({1, *(min(r["workers"] or 1, cfg.eval.max_batch) for r in rows)}):
+            for b in sorted({1, *(best_batch(r, cfg.eval.max_batch) for r in rows)}):
                 policy[b] = 1 / policy_throughput(runner, [b], iters=10)[0]["obs_per_s"]
         finally:
             torch.set_num_threads(threads)
     cores = cpu_share.available_cores()
     replan = cfg.eval.replan_every
     for r in rows:
-        per_obs = policy.get(min(r["workers"] or 1, cfg.eval.max_batch), 0.0)
-        work = 0.0
+        per_obs = policy.get(best_batch(r, cfg.eval.max_batch), 0.0)
+        env_work = policy_work = 0.0
         for e in r["rows"]:
             renders = e["steps"] if render_every_step else e["steps"] // replan  # beyond the reset's
-            work += sims[e["task"]].work_seconds(1, e["steps"], renders) + e["queries"] * per_obs
-        r["ideal_per_min"] = limits.ideal_per_minute(work / len(r["rows"]), r["workers"] or 1, cores)
+            env_work += sims[e["task"]].work_seconds(1, e["steps"], renders)
+            policy_work += e["queries"] * per_obs
+        n = len(r["rows"])
+        r["ideal_per_min"] = limits.ideal_per_minute(env_work / n, r["workers"] or 1, cores,
+                                                     policy_seconds=policy_work / n,
+                                                     overlapped=r["workers"] > 0 and r["slots"] > 1)
     return {"sims": sims, "policy_s": policy, "cores": cores}
 
 
 def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> str:
-    base = rows[0]["episodes_per_min"]
+    first = {}  # slots -> the first row run with them: "vs first" compares worker counts at equal slots
+    for r in rows:
+        first.setdefault(r["slots"], r["episodes_per_min"])
     lines = [f"eval throughput, {label} (each row a fresh process: imports, policy load, worker start-up and "
              "env builds included)"]
     if limit:
@@ -110,16 +131,17 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
         if limit["policy_s"]:
             lines.append("  one core, policy: " + ", ".join(f"{1 / s:.0f} obs/s at batch {b}"
                                                             for b, s in limit["policy_s"].items()))
-        lines.append(f"  ideal = these rates on min(workers, {limit['cores']} cores), nothing else running")
-    head = (f"{'workers':>7}  {'episodes':>8}  {'seconds':>8}  {'start-up s':>10}  {'episodes/min':>12}  "
-            f"{'vs first':>8}  {'mean batch':>10}")
+        lines.append(f"  ideal = these rates on the cores a run can keep busy at once ({limit['cores']} at most: "
+                     "its workers, and with 2+ slots the policy beside them), nothing else running")
+    head = (f"{'workers':>7}  {'slots':>5}  {'episodes':>8}  {'seconds':>8}  {'start-up s':>10}  {'before s':>8}  "
+            f"{'after s':>7}  {'episodes/min':>12}  {'vs first':>8}  {'mean batch':>10}")
     if limit:
         head += f"  {'ideal/min':>9}  {'of ideal':>8}  {'in episodes':>11}"
     lines.append(head)
     for r in rows:
-        line = (f"{r['workers']:>7}  {r['episodes']:>8}  {r['seconds']:>8.1f}  {r['startup_s']:>10.1f}  "
-                f"{r['episodes_per_min']:>12.1f}  "
-                f"{r['episodes_per_min'] / base:>7.2f}x  {r['mean_batch']:>10.2f}")
+        line = (f"{r['workers']:>7}  {r['slots']:>5}  {r['episodes']:>8}  {r['seconds']:>8.1f}  {r['startup_s']:>10.1f}  "
+                f"{r['before_s']:>8.1f}  {r['after_s']:>7.1f}  {r['episodes_per_min']:>12.1f}  "
+                f"{r['episodes_per_min'] / first[r['slots']]:>7.2f}x  {r['mean_batch']:>10.2f}")
         if limit:
             ideal = r["ideal_per_min"]
             line += (f"  {ideal:>9.1f}  {r['episodes_per_min'] / ideal:>8.0%}  "
@@ -128,7 +150,9 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
     if limit:
         lines.append("  of ideal: the whole run; in episodes: the time workers spent inside episodes "
                      "(no start-up or env builds)")
-    lines.append("  start-up: from the workers' spawn to the last one's first env built (the policy loads meanwhile)")
+    lines.append("  start-up: from the workers' spawn to the last one's first env built (the policy loads meanwhile); "
+                 "before / after: the run's seconds before its first episode started and after its last one ended")
+    lines.append("  vs first: against the first row with the same slots")
     return "\n".join(lines)
 
 

@@ -1,9 +1,11 @@
 """Runs episodes where the environments live (the evaluating process, or one worker process).
 
 It owns one env per task (built on first use; robosuite builds are slow, resets are cheap with
-hard_reset=False) and makes the actor of each episode. For a trained policy the actor calls
-`ask(request) -> chunk`, which is the PolicyRunner itself in-process or the batcher's queue
-in a worker; for the scripted actors no request ever leaves the process.
+hard_reset=False) and makes the actor of each episode. An episode is a generator (`episode`)
+that yields a trained policy's requests and is sent their chunks: `run` answers them with
+`ask(request) -> chunk` (the PolicyRunner itself in-process), while an env worker keeps one
+episode per executor in flight and answers them as the batcher replies. For the scripted
+actors no request ever leaves the process.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from dataclasses import dataclass
 from harness.eval.episodes import env_seed, policy_seed
 from harness.eval.perturb import make_env
 from harness.eval.policies import ExpertActor, ModelActor, RandomActor
-from harness.eval.rollout import run_episode
+from harness.eval.rollout import episode_steps
 
 
 @dataclass(frozen=True)
@@ -51,22 +53,39 @@ class EpisodeExecutor:
         return self.envs[task]
 
     def run(self, task: str, episode: int, ask=None) -> tuple[dict, list]:
+        """One episode, `ask(request) -> chunk` answering its policy requests as they come."""
+        steps = self.episode(task, episode)
+        try:
+            request = next(steps)
+            while True:
+                request = steps.send(ask(request))
+        except StopIteration as done:
+            return done.value
+
+    def episode(self, task: str, episode: int):
+        """One episode as a generator: it yields each policy request (a trained policy's only; the
+        scripted actors run to the end without yielding), is sent the chunk, and returns
+        (row, frames)."""
         s = self.spec
         env = self.env(task)
         seed = env_seed(s.benchmark, task, episode)
         pseed = policy_seed(s.eval_seed, task, episode)
         if s.kind == "model":
-            actor = ModelActor(ask, pseed)
+            actor = ModelActor(pseed)
         elif s.kind == "expert":
             actor = ExpertActor(task, env, pseed)
         else:
             actor = RandomActor(pseed, s.chunk, s.action_dim)
         video = s.video_view if episode < s.video_episodes else None
-        if s.kind == "expert":
-            # the expert is closed-loop: its "chunk" is one action, whatever the replan interval
-            out, frames = run_episode(env, actor, seed, 1, video, s.render_every_step)
-        else:
-            out, frames = run_episode(env, actor, seed, s.replan_every, video, s.render_every_step)
+        # the expert is closed-loop: its "chunk" is one action, whatever the replan interval
+        steps = episode_steps(env, seed, 1 if s.kind == "expert" else s.replan_every, video, s.render_every_step)
+        try:
+            obs = next(steps)
+            while True:
+                chunk = (yield actor.request(obs)) if s.kind == "model" else actor.next_chunk(obs, env)
+                obs = steps.send(chunk)
+        except StopIteration as done:
+            out, frames = done.value
         row = {"task": task, "suite": s.benchmark, "episode": episode, "seed": seed, "policy_seed": pseed,
                "variant": s.perturbation, **out}
         return row, frames

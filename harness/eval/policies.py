@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -117,16 +116,19 @@ class PolicyRunner:
 # --- actors: one per episode, the rollout's only view of "the policy" --------------------------
 
 class ModelActor:
-    """Asks a PolicyRunner (directly, through the worker batcher, or over a socket) per chunk."""
+    """Builds a trained policy's requests, one per chunk; whoever runs the episode answers them
+    (the PolicyRunner in-process, the batcher for a worker, a socket for a client)."""
 
-    def __init__(self, ask: Callable[[dict], np.ndarray], seed: int):
-        self.ask, self.seed, self.queries = ask, seed, 0
+    def __init__(self, seed: int):
+        self.seed, self.queries = seed, 0
 
-    def next_chunk(self, obs: dict, env) -> np.ndarray:
+    def request(self, obs: dict) -> dict:
+        """The next policy request from `obs`: each carries its own noise seed, so the answer does
+        not depend on when, or batched with what, it is computed."""
         request = {"images": obs["images"], "state": obs["state"], "instruction": obs["instruction"],
                    "noise_seed": stable_seed(self.seed, self.queries)}
         self.queries += 1
-        return np.asarray(self.ask(request))
+        return request
 
 
 class ExpertActor:

@@ -21,6 +21,20 @@ import numpy as np
 def run_episode(env, actor, seed: int, replan_every: int, video_view: str | None = None,
                 render_every_step: bool = False) -> tuple[dict, list]:
     """-> ({"success", "steps", "return", "wall_s", "queries", "actions_sha"}, frames of `video_view` if asked)."""
+    steps = episode_steps(env, seed, replan_every, video_view, render_every_step)
+    obs = next(steps)
+    try:
+        while True:
+            obs = steps.send(actor.next_chunk(obs, env))
+    except StopIteration as done:
+        return done.value
+
+
+def episode_steps(env, seed: int, replan_every: int, video_view: str | None = None,
+                  render_every_step: bool = False):
+    """`run_episode` with the actor outside: a generator that yields each observation the actor
+    must answer and is sent the chunk; it returns what run_episode returns. An env worker keeps
+    several of these in flight, stepping one episode while another's chunk is being computed."""
     if replan_every < 1:
         raise ValueError(f"replan_every must be >= 1, got {replan_every}")
     t0 = time.perf_counter()
@@ -31,7 +45,7 @@ def run_episode(env, actor, seed: int, replan_every: int, video_view: str | None
     steps, total, success, queries = 0, 0.0, False, 0
     while True:
         if not queue:
-            chunk = np.asarray(actor.next_chunk(obs, env), dtype=np.float64)
+            chunk = np.asarray((yield obs), dtype=np.float64)
             if chunk.ndim != 2 or chunk.shape[1] != env.action_dim:
                 raise ValueError(f"actor returned actions of shape {chunk.shape}, expected [K, {env.action_dim}]")
             queries += 1

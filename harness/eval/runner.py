@@ -108,8 +108,9 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
     e = cfg.eval
     if not SLOT.match(device_slot):
         raise ThawError(f"device slot {device_slot!r} must be letters, digits, '.', '_' or '-'")
-    if e.episodes_per_task < 1 or e.replan_every < 1 or e.workers < 0 or e.max_batch < 1:
-        raise ThawError("eval.episodes_per_task, eval.replan_every and eval.max_batch must be >= 1, eval.workers >= 0")
+    if e.episodes_per_task < 1 or e.replan_every < 1 or e.workers < 0 or e.max_batch < 1 or e.env_slots < 1:
+        raise ThawError("eval.episodes_per_task, eval.replan_every, eval.max_batch and eval.env_slots must be >= 1, "
+                        "eval.workers >= 0")
     if external.is_external(cfg.data.benchmark):
         return _evaluate_external(cfg, checkpoint, eval_seed, device_slot, Path(out_dir), dict(tags or {}))
     tasks = _check_benchmark(cfg)
@@ -127,7 +128,7 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
     exec_spec = _episode_spec(cfg, meta, eval_seed, render_every_step)
     # env workers start first: they build their envs (seconds each) while this process imports
     # torch and loads the policy
-    pool = _start_workers(exec_spec, items, e.workers)
+    pool = _start_workers(exec_spec, items, e.workers, e.env_slots)
     try:
         device = resolve_device(e.device)
         run = results.RunRecord(run_id=run_id, kind="eval", config=external.recorded_config(cfg, meta),
@@ -163,7 +164,7 @@ def _episode_spec(cfg: RunConfig, meta: dict[str, Any], eval_seed: int, render_e
         video_episodes=e.video_episodes, render_every_step=render_every_step)
 
 
-def _start_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int):
+def _start_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int, slots: int = 1):
     """The env worker pool for `items` (None in-process): started before anything is known to be
     left to do, since a resumed run's finished episodes are read only once the record is open."""
     if workers == 0 or not items:
@@ -171,7 +172,7 @@ def _start_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int
     from harness.eval.workers import EnvWorkerPool, warm_tasks
 
     n = min(workers, len(items))
-    return EnvWorkerPool(spec, n, warm_tasks(items, n))
+    return EnvWorkerPool(spec, n, warm_tasks(items, n), slots=min(slots, -(-len(items) // n)))
 
 
 def _run_episodes(cfg, exec_spec, out_dir, folder, run_id, items, done, runner, pool, progress, stats) -> None:

@@ -7,6 +7,12 @@ takes every request already waiting (up to `max_batch`; and, if `max_wait_s` > 0
 that long after the first), runs one batched forward, and answers each. This is vla-eval's demand (env steps) / supply (policy
 batches) split: with enough workers the policy's batch fills and it runs at its batched rate.
 
+Each worker keeps `slots` episodes in flight, each in its own envs (double buffering, as in
+Sample Factory): when one episode's request goes out the worker steps another instead of waiting,
+so its core does not idle while the policy computes, and the requests of all slots wait together
+to be batched. Episodes are generators (harness.eval.executor), so this is one thread, one
+render context per env, no locking.
+
 The pool starts before the policy loads (`EnvWorkerPool`, then `run`): each worker builds the env
 of the task it will most likely run first while the evaluating process imports and loads the
 policy, so a worker's start-up (interpreter, robosuite, the scene's compile and render context:
@@ -29,35 +35,58 @@ from harness.eval.executor import EpisodeExecutor, EpisodeSpec
 from harness.sim import cpu_share
 
 
-def _worker_main(wid: int, spec: EpisodeSpec, warm_task: str | None, items, requests, reply, results,
+def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm_task: str | None, items, requests, reply, results,
                  threads: int) -> None:
     cpu_share.limit_this_process(threads)
-    executor = EpisodeExecutor(spec)
+    # one executor per slot: its own envs, so the episodes in flight never share a simulator
+    executors = [EpisodeExecutor(spec) for _ in range(slots if spec.kind == "model" else 1)]
+    active: dict[int, tuple] = {}  # slot -> (item, its episode generator)
+    span = [None, None]  # wall-clock times its first episode started and its last one ended
 
-    def ask(request):
-        requests.put((wid, request))
-        answer = reply.get()
-        if isinstance(answer, str):  # the policy failed; the evaluating process reports why
-            raise RuntimeError(answer)
-        return answer
+    def start(slot: int) -> bool:
+        """Begin the next item in `slot` (-> False once the items are exhausted). A scripted
+        episode never asks for anything and runs to its end here."""
+        while (item := items.get()) is not None:
+            span[0] = span[0] or time.time()
+            steps = executors[slot].episode(item[0], item[1])
+            try:
+                requests.put(((wid, slot), next(steps)))
+                active[slot] = (item, steps)
+                return True
+            except StopIteration as done:
+                results.put(("episode", wid, item, *done.value))
+        return False
 
     try:
         if warm_task is not None:
-            executor.env(warm_task)
+            executors[0].env(warm_task)
         results.put(("ready", wid, None, time.time(), None))
-        while True:
-            item = items.get()
-            if item is None:
-                break
-            row, frames = executor.run(item[0], item[1], ask)
-            results.put(("episode", wid, item, row, frames))
+        if warm_task is not None:  # the other slots' envs, while the policy is still loading
+            for executor in executors[1:]:
+                executor.env(warm_task)
+        more = True
+        for slot in range(len(executors)):
+            more = more and start(slot)
+        while active:
+            slot, answer = reply.get()
+            if isinstance(answer, str):  # the policy failed; the evaluating process reports why
+                raise RuntimeError(answer)
+            item, steps = active[slot]
+            try:
+                requests.put(((wid, slot), steps.send(answer)))
+            except StopIteration as done:
+                del active[slot]
+                results.put(("episode", wid, item, *done.value))
+                more = more and start(slot)
+        span[1] = time.time()
     except BaseException:
         results.put(("error", wid, None, traceback.format_exc(), None))
     finally:
         try:
-            executor.close()
+            for executor in executors:
+                executor.close()
         finally:
-            results.put(("exit", wid, None, None, None))
+            results.put(("exit", wid, None, span, None))
 
 
 class EnvWorkerPool:
@@ -66,11 +95,12 @@ class EnvWorkerPool:
     `warm_tasks[w]` (if given) is the task worker w builds its env for as soon as it starts, before
     any item arrives: the evaluating process can load its policy meanwhile."""
 
-    def __init__(self, spec: EpisodeSpec, workers: int, warm_tasks: list[str] | None = None):
-        if workers < 1:
-            raise ValueError("EnvWorkerPool needs workers >= 1")
+    def __init__(self, spec: EpisodeSpec, workers: int, warm_tasks: list[str] | None = None, slots: int = 1):
+        if workers < 1 or slots < 1:
+            raise ValueError("EnvWorkerPool needs workers >= 1 and slots >= 1")
         ctx = mp.get_context("spawn")  # fork would copy torch threads and GL state into children
         self.workers = workers
+        self.slots = slots if spec.kind == "model" else 1  # scripted episodes never wait on anything
         self.item_q, self.request_q, self.result_q = ctx.Queue(), ctx.Queue(), ctx.Queue()
         self.reply_qs = [ctx.Queue() for _ in range(workers)]
         # the policy's process is busy too: with one worker the two alternate, and a torch pool sized
@@ -79,8 +109,9 @@ class EnvWorkerPool:
         warm = list(warm_tasks or [])
         self.started = time.time()
         self.ready_s: dict[int, float] = {}  # worker -> seconds from the pool's start to its env built
+        self.spans: dict[int, tuple] = {}  # worker -> its first episode's start, last one's end (pool seconds)
         self.procs = [ctx.Process(target=_worker_main, daemon=True,
-                                  args=(w, spec, warm[w] if w < len(warm) else None, self.item_q, self.request_q,
+                                  args=(w, spec, self.slots, warm[w] if w < len(warm) else None, self.item_q, self.request_q,
                                         self.reply_qs[w], self.result_q, self.threads))
                       for w in range(workers)]
         with cpu_share.children_threads(self.threads):
@@ -97,6 +128,7 @@ class EnvWorkerPool:
             on_episode: Callable[[tuple[str, int], dict, list], None], max_batch: int = 16,
             max_wait_s: float = 0.0, stats: dict | None = None) -> None:
         """Run `items` on the workers; `on_episode` is called here, in finish order. Once per pool."""
+        self.policy_ready_s = time.time() - self.started
         for item in items:
             self.item_q.put(item)
         for _ in range(self.workers):
@@ -106,7 +138,7 @@ class EnvWorkerPool:
         remaining, alive = len(items), set(range(self.workers))
         try:
             while remaining or alive:
-                batch = self._next_batch(max_batch, len(alive), max_wait_s)
+                batch = self._next_batch(max_batch, len(alive) * self.slots, max_wait_s)
                 if batch:
                     self._answer(batch, infer)
                     batch_sizes.append(len(batch))
@@ -123,16 +155,23 @@ class EnvWorkerPool:
                 stats["batch_sizes"] = batch_sizes
                 stats["threads_per_worker"] = self.threads
                 stats["worker_ready_s"] = [self.ready_s[w] for w in sorted(self.ready_s)]
+                spans = [self.spans[w] for w in sorted(self.spans)]
+                # each worker's seconds from its first episode's start to its last one's end
+                stats["worker_busy_s"] = [b - a for a, b in spans]
+                stats["worker_span_s"] = spans
+                stats["env_slots"] = self.slots
+                stats["pool_started"] = self.started
+                stats["policy_ready_s"] = self.policy_ready_s
 
-    def _next_batch(self, max_batch: int, alive: int, max_wait_s: float) -> list:
+    def _next_batch(self, max_batch: int, waiting_at_most: int, max_wait_s: float) -> list:
         batch = []
         try:
             batch.append(self.request_q.get(timeout=0.02))
             deadline = time.perf_counter() + max_wait_s
-            # no more requests can come than there are workers: do not wait for them. What is
+            # no more requests can come than there are episodes in flight: do not wait for them. What is
             # already waiting joins at once; only then is there any waiting (max_wait_s), since a
             # worker blocked on its reply is a core doing nothing
-            while len(batch) < min(max_batch, alive):
+            while len(batch) < min(max_batch, waiting_at_most):
                 try:
                     batch.append(self.request_q.get_nowait())
                     continue
@@ -152,11 +191,11 @@ class EnvWorkerPool:
         try:
             answers = infer([r for _, r in batch])
         except Exception as exc:
-            for wid, _ in batch:
-                self.reply_qs[wid].put(f"policy failed: {type(exc).__name__}: {exc}")
+            for (wid, slot), _ in batch:
+                self.reply_qs[wid].put((slot, f"policy failed: {type(exc).__name__}: {exc}"))
             raise
-        for (wid, _), answer in zip(batch, answers, strict=True):
-            self.reply_qs[wid].put(answer)
+        for ((wid, slot), _), answer in zip(batch, answers, strict=True):
+            self.reply_qs[wid].put((slot, answer))
 
     def _collect(self, alive: set, on_episode) -> int:
         """Handle every worker message waiting; -> episodes finished."""
@@ -174,6 +213,8 @@ class EnvWorkerPool:
             elif kind == "error":
                 raise ThawError(f"env worker {wid} failed: {payload.strip().splitlines()[-1]}")
             else:
+                if None not in payload:
+                    self.spans[wid] = (payload[0] - self.started, payload[1] - self.started)
                 alive.discard(wid)
 
 

@@ -74,6 +74,17 @@ def measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...], 
     return SimRates(**rates)
 
 
-def ideal_per_minute(core_seconds: float, workers: int, cores: int | None = None) -> float:
-    """Episodes/min when every busy core does nothing but its share of the episodes' work."""
-    return 60 * min(workers, cores or cpu_share.available_cores()) / core_seconds
+def ideal_per_minute(core_seconds: float, workers: int, cores: int | None = None, policy_seconds: float = 0.0,
+                     overlapped: bool = False) -> float:
+    """Episodes/min when every busy core does nothing but its share of the episodes' work:
+    `core_seconds` of env work and `policy_seconds` of policy work per episode.
+
+    Without `overlapped`, each worker waits for its chunk, so an episode's env and policy work run
+    one after the other and at most `workers` cores are busy at once. With it (each worker steps
+    other episodes meanwhile, harness.eval.workers' slots) the policy's process is one more that
+    can be busy, but a worker's env work still shares its one core."""
+    cores = cores or cpu_share.available_cores()
+    total = core_seconds + policy_seconds
+    if not overlapped:
+        return 60 * min(workers, cores) / total
+    return 60 / max(total / min(workers + 1, cores), core_seconds / min(workers, cores))
