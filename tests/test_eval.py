@@ -177,6 +177,37 @@ def test_workers_and_batching_give_the_in_process_episodes(policy_dir, tmp_path)
     assert [(r["task"], r["episode"], r["success"], r["steps"]) for r in _episodes(tmp_path / "three", three)] == outcome
 
 
+def test_a_failing_policy_ends_every_worker_with_its_reason(policy_dir):
+    """The policy raising in the middle of a run answers every waiting episode with the failure:
+    each worker, two episodes in flight, ends instead of waiting forever, and the error reaches
+    the caller."""
+    from harness.eval.executor import EpisodeSpec
+    from harness.eval.policies import PolicyRunner
+    from harness.eval.workers import EnvWorkerPool
+
+    runner = PolicyRunner(policy_dir, "cpu")
+    spec = EpisodeSpec(kind="model", benchmark="tabletop-mini", eval_seed=0, replan_every=2, max_steps=8,
+                       perturbation="none", image_size=runner.image_size, views=runner.views,
+                       chunk=runner.chunk, action_dim=runner.action_dim)
+    calls = []
+
+    def infer(requests):
+        calls.append(len(requests))
+        if len(calls) > 3:
+            raise ValueError("weights went NaN")
+        return runner.infer(requests)
+
+    pool = EnvWorkerPool(spec, 2, ["lift", "lift"], slots=2)
+    try:
+        with pytest.raises(ValueError, match="weights went NaN"):
+            pool.run([("lift", e) for e in range(8)], infer, lambda *a: None, max_batch=4)
+        for p in pool.procs:  # each worker was told, and exits on its own
+            p.join(timeout=30)
+        assert [p.exitcode for p in pool.procs] == [0, 0]
+    finally:
+        pool.close()
+
+
 def test_rendering_only_observed_steps_gives_the_policy_the_every_step_images(policy_dir):
     """The policy receives bit-identical images whether every step renders or only the observed
     ones, so a seeded evaluation's actions, successes and step counts are unchanged."""

@@ -80,6 +80,9 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm_task: str | None,
                 more = more and start(slot)
         span[1] = time.time()
     except BaseException:
+        # requests nobody will read must not hold this process at exit (a queue's feeder thread
+        # waits for the pipe to take what it was given)
+        requests.cancel_join_thread()
         results.put(("error", wid, None, traceback.format_exc(), None))
     finally:
         try:
@@ -191,8 +194,10 @@ class EnvWorkerPool:
         try:
             answers = infer([r for _, r in batch])
         except Exception as exc:
-            for (wid, slot), _ in batch:
-                self.reply_qs[wid].put((slot, f"policy failed: {type(exc).__name__}: {exc}"))
+            # every worker is told, not only those in this batch: a worker stepping another episode,
+            # or whose request waits behind this batch, would otherwise wait for an answer forever
+            for reply in self.reply_qs:
+                reply.put((None, f"policy failed: {type(exc).__name__}: {exc}"))
             raise
         for ((wid, slot), _), answer in zip(batch, answers, strict=True):
             self.reply_qs[wid].put((slot, answer))
