@@ -193,7 +193,8 @@ class EvalConfig:
     # at 0 ms, 1.81x at 5 ms, where the requests of two workers almost never meet)
     max_wait_ms: float = 0.0
     # episodes each env worker keeps in flight: while one waits for its chunk the worker steps another, so
-    # its core never idles on the policy, and more requests wait together to be batched
+    # its core does not idle on the policy (measured on 2 cores, 48 episodes: 1.21x one worker's episodes/min,
+    # 1.15x two workers'; docs/benchmarks.md)
     env_slots: int = 2
     perturbation: str = "none"  # none | camera | lighting | distractor (see harness.eval.perturb)
     video_episodes: int = 0  # write an mp4 of the first N episodes per task
