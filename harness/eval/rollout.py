@@ -18,23 +18,14 @@ import time
 import numpy as np
 
 
-def run_episode(env, actor, seed: int, replan_every: int, video_view: str | None = None,
-                render_every_step: bool = False) -> tuple[dict, list]:
-    """-> ({"success", "steps", "return", "wall_s", "queries", "actions_sha"}, frames of `video_view` if asked)."""
-    steps = episode_steps(env, seed, replan_every, video_view, render_every_step)
-    obs = next(steps)
-    try:
-        while True:
-            obs = steps.send(actor.next_chunk(obs, env))
-    except StopIteration as done:
-        return done.value
-
-
 def episode_steps(env, seed: int, replan_every: int, video_view: str | None = None,
                   render_every_step: bool = False):
-    """`run_episode` with the actor outside: a generator that yields each observation the actor
-    must answer and is sent the chunk; it returns what run_episode returns. An env worker keeps
-    several of these in flight, stepping one episode while another's chunk is being computed."""
+    """One episode as a generator: it yields each observation the actor must answer, is sent the
+    chunk (K x action_dim), and returns ({"success", "steps", "return", "wall_s", "queries",
+    "actions_sha"}, frames of `video_view` if asked). The actor stays outside, so an env worker
+    can keep several episodes in flight, stepping one while another's chunk is being computed.
+    `wall_s` runs from the reset to the last step: waiting for chunks included, and in such a
+    worker the other episodes' steps too."""
     if replan_every < 1:
         raise ValueError(f"replan_every must be >= 1, got {replan_every}")
     t0 = time.perf_counter()
