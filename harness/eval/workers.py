@@ -131,7 +131,6 @@ class EnvWorkerPool:
             on_episode: Callable[[tuple[str, int], dict, list], None], max_batch: int = 16,
             max_wait_s: float = 0.0, stats: dict | None = None) -> None:
         """Run `items` on the workers; `on_episode` is called here, in finish order. Once per pool."""
-        self.policy_ready_s = time.time() - self.started
         for item in items:
             self.item_q.put(item)
         for _ in range(self.workers):
@@ -164,7 +163,6 @@ class EnvWorkerPool:
                 stats["worker_span_s"] = spans
                 stats["env_slots"] = self.slots
                 stats["pool_started"] = self.started
-                stats["policy_ready_s"] = self.policy_ready_s
 
     def _next_batch(self, max_batch: int, waiting_at_most: int, max_wait_s: float) -> list:
         batch = []
