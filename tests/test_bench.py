@@ -46,13 +46,16 @@ def test_eval_bench_prints_the_physical_limit_beside_the_measured_rate(tmp_path,
     assert re.search(r"one core, lift: physics-only \d+ steps/s \| renders per view: agentview \d+/s, wrist \d+/s", out)
     assert re.search(r"one core, policy: \d+ obs/s at batch 1, \d+ obs/s at batch 2", out)
     # workers, slots, episodes, seconds, start-up s, before s, after s, episodes/min, vs first, mean batch,
-    # ideal/min, of ideal, in episodes
+    # ideal/min, of ideal, run speed (env/policy), ideal at it, of that, in episodes
     for slots in (1, 2):
-        row = re.search(rf"^\s+1\s+{slots}\s+2\s+[\d.]+\s+\S+\s+[\d.]+\s+[\d.]+\s+([\d.]+)\s+1\.00x\s+[\d.]+\s+([\d.]+)\s+(\d+)%\s+"
-                        r"(\d+)%$", out, re.M)
+        row = re.search(rf"^\s+1\s+{slots}\s+2\s+[\d.]+\s+\S+\s+[\d.]+\s+[\d.]+\s+([\d.]+)\s+1\.00x\s+[\d.]+\s+([\d.]+)\s+\d+%\s+"
+                        r"([\d.]+)/([\d.]+)\s+([\d.]+)\s+(\d+)%\s+(\d+)%$", out, re.M)
         assert row, out
-        measured, ideal, whole, inside = float(row[1]), float(row[2]), int(row[3]), int(row[4])
-        assert ideal > measured > 0 and 0 < whole <= inside
+        measured, ideal, at_speed = float(row[1]), float(row[2]), float(row[5])
+        env_speed, policy_speed, whole, inside = float(row[3]), float(row[4]), int(row[6]), int(row[7])
+        # the run's own CPU seconds were counted: a speed of exactly 1.00 would mean none were
+        assert env_speed > 0 and policy_speed > 0 and (env_speed, policy_speed) != (1.0, 1.0), out
+        assert ideal > measured > 0 and at_speed > measured and 0 < whole <= inside
 
 
 def test_ideal_rate_counts_the_policy_process_only_when_workers_do_not_wait_for_it():
@@ -67,6 +70,10 @@ def test_ideal_rate_counts_the_policy_process_only_when_workers_do_not_wait_for_
     # two workers on two cores: all four core-seconds share the two cores either way
     assert ideal_per_minute(3.0, 2, cores=2, policy_seconds=1.0, overlapped=True) == 60 * 2 / 4
     assert ideal_per_minute(3.0, 2, cores=4, policy_seconds=1.0, overlapped=True) == 60 * 2 / 3
+    # workers that wait for their chunks wait at least for a batch-1 call, however cheap batching is
+    assert ideal_per_minute(3.0, 2, cores=2, policy_seconds=0.5, policy_wait_seconds=1.0) == 60 * 2 / 4
+    # more workers than cores: the cores bound, at the batched price
+    assert ideal_per_minute(3.0, 4, cores=2, policy_seconds=0.5, policy_wait_seconds=1.0) == 60 * 2 / 3.5
 
 
 def test_kernel_observer_credits_the_package_whose_code_ran(tmp_path, monkeypatch):

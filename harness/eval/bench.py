@@ -64,6 +64,8 @@ def episodes_per_minute(cfg: RunConfig, checkpoint: str, workers: list[int], ren
                          "in_episode_per_min": 60 * len(episodes) / busy, "mean_batch": float(np.mean(sizes)),
                          "startup_s": max(ready), "before_s": stats.get("before_s", 0.0),
                          "after_s": stats.get("after_s", 0.0),
+                         "env_cpu_s": sum(c["env_s"] for c in stats.get("env_cpu", [])),
+                         "policy_cpu": stats.get("policy_cpu", {}),
                          "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]})
     return rows
 
@@ -78,7 +80,12 @@ def physical_limits(cfg: RunConfig, checkpoint: str, rows: list[dict], render_ev
     """The rate one core sustains for each part of these runs' episodes, and the ideal episodes/min
     of each run: its own episodes' work (steps, renders, policy calls) spread over the cores it can
     keep busy at once with nothing else running (harness.sim.limits.ideal_per_minute). Policy calls
-    are timed on one thread at the batch a run's episodes in flight could at best form."""
+    are timed on one thread at the batch a run's episodes in flight could at best form.
+
+    Each run also gets the same ideal at the speed the machine had during that run (`ideal_at_speed`):
+    its envs' and its policy's CPU seconds (harness.sim.env, PolicyRunner.cpu) against what the
+    same steps, renders and calls cost alone here. A machine whose cores change speed from one
+    minute to the next then still tells how much of what its cores did was the episodes' work."""
     from harness.eval.runner import _policy_meta
     from harness.sim import cpu_share, limits
 
@@ -97,24 +104,43 @@ def physical_limits(cfg: RunConfig, checkpoint: str, rows: list[dict], render_ev
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            for b in sorted({1, *(best_batch(r, cfg.eval.max_batch) for r in rows)}):
-                policy[b] = 1 / policy_throughput(runner, [b], iters=10)[0]["obs_per_s"]
+            # the batches the runs could best form, and those they did form (to price their own calls)
+            sizes = {1, *(best_batch(r, cfg.eval.max_batch) for r in rows), *(b for r in rows for b in r["policy_cpu"])}
+            policy = {row["batch"]: 1 / row["obs_per_s"] for row in policy_throughput(runner, sorted(sizes), iters=10)}
         finally:
             torch.set_num_threads(threads)
     cores = cpu_share.available_cores()
     replan = cfg.eval.replan_every
     for r in rows:
         per_obs = policy.get(best_batch(r, cfg.eval.max_batch), 0.0)
-        env_work = policy_work = 0.0
+        env_work = policy_work = policy_wait = 0.0
         for e in r["rows"]:
             renders = e["steps"] if render_every_step else e["steps"] // replan  # beyond the reset's
             env_work += sims[e["task"]].work_seconds(1, e["steps"], renders)
             policy_work += e["queries"] * per_obs
+            policy_wait += e["queries"] * policy.get(1, 0.0)
         n = len(r["rows"])
-        r["ideal_per_min"] = limits.ideal_per_minute(env_work / n, r["workers"] or 1, cores,
-                                                     policy_seconds=policy_work / n,
-                                                     overlapped=r["workers"] > 0 and r["slots"] > 1)
+        work = {"env": env_work / n, "policy": policy_work / n, "wait": policy_wait / n}
+        r["ideal_per_min"] = _ideal(r, work, cores)
+        # the same work at the speed this machine had while the run went: each part's time alone
+        # against its CPU time in the run (a host that slows a core by half halves both)
+        r["env_speed"] = env_work / r["env_cpu_s"] if r["env_cpu_s"] else 1.0
+        calls_alone = sum(c * b * policy[b] for b, (c, _) in r["policy_cpu"].items())
+        calls_here = sum(s for _, s in r["policy_cpu"].values())
+        r["policy_speed"] = calls_alone / calls_here if calls_here else 1.0
+        r["ideal_at_speed"] = _ideal(r, work, cores, r["env_speed"], r["policy_speed"])
     return {"sims": sims, "policy_s": policy, "cores": cores}
+
+
+def _ideal(row: dict, work: dict, cores: int, env_speed: float = 1.0, policy_speed: float = 1.0) -> float:
+    """A run's ideal episodes/min from its per-episode work (core-seconds alone), each part's work
+    slowed by its speed factor."""
+    from harness.sim.limits import ideal_per_minute
+
+    return ideal_per_minute(work["env"] / env_speed, row["workers"] or 1, cores,
+                            policy_seconds=work["policy"] / policy_speed,
+                            overlapped=row["workers"] > 0 and row["slots"] > 1,
+                            policy_wait_seconds=work["wait"] / policy_speed)
 
 
 def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> str:
@@ -136,20 +162,25 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
     head = (f"{'workers':>7}  {'slots':>5}  {'episodes':>8}  {'seconds':>8}  {'start-up s':>10}  {'before s':>8}  "
             f"{'after s':>7}  {'episodes/min':>12}  {'vs first':>8}  {'mean batch':>10}")
     if limit:
-        head += f"  {'ideal/min':>9}  {'of ideal':>8}  {'in episodes':>11}"
+        head += (f"  {'ideal/min':>9}  {'of ideal':>8}  {'run speed':>9}  {'ideal at it':>11}  {'of that':>7}  "
+                 f"{'in episodes':>11}")
     lines.append(head)
     for r in rows:
         line = (f"{r['workers']:>7}  {r['slots']:>5}  {r['episodes']:>8}  {r['seconds']:>8.1f}  {r['startup_s']:>10.1f}  "
                 f"{r['before_s']:>8.1f}  {r['after_s']:>7.1f}  {r['episodes_per_min']:>12.1f}  "
                 f"{r['episodes_per_min'] / first[r['slots']]:>7.2f}x  {r['mean_batch']:>10.2f}")
         if limit:
-            ideal = r["ideal_per_min"]
-            line += (f"  {ideal:>9.1f}  {r['episodes_per_min'] / ideal:>8.0%}  "
-                     f"{r['in_episode_per_min'] / ideal:>11.0%}")
+            ideal, at = r["ideal_per_min"], r["ideal_at_speed"]
+            speed = f"{r['env_speed']:.2f}/{r['policy_speed']:.2f}"
+            line += (f"  {ideal:>9.1f}  {r['episodes_per_min'] / ideal:>8.0%}  {speed:>9}  {at:>11.1f}  "
+                     f"{r['episodes_per_min'] / at:>7.0%}  {r['in_episode_per_min'] / at:>11.0%}")
         lines.append(line)
     if limit:
-        lines.append("  of ideal: the whole run; in episodes: the time workers spent inside episodes "
-                     "(no start-up or env builds)")
+        lines.append("  of ideal: the whole run against the rates above, measured alone after the rows")
+        lines.append("  run speed: env / policy work, its time alone over its CPU time in the run (this machine's "
+                     "speed drifts: a core can run at half speed for seconds); ideal at it: the ideal at that speed; "
+                     "of that: the whole run; in episodes: the time workers spent inside episodes (no start-up or "
+                     "env builds)")
     lines.append("  start-up: from the workers' spawn to the last one's first env built (the policy loads meanwhile); "
                  "before / after: the run's seconds before its first episode started and after its last one ended")
     lines.append("  vs first: against the first row with the same slots")

@@ -90,6 +90,14 @@ class EpisodeExecutor:
                "variant": s.perturbation, **out}
         return row, frames
 
+    def cpu(self) -> dict:
+        """CPU seconds its envs spent in resets and steps (renders included), and in renders alone."""
+        total = {"env_s": 0.0, "render_s": 0.0, "renders": 0}
+        for env in self.envs.values():
+            for k in total:
+                total[k] += env.cpu[k]
+        return total
+
     def close(self) -> None:
         for env in self.envs.values():
             env.close()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -89,6 +90,9 @@ class PolicyRunner:
         self.views, self.image_size = tuple(cfg.views), cfg.image_size
         self.chunk, self.action_dim, self.state_dim = cfg.head.chunk, cfg.head.action_dim, cfg.head.state_dim
         self._torch = torch
+        # batch size -> [calls, CPU seconds]: what this policy's work cost in the process that ran
+        # it, beside what it costs alone (harness.eval.bench)
+        self.cpu: dict[int, list] = {}
 
     def metadata(self) -> dict[str, Any]:
         return {"chunk": self.chunk, "action_dim": self.action_dim, "state_dim": self.state_dim,
@@ -100,6 +104,14 @@ class PolicyRunner:
         return self._torch.randn((self.chunk, self.action_dim), generator=g)
 
     def infer(self, requests: list[dict]) -> list[np.ndarray]:
+        t0 = time.process_time()
+        answers = self._infer(requests)
+        calls = self.cpu.setdefault(len(requests), [0, 0.0])
+        calls[0] += 1
+        calls[1] += time.process_time() - t0
+        return answers
+
+    def _infer(self, requests: list[dict]) -> list[np.ndarray]:
         torch = self._torch
         for r in requests:
             missing = [v for v in self.views if v not in r["images"]]

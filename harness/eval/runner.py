@@ -200,12 +200,16 @@ def _run_episodes(cfg, exec_spec, out_dir, folder, run_id, items, done, runner, 
                 for item in todo:
                     on_episode(item, *executor.run(item[0], item[1], ask))
             finally:
+                if stats is not None:
+                    stats["env_cpu"] = [executor.cpu()]
                 executor.close()
         else:
             # a resumed run may have less left than workers started: the idle ones just exit
             pool.run(todo, runner.infer if runner else None, on_episode, max_batch=e.max_batch,
                      max_wait_s=e.max_wait_ms / 1000, stats=stats)
     finally:
+        if stats is not None and runner is not None:
+            stats["policy_cpu"] = {b: list(c) for b, c in runner.cpu.items()}
         if bar is not None:
             bar.close()
 

@@ -85,11 +85,12 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm_task: str | None,
         requests.cancel_join_thread()
         results.put(("error", wid, None, traceback.format_exc(), None))
     finally:
+        cpu = [executor.cpu() for executor in executors]
         try:
             for executor in executors:
                 executor.close()
         finally:
-            results.put(("exit", wid, None, span, None))
+            results.put(("exit", wid, None, span, {k: sum(c[k] for c in cpu) for k in cpu[0]}))
 
 
 class EnvWorkerPool:
@@ -113,6 +114,7 @@ class EnvWorkerPool:
         self.started = time.time()
         self.ready_s: dict[int, float] = {}  # worker -> seconds from the pool's start to its env built
         self.spans: dict[int, tuple] = {}  # worker -> its first episode's start, last one's end (pool seconds)
+        self.env_cpu: dict[int, dict] = {}  # worker -> its envs' CPU seconds (EpisodeExecutor.cpu)
         self.procs = [ctx.Process(target=_worker_main, daemon=True,
                                   args=(w, spec, self.slots, warm[w] if w < len(warm) else None, self.item_q, self.request_q,
                                         self.reply_qs[w], self.result_q, self.threads))
@@ -162,6 +164,7 @@ class EnvWorkerPool:
                 stats["worker_busy_s"] = [b - a for a, b in spans]
                 stats["worker_span_s"] = spans
                 stats["env_slots"] = self.slots
+                stats["env_cpu"] = [self.env_cpu[w] for w in sorted(self.env_cpu)]
                 stats["pool_started"] = self.started
 
     def _next_batch(self, max_batch: int, waiting_at_most: int, max_wait_s: float) -> list:
@@ -218,6 +221,7 @@ class EnvWorkerPool:
             else:
                 if None not in payload:
                     self.spans[wid] = (payload[0] - self.started, payload[1] - self.started)
+                self.env_cpu[wid] = frames
                 alive.discard(wid)
 
 

@@ -15,6 +15,7 @@ observation then carries no "images" at all, so nothing can read a blank frame b
 from __future__ import annotations
 
 import logging
+import time
 from typing import Any
 
 import numpy as np
@@ -70,6 +71,9 @@ class SeededRobosuiteEnv:
         )
         self.view_cameras = view_cameras
         self._rendering = True
+        # CPU seconds this env has spent in resets and steps, and in drawing its cameras: what its
+        # work cost while it ran, beside what the same work costs alone (harness.sim.limits)
+        self.cpu = {"env_s": 0.0, "render_s": 0.0, "renders": 0}
         self._render_cameras_on_demand(cams, image_size)
         self.instruction = spec.instructions[0]
         self.raw_obs: dict[str, Any] = {}
@@ -90,7 +94,13 @@ class SeededRobosuiteEnv:
 
             @sensor(modality=draw.__modality__)
             def on_demand(obs_cache, draw=draw):
-                return draw(obs_cache) if self._rendering else blank
+                if not self._rendering:
+                    return blank
+                t0 = time.process_time()
+                frame = draw(obs_cache)
+                self.cpu["render_s"] += time.process_time() - t0
+                self.cpu["renders"] += 1
+                return frame
 
             self.robosuite.modify_observable(name, "sensor", on_demand)
         self._rendering = True
@@ -104,7 +114,9 @@ class SeededRobosuiteEnv:
         k = int(rng.integers(len(self.spec.instructions))) if instruction is None else instruction
         self.instruction = self.spec.instructions[k]
         self._rendering = True  # the first observation is always observed
+        t0 = time.process_time()
         self.raw_obs = self.robosuite.reset()
+        self.cpu["env_s"] += time.process_time() - t0
         self.t = 0
         return self._obs(True), {"success": False, "seed": seed}
 
@@ -112,10 +124,12 @@ class SeededRobosuiteEnv:
         """One control step; `render=False` skips drawing the cameras (the observation has no "images")."""
         action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         self._rendering = render
+        t0 = time.process_time()
         try:
             self.raw_obs, _, _, _ = self.robosuite.step(action)
         finally:
             self._rendering = True
+            self.cpu["env_s"] += time.process_time() - t0
         self.t += 1
         success = bool(self.robosuite._check_success())
         truncated = not success and self.t >= self.max_steps

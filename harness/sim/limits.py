@@ -75,16 +75,20 @@ def measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...], 
 
 
 def ideal_per_minute(core_seconds: float, workers: int, cores: int | None = None, policy_seconds: float = 0.0,
-                     overlapped: bool = False) -> float:
+                     overlapped: bool = False, policy_wait_seconds: float | None = None) -> float:
     """Episodes/min when every busy core does nothing but its share of the episodes' work:
-    `core_seconds` of env work and `policy_seconds` of policy work per episode.
+    `core_seconds` of env work and `policy_seconds` of policy work per episode, the latter at the
+    largest batch the episodes in flight could form.
 
-    Without `overlapped`, each worker waits for its chunk, so an episode's env and policy work run
-    one after the other and at most `workers` cores are busy at once. With it (each worker steps
-    other episodes meanwhile, harness.eval.workers' slots) the policy's process is one more that
-    can be busy, but a worker's env work still shares its one core."""
+    Two bounds, the tighter wins. The cores': all the work over the cores that can be busy at
+    once: the workers, and the policy's process beside them only when they do not wait for it
+    (`overlapped`: each worker steps other episodes meanwhile, harness.eval.workers' slots). The
+    workers': each worker's own chain of env work, plus, when it waits for its chunks, at least
+    `policy_wait_seconds` per episode (its calls answered alone, at batch 1: a bigger batch
+    would make it wait for other workers' requests; default `policy_seconds`)."""
     cores = cores or cpu_share.available_cores()
-    total = core_seconds + policy_seconds
-    if not overlapped:
-        return 60 * min(workers, cores) / total
-    return 60 / max(total / min(workers + 1, cores), core_seconds / min(workers, cores))
+    busy_at_once = min(workers + (1 if overlapped else 0), cores)
+    core_bound = (core_seconds + policy_seconds) / busy_at_once
+    wait = 0.0 if overlapped else policy_seconds if policy_wait_seconds is None else policy_wait_seconds
+    worker_bound = (core_seconds + wait) / workers
+    return 60 / max(core_bound, worker_bound)
