@@ -188,9 +188,10 @@ class EvalConfig:
     shards: int = 1
     shard: int = 0  # which slice of the (task, episode) list this job runs, 0 <= shard < shards
     max_batch: int = 16  # the policy answers up to this many worker requests at once
-    # ... and waits at most this long for more to arrive (0: batches only what is already waiting, which
-    # fills batches while a forward runs; measured on 2 cores, 2 workers: 2.05x one worker's episodes/min
-    # at 0 ms, 1.81x at 5 ms, where the requests of two workers almost never meet)
+    # ... and waits at most this long for more to arrive. 0: what is already waiting, plus, where every core
+    # has a worker and workers keep 2+ episodes in flight, the requests that come until one worker has
+    # nothing left to step (harness.eval.workers); a fixed wait instead idles a worker that has one episode
+    # in flight (measured on 2 cores, 2 workers, 1 slot: 2.05x one worker's episodes/min at 0 ms, 1.81x at 5)
     max_wait_ms: float = 0.0
     # episodes each env worker keeps in flight: while one waits for its chunk the worker steps another, so
     # its core does not idle on the policy (measured on 2 cores, 48 episodes: 1.21x one worker's episodes/min,

@@ -177,6 +177,28 @@ def test_workers_and_batching_give_the_in_process_episodes(policy_dir, tmp_path)
     assert [(r["task"], r["episode"], r["success"], r["steps"]) for r in _episodes(tmp_path / "three", three)] == outcome
 
 
+def test_workers_without_a_spare_core_gather_their_requests_into_batches(policy_dir, tmp_path):
+    """Two workers on at most two cores, two episodes in flight each: the batcher waits for more
+    requests until one worker has both its episodes waiting, so batches hold two or more; and a
+    worker whose episodes run out says so, so the last batches do not wait for requests that can
+    never come (five episodes: one worker ends with a single episode in flight)."""
+    cores = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, cores[:2])  # the workers spawned here inherit it
+    try:
+        cfg = eval_cfg(tasks=("lift",), episodes_per_task=5, max_steps=12)
+        stats = {}
+        run = evaluate(eval_cfg(cfg, workers=2, env_slots=2), policy_dir, 0, "local-a", tmp_path / "gathered",
+                       stats=stats)
+    finally:
+        os.sched_setaffinity(0, cores)
+    sizes = stats["batch_sizes"]
+    assert sum(sizes) == 5 * 3 and stats["batch_timeouts"] == 0, stats  # 12 steps, a request every 4
+    assert sum(sizes) / len(sizes) >= 1.5, sizes
+    one = evaluate(cfg, policy_dir, 0, "local-a", tmp_path / "one")
+    outcome = [(r["task"], r["episode"], r["success"], r["steps"]) for r in _episodes(tmp_path / "one", one)]
+    assert [(r["task"], r["episode"], r["success"], r["steps"]) for r in _episodes(tmp_path / "gathered", run)] == outcome
+
+
 def test_a_failing_policy_ends_every_worker_with_its_reason(policy_dir):
     """The policy raising in the middle of a run answers every waiting episode with the failure:
     each worker, two episodes in flight, ends instead of waiting forever, and the error reaches

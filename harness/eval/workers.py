@@ -3,9 +3,10 @@
 The evaluating process owns the policy (one copy, on its device); N spawned workers each own
 their envs and pull (task, episode) items from a shared queue. A worker that needs a chunk puts
 its request on one request queue and waits on its own reply queue; the evaluating process
-takes every request already waiting (up to `max_batch`; and, if `max_wait_s` > 0, what arrives
-that long after the first), runs one batched forward, and answers each. This is vla-eval's demand (env steps) / supply (policy
-batches) split: with enough workers the policy's batch fills and it runs at its batched rate.
+takes every request already waiting (up to `max_batch`), gathers more while that idles no core
+(`EnvWorkerPool._next_batch`), runs one batched forward, and answers each. This is vla-eval's
+demand (env steps) / supply (policy batches) split: with enough workers the policy's batch fills
+and it runs at its batched rate.
 
 Each worker keeps `slots` episodes in flight, each in its own envs (double buffering, as in
 Sample Factory): when one episode's request goes out the worker steps another instead of waiting,
@@ -50,7 +51,7 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm_task: str | None,
             span[0] = span[0] or time.time()
             steps = executors[slot].episode(item[0], item[1])
             try:
-                requests.put(((wid, slot), next(steps)))
+                requests.put(((wid, slot, len(active) + 1), next(steps)))
                 active[slot] = (item, steps)
                 return True
             except StopIteration as done:
@@ -73,11 +74,13 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm_task: str | None,
                 raise RuntimeError(answer)
             item, steps = active[slot]
             try:
-                requests.put(((wid, slot), steps.send(answer)))
+                requests.put(((wid, slot, len(active)), steps.send(answer)))
             except StopIteration as done:
                 del active[slot]
                 results.put(("episode", wid, item, *done.value))
                 more = more and start(slot)
+                if slot not in active and active:  # one episode fewer in flight: the batcher must know
+                    requests.put(((wid, None, len(active)), None))
         span[1] = time.time()
     except BaseException:
         # requests nobody will read must not hold this process at exit (a queue's feeder thread
@@ -140,9 +143,12 @@ class EnvWorkerPool:
         policy_threads = cpu_share.limit_this_process(self.threads)  # the policy shares the cores with the workers
         batch_sizes: list[int] = []
         remaining, alive = len(items), set(range(self.workers))
+        self.cores = cpu_share.available_cores()
+        self.batch_timeouts = 0  # gathering batches that went after a second without requests
+        self.in_flight = dict.fromkeys(range(self.workers), self.slots)
         try:
             while remaining or alive:
-                batch = self._next_batch(max_batch, len(alive) * self.slots, max_wait_s)
+                batch = self._next_batch(max_batch, len(alive), max_wait_s)
                 if batch:
                     self._answer(batch, infer)
                     batch_sizes.append(len(batch))
@@ -157,6 +163,7 @@ class EnvWorkerPool:
                 cpu_share.limit_this_process(policy_threads)
             if stats is not None:
                 stats["batch_sizes"] = batch_sizes
+                stats["batch_timeouts"] = self.batch_timeouts
                 stats["threads_per_worker"] = self.threads
                 stats["worker_ready_s"] = [self.ready_s[w] for w in sorted(self.ready_s)]
                 spans = [self.spans[w] for w in sorted(self.spans)]
@@ -167,26 +174,47 @@ class EnvWorkerPool:
                 stats["env_cpu"] = [self.env_cpu[w] for w in sorted(self.env_cpu)]
                 stats["pool_started"] = self.started
 
-    def _next_batch(self, max_batch: int, waiting_at_most: int, max_wait_s: float) -> list:
-        batch = []
-        try:
-            batch.append(self.request_q.get(timeout=0.02))
-            deadline = time.perf_counter() + max_wait_s
-            # no more requests can come than there are episodes in flight: do not wait for them. What is
-            # already waiting joins at once; only then is there any waiting (max_wait_s), since a
-            # worker blocked on its reply is a core doing nothing
-            while len(batch) < min(max_batch, waiting_at_most):
-                try:
-                    batch.append(self.request_q.get_nowait())
-                    continue
+    def _next_batch(self, max_batch: int, alive: int, max_wait_s: float) -> list:
+        """The requests to answer in one forward ([] if none came for 20 ms: the caller collects
+        results meanwhile). No more can come than there are episodes in flight.
+
+        What is already waiting joins at once. Beyond that, waiting is a trade: a worker blocked on
+        its reply is a core doing nothing, but a bigger batch costs less per request. By default
+        (`max_wait_s` 0) the batch goes at once when a core is spare for the policy or a worker has
+        no other episode to step; when every core has a worker stepping on it (and workers keep
+        several episodes in flight), it gathers until one worker has all its episodes waiting: that
+        worker's core then runs the forward, and the others' requests share it. `max_wait_s` > 0
+        instead waits that long after the first request, whatever the workers do."""
+        batch: list = []
+        held: dict[int, int] = {}  # worker -> its requests in this batch
+        limit = min(max_batch, alive * self.slots)
+        # a core to spare for the policy (fewer workers than cores, or some have finished): answer at once
+        gather = self.slots > 1 and not max_wait_s and alive + 1 > self.cores
+        deadline = time.perf_counter() + max_wait_s
+        first_timeout = 0.02
+        while len(batch) < limit:
+            if batch and not max_wait_s and (not gather or any(n >= self.in_flight[w] for w, n in held.items())):
+                try:  # only what is already waiting
+                    tag, request = self.request_q.get_nowait()
                 except queue.Empty:
-                    pass
-                left = deadline - time.perf_counter()
-                if left <= 0:
                     break
-                batch.append(self.request_q.get(timeout=left))
-        except queue.Empty:
-            pass
+            else:
+                # a gathering batch waits for the next request of an episode still stepping; the
+                # bound only guards against a worker that stopped without saying so
+                timeout = first_timeout if not batch else deadline - time.perf_counter() if max_wait_s else 1.0
+                if batch and timeout <= 0:
+                    break
+                try:
+                    tag, request = self.request_q.get(timeout=timeout)
+                except queue.Empty:
+                    self.batch_timeouts += bool(batch and not max_wait_s)
+                    break
+            wid, slot, in_flight = tag
+            self.in_flight[wid] = in_flight
+            if slot is None:  # a worker's note that it has fewer episodes in flight
+                continue
+            batch.append(((wid, slot), request))
+            held[wid] = held.get(wid, 0) + 1
         return batch
 
     def _answer(self, batch: list, infer) -> None:

@@ -116,24 +116,26 @@ class SeededRobosuiteEnv:
         self._rendering = True  # the first observation is always observed
         t0 = time.process_time()
         self.raw_obs = self.robosuite.reset()
-        self.cpu["env_s"] += time.process_time() - t0
         self.t = 0
-        return self._obs(True), {"success": False, "seed": seed}
+        obs = self._obs(True)
+        self.cpu["env_s"] += time.process_time() - t0
+        return obs, {"success": False, "seed": seed}
 
     def step(self, action: np.ndarray, render: bool = True) -> tuple[dict, float, bool, bool, dict]:
         """One control step; `render=False` skips drawing the cameras (the observation has no "images")."""
+        t0 = time.process_time()
         action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         self._rendering = render
-        t0 = time.process_time()
         try:
             self.raw_obs, _, _, _ = self.robosuite.step(action)
         finally:
             self._rendering = True
-            self.cpu["env_s"] += time.process_time() - t0
         self.t += 1
         success = bool(self.robosuite._check_success())
         truncated = not success and self.t >= self.max_steps
-        return self._obs(render), float(success), success, truncated, {"success": success}
+        obs = self._obs(render)
+        self.cpu["env_s"] += time.process_time() - t0
+        return obs, float(success), success, truncated, {"success": success}
 
     def close(self) -> None:
         self.robosuite.close()
