@@ -58,6 +58,20 @@ def test_eval_bench_prints_the_physical_limit_beside_the_measured_rate(tmp_path,
         assert ideal > measured > 0 and at_speed > measured and 0 < whole <= inside
 
 
+def test_rounds_compare_rows_within_each_round():
+    """A machine twice as fast in the second round: each round's ratio is 2x, whatever the drift."""
+    from harness.eval.bench import median_rounds
+
+    def run(rate, tag):
+        return {"episodes_per_min": rate, "tag": tag}
+
+    rows = median_rounds({(2, 1): [run(10.0, "a"), run(20.0, "b"), run(12.0, "c")],
+                          (2, 2): [run(20.0, "a"), run(40.0, "b"), run(21.0, "c")]}, 1)
+    one, two = rows
+    assert one["vs_first"] == 1.0 and one["tag"] == "c" and one["rounds"] == [10.0, 20.0, 12.0]
+    assert two["vs_first"] == 2.0 and two["vs_first_range"] == (1.75, 2.0) and two["tag"] == "c"
+
+
 def test_ideal_rate_counts_the_policy_process_only_when_workers_do_not_wait_for_it():
     from harness.sim.limits import ideal_per_minute
 

@@ -39,35 +39,60 @@ def _timed_evaluation(cfg: RunConfig, checkpoint: str, render_every_step: bool) 
 
 
 def episodes_per_minute(cfg: RunConfig, checkpoint: str, workers: list[int], render_every_step: bool = False,
-                        slots: list[int] | None = None) -> list[dict]:
+                        slots: list[int] | None = None, rounds: int = 1) -> list[dict]:
     """Each (env slots, worker count) evaluated in a fresh process: every row pays the same imports,
     policy load, worker start-up and env builds (in one process the first row would pay the imports
-    alone)."""
+    alone).
+
+    With `rounds` > 1 every row runs that many times, the rows taking turns, so that each round
+    measures all of them within minutes of each other: a row is its median round, "vs first" the
+    median of the ratios within each round (a machine whose speed drifts moves a round's rows together)."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
+    if rounds < 1:
+        raise ValueError(f"rounds must be >= 1, got {rounds}")
+    runs: dict[tuple[int, int], list[dict]] = {}
+    for _ in range(rounds):
+        for s in slots or [cfg.eval.env_slots]:
+            for w in workers:
+                run_cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, workers=w, env_slots=s))
+                with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+                    run = pool.submit(_timed_evaluation, run_cfg, checkpoint, render_every_step).result()
+                runs.setdefault((s, w), []).append(_episodes_row(w, run))
+    return median_rounds(runs, workers[0])
+
+
+def median_rounds(runs: dict[tuple[int, int], list[dict]], first_workers: int) -> list[dict]:
+    """{(slots, workers): that row's runs, one per round} -> one row each: its median round, with
+    "vs first" the median over rounds of its rate against the same round's row with `first_workers`
+    workers and the same slots."""
     rows = []
-    for s in slots or [cfg.eval.env_slots]:
-        for w in workers:
-            run_cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, workers=w, env_slots=s))
-            with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-                run = pool.submit(_timed_evaluation, run_cfg, checkpoint, render_every_step).result()
-            episodes, stats, elapsed = run["episodes"], run["stats"], run["seconds"]
-            sizes = stats.get("batch_sizes") or [1]
-            # each worker's time from its first episode's start to its last one's end (in-process: the
-            # episodes' own times); with several slots a worker's episodes overlap, so their sum is not it
-            busy = float(np.mean(stats["worker_busy_s"])) if stats.get("worker_busy_s") else \
-                sum(e["wall_s"] for e in episodes)
-            ready = stats.get("worker_ready_s") or [0.0]
-            rows.append({"workers": w, "slots": stats.get("env_slots", 1), "episodes": len(episodes), "seconds": elapsed,
-                         "episodes_per_min": 60 * len(episodes) / elapsed,
-                         "in_episode_per_min": 60 * len(episodes) / busy, "mean_batch": float(np.mean(sizes)),
-                         "startup_s": max(ready), "before_s": stats.get("before_s", 0.0),
-                         "after_s": stats.get("after_s", 0.0),
-                         "env_cpu_s": sum(c["env_s"] for c in stats.get("env_cpu", [])),
-                         "policy_cpu": stats.get("policy_cpu", {}),
-                         "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]})
+    for (s, _), taken in runs.items():
+        first = runs[(s, first_workers)]
+        ratios = [r["episodes_per_min"] / f["episodes_per_min"] for r, f in zip(taken, first, strict=True)]
+        row = sorted(taken, key=lambda r: r["episodes_per_min"])[len(taken) // 2]
+        rows.append({**row, "rounds": [r["episodes_per_min"] for r in taken], "vs_first": statistics.median(ratios),
+                     "vs_first_range": (min(ratios), max(ratios))})
     return rows
+
+
+def _episodes_row(workers: int, run: dict) -> dict:
+    episodes, stats, elapsed = run["episodes"], run["stats"], run["seconds"]
+    sizes = stats.get("batch_sizes") or [1]
+    # each worker's time from its first episode's start to its last one's end (in-process: the
+    # episodes' own times); with several slots a worker's episodes overlap, so their sum is not it
+    busy = float(np.mean(stats["worker_busy_s"])) if stats.get("worker_busy_s") else \
+        sum(e["wall_s"] for e in episodes)
+    ready = stats.get("worker_ready_s") or [0.0]
+    return {"workers": workers, "slots": stats.get("env_slots", 1), "episodes": len(episodes), "seconds": elapsed,
+            "episodes_per_min": 60 * len(episodes) / elapsed,
+            "in_episode_per_min": 60 * len(episodes) / busy, "mean_batch": float(np.mean(sizes)),
+            "startup_s": max(ready), "before_s": stats.get("before_s", 0.0),
+            "after_s": stats.get("after_s", 0.0),
+            "env_cpu_s": sum(c["env_s"] for c in stats.get("env_cpu", [])),
+            "policy_cpu": stats.get("policy_cpu", {}),
+            "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]}
 
 
 def best_batch(row: dict, max_batch: int) -> int:
@@ -144,9 +169,7 @@ def _ideal(row: dict, work: dict, cores: int, env_speed: float = 1.0, policy_spe
 
 
 def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> str:
-    first = {}  # slots -> the first row run with them: "vs first" compares worker counts at equal slots
-    for r in rows:
-        first.setdefault(r["slots"], r["episodes_per_min"])
+    rounds = max(len(r.get("rounds", [0])) for r in rows)
     lines = [f"eval throughput, {label} (each row a fresh process: imports, policy load, worker start-up and "
              "env builds included)"]
     if limit:
@@ -161,6 +184,8 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
                      "its workers, and with 2+ slots the policy beside them), nothing else running")
     head = (f"{'workers':>7}  {'slots':>5}  {'episodes':>8}  {'seconds':>8}  {'start-up s':>10}  {'before s':>8}  "
             f"{'after s':>7}  {'episodes/min':>12}  {'vs first':>8}  {'mean batch':>10}")
+    if rounds > 1:
+        head += f"  {'rounds: episodes/min':>20}  {'vs first':>11}"
     if limit:
         head += (f"  {'ideal/min':>9}  {'of ideal':>8}  {'run speed':>9}  {'ideal at it':>11}  {'of that':>7}  "
                  f"{'in episodes':>11}")
@@ -168,7 +193,10 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
     for r in rows:
         line = (f"{r['workers']:>7}  {r['slots']:>5}  {r['episodes']:>8}  {r['seconds']:>8.1f}  {r['startup_s']:>10.1f}  "
                 f"{r['before_s']:>8.1f}  {r['after_s']:>7.1f}  {r['episodes_per_min']:>12.1f}  "
-                f"{r['episodes_per_min'] / first[r['slots']]:>7.2f}x  {r['mean_batch']:>10.2f}")
+                f"{r['vs_first']:>7.2f}x  {r['mean_batch']:>10.2f}")
+        if rounds > 1:
+            low, high = min(r["rounds"]), max(r["rounds"])
+            line += f"  {f'{low:.1f}-{high:.1f}':>20}  {'{:.2f}-{:.2f}x'.format(*r['vs_first_range']):>11}"
         if limit:
             ideal, at = r["ideal_per_min"], r["ideal_at_speed"]
             speed = f"{r['env_speed']:.2f}/{r['policy_speed']:.2f}"
@@ -183,7 +211,9 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
                      "env builds)")
     lines.append("  start-up: from the workers' spawn to the last one's first env built (the policy loads meanwhile); "
                  "before / after: the run's seconds before its first episode started and after its last one ended")
-    lines.append("  vs first: against the first row with the same slots")
+    lines.append("  vs first: against the first row with the same slots" +
+                 (f"; rounds: each row ran {rounds} times, the rows taking turns; a row is its median round, vs first "
+                  "the median of the ratios within each round, and the ranges are over the rounds" if rounds > 1 else ""))
     return "\n".join(lines)
 
 

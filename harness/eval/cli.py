@@ -103,7 +103,8 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     from harness.eval import bench
 
     cfg = load_from_args(args)
-    rows = bench.episodes_per_minute(cfg, args.checkpoint, args.workers, args.render_every_step, args.slots)
+    rows = bench.episodes_per_minute(cfg, args.checkpoint, args.workers, args.render_every_step, args.slots,
+                                     args.rounds)
     limit = None if args.no_limits else bench.physical_limits(cfg, args.checkpoint, rows, args.render_every_step)
     mode = ", rendering every step" if args.render_every_step else ""
     print(bench.format_episodes(rows, f"{args.checkpoint}, {cfg.eval.episodes_per_task} episodes/task, "
@@ -171,6 +172,8 @@ def register(verbs) -> None:
     p.add_argument("--workers", nargs="+", action=CountsThenOverrides, default=[1, 2], help="worker counts, e.g. 1 2 4")
     p.add_argument("--slots", nargs="+", action=CountsThenOverrides, default=None,
                    help="episodes in flight per worker to compare, e.g. 1 2 (default: eval.env_slots)")
+    p.add_argument("--rounds", type=positive_int, default=1,
+                   help="run every row this many times, the rows taking turns; report medians (default 1)")
     p.add_argument("--render-every-step", action="store_true",
                    help="draw the cameras at every step (the cost before rendering on demand; same episodes)")
     p.add_argument("--no-limits", action="store_true", help="skip measuring the physical limit")
