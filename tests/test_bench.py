@@ -46,10 +46,10 @@ def test_eval_bench_prints_the_physical_limit_beside_the_measured_rate(tmp_path,
     assert re.search(r"one core, lift: physics-only \d+ steps/s \| renders per view: agentview \d+/s, wrist \d+/s", out)
     assert re.search(r"one core, policy: \d+ obs/s at batch 1, \d+ obs/s at batch 2", out)
     # workers, slots, episodes, seconds, start-up s, before s, after s, episodes/min, vs first, mean batch,
-    # ideal/min, of ideal, run speed (env/policy), ideal at it, of that, in episodes
+    # ideal/min, of ideal, run speed (env/policy), stolen, ideal at it, of that, in episodes
     for slots in (1, 2):
         row = re.search(rf"^\s+1\s+{slots}\s+2\s+[\d.]+\s+\S+\s+[\d.]+\s+[\d.]+\s+([\d.]+)\s+1\.00x\s+[\d.]+\s+([\d.]+)\s+\d+%\s+"
-                        r"([\d.]+)/([\d.]+)\s+([\d.]+)\s+(\d+)%\s+(\d+)%$", out, re.M)
+                        r"([\d.]+)/([\d.]+)\s+\d+%\s+([\d.]+)\s+(\d+)%\s+(\d+)%$", out, re.M)
         assert row, out
         measured, ideal, at_speed = float(row[1]), float(row[2]), float(row[5])
         env_speed, policy_speed, whole, inside = float(row[3]), float(row[4]), int(row[6]), int(row[7])

@@ -22,7 +22,9 @@ from harness.config_schema import RunConfig
 
 def _timed_evaluation(cfg: RunConfig, checkpoint: str, render_every_step: bool) -> dict:
     """One evaluation as `thaw eval` runs it, timed from the start of its process's work."""
-    t0, wall0 = time.perf_counter(), time.time()
+    from harness.sim.cpu_share import stolen_seconds
+
+    t0, wall0, stolen0 = time.perf_counter(), time.time(), stolen_seconds()
     from harness import results
     from harness.eval.runner import evaluate
 
@@ -30,6 +32,7 @@ def _timed_evaluation(cfg: RunConfig, checkpoint: str, render_every_step: bool) 
         stats: dict = {}
         run_id = evaluate(cfg, checkpoint, 0, "bench", out, stats=stats, render_every_step=render_every_step)
         elapsed = time.perf_counter() - t0
+        stats["stolen_s"] = stolen_seconds() - stolen0
         episodes = results.read_episodes(results.run_dir(out, run_id))
     if stats.get("worker_span_s"):  # what of the run came before the first episode, and after the last
         offset = stats["pool_started"] - wall0
@@ -91,7 +94,7 @@ def _episodes_row(workers: int, run: dict) -> dict:
             "startup_s": max(ready), "before_s": stats.get("before_s", 0.0),
             "after_s": stats.get("after_s", 0.0),
             "env_cpu_s": sum(c["env_s"] for c in stats.get("env_cpu", [])),
-            "policy_cpu": stats.get("policy_cpu", {}),
+            "policy_cpu": stats.get("policy_cpu", {}), "stolen_s": stats.get("stolen_s", 0.0),
             "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]}
 
 
@@ -153,7 +156,9 @@ def physical_limits(cfg: RunConfig, checkpoint: str, rows: list[dict], render_ev
         calls_alone = sum(c * b * policy[b] for b, (c, _) in r["policy_cpu"].items())
         calls_here = sum(s for _, s in r["policy_cpu"].values())
         r["policy_speed"] = calls_alone / calls_here if calls_here else 1.0
-        r["ideal_at_speed"] = _ideal(r, work, cores, r["env_speed"], r["policy_speed"])
+        # and on the share of the cores' time the host left to this machine (steal: no CPU time shows it)
+        r["stolen"] = min(1.0, r["stolen_s"] / (cores * r["seconds"]))
+        r["ideal_at_speed"] = _ideal(r, work, cores, r["env_speed"], r["policy_speed"]) * (1 - r["stolen"])
     return {"sims": sims, "policy_s": policy, "cores": cores}
 
 
@@ -187,8 +192,8 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
     if rounds > 1:
         head += f"  {'rounds: episodes/min':>20}  {'vs first':>11}"
     if limit:
-        head += (f"  {'ideal/min':>9}  {'of ideal':>8}  {'run speed':>9}  {'ideal at it':>11}  {'of that':>7}  "
-                 f"{'in episodes':>11}")
+        head += (f"  {'ideal/min':>9}  {'of ideal':>8}  {'run speed':>9}  {'stolen':>6}  {'ideal at it':>11}  "
+                 f"{'of that':>7}  {'in episodes':>11}")
     lines.append(head)
     for r in rows:
         line = (f"{r['workers']:>7}  {r['slots']:>5}  {r['episodes']:>8}  {r['seconds']:>8.1f}  {r['startup_s']:>10.1f}  "
@@ -200,15 +205,16 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
         if limit:
             ideal, at = r["ideal_per_min"], r["ideal_at_speed"]
             speed = f"{r['env_speed']:.2f}/{r['policy_speed']:.2f}"
-            line += (f"  {ideal:>9.1f}  {r['episodes_per_min'] / ideal:>8.0%}  {speed:>9}  {at:>11.1f}  "
+            line += (f"  {ideal:>9.1f}  {r['episodes_per_min'] / ideal:>8.0%}  {speed:>9}  {r['stolen']:>6.0%}  {at:>11.1f}  "
                      f"{r['episodes_per_min'] / at:>7.0%}  {r['in_episode_per_min'] / at:>11.0%}")
         lines.append(line)
     if limit:
         lines.append("  of ideal: the whole run against the rates above, measured alone after the rows")
         lines.append("  run speed: env / policy work, its time alone over its CPU time in the run (this machine's "
-                     "speed drifts: a core can run at half speed for seconds); ideal at it: the ideal at that speed; "
-                     "of that: the whole run; in episodes: the time workers spent inside episodes (no start-up or "
-                     "env builds)")
+                     "speed drifts: a core can run at half speed for seconds); stolen: the share of the cores' time "
+                     "a hypervisor gave to others during the run (steal); ideal at it: the ideal at that speed on the "
+                     "cores' time left; of that: the whole run; in episodes: the time workers spent inside episodes "
+                     "(no start-up or env builds)")
     lines.append("  start-up: from the workers' spawn to the last one's first env built (the policy loads meanwhile); "
                  "before / after: the run's seconds before its first episode started and after its last one ended")
     lines.append("  vs first: against the first row with the same slots" +

@@ -31,6 +31,19 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+def stolen_seconds() -> float:
+    """CPU seconds, over all of this machine's cores since boot, that a hypervisor ran something
+    else while they had work (Linux's steal time, /proc/stat; 0.0 where it is not reported). A
+    process's own CPU time does not include them: only the wall clock shows a host that takes
+    its cores away."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return 0.0
+    return int(fields[8]) / os.sysconf("SC_CLK_TCK") if fields[:1] == ["cpu"] and len(fields) > 8 else 0.0
+
+
 def threads_per_process(processes: int, cores: int | None = None) -> int:
     """Each of `processes` busy processes gets an equal share of the cores, at least one thread."""
     return max(1, (cores or available_cores()) // max(1, processes))
