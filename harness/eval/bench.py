@@ -11,6 +11,7 @@ size they produce.
 from __future__ import annotations
 
 import dataclasses
+import os
 import statistics
 import tempfile
 import time
@@ -157,7 +158,8 @@ def physical_limits(cfg: RunConfig, checkpoint: str, rows: list[dict], render_ev
         calls_here = sum(s for _, s in r["policy_cpu"].values())
         r["policy_speed"] = calls_alone / calls_here if calls_here else 1.0
         # and on the share of the cores' time the host left to this machine (steal: no CPU time shows it)
-        r["stolen"] = min(1.0, r["stolen_s"] / (cores * r["seconds"]))
+        # (steal is counted over every core of the machine, not only those this process may use)
+        r["stolen"] = min(1.0, r["stolen_s"] / ((os.cpu_count() or cores) * r["seconds"]))
         r["ideal_at_speed"] = _ideal(r, work, cores, r["env_speed"], r["policy_speed"]) * (1 - r["stolen"])
     return {"sims": sims, "policy_s": policy, "cores": cores}
 

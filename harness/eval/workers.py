@@ -190,8 +190,7 @@ class EnvWorkerPool:
         limit = min(max_batch, alive * self.slots)
         # a core to spare for the policy (fewer workers than cores, or some have finished): answer at once
         gather = self.slots > 1 and not max_wait_s and alive + 1 > self.cores
-        deadline = time.perf_counter() + max_wait_s
-        first_timeout = 0.02
+        deadline = 0.0  # with max_wait_s: that long after the first request
         while len(batch) < limit:
             if batch and not max_wait_s and (not gather or any(n >= self.in_flight[w] for w, n in held.items())):
                 try:  # only what is already waiting
@@ -201,7 +200,7 @@ class EnvWorkerPool:
             else:
                 # a gathering batch waits for the next request of an episode still stepping; the
                 # bound only guards against a worker that stopped without saying so
-                timeout = first_timeout if not batch else deadline - time.perf_counter() if max_wait_s else 1.0
+                timeout = 0.02 if not batch else deadline - time.perf_counter() if max_wait_s else 1.0
                 if batch and timeout <= 0:
                     break
                 try:
@@ -213,6 +212,8 @@ class EnvWorkerPool:
             self.in_flight[wid] = in_flight
             if slot is None:  # a worker's note that it has fewer episodes in flight
                 continue
+            if not batch:
+                deadline = time.perf_counter() + max_wait_s
             batch.append(((wid, slot), request))
             held[wid] = held.get(wid, 0) + 1
         return batch
@@ -249,7 +250,7 @@ class EnvWorkerPool:
             else:
                 if None not in payload:
                     self.spans[wid] = (payload[0] - self.started, payload[1] - self.started)
-                self.env_cpu[wid] = frames
+                self.env_cpu[wid] = frames  # an exit carries its envs' CPU seconds there
                 alive.discard(wid)
 
 
