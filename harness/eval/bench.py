@@ -94,7 +94,7 @@ def _episodes_row(workers: int, run: dict) -> dict:
             "in_episode_per_min": 60 * len(episodes) / busy, "mean_batch": float(np.mean(sizes)),
             "startup_s": max(ready), "before_s": stats.get("before_s", 0.0),
             "after_s": stats.get("after_s", 0.0),
-            "env_cpu_s": sum(c["env_s"] for c in stats.get("env_cpu", [])),
+            "env_cpu_s": stats.get("env_cpu_s", 0.0),
             "policy_cpu": stats.get("policy_cpu", {}), "stolen_s": stats.get("stolen_s", 0.0),
             "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]}
 
@@ -157,8 +157,8 @@ def physical_limits(cfg: RunConfig, checkpoint: str, rows: list[dict], render_ev
         calls_alone = sum(c * b * policy[b] for b, (c, _) in r["policy_cpu"].items())
         calls_here = sum(s for _, s in r["policy_cpu"].values())
         r["policy_speed"] = calls_alone / calls_here if calls_here else 1.0
-        # and on the share of the cores' time the host left to this machine (steal: no CPU time shows it)
-        # (steal is counted over every core of the machine, not only those this process may use)
+        # and on the share of the cores' time the host left to this machine (steal: no CPU time shows
+        # it; counted over every core of the machine, not only those this process may use)
         r["stolen"] = min(1.0, r["stolen_s"] / ((os.cpu_count() or cores) * r["seconds"]))
         r["ideal_at_speed"] = _ideal(r, work, cores, r["env_speed"], r["policy_speed"]) * (1 - r["stolen"])
     return {"sims": sims, "policy_s": policy, "cores": cores}

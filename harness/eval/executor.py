@@ -90,13 +90,9 @@ class EpisodeExecutor:
                "variant": s.perturbation, **out}
         return row, frames
 
-    def cpu(self) -> dict:
-        """CPU seconds its envs spent in resets and steps (renders included), and in renders alone."""
-        total = {"env_s": 0.0, "render_s": 0.0, "renders": 0}
-        for env in self.envs.values():
-            for k in total:
-                total[k] += env.cpu[k]
-        return total
+    def cpu_s(self) -> float:
+        """CPU seconds its envs spent in resets and steps, renders included."""
+        return sum(env.cpu_s for env in self.envs.values())
 
     def close(self) -> None:
         for env in self.envs.values():

@@ -201,7 +201,7 @@ def _run_episodes(cfg, exec_spec, out_dir, folder, run_id, items, done, runner, 
                     on_episode(item, *executor.run(item[0], item[1], ask))
             finally:
                 if stats is not None:
-                    stats["env_cpu"] = [executor.cpu()]
+                    stats["env_cpu_s"] = executor.cpu_s()
                 executor.close()
         else:
             # a resumed run may have less left than workers started: the idle ones just exit

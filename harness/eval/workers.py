@@ -88,12 +88,12 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm_task: str | None,
         requests.cancel_join_thread()
         results.put(("error", wid, None, traceback.format_exc(), None))
     finally:
-        cpu = [executor.cpu() for executor in executors]
+        cpu_s = sum(executor.cpu_s() for executor in executors)
         try:
             for executor in executors:
                 executor.close()
         finally:
-            results.put(("exit", wid, None, span, {k: sum(c[k] for c in cpu) for k in cpu[0]}))
+            results.put(("exit", wid, None, span, cpu_s))
 
 
 class EnvWorkerPool:
@@ -117,7 +117,7 @@ class EnvWorkerPool:
         self.started = time.time()
         self.ready_s: dict[int, float] = {}  # worker -> seconds from the pool's start to its env built
         self.spans: dict[int, tuple] = {}  # worker -> its first episode's start, last one's end (pool seconds)
-        self.env_cpu: dict[int, dict] = {}  # worker -> its envs' CPU seconds (EpisodeExecutor.cpu)
+        self.env_cpu_s: dict[int, float] = {}  # worker -> its envs' CPU seconds (EpisodeExecutor.cpu_s)
         self.procs = [ctx.Process(target=_worker_main, daemon=True,
                                   args=(w, spec, self.slots, warm[w] if w < len(warm) else None, self.item_q, self.request_q,
                                         self.reply_qs[w], self.result_q, self.threads))
@@ -171,7 +171,7 @@ class EnvWorkerPool:
                 stats["worker_busy_s"] = [b - a for a, b in spans]
                 stats["worker_span_s"] = spans
                 stats["env_slots"] = self.slots
-                stats["env_cpu"] = [self.env_cpu[w] for w in sorted(self.env_cpu)]
+                stats["env_cpu_s"] = sum(self.env_cpu_s.values())
                 stats["pool_started"] = self.started
 
     def _next_batch(self, max_batch: int, alive: int, max_wait_s: float) -> list:
@@ -250,7 +250,7 @@ class EnvWorkerPool:
             else:
                 if None not in payload:
                     self.spans[wid] = (payload[0] - self.started, payload[1] - self.started)
-                self.env_cpu[wid] = frames  # an exit carries its envs' CPU seconds there
+                self.env_cpu_s[wid] = frames  # an exit carries its envs' CPU seconds there
                 alive.discard(wid)
 
 

@@ -71,9 +71,9 @@ class SeededRobosuiteEnv:
         )
         self.view_cameras = view_cameras
         self._rendering = True
-        # CPU seconds this env has spent in resets and steps, and in drawing its cameras: what its
-        # work cost while it ran, beside what the same work costs alone (harness.sim.limits)
-        self.cpu = {"env_s": 0.0, "render_s": 0.0, "renders": 0}
+        # CPU seconds this env has spent in resets and steps (renders included): what its work cost
+        # while it ran, beside what the same work costs alone (harness.sim.limits)
+        self.cpu_s = 0.0
         self._render_cameras_on_demand(cams, image_size)
         self.instruction = spec.instructions[0]
         self.raw_obs: dict[str, Any] = {}
@@ -94,13 +94,7 @@ class SeededRobosuiteEnv:
 
             @sensor(modality=draw.__modality__)
             def on_demand(obs_cache, draw=draw):
-                if not self._rendering:
-                    return blank
-                t0 = time.process_time()
-                frame = draw(obs_cache)
-                self.cpu["render_s"] += time.process_time() - t0
-                self.cpu["renders"] += 1
-                return frame
+                return draw(obs_cache) if self._rendering else blank
 
             self.robosuite.modify_observable(name, "sensor", on_demand)
         self._rendering = True
@@ -118,7 +112,7 @@ class SeededRobosuiteEnv:
         self.raw_obs = self.robosuite.reset()
         self.t = 0
         obs = self._obs(True)
-        self.cpu["env_s"] += time.process_time() - t0
+        self.cpu_s += time.process_time() - t0
         return obs, {"success": False, "seed": seed}
 
     def step(self, action: np.ndarray, render: bool = True) -> tuple[dict, float, bool, bool, dict]:
@@ -134,7 +128,7 @@ class SeededRobosuiteEnv:
         success = bool(self.robosuite._check_success())
         truncated = not success and self.t >= self.max_steps
         obs = self._obs(render)
-        self.cpu["env_s"] += time.process_time() - t0
+        self.cpu_s += time.process_time() - t0
         return obs, float(success), success, truncated, {"success": success}
 
     def close(self) -> None:
