@@ -230,6 +230,36 @@ def test_a_failing_policy_ends_every_worker_with_its_reason(policy_dir):
         pool.close()
 
 
+def test_a_worker_killed_mid_run_is_reported_not_waited_for(policy_dir):
+    """A worker killed while its episodes wait for answers (its pipe ends, the batch it was in is
+    answered to no one) stops the run with its exit code, while the other worker is still stepping."""
+    from harness.eval.executor import EpisodeSpec
+    from harness.eval.policies import PolicyRunner
+    from harness.eval.workers import EnvWorkerPool
+
+    runner = PolicyRunner(policy_dir, "cpu")
+    spec = EpisodeSpec(kind="model", benchmark="tabletop-mini", eval_seed=0, replan_every=2, max_steps=40,
+                       perturbation="none", image_size=runner.image_size, views=runner.views,
+                       chunk=runner.chunk, action_dim=runner.action_dim)
+    pool = EnvWorkerPool(spec, 2, ["lift", "lift"], slots=2)
+    calls = []
+
+    def infer(requests):
+        calls.append(len(requests))
+        if len(calls) == 3:
+            os.kill(pool.procs[0].pid, signal.SIGKILL)
+            pool.procs[0].join(timeout=30)
+        return runner.infer(requests)
+
+    try:
+        start = time.monotonic()
+        with pytest.raises(ThawError, match=r"env worker 0 died \(exit code -9\)"):
+            pool.run([("lift", e) for e in range(8)], infer, lambda *a: None, max_batch=4)
+        assert time.monotonic() - start < 60
+    finally:
+        pool.close()
+
+
 def test_rendering_only_observed_steps_gives_the_policy_the_every_step_images(policy_dir):
     """The policy receives bit-identical images whether every step renders or only the observed
     ones, so a seeded evaluation's actions, successes and step counts are unchanged."""

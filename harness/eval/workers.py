@@ -1,10 +1,10 @@
 """Environment worker processes and a policy that answers their requests in batches.
 
 The evaluating process owns the policy (one copy, on its device); N spawned workers each own
-their envs and pull (task, episode) items from a shared queue. A worker that needs a chunk puts
-its request on one request queue and waits on its own reply queue; the evaluating process
-takes every request already waiting (up to `max_batch`), gathers more while that idles no core
-(`EnvWorkerPool._next_batch`), runs one batched forward, and answers each. This is vla-eval's
+their envs and pull (task, episode) items from a shared queue. A worker that needs a chunk sends
+its request on its own pipe to the evaluating process and waits for the answer on the same pipe;
+the evaluating process takes every request already waiting (up to `max_batch`), gathers more
+while that idles no core (`EnvWorkerPool._next_batch`), runs one batched forward, and answers each. This is vla-eval's
 demand (env steps) / supply (policy batches) split: with enough workers the policy's batch fills
 and it runs at its batched rate.
 
@@ -13,6 +13,14 @@ Sample Factory): when one episode's request goes out the worker steps another in
 so its core does not idle while the policy computes, and the requests of all slots wait together
 to be batched. Episodes are generators (harness.eval.executor), so this is one thread, one
 render context per env, no locking.
+
+Requests and answers go over pipes written by the thread that sends them, not over
+`multiprocessing.Queue`s: a queue hands each message to a feeder thread, which must wake and win
+the interpreter lock from a thread that is stepping physics or computing a forward before the
+bytes leave. Those hand-offs, two per request, left the cores idle 9-10% of the time at 2 workers
+on 2 cores (3-6% with pipes) and made the same episodes take 6% longer. A request larger than the
+pipe's buffer (about 200 kB: two 224 px views) makes its worker wait until the evaluating process
+reads it.
 
 The pool starts before the policy loads (`EnvWorkerPool`, then `run`): each worker builds the env
 of the task it will most likely run first while the evaluating process imports and loads the
@@ -25,19 +33,21 @@ Each worker, and the policy here while they run, gets an equal share of the core
 
 from __future__ import annotations
 
+import collections
 import multiprocessing as mp
 import queue
 import time
 import traceback
 from collections.abc import Callable
+from multiprocessing.connection import Connection, wait
 
 from harness.errors import ThawError
 from harness.eval.executor import EpisodeExecutor, EpisodeSpec
 from harness.sim import cpu_share
 
 
-def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm_task: str | None, items, requests, reply, results,
-                 threads: int) -> None:
+def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm_task: str | None, items, policy: Connection,
+                 results, threads: int) -> None:
     cpu_share.limit_this_process(threads)
     # one executor per slot: its own envs, so the episodes in flight never share a simulator
     executors = [EpisodeExecutor(spec) for _ in range(slots if spec.kind == "model" else 1)]
@@ -51,7 +61,7 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm_task: str | None,
             span[0] = span[0] or time.time()
             steps = executors[slot].episode(item[0], item[1])
             try:
-                requests.put(((wid, slot, len(active) + 1), next(steps)))
+                policy.send(((wid, slot, len(active) + 1), next(steps)))
                 active[slot] = (item, steps)
                 return True
             except StopIteration as done:
@@ -69,23 +79,20 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm_task: str | None,
         for slot in range(len(executors)):
             more = more and start(slot)
         while active:
-            slot, answer = reply.get()
+            slot, answer = policy.recv()
             if isinstance(answer, str):  # the policy failed; the evaluating process reports why
                 raise RuntimeError(answer)
             item, steps = active[slot]
             try:
-                requests.put(((wid, slot, len(active)), steps.send(answer)))
+                policy.send(((wid, slot, len(active)), steps.send(answer)))
             except StopIteration as done:
                 del active[slot]
                 results.put(("episode", wid, item, *done.value))
                 more = more and start(slot)
                 if slot not in active and active:  # one episode fewer in flight: the batcher must know
-                    requests.put(((wid, None, len(active)), None))
+                    policy.send(((wid, None, len(active)), None))
         span[1] = time.time()
     except BaseException:
-        # requests nobody will read must not hold this process at exit (a queue's feeder thread
-        # waits for the pipe to take what it was given)
-        requests.cancel_join_thread()
         results.put(("error", wid, None, traceback.format_exc(), None))
     finally:
         cpu_s = sum(executor.cpu_s() for executor in executors)
@@ -108,8 +115,10 @@ class EnvWorkerPool:
         ctx = mp.get_context("spawn")  # fork would copy torch threads and GL state into children
         self.workers = workers
         self.slots = slots if spec.kind == "model" else 1  # scripted episodes never wait on anything
-        self.item_q, self.request_q, self.result_q = ctx.Queue(), ctx.Queue(), ctx.Queue()
-        self.reply_qs = [ctx.Queue() for _ in range(workers)]
+        self.item_q, self.result_q = ctx.Queue(), ctx.Queue()
+        pipes = [ctx.Pipe() for _ in range(workers)]  # (this end, the worker's end), one per worker
+        self.policy_conns = {w: ours for w, (ours, _) in enumerate(pipes)}  # those still open
+        self.requests: collections.deque = collections.deque()  # received, not yet in a batch
         # the policy's process is busy too: with one worker the two alternate, and a torch pool sized
         # to the machine spins on the core the worker is rendering on
         self.threads = cpu_share.threads_per_process(workers + 1)
@@ -119,18 +128,23 @@ class EnvWorkerPool:
         self.spans: dict[int, tuple] = {}  # worker -> its first episode's start, last one's end (pool seconds)
         self.env_cpu_s: dict[int, float] = {}  # worker -> its envs' CPU seconds (EpisodeExecutor.cpu_s)
         self.procs = [ctx.Process(target=_worker_main, daemon=True,
-                                  args=(w, spec, self.slots, warm[w] if w < len(warm) else None, self.item_q, self.request_q,
-                                        self.reply_qs[w], self.result_q, self.threads))
+                                  args=(w, spec, self.slots, warm[w] if w < len(warm) else None, self.item_q, pipes[w][1],
+                                        self.result_q, self.threads))
                       for w in range(workers)]
         with cpu_share.children_threads(self.threads):
             for p in self.procs:
                 p.start()
+        for _, theirs in pipes:  # the workers hold them now: a worker's exit then reads as the end of its pipe
+            theirs.close()
 
     def close(self) -> None:
         for p in self.procs:
             if p.is_alive():
                 p.terminate()
             p.join(timeout=10)
+        for conn in self.policy_conns.values():
+            conn.close()
+        self.policy_conns = {}
 
     def run(self, items: list[tuple[str, int]], infer: Callable[[list[dict]], list] | None,
             on_episode: Callable[[tuple[str, int], dict, list], None], max_batch: int = 16,
@@ -192,22 +206,21 @@ class EnvWorkerPool:
         gather = self.slots > 1 and not max_wait_s and alive + 1 > self.cores
         deadline = 0.0  # with max_wait_s: that long after the first request
         while len(batch) < limit:
-            if batch and not max_wait_s and (not gather or any(n >= self.in_flight[w] for w, n in held.items())):
-                try:  # only what is already waiting
-                    tag, request = self.request_q.get_nowait()
-                except queue.Empty:
-                    break
-            else:
+            if not self.requests:
+                if batch and not max_wait_s and (not gather or any(n >= self.in_flight[w] for w, n in held.items())):
+                    if not self._receive(0.0):  # only what is already waiting
+                        break
+                    continue
                 # a gathering batch waits for the next request of an episode still stepping; the
                 # bound only guards against a worker that stopped without saying so
                 timeout = 0.02 if not batch else deadline - time.perf_counter() if max_wait_s else 1.0
                 if batch and timeout <= 0:
                     break
-                try:
-                    tag, request = self.request_q.get(timeout=timeout)
-                except queue.Empty:
+                if not self._receive(timeout):
                     self.batch_timeouts += bool(batch and not max_wait_s)
                     break
+                continue
+            tag, request = self.requests.popleft()
             wid, slot, in_flight = tag
             self.in_flight[wid] = in_flight
             if slot is None:  # a worker's note that it has fewer episodes in flight
@@ -218,6 +231,22 @@ class EnvWorkerPool:
             held[wid] = held.get(wid, 0) + 1
         return batch
 
+    def _receive(self, timeout: float) -> int:
+        """Read every message the workers' pipes hold, waiting up to `timeout` s for the first;
+        -> how many were read."""
+        read = 0
+        for conn in wait(list(self.policy_conns.values()), timeout):
+            try:
+                while True:
+                    self.requests.append(conn.recv())
+                    read += 1
+                    if not conn.poll():
+                        break
+            except EOFError:  # that worker has exited; how (an error, a crash) comes from its process
+                self.policy_conns = {w: c for w, c in self.policy_conns.items() if c is not conn}
+                conn.close()
+        return read
+
     def _answer(self, batch: list, infer) -> None:
         if infer is None:
             raise ThawError("a worker asked for actions but this evaluation has no policy to answer")
@@ -226,11 +255,17 @@ class EnvWorkerPool:
         except Exception as exc:
             # every worker is told, not only those in this batch: a worker stepping another episode,
             # or whose request waits behind this batch, would otherwise wait for an answer forever
-            for reply in self.reply_qs:
-                reply.put((None, f"policy failed: {type(exc).__name__}: {exc}"))
+            for conn in self.policy_conns.values():
+                try:
+                    conn.send((None, f"policy failed: {type(exc).__name__}: {exc}"))
+                except OSError:  # a worker that is gone already
+                    pass
             raise
         for ((wid, slot), _), answer in zip(batch, answers, strict=True):
-            self.reply_qs[wid].put((slot, answer))
+            try:
+                self.policy_conns[wid].send((slot, answer))
+            except (KeyError, OSError):  # that worker died after asking: the run reports its exit code
+                pass
 
     def _collect(self, alive: set, on_episode) -> int:
         """Handle every worker message waiting; -> episodes finished."""
