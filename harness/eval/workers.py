@@ -4,9 +4,9 @@ The evaluating process owns the policy (one copy, on its device); N spawned work
 their envs and pull (task, episode) items from a shared queue. A worker that needs a chunk sends
 its request on its own pipe to the evaluating process and waits for the answer on the same pipe;
 the evaluating process takes every request already waiting (up to `max_batch`), gathers more
-while that idles no core (`EnvWorkerPool._next_batch`), runs one batched forward, and answers each. This is vla-eval's
-demand (env steps) / supply (policy batches) split: with enough workers the policy's batch fills
-and it runs at its batched rate.
+while that idles no core (`EnvWorkerPool._next_batch`), runs one batched forward, and answers
+each. This is vla-eval's demand (env steps) / supply (policy batches) split: with enough workers
+the policy's batch fills and it runs at its batched rate.
 
 Each worker keeps `slots` episodes in flight, each in its own envs (double buffering, as in
 Sample Factory): when one episode's request goes out the worker steps another instead of waiting,
@@ -17,10 +17,10 @@ render context per env, no locking.
 Requests and answers go over pipes written by the thread that sends them, not over
 `multiprocessing.Queue`s: a queue hands each message to a feeder thread, which must wake and win
 the interpreter lock from a thread that is stepping physics or computing a forward before the
-bytes leave. Those hand-offs, two per request, left the cores idle 9-10% of the time at 2 workers
-on 2 cores (3-6% with pipes) and made the same episodes take 6% longer. A request larger than the
-pipe's buffer (about 200 kB: two 224 px views) makes its worker wait until the evaluating process
-reads it.
+bytes leave. Those hand-offs, two per request, left the cores idle 9-11% of the time at 2 workers
+on 2 cores (3-6% with pipes) and made the same episodes take 6% longer (docs/benchmarks.md). A
+request larger than the pipe's buffer (a socket's, 208 KiB by default on Linux: two 224 px views
+are 294 KiB) makes its worker wait until the evaluating process reads it.
 
 The pool starts before the policy loads (`EnvWorkerPool`, then `run`): each worker builds the env
 of the task it will most likely run first while the evaluating process imports and loads the
