@@ -45,14 +45,18 @@ def test_eval_bench_prints_the_physical_limit_beside_the_measured_rate(tmp_path,
     out = capsys.readouterr().out
     assert re.search(r"one core, lift: physics-only \d+ steps/s \| renders per view: agentview \d+/s, wrist \d+/s", out)
     assert re.search(r"one core, policy: \d+ obs/s at batch 1, \d+ obs/s at batch 2", out)
-    # workers, slots, episodes, seconds, start-up s, before s, after s, episodes/min, vs first, mean batch,
-    # ideal/min, of ideal, run speed (env/policy), stolen, ideal at it, of that, in episodes
+    # workers, slots, episodes, seconds, start-up s, before s, after s, idle start-up/episodes, episodes/min,
+    # vs first, mean batch, ideal/min, of ideal, run speed (env/policy), stolen, ideal at it, of that, in episodes
     for slots in (1, 2):
-        row = re.search(rf"^\s+1\s+{slots}\s+2\s+[\d.]+\s+\S+\s+[\d.]+\s+[\d.]+\s+([\d.]+)\s+1\.00x\s+[\d.]+\s+([\d.]+)\s+\d+%\s+"
+        row = re.search(rf"^\s+1\s+{slots}\s+2\s+[\d.]+\s+\S+\s+[\d.]+\s+[\d.]+\s+(\d+)%/(\d+)%\s+([\d.]+)\s+1\.00x\s+[\d.]+\s+([\d.]+)\s+\d+%\s+"
                         r"([\d.]+)/([\d.]+)\s+\d+%\s+([\d.]+)\s+(\d+)%\s+(\d+)%$", out, re.M)
         assert row, out
-        measured, ideal, at_speed = float(row[1]), float(row[2]), float(row[5])
-        env_speed, policy_speed, whole, inside = float(row[3]), float(row[4]), int(row[6]), int(row[7])
+        idle_startup, idle_episodes = int(row[1]), int(row[2])
+        measured, ideal, at_speed = float(row[3]), float(row[4]), float(row[7])
+        env_speed, policy_speed, whole, inside = float(row[5]), float(row[6]), int(row[8]), int(row[9])
+        # the machine's idle time was read: one worker and the policy taking turns, one episode in
+        # flight, keep at most one core of two (or more) busy
+        assert 0 <= idle_startup <= 100 and (idle_episodes >= 25 if slots == 1 else 0 <= idle_episodes <= 100), out
         # the run's own CPU seconds were counted: a speed of exactly 1.00 would mean none were
         assert env_speed > 0 and policy_speed > 0 and (env_speed, policy_speed) != (1.0, 1.0), out
         assert ideal > measured > 0 and at_speed > measured and 0 < whole <= inside

@@ -23,9 +23,10 @@ from harness.config_schema import RunConfig
 
 def _timed_evaluation(cfg: RunConfig, checkpoint: str, render_every_step: bool) -> dict:
     """One evaluation as `thaw eval` runs it, timed from the start of its process's work."""
-    from harness.sim.cpu_share import stolen_seconds
+    from harness.sim.cpu_share import idle_and_stolen_seconds
 
-    t0, wall0, stolen0 = time.perf_counter(), time.time(), stolen_seconds()
+    t0, wall0 = time.perf_counter(), time.time()
+    start = (wall0, *idle_and_stolen_seconds())
     from harness import results
     from harness.eval.runner import evaluate
 
@@ -33,13 +34,23 @@ def _timed_evaluation(cfg: RunConfig, checkpoint: str, render_every_step: bool) 
         stats: dict = {}
         run_id = evaluate(cfg, checkpoint, 0, "bench", out, stats=stats, render_every_step=render_every_step)
         elapsed = time.perf_counter() - t0
-        stats["stolen_s"] = stolen_seconds() - stolen0
+        end = (time.time(), *idle_and_stolen_seconds())
+        stats["stolen_s"] = end[2] - start[2]
+        marks = stats.get("core_marks") or {}
+        if "first_request" in marks and "last_episode" in marks:
+            stats["idle"] = {"start-up": _idle_share(start, marks["first_request"]),
+                             "episodes": _idle_share(marks["first_request"], marks["last_episode"])}
         episodes = results.read_episodes(results.run_dir(out, run_id))
     if stats.get("worker_span_s"):  # what of the run came before the first episode, and after the last
         offset = stats["pool_started"] - wall0
         stats["before_s"] = offset + min(a for a, _ in stats["worker_span_s"])
         stats["after_s"] = elapsed - offset - max(b for _, b in stats["worker_span_s"])
     return {"seconds": elapsed, "episodes": episodes, "stats": stats}
+
+
+def _idle_share(a: tuple, b: tuple) -> float:
+    """The share of all the machine's cores' time that sat idle between two (time, idle s, stolen s) marks."""
+    return max(0.0, b[1] - a[1]) / ((os.cpu_count() or 1) * max(1e-9, b[0] - a[0]))
 
 
 def episodes_per_minute(cfg: RunConfig, checkpoint: str, workers: list[int], render_every_step: bool = False,
@@ -93,7 +104,7 @@ def _episodes_row(workers: int, run: dict) -> dict:
             "episodes_per_min": 60 * len(episodes) / elapsed,
             "in_episode_per_min": 60 * len(episodes) / busy, "mean_batch": float(np.mean(sizes)),
             "startup_s": max(ready), "before_s": stats.get("before_s", 0.0),
-            "after_s": stats.get("after_s", 0.0),
+            "after_s": stats.get("after_s", 0.0), "idle": stats.get("idle"),
             "env_cpu_s": stats.get("env_cpu_s", 0.0),
             "policy_cpu": stats.get("policy_cpu", {}), "stolen_s": stats.get("stolen_s", 0.0),
             "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]}
@@ -190,7 +201,7 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
         lines.append(f"  ideal = these rates on the cores a run can keep busy at once ({limit['cores']} at most: "
                      "its workers, and with 2+ slots the policy beside them), nothing else running")
     head = (f"{'workers':>7}  {'slots':>5}  {'episodes':>8}  {'seconds':>8}  {'start-up s':>10}  {'before s':>8}  "
-            f"{'after s':>7}  {'episodes/min':>12}  {'vs first':>8}  {'mean batch':>10}")
+            f"{'after s':>7}  {'idle start-up/episodes':>22}  {'episodes/min':>12}  {'vs first':>8}  {'mean batch':>10}")
     if rounds > 1:
         head += f"  {'rounds: episodes/min':>20}  {'vs first':>11}"
     if limit:
@@ -199,7 +210,7 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
     lines.append(head)
     for r in rows:
         line = (f"{r['workers']:>7}  {r['slots']:>5}  {r['episodes']:>8}  {r['seconds']:>8.1f}  {r['startup_s']:>10.1f}  "
-                f"{r['before_s']:>8.1f}  {r['after_s']:>7.1f}  {r['episodes_per_min']:>12.1f}  "
+                f"{r['before_s']:>8.1f}  {r['after_s']:>7.1f}  {_idle_cell(r.get('idle')):>22}  {r['episodes_per_min']:>12.1f}  "
                 f"{r['vs_first']:>7.2f}x  {r['mean_batch']:>10.2f}")
         if rounds > 1:
             low, high = min(r["rounds"]), max(r["rounds"])
@@ -219,10 +230,17 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
                      "(no start-up or env builds)")
     lines.append("  start-up: from the workers' spawn to the last one's first env built (the policy loads meanwhile); "
                  "before / after: the run's seconds before its first episode started and after its last one ended")
+    lines.append("  idle: the share of the machine's cores' time that sat idle before the first request for actions "
+                 "(imports, policy load, env builds: 0% means start-up was bound by the cores' work, not by waiting) "
+                 "and from it to the last episode's end")
     lines.append("  vs first: against the first row with the same slots" +
                  (f"; rounds: each row ran {rounds} times, the rows taking turns; a row is its median round, vs first "
                   "the median of the ratios within each round, and the ranges are over the rounds" if rounds > 1 else ""))
     return "\n".join(lines)
+
+
+def _idle_cell(idle: dict | None) -> str:
+    return f"{idle['start-up']:.0%}/{idle['episodes']:.0%}" if idle else "-"
 
 
 def _request(runner, seed: int) -> dict:

@@ -160,6 +160,9 @@ class EnvWorkerPool:
         self.cores = cpu_share.available_cores()
         self.batch_timeouts = 0  # gathering batches that went after a second without requests
         self.in_flight = dict.fromkeys(range(self.workers), self.slots)
+        # the machine's idle and stolen core-seconds when the first request came and when the last
+        # episode ended: the benchmark tells from them how busy the cores were in start-up and in episodes
+        self.core_marks: dict[str, tuple[float, float, float]] = {}
         try:
             while remaining or alive:
                 batch = self._next_batch(max_batch, len(alive), max_wait_s)
@@ -187,6 +190,7 @@ class EnvWorkerPool:
                 stats["env_slots"] = self.slots
                 stats["env_cpu_s"] = sum(self.env_cpu_s.values())
                 stats["pool_started"] = self.started
+                stats["core_marks"] = self.core_marks
 
     def _next_batch(self, max_batch: int, alive: int, max_wait_s: float) -> list:
         """The requests to answer in one forward ([] if none came for 20 ms: the caller collects
@@ -245,6 +249,8 @@ class EnvWorkerPool:
             except EOFError:  # that worker has exited; how (an error, a crash) comes from its process
                 self.policy_conns = {w: c for w, c in self.policy_conns.items() if c is not conn}
                 conn.close()
+        if read and "first_request" not in self.core_marks:
+            self.core_marks["first_request"] = (time.time(), *cpu_share.idle_and_stolen_seconds())
         return read
 
     def _answer(self, batch: list, infer) -> None:
@@ -277,6 +283,7 @@ class EnvWorkerPool:
                 return finished
             if kind == "episode":
                 finished += 1
+                self.core_marks["last_episode"] = (time.time(), *cpu_share.idle_and_stolen_seconds())
                 on_episode(item, payload, frames)
             elif kind == "ready":
                 self.ready_s[wid] = payload - self.started

@@ -31,17 +31,21 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def stolen_seconds() -> float:
-    """CPU seconds, over all of this machine's cores since boot, that a hypervisor ran something
-    else while they had work (Linux's steal time, /proc/stat; 0.0 where it is not reported). A
-    process's own CPU time does not include them: only the wall clock shows a host that takes
-    its cores away."""
+def idle_and_stolen_seconds() -> tuple[float, float]:
+    """CPU seconds, summed over all of this machine's cores since boot, that the cores sat idle
+    (waiting on I/O included) and that a hypervisor ran something else while they had work
+    (Linux's steal time), from /proc/stat; (0.0, 0.0) where it is not reported. A process's own
+    CPU time shows neither: only the wall clock shows a host that takes its cores away, and only
+    the idle time shows cores a run could have used but left waiting."""
     try:
         with open("/proc/stat") as f:
             fields = f.readline().split()
     except OSError:
-        return 0.0
-    return int(fields[8]) / os.sysconf("SC_CLK_TCK") if fields[:1] == ["cpu"] and len(fields) > 8 else 0.0
+        return 0.0, 0.0
+    if fields[:1] != ["cpu"] or len(fields) < 9:
+        return 0.0, 0.0
+    tick = os.sysconf("SC_CLK_TCK")
+    return (int(fields[4]) + int(fields[5])) / tick, int(fields[8]) / tick
 
 
 def threads_per_process(processes: int, cores: int | None = None) -> int:
