@@ -1,5 +1,6 @@
 import re
 
+import pytest
 from eval_fixtures import save_tiny_policy
 
 from harness.cli import main
@@ -115,3 +116,16 @@ def test_kernel_observer_credits_the_package_whose_code_ran(tmp_path, monkeypatc
         sys.modules.pop("fla", None)
     assert report == {"attention": "sdpa", "chunk_gated_delta_rule": "flash-linear-attention",
                       "causal_conv1d": "not called (a hub kernel, or no linear-attention layer ran)"}
+
+
+@pytest.mark.slow  # 15-20 s: an env build for the steps/s, one demo generated, the limits measured alone
+def test_data_bench_prints_demos_per_minute_beside_the_limit_and_the_cores_idle_and_stolen(capsys):
+    assert main(["data", "bench", "--tasks", "lift", "--steps", "5", "--episodes", "1", "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"^env steps/s \(tabletop-mini, cameras at \d+px\)\s+lift\s+[\d.]+$", out, re.M), out
+    row = re.search(r"^generate 1 demos with 1 worker\(s\): [\d.]+ s, ([\d.]+) demos/min \(1\.00x the first\); "
+                    r"cores idle (\d+)%, stolen (\d+)% \| ideal ([\d.]+) demos/min: (\d+)% of it", out, re.M)
+    assert row, out
+    rate, idle, stolen, ideal = float(row[1]), int(row[2]), int(row[3]), float(row[4])
+    # one worker on two or more cores leaves at least one of them mostly idle: the counters were read
+    assert ideal > rate > 0 and idle >= 25 and 0 <= stolen <= 100, out

@@ -3,6 +3,7 @@ beside the physical limit (harness.sim.limits) of the same demonstrations."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 import time
@@ -60,15 +61,20 @@ def env_steps_per_second(tasks=(), steps: int = 100, image_size: int = 64, bench
 def demos_per_minute(cfg_spec, workers_list=(1, 2), progress: bool = True) -> list[dict]:
     """Time `thaw data generate` of the same small spec with each worker count (env start-up included)."""
     from harness.data.generate import generate
+    from harness.sim.cpu_share import idle_and_stolen_seconds
 
     rows = []
     for workers in workers_list:
         tmp = Path(tempfile.mkdtemp(prefix="thaw-bench-"))
         try:
-            start = time.perf_counter()
+            start, (idle0, stolen0) = time.perf_counter(), idle_and_stolen_seconds()
             summary = generate(tmp / "ds", cfg_spec, workers=workers, progress=progress)
             total = time.perf_counter() - start
+            idle, stolen = idle_and_stolen_seconds()
+            # shares of all the machine's cores' time: left idle, and given to others by a hypervisor
+            machine_s = (os.cpu_count() or 1) * total
             rows.append({"workers": workers, "demos": summary["episodes"], "seconds": total,
+                         "idle": (idle - idle0) / machine_s, "stolen": (stolen - stolen0) / machine_s,
                          "collect_seconds": summary["seconds"], "demos_per_min": 60 * summary["episodes"] / total,
                          "frames_per_task": summary["frames_per_task"], "demos_per_task": summary["demos_per_task"]})
         finally:
@@ -103,7 +109,8 @@ def format_demos(rows: list[dict], limit: dict | None = None) -> str:
     base = rows[0]["demos_per_min"]
     for r in rows:
         line = (f"generate {r['demos']} demos with {r['workers']} worker(s): {r['seconds']:.1f} s, "
-                f"{r['demos_per_min']:.1f} demos/min ({r['demos_per_min'] / base:.2f}x the first)")
+                f"{r['demos_per_min']:.1f} demos/min ({r['demos_per_min'] / base:.2f}x the first); cores idle "
+                f"{r['idle']:.0%}, stolen {r['stolen']:.0%}")
         if limit and r["ideal_per_min"]:
             collecting = 60 * r["demos"] / r["collect_seconds"]
             line += (f" | ideal {r['ideal_per_min']:.1f} demos/min: {r['demos_per_min'] / r['ideal_per_min']:.0%} "
