@@ -7,25 +7,25 @@ order (task order, then index), into `.<name>.building/`, which is renamed to th
 one step. Every episode depends only on (seed, task, index), so a resumed run ends with the
 same dataset as an uninterrupted one.
 
-Worker processes each get an equal share of the cores (harness.sim.cpu_share): rendering two
-cameras per step is CPU-bound, and N workers with a full-machine thread pool each would only
-trade cores back and forth.
+Worker processes (harness.data.workers) each get an equal share of the cores
+(harness.sim.cpu_share): rendering two cameras per step is CPU-bound, and N workers with a
+full-machine thread pool each would only trade cores back and forth. Each keeps to the tasks
+whose env it has built.
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from harness.data.episode import Episode
+from harness.data.workers import run_jobs
 from harness.errors import ThawError
 from harness.io import atomic_write_json as write_json
 from harness.locks import claim
-from harness.sim import cpu_share
 from harness.sim.benchmarks import get_benchmark
 
 MANIFEST = "thaw_generate.json"
@@ -94,10 +94,13 @@ def _run_job(job: tuple[dict, str, int, str]) -> tuple[str, int, int]:
     spec_json, task, index, staging = job
     spec = GenerateSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec_json.items()})
     # one env per distinct build, so two generations in one process (demos, then a capped corpus)
-    # never share an env built for the other's settings
+    # never share an env built for the other's settings; and one at a time: jobs come task by
+    # task, so a process that moves on never needs the last task's env (hundreds of MB) again
     key = (spec.benchmark, task, spec.camera_size, spec.views, spec.max_steps)
     env = _ENVS.get(key)
     if env is None:
+        while _ENVS:
+            _ENVS.popitem()[1].close()
         bench = get_benchmark(spec.benchmark)
         env = _ENVS[key] = bench.make_env(task, image_size=spec.camera_size, views=spec.views,
                                           max_steps=spec.max_steps)
@@ -137,10 +140,11 @@ def _generate(out: Path, spec: GenerateSpec, workers: int, progress: bool) -> di
         raise ThawError(f"'{staging}' holds a killed run with other settings; rerun with those or delete the folder")
     write_json(manifest, spec.as_json())
 
-    todo = [(t, i) for i in range(spec.episodes_per_task) for t in spec.tasks
+    todo = [(t, i) for t in spec.tasks for i in range(spec.episodes_per_task)
             if not staged_path(staging, t, i).is_file()]
     # longest tasks first (step limit as the measure), so the run does not end on one worker
-    # finishing a long demo while the others idle; the dataset's order is fixed in _finalize
+    # finishing a long demo while the others idle, and each task's jobs together, so one process
+    # keeps one env at a time; the dataset's order is fixed in _finalize
     limit = {t.name: min(t.max_steps, spec.max_steps or t.max_steps)
              for t in get_benchmark(spec.benchmark).resolve_tasks(spec.tasks)}
     jobs = [(spec.as_json(), t, i, str(staging)) for t, i in sorted(todo, key=lambda job: -limit[job[0]])]
@@ -153,15 +157,10 @@ def _generate(out: Path, spec: GenerateSpec, workers: int, progress: bool) -> di
             for task, _, n in map(_run_job, jobs):
                 frames[task] += n
                 bar.update()
-        else:
-            threads = cpu_share.threads_per_process(workers)
-            # spawn, not fork: a forked MuJoCo/EGL context is not safe to reuse
-            with cpu_share.children_threads(threads):
-                pool = mp.get_context("spawn").Pool(workers, cpu_share.limit_this_process, (threads,))
-            with pool:
-                for task, _, n in pool.imap_unordered(_run_job, jobs):
-                    frames[task] += n
-                    bar.update()
+        else:  # each worker kept to the tasks whose env it has built (harness.data.workers)
+            for task, _, n in run_jobs(jobs, workers, _run_job, task_of=lambda job: job[1], cost=limit):
+                frames[task] += n
+                bar.update()
         bar.close()
     seconds = time.perf_counter() - start
     _finalize(out, spec, staging, building)
