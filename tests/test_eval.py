@@ -164,7 +164,8 @@ def test_workers_and_batching_give_the_in_process_episodes(policy_dir, tmp_path)
         run = evaluate(eval_cfg(cfg, workers=workers, max_batch=1, env_slots=slots), policy_dir, 0, "local-a", out,
                        stats=stats)
         assert strip_time(_episodes(out, run)) == ref, (workers, slots)
-        assert len(stats["worker_busy_s"]) == workers and min(stats["worker_busy_s"]) > 0
+        # a worker that started late may find every item taken (four 6-step episodes): no span of its own
+        assert 1 <= len(stats["worker_busy_s"]) <= workers and min(stats["worker_busy_s"]) > 0
     # batched: two workers' requests answered in one forward. Batched matmuls round differently
     # from single ones (float, not batch-invariant), so only the outcomes are compared here.
     stats = {}

@@ -82,6 +82,22 @@ def test_steps_without_render_draw_nothing_and_leave_the_rendered_pixels_unchang
         env.close()
 
 
+def test_closing_one_env_leaves_another_envs_pixels_unchanged():
+    """MuJoCo frees a render context in whichever GL context is current: an env closed while
+    another's context is current (an evaluation moving its slots from one task to the next) must
+    free its own, or the other env's textures are gone from its next frames."""
+    keep, other = TabletopEnv("lift", image_size=32), TabletopEnv("stack", image_size=32)
+    try:
+        other.reset(seed=3)
+        before = keep.reset(seed=3)[0]["images"]  # the kept env's context is current now
+        other.close()
+        after = keep.reset(seed=3)[0]["images"]
+        for view in ("agentview", "wrist"):
+            np.testing.assert_array_equal(before[view], after[view])
+    finally:
+        keep.close()
+
+
 _INITIAL: dict = {}
 
 

@@ -41,9 +41,13 @@ class EpisodeExecutor:
     def __init__(self, spec: EpisodeSpec):
         self.spec = spec
         self.envs: dict = {}
+        self.closed_cpu_s = 0.0  # of the envs it has closed
 
     def env(self, task: str):
         if task not in self.envs:
+            # one env at a time: items come task by task (harness.eval.episodes), so an executor
+            # that moves on never needs the last task's env again, and each holds hundreds of MB
+            self.close()
             s = self.spec
             # the scripted actors read privileged poses, not pixels: render only for a video
             cameras = s.kind == "model" or s.video_episodes > 0
@@ -92,9 +96,10 @@ class EpisodeExecutor:
 
     def cpu_s(self) -> float:
         """CPU seconds its envs spent in resets and steps, renders included."""
-        return sum(env.cpu_s for env in self.envs.values())
+        return self.closed_cpu_s + sum(env.cpu_s for env in self.envs.values())
 
     def close(self) -> None:
         for env in self.envs.values():
+            self.closed_cpu_s += env.cpu_s
             env.close()
         self.envs.clear()

@@ -38,7 +38,8 @@ _PATCHED = False
 
 
 def use_cheap_rendering() -> None:
-    """Patch robosuite's render context: no MSAA, no reflection, own GL context. Idempotent."""
+    """Patch robosuite's render context: no MSAA, no reflection, own GL context (drawing and
+    freeing). Idempotent."""
     global _PATCHED
     if _PATCHED:
         return
@@ -61,6 +62,19 @@ def use_cheap_rendering() -> None:
         self.gl_ctx.make_current()
         return render(self, *args, **kwargs)
 
+    free = binding_utils.MjRenderContext.__del__
+
+    def free_own(self):
+        # and MuJoCo frees a render context's textures and buffers in whichever GL context is
+        # current: closing one env while another env's context is current would delete the
+        # other's (an executor closes the last task's env while its other slots' envs render on)
+        try:
+            self.gl_ctx.make_current()
+        except Exception:  # a context already torn down (interpreter exit): nothing of it is drawn again
+            pass
+        free(self)
+
     binding_utils.MjRenderContext._set_mujoco_context_and_buffers = cheap
     binding_utils.MjRenderContext.render = render_current
+    binding_utils.MjRenderContext.__del__ = free_own
     _PATCHED = True
