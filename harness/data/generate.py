@@ -142,9 +142,10 @@ def _generate(out: Path, spec: GenerateSpec, workers: int, progress: bool) -> di
 
     todo = [(t, i) for t in spec.tasks for i in range(spec.episodes_per_task)
             if not staged_path(staging, t, i).is_file()]
-    # longest tasks first (step limit as the measure), so the run does not end on one worker
-    # finishing a long demo while the others idle, and each task's jobs together, so one process
-    # keeps one env at a time; the dataset's order is fixed in _finalize
+    # each task's jobs together, longest tasks first (step limit as the measure): one process then
+    # keeps one env at a time, and with workers the run does not end on one of them finishing a
+    # long demo while the others idle (the limits weigh harness.data.workers' choice too); the
+    # dataset's order is fixed in _finalize
     limit = {t.name: min(t.max_steps, spec.max_steps or t.max_steps)
              for t in get_benchmark(spec.benchmark).resolve_tasks(spec.tasks)}
     jobs = [(spec.as_json(), t, i, str(staging)) for t, i in sorted(todo, key=lambda job: -limit[job[0]])]
