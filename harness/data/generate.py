@@ -84,7 +84,12 @@ def staged_path(staging: Path, task: str, index: int) -> Path:
 
 
 # --- worker processes ------------------------------------------------------------------------
-_ENVS: dict = {}
+_ENVS: dict = {}  # the env of this process's current task (a worker's, or the driver's running the jobs itself)
+
+
+def _close_envs() -> None:
+    while _ENVS:
+        _ENVS.popitem()[1].close()
 
 
 def _run_job(job: tuple[dict, str, int, str]) -> tuple[str, int, int]:
@@ -99,8 +104,7 @@ def _run_job(job: tuple[dict, str, int, str]) -> tuple[str, int, int]:
     key = (spec.benchmark, task, spec.camera_size, spec.views, spec.max_steps)
     env = _ENVS.get(key)
     if env is None:
-        while _ENVS:
-            _ENVS.popitem()[1].close()
+        _close_envs()
         bench = get_benchmark(spec.benchmark)
         env = _ENVS[key] = bench.make_env(task, image_size=spec.camera_size, views=spec.views,
                                           max_steps=spec.max_steps)
@@ -155,9 +159,12 @@ def _generate(out: Path, spec: GenerateSpec, workers: int, progress: bool) -> di
 
         bar = tqdm(total=len(jobs), desc=f"demos -> {out.name}", unit="demo", disable=not progress)
         if workers <= 1:
-            for task, _, n in map(_run_job, jobs):
-                frames[task] += n
-                bar.update()
+            try:
+                for task, _, n in map(_run_job, jobs):
+                    frames[task] += n
+                    bar.update()
+            finally:  # the caller goes on (training, the next benchmark row) without an idle env's memory
+                _close_envs()
         else:  # each worker kept to the tasks whose env it has built (harness.data.workers)
             for task, _, n in run_jobs(jobs, workers, _run_job, task_of=lambda job: job[1], cost=limit):
                 frames[task] += n
