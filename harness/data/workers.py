@@ -54,7 +54,7 @@ def _worker_main(conn: Connection, run: Callable, threads: int) -> None:
     try:
         while (job := conn.recv()) is not None:
             conn.send(("done", run(job)))
-    except EOFError:  # the driver is gone: nothing is waiting for this worker's results
+    except (EOFError, BrokenPipeError, ConnectionResetError):  # the driver is gone: nobody waits for results
         return
     except BaseException:
         conn.send(("error", traceback.format_exc()))
