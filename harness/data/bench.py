@@ -3,7 +3,6 @@ beside the physical limit (harness.sim.limits) of the same demonstrations."""
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 import time
@@ -61,20 +60,19 @@ def env_steps_per_second(tasks=(), steps: int = 100, image_size: int = 64, bench
 def demos_per_minute(cfg_spec, workers_list=(1, 2), progress: bool = True) -> list[dict]:
     """Time `thaw data generate` of the same small spec with each worker count (env start-up included)."""
     from harness.data.generate import generate
-    from harness.sim.cpu_share import idle_and_stolen_seconds
+    from harness.sim.cpu_share import core_mark, idle_and_stolen_shares
 
     rows = []
     for workers in workers_list:
         tmp = Path(tempfile.mkdtemp(prefix="thaw-bench-"))
         try:
-            start, (idle0, stolen0) = time.perf_counter(), idle_and_stolen_seconds()
+            start, mark = time.perf_counter(), core_mark()
             summary = generate(tmp / "ds", cfg_spec, workers=workers, progress=progress)
             total = time.perf_counter() - start
-            idle, stolen = idle_and_stolen_seconds()
             # shares of all the machine's cores' time: left idle, and given to others by a hypervisor
-            machine_s = (os.cpu_count() or 1) * total
+            idle, stolen = idle_and_stolen_shares(mark, core_mark())
             rows.append({"workers": workers, "demos": summary["episodes"], "seconds": total,
-                         "idle": (idle - idle0) / machine_s, "stolen": (stolen - stolen0) / machine_s,
+                         "idle": idle, "stolen": stolen,
                          "collect_seconds": summary["seconds"], "demos_per_min": 60 * summary["episodes"] / total,
                          "frames_per_task": summary["frames_per_task"], "demos_per_task": summary["demos_per_task"]})
         finally:

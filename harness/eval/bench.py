@@ -23,10 +23,10 @@ from harness.config_schema import RunConfig
 
 def _timed_evaluation(cfg: RunConfig, checkpoint: str, render_every_step: bool) -> dict:
     """One evaluation as `thaw eval` runs it, timed from the start of its process's work."""
-    from harness.sim.cpu_share import idle_and_stolen_seconds
+    from harness.sim.cpu_share import core_mark, idle_and_stolen_shares
 
-    t0, wall0 = time.perf_counter(), time.time()
-    start = (wall0, *idle_and_stolen_seconds())
+    t0, start = time.perf_counter(), core_mark()
+    wall0 = start[0]
     from harness import results
     from harness.eval.runner import evaluate
 
@@ -34,23 +34,17 @@ def _timed_evaluation(cfg: RunConfig, checkpoint: str, render_every_step: bool) 
         stats: dict = {}
         run_id = evaluate(cfg, checkpoint, 0, "bench", out, stats=stats, render_every_step=render_every_step)
         elapsed = time.perf_counter() - t0
-        end = (time.time(), *idle_and_stolen_seconds())
-        stats["stolen_s"] = end[2] - start[2]
+        stats["stolen_s"] = core_mark()[2] - start[2]
         marks = stats.get("core_marks") or {}
         if "first_request" in marks and "last_episode" in marks:
-            stats["idle"] = {"start-up": _idle_share(start, marks["first_request"]),
-                             "episodes": _idle_share(marks["first_request"], marks["last_episode"])}
+            stats["idle"] = {"start-up": idle_and_stolen_shares(start, marks["first_request"])[0],
+                             "episodes": idle_and_stolen_shares(marks["first_request"], marks["last_episode"])[0]}
         episodes = results.read_episodes(results.run_dir(out, run_id))
     if stats.get("worker_span_s"):  # what of the run came before the first episode, and after the last
         offset = stats["pool_started"] - wall0
         stats["before_s"] = offset + min(a for a, _ in stats["worker_span_s"])
         stats["after_s"] = elapsed - offset - max(b for _, b in stats["worker_span_s"])
     return {"seconds": elapsed, "episodes": episodes, "stats": stats}
-
-
-def _idle_share(a: tuple, b: tuple) -> float:
-    """The share of all the machine's cores' time that sat idle between two (time, idle s, stolen s) marks."""
-    return max(0.0, b[1] - a[1]) / ((os.cpu_count() or 1) * max(1e-9, b[0] - a[0]))
 
 
 def episodes_per_minute(cfg: RunConfig, checkpoint: str, workers: list[int], render_every_step: bool = False,

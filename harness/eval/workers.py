@@ -250,7 +250,7 @@ class EnvWorkerPool:
                 self.policy_conns = {w: c for w, c in self.policy_conns.items() if c is not conn}
                 conn.close()
         if read and "first_request" not in self.core_marks:
-            self.core_marks["first_request"] = (time.time(), *cpu_share.idle_and_stolen_seconds())
+            self.core_marks["first_request"] = cpu_share.core_mark()
         return read
 
     def _answer(self, batch: list, infer) -> None:
@@ -283,7 +283,7 @@ class EnvWorkerPool:
                 return finished
             if kind == "episode":
                 finished += 1
-                self.core_marks["last_episode"] = (time.time(), *cpu_share.idle_and_stolen_seconds())
+                self.core_marks["last_episode"] = cpu_share.core_mark()
                 on_episode(item, payload, frames)
             elif kind == "ready":
                 self.ready_s[wid] = payload - self.started

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import time
 from collections.abc import Iterator
 
 # OpenMP (torch's intra-op pool, MKL), OpenBLAS, numexpr, Apple's Accelerate, Mesa llvmpipe
@@ -46,6 +47,17 @@ def idle_and_stolen_seconds() -> tuple[float, float]:
         return 0.0, 0.0
     tick = os.sysconf("SC_CLK_TCK")
     return (int(fields[4]) + int(fields[5])) / tick, int(fields[8]) / tick
+
+
+def core_mark() -> tuple[float, float, float]:
+    """(wall-clock time, idle s, stolen s) now; two marks give a window's shares (`idle_and_stolen_shares`)."""
+    return (time.time(), *idle_and_stolen_seconds())
+
+
+def idle_and_stolen_shares(a: tuple, b: tuple) -> tuple[float, float]:
+    """The shares of all the machine's cores' time between two marks that sat idle and that were stolen."""
+    machine_s = (os.cpu_count() or 1) * max(1e-9, b[0] - a[0])
+    return max(0.0, b[1] - a[1]) / machine_s, max(0.0, b[2] - a[2]) / machine_s
 
 
 def threads_per_process(processes: int, cores: int | None = None) -> int:
