@@ -46,10 +46,11 @@ def test_eval_bench_prints_the_physical_limit_beside_the_measured_rate(tmp_path,
     out = capsys.readouterr().out
     assert re.search(r"one core, lift: physics-only \d+ steps/s \| renders per view: agentview \d+/s, wrist \d+/s", out)
     assert re.search(r"one core, policy: \d+ obs/s at batch 1, \d+ obs/s at batch 2", out)
-    # workers, slots, episodes, seconds, start-up s, before s, after s, idle start-up/episodes, episodes/min,
-    # vs first, mean batch, ideal/min, of ideal, run speed (env/policy), stolen, ideal at it, of that, in episodes
+    # workers, slots, episodes, seconds, start-up s, before s, after s, env builds, idle start-up/episodes,
+    # episodes/min, vs first, mean batch, ideal/min, of ideal, run speed (env/policy), stolen, ideal at it,
+    # of that, in episodes; one env per slot for the one task
     for slots in (1, 2):
-        row = re.search(rf"^\s+1\s+{slots}\s+2\s+[\d.]+\s+\S+\s+[\d.]+\s+[\d.]+\s+(\d+)%/(\d+)%\s+([\d.]+)\s+1\.00x\s+[\d.]+\s+([\d.]+)\s+\d+%\s+"
+        row = re.search(rf"^\s+1\s+{slots}\s+2\s+[\d.]+\s+\S+\s+[\d.]+\s+[\d.]+\s+{slots}\s+(\d+)%/(\d+)%\s+([\d.]+)\s+1\.00x\s+[\d.]+\s+([\d.]+)\s+\d+%\s+"
                         r"([\d.]+)/([\d.]+)\s+\d+%\s+([\d.]+)\s+(\d+)%\s+(\d+)%$", out, re.M)
         assert row, out
         idle_startup, idle_episodes = int(row[1]), int(row[2])

@@ -5,8 +5,9 @@ import os
 import numpy as np
 import pytest
 
-from harness.data.workers import TaskAffinity, run_jobs
+from harness.data.workers import run_jobs
 from harness.errors import ThawError
+from harness.sim.affinity import TaskAffinity
 
 COST = {"can-to-bin": 360, "stack": 240, "lift": 120}  # tabletop-mini's step limits
 

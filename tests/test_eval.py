@@ -178,6 +178,30 @@ def test_workers_and_batching_give_the_in_process_episodes(policy_dir, tmp_path)
     assert [(r["task"], r["episode"], r["success"], r["steps"]) for r in _episodes(tmp_path / "three", three)] == outcome
 
 
+def test_each_workers_slots_warm_up_on_the_task_they_are_first_handed():
+    from harness.eval.workers import warm_tasks
+
+    items = episode_list(["lift", "stack", "can-to-bin"], 4)
+    # the slots spread over the tasks, every worker's first slot first: each holds its own env
+    assert warm_tasks(items, 2, 1) == [["lift"], ["stack"]]
+    assert warm_tasks(items, 2, 2) == [["lift", "can-to-bin"], ["stack", "lift"]]
+    assert warm_tasks(items[:1], 1, 2) == [["lift", None]]
+
+
+def test_workers_keep_to_their_tasks_and_build_about_one_env_per_task(tmp_path):
+    """Three tasks on two workers: each worker runs its own task's episodes while any is left, so
+    the run builds at most four envs (a shared queue in task order has both workers build all
+    three: six), and the episodes are those of the in-process run."""
+    cfg = eval_cfg(tasks=("lift", "stack", "can-to-bin"), episodes_per_task=4, max_steps=4)
+    stats = {}
+    one = evaluate(cfg, "scripted:random", 0, "local-a", tmp_path / "one", stats=stats)
+    assert stats["env_builds"] == 3
+    stats = {}
+    two = evaluate(eval_cfg(cfg, workers=2), "scripted:random", 0, "local-a", tmp_path / "two", stats=stats)
+    assert stats["env_builds"] <= 4, stats
+    assert strip_time(_episodes(tmp_path / "two", two)) == strip_time(_episodes(tmp_path / "one", one))
+
+
 def test_workers_without_a_spare_core_gather_their_requests_into_batches(policy_dir, tmp_path):
     """Two workers on at most two cores, two episodes in flight each: the batcher waits for more
     requests until one worker has both its episodes waiting, so batches hold two or more; and a
@@ -220,7 +244,7 @@ def test_a_failing_policy_ends_every_worker_with_its_reason(policy_dir):
             raise ValueError("weights went NaN")
         return runner.infer(requests)
 
-    pool = EnvWorkerPool(spec, 2, ["lift", "lift"], slots=2)
+    pool = EnvWorkerPool(spec, 2, [["lift", "lift"]] * 2, slots=2)
     try:
         with pytest.raises(ValueError, match="weights went NaN"):
             pool.run([("lift", e) for e in range(8)], infer, lambda *a: None, max_batch=4)
@@ -242,7 +266,7 @@ def test_a_worker_killed_mid_run_is_reported_not_waited_for(policy_dir):
     spec = EpisodeSpec(kind="model", benchmark="tabletop-mini", eval_seed=0, replan_every=2, max_steps=40,
                        perturbation="none", image_size=runner.image_size, views=runner.views,
                        chunk=runner.chunk, action_dim=runner.action_dim)
-    pool = EnvWorkerPool(spec, 2, ["lift", "lift"], slots=2)
+    pool = EnvWorkerPool(spec, 2, [["lift", "lift"]] * 2, slots=2)
     calls = []
 
     def infer(requests):

@@ -5,13 +5,12 @@ scene, the render context). From one shared job queue every worker is soon hande
 and builds every task's env: at two workers on two cores, six builds for three tasks where one
 worker makes three, and their page faults added 10-11 s of system time to a 55 s generation
 (docs/benchmarks.md). Here the driver hands each free worker its next job itself
-(`TaskAffinity`), and a worker keeps one env: it moves to another task only when none of its
+(`harness.sim.affinity.TaskAffinity`), and a worker keeps one env: it moves to another task only when none of its
 own task's jobs is left, so it never needs the old env again.
 """
 
 from __future__ import annotations
 
-import collections
 import multiprocessing as mp
 import traceback
 from collections.abc import Callable, Hashable, Iterator
@@ -19,34 +18,7 @@ from multiprocessing.connection import Connection, wait
 
 from harness.errors import ThawError
 from harness.sim import cpu_share
-
-
-class TaskAffinity:
-    """Which job a free worker runs next: another of the task it ran last while one is left (its
-    env is built); else one of the task with the fewest workers on it, the most work left first
-    (`cost[task]` per job), so the run ends on the short tasks' jobs with every worker busy."""
-
-    def __init__(self, jobs: list, task_of: Callable[[object], Hashable], cost: dict):
-        self.pending: dict[Hashable, collections.deque] = {}
-        for job in jobs:
-            self.pending.setdefault(task_of(job), collections.deque()).append(job)
-        self.cost = cost
-        self.on: collections.Counter = collections.Counter()  # task -> workers running one of its jobs
-        self.last: dict[int, Hashable] = {}  # worker -> the task of its last job
-
-    def next(self, worker: int):
-        """The job `worker` runs now that it is free (None: nothing is left)."""
-        task = self.last.pop(worker, None)
-        if task is not None:
-            self.on[task] -= 1
-        if not self.pending.get(task):
-            left = [t for t, jobs in self.pending.items() if jobs]
-            if not left:
-                return None
-            task = min(left, key=lambda t: (self.on[t], -len(self.pending[t]) * self.cost[t]))
-        self.on[task] += 1
-        self.last[worker] = task
-        return self.pending[task].popleft()
+from harness.sim.affinity import TaskAffinity
 
 
 def _worker_main(conn: Connection, run: Callable, threads: int) -> None:

@@ -99,7 +99,7 @@ def _episodes_row(workers: int, run: dict) -> dict:
             "in_episode_per_min": 60 * len(episodes) / busy, "mean_batch": float(np.mean(sizes)),
             "startup_s": max(ready), "before_s": stats.get("before_s", 0.0),
             "after_s": stats.get("after_s", 0.0), "idle": stats.get("idle"),
-            "env_cpu_s": stats.get("env_cpu_s", 0.0),
+            "env_cpu_s": stats.get("env_cpu_s", 0.0), "env_builds": stats.get("env_builds", 0),
             "policy_cpu": stats.get("policy_cpu", {}), "stolen_s": stats.get("stolen_s", 0.0),
             "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]}
 
@@ -195,7 +195,8 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
         lines.append(f"  ideal = these rates on the cores a run can keep busy at once ({limit['cores']} at most: "
                      "its workers, and with 2+ slots the policy beside them), nothing else running")
     head = (f"{'workers':>7}  {'slots':>5}  {'episodes':>8}  {'seconds':>8}  {'start-up s':>10}  {'before s':>8}  "
-            f"{'after s':>7}  {'idle start-up/episodes':>22}  {'episodes/min':>12}  {'vs first':>8}  {'mean batch':>10}")
+            f"{'after s':>7}  {'env builds':>10}  {'idle start-up/episodes':>22}  {'episodes/min':>12}  {'vs first':>8}  "
+            f"{'mean batch':>10}")
     if rounds > 1:
         head += f"  {'rounds: episodes/min':>20}  {'vs first':>11}"
     if limit:
@@ -204,7 +205,8 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
     lines.append(head)
     for r in rows:
         line = (f"{r['workers']:>7}  {r['slots']:>5}  {r['episodes']:>8}  {r['seconds']:>8.1f}  {r['startup_s']:>10.1f}  "
-                f"{r['before_s']:>8.1f}  {r['after_s']:>7.1f}  {_idle_cell(r.get('idle')):>22}  {r['episodes_per_min']:>12.1f}  "
+                f"{r['before_s']:>8.1f}  {r['after_s']:>7.1f}  {r['env_builds']:>10}  {_idle_cell(r.get('idle')):>22}  "
+                f"{r['episodes_per_min']:>12.1f}  "
                 f"{r['vs_first']:>7.2f}x  {r['mean_batch']:>10.2f}")
         if rounds > 1:
             low, high = min(r["rounds"]), max(r["rounds"])
@@ -223,7 +225,8 @@ def format_episodes(rows: list[dict], label: str, limit: dict | None = None) -> 
                      "cores' time left; of that: the whole run; in episodes: the time workers spent inside episodes "
                      "(no start-up or env builds)")
     lines.append("  start-up: from the workers' spawn to the last one's first env built (the policy loads meanwhile); "
-                 "before / after: the run's seconds before its first episode started and after its last one ended")
+                 "before / after: the run's seconds before its first episode started and after its last one ended; "
+                 "env builds: the envs the run built, one per slot per task it ran")
     lines.append("  idle: the share of the machine's cores' time that sat idle before the first request for actions "
                  "(imports, policy load, env builds: 0% means start-up was bound by the cores' work, not by waiting) "
                  "and from it to the last episode's end")

@@ -1,7 +1,7 @@
 """Runs episodes where the environments live (the evaluating process, or one worker process).
 
-It owns one env per task (built on first use; robosuite builds are slow, resets are cheap with
-hard_reset=False) and makes the actor of each episode. An episode is a generator (`episode`)
+It owns the env of the task it runs (built on first use; robosuite builds are slow, resets are
+cheap with hard_reset=False) and makes the actor of each episode. An episode is a generator (`episode`)
 that yields a trained policy's requests and is sent their chunks: `run` answers them with
 `ask(request) -> chunk` (the PolicyRunner itself in-process), while an env worker keeps one
 episode per executor in flight and answers them as the batcher replies. For the scripted
@@ -42,12 +42,14 @@ class EpisodeExecutor:
         self.spec = spec
         self.envs: dict = {}
         self.closed_cpu_s = 0.0  # of the envs it has closed
+        self.builds = 0  # envs built (a worker keeps to its task: harness.sim.affinity)
 
     def env(self, task: str):
         if task not in self.envs:
-            # one env at a time: items come task by task (harness.eval.episodes), so an executor
-            # that moves on never needs the last task's env again, and each holds hundreds of MB
+            # one env at a time: an executor moves to another task only once its own has no item
+            # left (in-process: items come task by task), and each env holds hundreds of MB
             self.close()
+            self.builds += 1
             s = self.spec
             # the scripted actors read privileged poses, not pixels: render only for a video
             cameras = s.kind == "model" or s.video_episodes > 0

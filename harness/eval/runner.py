@@ -172,7 +172,8 @@ def _start_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int
     from harness.eval.workers import EnvWorkerPool, warm_tasks
 
     n = min(workers, len(items))
-    return EnvWorkerPool(spec, n, warm_tasks(items, n), slots=min(slots, -(-len(items) // n)))
+    slots = min(slots, -(-len(items) // n))
+    return EnvWorkerPool(spec, n, warm_tasks(items, n, slots), slots=slots)
 
 
 def _run_episodes(cfg, exec_spec, out_dir, folder, run_id, items, done, runner, pool, progress, stats) -> None:
@@ -201,7 +202,7 @@ def _run_episodes(cfg, exec_spec, out_dir, folder, run_id, items, done, runner, 
                     on_episode(item, *executor.run(item[0], item[1], ask))
             finally:
                 if stats is not None:
-                    stats["env_cpu_s"] = executor.cpu_s()
+                    stats["env_cpu_s"], stats["env_builds"] = executor.cpu_s(), executor.builds
                 executor.close()
         else:
             # a resumed run may have less left than workers started: the idle ones just exit

@@ -1,7 +1,8 @@
 """Environment worker processes and a policy that answers their requests in batches.
 
 The evaluating process owns the policy (one copy, on its device); N spawned workers each own
-their envs and pull (task, episode) items from a shared queue. A worker that needs a chunk sends
+their envs, and each asks it for its next (task, episode) item when a slot is free: one of the
+task whose env that slot already holds while one is left (`TaskAffinity`). A worker that needs a chunk sends
 its request on its own pipe to the evaluating process and waits for the answer on the same pipe;
 the evaluating process takes every request already waiting (up to `max_batch`), gathers more
 while that idles no core (`EnvWorkerPool._next_batch`), runs one batched forward, and answers
@@ -44,92 +45,99 @@ from multiprocessing.connection import Connection, wait
 from harness.errors import ThawError
 from harness.eval.executor import EpisodeExecutor, EpisodeSpec
 from harness.sim import cpu_share
+from harness.sim.affinity import TaskAffinity
 
 
-def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm_task: str | None, items, policy: Connection,
-                 results, threads: int) -> None:
+def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm: list, conn: Connection, results,
+                 threads: int) -> None:
     cpu_share.limit_this_process(threads)
     # one executor per slot: its own envs, so the episodes in flight never share a simulator
     executors = [EpisodeExecutor(spec) for _ in range(slots if spec.kind == "model" else 1)]
     active: dict[int, tuple] = {}  # slot -> (item, its episode generator)
+    asking: set[int] = set()  # slots whose next item the evaluating process has not sent yet
     span = [None, None]  # wall-clock times its first episode started and its last one ended
 
-    def start(slot: int) -> bool:
-        """Begin the next item in `slot` (-> False once the items are exhausted). A scripted
-        episode never asks for anything and runs to its end here."""
-        while (item := items.get()) is not None:
-            span[0] = span[0] or time.time()
-            steps = executors[slot].episode(item[0], item[1])
-            try:
-                policy.send(((wid, slot, len(active) + 1), next(steps)))
-                active[slot] = (item, steps)
-                return True
-            except StopIteration as done:
-                results.put(("episode", wid, item, *done.value))
-        return False
+    def ask(slot: int) -> None:
+        asking.add(slot)
+        conn.send(("item", slot, None))
+
+    def finished(slot: int, item, done: StopIteration) -> None:
+        results.put(("episode", wid, item, *done.value))
+        ask(slot)
 
     try:
-        if warm_task is not None:
-            executors[0].env(warm_task)
+        for slot, task in enumerate(warm[:1]):
+            if task is not None:
+                executors[slot].env(task)
         results.put(("ready", wid, None, time.time(), None))
-        if warm_task is not None:  # the other slots' envs, while the policy is still loading
-            for executor in executors[1:]:
-                executor.env(warm_task)
-        more = True
+        for slot, task in enumerate(warm[1:len(executors)], 1):  # while the policy is still loading
+            if task is not None:
+                executors[slot].env(task)
         for slot in range(len(executors)):
-            more = more and start(slot)
-        while active:
-            slot, answer = policy.recv()
-            if isinstance(answer, str):  # the policy failed; the evaluating process reports why
-                raise RuntimeError(answer)
-            item, steps = active[slot]
+            ask(slot)
+        while active or asking:
+            kind, slot, payload = conn.recv()
+            if kind == "fail":  # the policy failed; the evaluating process reports why
+                raise RuntimeError(payload)
+            if kind == "item":
+                asking.discard(slot)
+                if payload is None:  # nothing left for this slot
+                    continue
+                span[0] = span[0] or time.time()
+                item, steps = payload, executors[slot].episode(*payload)
+            else:
+                item, steps = active.pop(slot)
             try:
-                policy.send(((wid, slot, len(active)), steps.send(answer)))
+                # a scripted episode never asks for anything: it runs to its end in this first step
+                request = next(steps) if kind == "item" else steps.send(payload)
             except StopIteration as done:
-                del active[slot]
-                results.put(("episode", wid, item, *done.value))
-                more = more and start(slot)
-                if slot not in active and active:  # one episode fewer in flight: the batcher must know
-                    policy.send(((wid, None, len(active)), None))
+                finished(slot, item, done)
+                continue
+            active[slot] = (item, steps)
+            conn.send(("act", slot, request))
         span[1] = time.time()
     except BaseException:
         results.put(("error", wid, None, traceback.format_exc(), None))
     finally:
-        cpu_s = sum(executor.cpu_s() for executor in executors)
+        out = {"span": span, "env_cpu_s": sum(executor.cpu_s() for executor in executors),
+               "env_builds": sum(executor.builds for executor in executors)}
         try:
             for executor in executors:
                 executor.close()
         finally:
-            results.put(("exit", wid, None, span, cpu_s))
+            results.put(("exit", wid, None, out, None))
 
 
 class EnvWorkerPool:
-    """`workers` spawned env processes, started at once; `run` gives them their items.
+    """`workers` spawned env processes, started at once; `run` hands them their items.
 
-    `warm_tasks[w]` (if given) is the task worker w builds its env for as soon as it starts, before
-    any item arrives: the evaluating process can load its policy meanwhile."""
+    `warm[w][s]` (if given) is the task worker w builds slot s's env for as soon as it starts,
+    before any item arrives (`warm_tasks`): the evaluating process can load its policy meanwhile.
+    Each free slot asks this process for its next item, which `TaskAffinity` picks: one of the task
+    whose env that slot holds while one is left, so W workers evaluating T tasks build about T + W
+    envs, not the W x T a shared queue in task order makes them build."""
 
-    def __init__(self, spec: EpisodeSpec, workers: int, warm_tasks: list[str] | None = None, slots: int = 1):
+    def __init__(self, spec: EpisodeSpec, workers: int, warm: list[list[str]] | None = None, slots: int = 1):
         if workers < 1 or slots < 1:
             raise ValueError("EnvWorkerPool needs workers >= 1 and slots >= 1")
         ctx = mp.get_context("spawn")  # fork would copy torch threads and GL state into children
         self.workers = workers
         self.slots = slots if spec.kind == "model" else 1  # scripted episodes never wait on anything
-        self.item_q, self.result_q = ctx.Queue(), ctx.Queue()
+        self.result_q = ctx.Queue()
         pipes = [ctx.Pipe() for _ in range(workers)]  # (this end, the worker's end), one per worker
         self.policy_conns = {w: ours for w, (ours, _) in enumerate(pipes)}  # those still open
         self.requests: collections.deque = collections.deque()  # received, not yet in a batch
         # the policy's process is busy too: with one worker the two alternate, and a torch pool sized
         # to the machine spins on the core the worker is rendering on
         self.threads = cpu_share.threads_per_process(workers + 1)
-        warm = list(warm_tasks or [])
+        self.warm = [list(warm[w]) if warm and w < len(warm) else [] for w in range(workers)]
         self.started = time.time()
         self.ready_s: dict[int, float] = {}  # worker -> seconds from the pool's start to its env built
         self.spans: dict[int, tuple] = {}  # worker -> its first episode's start, last one's end (pool seconds)
         self.env_cpu_s: dict[int, float] = {}  # worker -> its envs' CPU seconds (EpisodeExecutor.cpu_s)
+        self.env_builds: dict[int, int] = {}  # worker -> the envs it built
         self.procs = [ctx.Process(target=_worker_main, daemon=True,
-                                  args=(w, spec, self.slots, warm[w] if w < len(warm) else None, self.item_q, pipes[w][1],
-                                        self.result_q, self.threads))
+                                  args=(w, spec, self.slots, self.warm[w], pipes[w][1], self.result_q, self.threads))
                       for w in range(workers)]
         with cpu_share.children_threads(self.threads):
             for p in self.procs:
@@ -150,10 +158,10 @@ class EnvWorkerPool:
             on_episode: Callable[[tuple[str, int], dict, list], None], max_batch: int = 16,
             max_wait_s: float = 0.0, stats: dict | None = None) -> None:
         """Run `items` on the workers; `on_episode` is called here, in finish order. Once per pool."""
-        for item in items:
-            self.item_q.put(item)
-        for _ in range(self.workers):
-            self.item_q.put(None)
+        # every episode of a task costs about the same (its step limit, unless it succeeds early)
+        self.plan = TaskAffinity(items, lambda item: item[0], collections.defaultdict(lambda: 1),
+                                 last={(w, s): task for w, tasks in enumerate(self.warm)
+                                       for s, task in enumerate(tasks[:self.slots])})
         policy_threads = cpu_share.limit_this_process(self.threads)  # the policy shares the cores with the workers
         batch_sizes: list[int] = []
         remaining, alive = len(items), set(range(self.workers))
@@ -189,6 +197,7 @@ class EnvWorkerPool:
                 stats["worker_span_s"] = spans
                 stats["env_slots"] = self.slots
                 stats["env_cpu_s"] = sum(self.env_cpu_s.values())
+                stats["env_builds"] = sum(self.env_builds.values())
                 stats["pool_started"] = self.started
                 stats["core_marks"] = self.core_marks
 
@@ -224,10 +233,9 @@ class EnvWorkerPool:
                     self.batch_timeouts += bool(batch and not max_wait_s)
                     break
                 continue
-            tag, request = self.requests.popleft()
-            wid, slot, in_flight = tag
-            self.in_flight[wid] = in_flight
-            if slot is None:  # a worker's note that it has fewer episodes in flight
+            wid, (kind, slot, request) = self.requests.popleft()
+            if kind == "item":  # a free slot: its next item goes at once, the worker is waiting for it
+                self._hand_item(wid, slot)
                 continue
             if not batch:
                 deadline = time.perf_counter() + max_wait_s
@@ -235,14 +243,24 @@ class EnvWorkerPool:
             held[wid] = held.get(wid, 0) + 1
         return batch
 
+    def _hand_item(self, wid: int, slot: int) -> None:
+        item = self.plan.next((wid, slot))
+        if item is None:  # one episode fewer in flight on that worker: a gathering batch must not wait for it
+            self.in_flight[wid] -= 1
+        try:
+            self.policy_conns[wid].send(("item", slot, item))
+        except (KeyError, OSError):  # that worker died after asking: the run reports its exit code
+            pass
+
     def _receive(self, timeout: float) -> int:
         """Read every message the workers' pipes hold, waiting up to `timeout` s for the first;
         -> how many were read."""
         read = 0
+        wids = {id(conn): w for w, conn in self.policy_conns.items()}
         for conn in wait(list(self.policy_conns.values()), timeout):
             try:
                 while True:
-                    self.requests.append(conn.recv())
+                    self.requests.append((wids[id(conn)], conn.recv()))
                     read += 1
                     if not conn.poll():
                         break
@@ -263,13 +281,13 @@ class EnvWorkerPool:
             # or whose request waits behind this batch, would otherwise wait for an answer forever
             for conn in self.policy_conns.values():
                 try:
-                    conn.send((None, f"policy failed: {type(exc).__name__}: {exc}"))
+                    conn.send(("fail", None, f"policy failed: {type(exc).__name__}: {exc}"))
                 except OSError:  # a worker that is gone already
                     pass
             raise
         for ((wid, slot), _), answer in zip(batch, answers, strict=True):
             try:
-                self.policy_conns[wid].send((slot, answer))
+                self.policy_conns[wid].send(("act", slot, answer))
             except (KeyError, OSError):  # that worker died after asking: the run reports its exit code
                 pass
 
@@ -290,13 +308,15 @@ class EnvWorkerPool:
             elif kind == "error":
                 raise ThawError(f"env worker {wid} failed: {payload.strip().splitlines()[-1]}")
             else:
-                if None not in payload:
-                    self.spans[wid] = (payload[0] - self.started, payload[1] - self.started)
-                self.env_cpu_s[wid] = frames  # an exit carries its envs' CPU seconds there
+                if None not in payload["span"]:
+                    self.spans[wid] = tuple(t - self.started for t in payload["span"])
+                self.env_cpu_s[wid], self.env_builds[wid] = payload["env_cpu_s"], payload["env_builds"]
                 alive.discard(wid)
 
 
-def warm_tasks(items: list[tuple[str, int]], workers: int) -> list[str]:
-    """The task each worker most likely runs first: the queue hands out items in order."""
-    return [items[min(w, len(items) - 1)][0] for w in range(workers)] if items else []
-
+def warm_tasks(items: list[tuple[str, int]], workers: int, slots: int) -> list[list[str]]:
+    """The task each worker's slots most likely run first: where `TaskAffinity` sends them when
+    they ask in turn (every worker's first slot, then every second one)."""
+    plan = TaskAffinity(items, lambda item: item[0], collections.defaultdict(lambda: 1))
+    first = {(w, s): plan.next((w, s)) for s in range(slots) for w in range(workers)}
+    return [[item[0] if item else None for item in (first[w, s] for s in range(slots))] for w in range(workers)]
