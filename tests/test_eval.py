@@ -179,13 +179,18 @@ def test_workers_and_batching_give_the_in_process_episodes(policy_dir, tmp_path)
 
 
 def test_each_workers_slots_warm_up_on_the_task_they_are_first_handed():
+    from harness.eval.executor import EpisodeSpec
     from harness.eval.workers import warm_tasks
 
+    spec = EpisodeSpec(kind="random", benchmark="tabletop-mini", eval_seed=0, replan_every=4, max_steps=None,
+                       perturbation="none", image_size=64, views=("agentview",), chunk=8, action_dim=7)
     items = episode_list(["lift", "stack", "can-to-bin"], 4)
-    # the slots spread over the tasks, every worker's first slot first: each holds its own env
-    assert warm_tasks(items, 2, 1) == [["lift"], ["stack"]]
-    assert warm_tasks(items, 2, 2) == [["lift", "can-to-bin"], ["stack", "lift"]]
-    assert warm_tasks(items[:1], 1, 2) == [["lift", None]]
+    # the slots spread over the tasks, every worker's first slot first (each holds its own env), the
+    # most steps left first (can-to-bin 360 per episode, stack 240, lift 120): the run does not end
+    # on a long episode begun last
+    assert warm_tasks(spec, items, 2, 1) == [["can-to-bin"], ["stack"]]
+    assert warm_tasks(spec, items, 2, 2) == [["can-to-bin", "lift"], ["stack", "can-to-bin"]]
+    assert warm_tasks(spec, items[:1], 1, 2) == [["lift", None]]
 
 
 def test_workers_keep_to_their_tasks_and_build_about_one_env_per_task(tmp_path):

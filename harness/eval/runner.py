@@ -173,7 +173,7 @@ def _start_workers(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int
 
     n = min(workers, len(items))
     slots = min(slots, -(-len(items) // n))
-    return EnvWorkerPool(spec, n, warm_tasks(items, n, slots), slots=slots)
+    return EnvWorkerPool(spec, n, warm_tasks(spec, items, n, slots), slots=slots)
 
 
 def _run_episodes(cfg, exec_spec, out_dir, folder, run_id, items, done, runner, pool, progress, stats) -> None:

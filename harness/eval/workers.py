@@ -121,7 +121,7 @@ class EnvWorkerPool:
         if workers < 1 or slots < 1:
             raise ValueError("EnvWorkerPool needs workers >= 1 and slots >= 1")
         ctx = mp.get_context("spawn")  # fork would copy torch threads and GL state into children
-        self.workers = workers
+        self.workers, self.spec = workers, spec
         self.slots = slots if spec.kind == "model" else 1  # scripted episodes never wait on anything
         self.result_q = ctx.Queue()
         pipes = [ctx.Pipe() for _ in range(workers)]  # (this end, the worker's end), one per worker
@@ -158,8 +158,7 @@ class EnvWorkerPool:
             on_episode: Callable[[tuple[str, int], dict, list], None], max_batch: int = 16,
             max_wait_s: float = 0.0, stats: dict | None = None) -> None:
         """Run `items` on the workers; `on_episode` is called here, in finish order. Once per pool."""
-        # every episode of a task costs about the same (its step limit, unless it succeeds early)
-        self.plan = TaskAffinity(items, lambda item: item[0], collections.defaultdict(lambda: 1),
+        self.plan = TaskAffinity(items, lambda item: item[0], step_limits(self.spec, items),
                                  last={(w, s): task for w, tasks in enumerate(self.warm)
                                        for s, task in enumerate(tasks[:self.slots])})
         policy_threads = cpu_share.limit_this_process(self.threads)  # the policy shares the cores with the workers
@@ -314,9 +313,17 @@ class EnvWorkerPool:
                 alive.discard(wid)
 
 
-def warm_tasks(items: list[tuple[str, int]], workers: int, slots: int) -> list[list[str]]:
+def step_limits(spec: EpisodeSpec, items: list[tuple[str, int]]) -> dict[str, int]:
+    """Each task's step limit: what one of its episodes costs at most, and a failing one costs."""
+    from harness.sim.benchmarks import get_benchmark
+
+    tasks = get_benchmark(spec.benchmark).resolve_tasks(sorted({task for task, _ in items}))
+    return {t.name: min(t.max_steps, spec.max_steps or t.max_steps) for t in tasks}
+
+
+def warm_tasks(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int, slots: int) -> list[list[str]]:
     """The task each worker's slots most likely run first: where `TaskAffinity` sends them when
     they ask in turn (every worker's first slot, then every second one)."""
-    plan = TaskAffinity(items, lambda item: item[0], collections.defaultdict(lambda: 1))
+    plan = TaskAffinity(items, lambda item: item[0], step_limits(spec, items))
     first = {(w, s): plan.next((w, s)) for s in range(slots) for w in range(workers)}
     return [[item[0] if item else None for item in (first[w, s] for s in range(slots))] for w in range(workers)]
