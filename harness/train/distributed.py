@@ -42,8 +42,12 @@ def setup(requested_device: str) -> DistInfo:
     return DistInfo(rank, world, local_rank, device)
 
 
-def teardown() -> None:
+def teardown(synchronize: bool = False) -> None:
+    """Leave the process group; `synchronize`: first wait for every rank (not after a failure, where
+    another rank may never arrive)."""
     if dist.is_initialized():
+        if synchronize:
+            dist.barrier()
         dist.destroy_process_group()
 
 

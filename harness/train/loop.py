@@ -124,10 +124,15 @@ def train(cfg: RunConfig, run_dir: str | Path | None = None, dataset=None, progr
             check_same_config(load_yaml(config_file, "run config"), config_to_dict(cfg), run_dir, finished=True)
         return json.loads(done_file.read_text())
     info = dist_utils.setup(cfg.train.device)
+    finished = False
     try:
-        return _train(cfg, run_dir, dataset, progress, info, on_validation)
+        summary = _train(cfg, run_dir, dataset, progress, info, on_validation)
+        finished = True
+        return summary
     finally:
-        dist_utils.teardown()
+        # a finished run's ranks leave the group together: one rank destroying its gloo group while
+        # another still works (rank 0 writes the summary) aborted a rank at exit (SIGABRT, once)
+        dist_utils.teardown(synchronize=finished)
 
 
 def normalization_of(dataset) -> dict[str, Any] | None:
