@@ -150,8 +150,7 @@ def _generate(out: Path, spec: GenerateSpec, workers: int, progress: bool) -> di
     # keeps one env at a time, and with workers the run does not end on one of them finishing a
     # long demo while the others idle (the limits weigh harness.data.workers' choice too); the
     # dataset's order is fixed in _finalize
-    limit = {t.name: min(t.max_steps, spec.max_steps or t.max_steps)
-             for t in get_benchmark(spec.benchmark).resolve_tasks(spec.tasks)}
+    limit = get_benchmark(spec.benchmark).step_limits(spec.tasks, spec.max_steps)
     jobs = [(spec.as_json(), t, i, str(staging)) for t, i in sorted(todo, key=lambda job: -limit[job[0]])]
     start, frames = time.perf_counter(), {t: 0 for t in spec.tasks}
     if jobs:

@@ -61,10 +61,6 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm: list, conn: Conn
         asking.add(slot)
         conn.send(("item", slot, None))
 
-    def finished(slot: int, item, done: StopIteration) -> None:
-        results.put(("episode", wid, item, *done.value))
-        ask(slot)
-
     try:
         for slot, task in enumerate(warm[:1]):
             if task is not None:
@@ -91,7 +87,8 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm: list, conn: Conn
                 # a scripted episode never asks for anything: it runs to its end in this first step
                 request = next(steps) if kind == "item" else steps.send(payload)
             except StopIteration as done:
-                finished(slot, item, done)
+                results.put(("episode", wid, item, *done.value))
+                ask(slot)
                 continue
             active[slot] = (item, steps)
             conn.send(("act", slot, request))
@@ -126,6 +123,7 @@ class EnvWorkerPool:
         self.result_q = ctx.Queue()
         pipes = [ctx.Pipe() for _ in range(workers)]  # (this end, the worker's end), one per worker
         self.policy_conns = {w: ours for w, (ours, _) in enumerate(pipes)}  # those still open
+        self.wid_of = {id(ours): w for w, (ours, _) in enumerate(pipes)}
         self.requests: collections.deque = collections.deque()  # received, not yet in a batch
         # the policy's process is busy too: with one worker the two alternate, and a torch pool sized
         # to the machine spins on the core the worker is rendering on
@@ -255,11 +253,10 @@ class EnvWorkerPool:
         """Read every message the workers' pipes hold, waiting up to `timeout` s for the first;
         -> how many were read."""
         read = 0
-        wids = {id(conn): w for w, conn in self.policy_conns.items()}
         for conn in wait(list(self.policy_conns.values()), timeout):
             try:
                 while True:
-                    self.requests.append((wids[id(conn)], conn.recv()))
+                    self.requests.append((self.wid_of[id(conn)], conn.recv()))
                     read += 1
                     if not conn.poll():
                         break
@@ -317,8 +314,7 @@ def step_limits(spec: EpisodeSpec, items: list[tuple[str, int]]) -> dict[str, in
     """Each task's step limit: what one of its episodes costs at most, and a failing one costs."""
     from harness.sim.benchmarks import get_benchmark
 
-    tasks = get_benchmark(spec.benchmark).resolve_tasks(sorted({task for task, _ in items}))
-    return {t.name: min(t.max_steps, spec.max_steps or t.max_steps) for t in tasks}
+    return get_benchmark(spec.benchmark).step_limits(sorted({task for task, _ in items}), spec.max_steps)
 
 
 def warm_tasks(spec: EpisodeSpec, items: list[tuple[str, int]], workers: int, slots: int) -> list[list[str]]:

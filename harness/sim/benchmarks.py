@@ -50,6 +50,10 @@ class Benchmark:
     def resolve_tasks(self, names=()) -> list:
         return self.suite.resolve_tasks(tuple(names))
 
+    def step_limits(self, names=(), cap: int | None = None) -> dict[str, int]:
+        """Each named task's step limit (under `cap` if given): what one episode costs at most."""
+        return {t.name: min(t.max_steps, cap or t.max_steps) for t in self.resolve_tasks(names)}
+
     def check_views(self, views) -> None:
         self.suite.check_views(tuple(views))
 
