@@ -1,9 +1,11 @@
 """`thaw bench latency`: predict_action latency and peak memory, distilled vs baseline.
 
-Each variant is built as trained (the distilled one with its projector) and exported (projector
-dropped) in a process of its own; what is measured is the export loaded back, as deployed.
-Peak memory: each export alone in its own process. Latency: both exports in one process with
-their calls interleaved, so the ratio is measured side by side. Which kernels ran (Qwen3.5's
+Both variants are built as trained (the distilled one with its projector) and exported (projector
+dropped) in one process, one after the other; what is measured is the export loaded back, as
+deployed. Peak memory: each export alone in a fresh process. Latency: both exports in one process
+with their calls interleaved, so the ratio is measured side by side; that is the second memory
+process, once its peak is read. Three processes, not one per measurement: each pays the imports
+of torch and transformers (seconds on a CPU). Which kernels ran (Qwen3.5's
 fused linear-attention packages or transformers' PyTorch fallbacks, the attention implementation)
 is observed on the first call of each export (`harness.models.kernels`).
 """
@@ -32,16 +34,15 @@ def _peak_rss_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / GIB
 
 
-def _export(preset, overrides, variant, folder) -> dict[str, Any]:
-    """Build the variant as trained (distilled: with its projector) and write its deployable export."""
+def _export(preset, overrides, folders: dict[str, str]) -> None:
+    """Build each variant as trained (distilled: with its projector) and write its deployable export."""
     from harness.models.policy import QwenGR00T
 
     cfg = load_config(preset, overrides=overrides)
-    align = cfg.align if variant == "distilled" else dataclasses.replace(cfg.align, weight=0.0)
-    torch.manual_seed(0)
-    trained = QwenGR00T.build(cfg.model, align)
-    trained.save_pretrained(folder, deploy=True)
-    return {"trained_with_projector": trained.projector is not None}
+    for variant, folder in folders.items():
+        align = cfg.align if variant == "distilled" else dataclasses.replace(cfg.align, weight=0.0)
+        torch.manual_seed(0)
+        QwenGR00T.build(cfg.model, align).save_pretrained(folder, deploy=True)  # freed before the next is built
 
 
 def _load(folder, device):
@@ -99,6 +100,11 @@ def _latency(folders, device, iters, warmup) -> dict[str, list[float]]:
     return times
 
 
+def _memory_then_latency(folders, device, iters, warmup) -> tuple[dict[str, Any], dict[str, list[float]]]:
+    """The last variant's peak memory alone, then both variants' latency in the same process."""
+    return _memory(folders[list(folders)[-1]], device, warmup), _latency(folders, device, iters, warmup)
+
+
 def _child(queue, fn, threads, *args):
     try:
         if threads:
@@ -128,12 +134,11 @@ def latency(preset: str | None, overrides: list[str], device: str = "cpu", iters
     variants = ("baseline", "distilled")
     with tempfile.TemporaryDirectory(prefix="thaw-bench-") as tmp:
         folders = {v: str(Path(tmp) / v) for v in variants}
-        results = []
-        for v in variants:
-            r = {"variant": v, **_in_process(_export, threads, preset, overrides, v, folders[v])}
-            r.update(_in_process(_memory, threads, folders[v], device, warmup))
-            results.append(r)
-        times = _in_process(_latency, threads, folders, device, iters, warmup)
+        _in_process(_export, threads, preset, overrides, folders)
+        first, last = variants
+        results = [{"variant": first, **_in_process(_memory, threads, folders[first], device, warmup)}]
+        memory, times = _in_process(_memory_then_latency, threads, folders, device, iters, warmup)
+        results.append({"variant": last, **memory})
     for r in results:
         t = sorted(times[r["variant"]])
         r.update(median_ms=1000 * statistics.median(t), p90_ms=1000 * t[int(0.9 * (len(t) - 1))], iters=iters)
