@@ -24,6 +24,7 @@ from typing import Any
 
 from harness.errors import ThawError
 from harness.eval.fingerprint import node_name
+from harness.heap import no_collections
 from harness.io import atomic_write_json
 from harness.results import iter_run_dirs, mean_std, read_episodes, read_eval, read_run
 
@@ -73,7 +74,8 @@ class StageCall:
             sys.modules["torch"].set_num_threads(self.threads)
         started = time.time()
         attempt = {"started": started, **where_am_i()}
-        self._job = import_target(self.target)(**self.kwargs)
+        with no_collections():  # the stage's imports (torch, transformers): objects kept for the job's life
+            self._job = import_target(self.target)(**self.kwargs)
         if hasattr(self._job, "before"):
             attempt.update(self._job.before())
         with open(done.with_suffix(".attempts.jsonl"), "a") as f:  # one line per (re)start

@@ -22,6 +22,7 @@ import numpy as np
 
 from harness.errors import ThawError
 from harness.eval.episodes import stable_seed
+from harness.heap import no_collections
 from harness.io import read_json_file
 
 SCRIPTED = {"scripted:expert": "expert", "scripted:random": "random"}
@@ -77,14 +78,16 @@ class PolicyRunner:
     """A loaded QwenGR00T + its normalisation: batched requests in, raw-unit action chunks out."""
 
     def __init__(self, folder: str | Path, device: str = "cpu"):
-        import torch
-
         from harness.eval.normalization import load_normalization
-        from harness.models.policy import QwenGR00T
 
         self.folder = Path(folder)
         self.device = device
-        self.policy = QwenGR00T.from_pretrained(self.folder, device=device)
+        with no_collections():  # torch's and transformers' imports and the weights: kept for the process's life
+            import torch
+
+            from harness.models.policy import QwenGR00T
+
+            self.policy = QwenGR00T.from_pretrained(self.folder, device=device)
         self.state_norm, self.action_norm, self.normalization_path = load_normalization(self.folder)
         cfg = self.policy.cfg
         self.views, self.image_size = tuple(cfg.views), cfg.image_size

@@ -21,6 +21,7 @@ from harness.eval.fingerprint import device_fingerprint
 from harness.eval.perturb import check_perturbation
 from harness.eval.policies import SCRIPTED, PolicyRunner, checkpoint_id, resolve_checkpoint
 from harness.eval.shards import shard_run_id
+from harness.heap import no_collections
 from harness.io import read_json_file
 from harness.sim.benchmarks import BENCHMARKS as SIM_BENCHMARKS
 from harness.sim.benchmarks import get_benchmark
@@ -130,7 +131,8 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
     # torch and loads the policy
     pool = _start_workers(exec_spec, items, e.workers, e.env_slots)
     try:
-        device = resolve_device(e.device)
+        with no_collections():  # torch's import (the policy's load pauses the collector itself)
+            device = resolve_device(e.device)
         run = results.RunRecord(run_id=run_id, kind="eval", config=external.recorded_config(cfg, meta),
                                 tags=dict(tags or {}),
                                 checkpoint={"id": meta["id"], "path": meta["path"], "step": meta.get("step"),

@@ -1,0 +1,36 @@
+"""The cyclic garbage collector and the objects a process keeps for its whole life.
+
+Importing torch and transformers and loading a policy makes some 370k objects (modules, classes,
+functions, parameters) that live as long as the process. The collector, run on its own schedule
+while they are made, walks them again and again: about 1 s of a 4-4.6 s policy load on a CPU
+core (timed with `gc.callbacks`), paid before an evaluation's first episode. At exit its last
+collections walk them once more (about 1 s): every `thaw` command, sweep job and worker pays that.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import gc
+from collections.abc import Iterator
+
+
+@contextlib.contextmanager
+def no_collections() -> Iterator[None]:
+    """No cyclic collections inside (for code that builds long-lived objects: imports, a policy's
+    load); the collector resumes as it was. Cycles made meanwhile are collected afterwards."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def freeze_at_exit() -> None:
+    """At exit, after the main thread and the non-daemon threads are done, move every object out of
+    the collector's reach: the interpreter's shutdown collections then walk none of them (0.7-1.1 s
+    -> 0.1-0.3 s after torch and transformers). Objects in reference cycles are then left
+    unfinalised, which Python does not promise to do at exit anyway."""
+    atexit.register(gc.freeze)
