@@ -3,8 +3,9 @@
 Importing torch and transformers and loading a policy makes some 370k objects (modules, classes,
 functions, parameters) that live as long as the process. The collector, run on its own schedule
 while they are made, walks them again and again: about 1 s of a 4-4.6 s policy load on a CPU
-core (timed with `gc.callbacks`), paid before an evaluation's first episode. At exit its last
-collections walk them once more (about 1 s): every `thaw` command, sweep job and worker pays that.
+core (timed with `gc.callbacks`), paid before an evaluation's first episode; then every full
+collection of the run walks them again. At exit its last collections walk them once more (about
+1 s): every `thaw` command, sweep job and worker pays that.
 """
 
 from __future__ import annotations
@@ -16,16 +17,30 @@ from collections.abc import Iterator
 
 
 @contextlib.contextmanager
-def no_collections() -> Iterator[None]:
+def no_collections(then_freeze: bool = False) -> Iterator[None]:
     """No cyclic collections inside (for code that builds long-lived objects: imports, a policy's
-    load); the collector resumes as it was. Cycles made meanwhile are collected afterwards."""
+    load); the collector resumes as it was. Cycles made meanwhile are collected afterwards.
+
+    `then_freeze`: every object alive at the block's end (what it built, and all before) is kept out
+    of the collector's walks from then on, until `thaw()`, which returns them to its oldest
+    generation; garbage among them waits for that. Frozen before the collector resumes: its next
+    allocation would otherwise start a collection walking all that the block made (0.6-0.9 s after
+    a policy's load, counted with `gc.callbacks`)."""
     was = gc.isenabled()
     gc.disable()
     try:
         yield
     finally:
+        if then_freeze:
+            gc.freeze()
         if was:
             gc.enable()
+
+
+def thaw() -> None:
+    """Undo `no_collections(then_freeze=True)` (and any other freeze): what it kept out of the
+    collector's walks is walked again, and collected when it is garbage."""
+    gc.unfreeze()
 
 
 def freeze_at_exit() -> None:

@@ -4,6 +4,7 @@ Episodes are kept short (a few steps) so the default run stays fast; the long ch
 >= 95% over many episodes) are marked slow.
 """
 
+import gc
 import json
 import os
 import signal
@@ -134,6 +135,7 @@ def test_random_policy_scores_about_zero(tmp_path):
     cfg = eval_cfg(tasks=("lift",), episodes_per_task=4)
     rows = _episodes(tmp_path, evaluate(cfg, "scripted:random", 0, "local-a", tmp_path))
     assert sum(r["success"] for r in rows) == 0 and all(r["steps"] == 120 for r in rows)
+    assert gc.get_freeze_count() == 0  # what the run kept out of the collector's walks is walked again
 
 
 def test_expert_through_the_same_path_succeeds(tmp_path):

@@ -4,7 +4,7 @@ import gc
 import subprocess
 import sys
 
-from harness.heap import no_collections
+from harness.heap import no_collections, thaw
 
 
 def test_no_collections_pauses_the_collector_and_restores_it_as_it_was():
@@ -28,6 +28,24 @@ def test_no_collections_pauses_the_collector_and_restores_it_as_it_was():
     except KeyError:
         pass
     assert gc.isenabled()
+
+
+def test_then_freeze_keeps_what_was_built_out_of_the_walks_until_thawed():
+    before = gc.get_freeze_count()
+    with no_collections(then_freeze=True):
+        built = [{"layer": i} for i in range(1000)]  # tracked containers, as a loaded policy's are
+    try:
+        assert gc.isenabled() and gc.get_freeze_count() >= before + len(built)
+    finally:
+        thaw()
+    assert gc.get_freeze_count() == 0
+    try:
+        with no_collections(then_freeze=True):
+            raise OSError("weights unreadable")
+    except OSError:
+        pass
+    assert gc.isenabled() and gc.get_freeze_count() > 0  # frozen all the same: the caller's thaw undoes it
+    thaw()
 
 
 def test_a_process_that_imported_harness_freezes_its_objects_at_exit():

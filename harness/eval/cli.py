@@ -83,12 +83,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from harness.eval.policies import PolicyRunner, resolve_checkpoint
     from harness.eval.runner import resolve_device
     from harness.eval.server import PolicyServer
+    from harness.heap import no_collections
 
     handler = logging.StreamHandler(sys.stdout)  # the server's own one-line events (clients leaving, ...)
     handler.setFormatter(logging.Formatter("%(asctime)s %(message)s"))
     logging.getLogger("thaw.serve").addHandler(handler)
     logging.getLogger("thaw.serve").setLevel(logging.INFO)
-    runner = PolicyRunner(resolve_checkpoint(args.checkpoint), resolve_device(args.device))
+    # the policy and the modules: out of the collector's walks for as long as this process serves
+    with no_collections(then_freeze=True):
+        runner = PolicyRunner(resolve_checkpoint(args.checkpoint), resolve_device(args.device))
     server = PolicyServer(runner, args.host, args.port, seed=args.seed, max_batch=args.max_batch,
                           max_wait_ms=args.max_wait_ms)
     meta = runner.metadata()

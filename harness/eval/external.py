@@ -31,6 +31,7 @@ from harness import benchenv, benchmarks, results
 from harness.config_schema import RunConfig
 from harness.errors import ThawError
 from harness.eval.shards import merge_shards, shard_run_id, sub_slice
+from harness.heap import no_collections, thaw
 
 CLIENTS_DIR = "clients"  # inside the run folder: the client pieces, invisible to the results store
 
@@ -203,16 +204,22 @@ def evaluate_external(cfg: RunConfig, meta: dict[str, Any], device: str, eval_se
                            source=meta.get("source", "trained")) for root, rid, piece in pieces]
     # the client records the served metadata's config as its run's: the evaluated checkpoint's config
     # the client shards' requests are answered in batches, as in-process workers' are
-    server = PolicyServer(PolicyRunner(meta["folder"], device), "127.0.0.1", 0,
-                          metadata={"config": recorded_config(cfg, meta)}, max_batch=cfg.eval.max_batch,
-                          max_wait_ms=cfg.eval.max_wait_ms if len(pieces) > 1 else 0.0)
-    port = server.start_in_thread()
-    for cmd in cmds:
-        cmd[cmd.index("--url") + 1] = f"ws://127.0.0.1:{port}"
     try:
-        run_clients(cmds, cfg.data.benchmark)  # progress: the clients print to our stdout
+        # the policy and the modules: out of the collector's walks until the clients are done
+        with no_collections(then_freeze=True):
+            runner = PolicyRunner(meta["folder"], device)
+        server = PolicyServer(runner, "127.0.0.1", 0, metadata={"config": recorded_config(cfg, meta)},
+                              max_batch=cfg.eval.max_batch,
+                              max_wait_ms=cfg.eval.max_wait_ms if len(pieces) > 1 else 0.0)
+        port = server.start_in_thread()
+        for cmd in cmds:
+            cmd[cmd.index("--url") + 1] = f"ws://127.0.0.1:{port}"
+        try:
+            run_clients(cmds, cfg.data.benchmark)  # progress: the clients print to our stdout
+        finally:
+            server.stop()
     finally:
-        server.stop()
+        thaw()
     clients = results.run_dir(out_dir, run_id) / CLIENTS_DIR
     if len(pieces) > 1:
         merge_shards(clients, [rid for _, rid, _ in pieces], into=out_dir)

@@ -21,7 +21,7 @@ from harness.eval.fingerprint import device_fingerprint
 from harness.eval.perturb import check_perturbation
 from harness.eval.policies import SCRIPTED, PolicyRunner, checkpoint_id, resolve_checkpoint
 from harness.eval.shards import shard_run_id
-from harness.heap import no_collections
+from harness.heap import no_collections, thaw
 from harness.io import read_json_file
 from harness.sim.benchmarks import BENCHMARKS as SIM_BENCHMARKS
 from harness.sim.benchmarks import get_benchmark
@@ -131,8 +131,11 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
     # torch and loads the policy
     pool = _start_workers(exec_spec, items, e.workers, e.env_slots)
     try:
-        with no_collections():  # torch's import (the policy's load pauses the collector itself)
+        # torch, transformers and the policy: out of the collector's walks until the run ends
+        with no_collections(then_freeze=True):
             device = resolve_device(e.device)
+            # the policy loads before the record exists: a checkpoint that cannot be read leaves no folder
+            runner = PolicyRunner(meta["folder"], device) if meta["kind"] == "model" else None
         run = results.RunRecord(run_id=run_id, kind="eval", config=external.recorded_config(cfg, meta),
                                 tags=dict(tags or {}),
                                 checkpoint={"id": meta["id"], "path": meta["path"], "step": meta.get("step"),
@@ -141,8 +144,6 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
                                     eval_seed=eval_seed, device_slot=device_slot, device=device_fingerprint(device),
                                     episodes_per_task=e.episodes_per_task, replan_every=e.replan_every,
                                     complete=False)
-        # the policy loads before the record exists: a checkpoint that cannot be read leaves no folder
-        runner = PolicyRunner(meta["folder"], device) if meta["kind"] == "model" else None
         done = records.open_run(out_dir, run, record, spec)
         try:
             _run_episodes(cfg, exec_spec, out_dir, folder, run_id, items, done, runner, pool, progress, stats)
@@ -150,6 +151,7 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
             records.abandon(out_dir, run_id)
             raise
     finally:
+        thaw()
         if pool is not None:
             pool.close()
     records.finish(out_dir, record, items)
