@@ -1,11 +1,12 @@
 """The cyclic garbage collector and the objects a process keeps for its whole life.
 
 Importing torch and transformers and loading a policy makes some 370k objects (modules, classes,
-functions, parameters) that live as long as the process. The collector, run on its own schedule
-while they are made, walks them again and again: about 1 s of a 4-4.6 s policy load on a CPU
-core (timed with `gc.callbacks`), paid before an evaluation's first episode; then every full
-collection of the run walks them again. At exit its last collections walk them once more (about
-1 s): every `thaw` command, sweep job and worker pays that.
+functions, parameters) that live as long as the process. The collector walks them on its own
+schedule: while they are made (about 1 s of a 4-4.6 s policy load on a CPU core, timed with
+`gc.callbacks`), right after (the collections that a pause put off), in every full collection of
+the run, and at exit (about 1 s more): every `thaw` command, sweep job and worker pays that. An
+evaluation's process spent 1.06-2.00 s collecting in a 16-episode run, 0.02-0.06 s with its load
+paused and then frozen (docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -74,7 +74,9 @@ class StageCall:
             sys.modules["torch"].set_num_threads(self.threads)
         started = time.time()
         attempt = {"started": started, **where_am_i()}
-        with no_collections():  # the stage's imports (torch, transformers): objects kept for the job's life
+        # the stage's imports (torch, transformers) live as long as this job's process: out of the
+        # collector's walks from here on (harness.heap; an evaluation thaws them when it ends)
+        with no_collections(then_freeze=True):
             self._job = import_target(self.target)(**self.kwargs)
         if hasattr(self._job, "before"):
             attempt.update(self._job.before())
