@@ -98,6 +98,46 @@ def test_closing_one_env_leaves_another_envs_pixels_unchanged():
         keep.close()
 
 
+def test_envs_of_one_scene_share_a_render_context_and_draw_the_pixels_of_their_own():
+    """Two envs of one task in one process (an env worker's two slots) draw with one uploaded
+    scene; stepped in turn, each gets the frames an env alone gets, also once the other is closed
+    or has outgrown the shared buffer."""
+    from harness.sim.render import SHARED_CONTEXTS
+
+    actions = np.random.default_rng(0).uniform(-1, 1, (6, 7))
+
+    def frames(env, seed):
+        seen = [env.reset(seed=seed)[0]["images"]]
+        return seen + [env.step(a)[0]["images"] for a in actions]
+
+    alone = TabletopEnv("lift", image_size=32)
+    expected = {seed: frames(alone, seed) for seed in (1, 2)}
+    alone.close()
+    a, b = TabletopEnv("lift", image_size=32), TabletopEnv("lift", image_size=32)
+    try:
+        ctx = {e: e.robosuite.sim._render_context_offscreen for e in (a, b)}
+        assert ctx[a].con is ctx[b].con and ctx[a].gl_ctx is ctx[b].gl_ctx
+        got = {a: [a.reset(seed=1)[0]["images"]], b: [b.reset(seed=2)[0]["images"]]}
+        for act in actions:  # one step each in turn: every frame drawn right after the other env's
+            for env in (a, b):
+                got[env].append(env.step(act)[0]["images"])
+        for env, seed in ((a, 1), (b, 2)):
+            for want, have in zip(expected[seed], got[env], strict=True):
+                for view in ("agentview", "wrist"):
+                    np.testing.assert_array_equal(want[view], have[view])
+        ctx[b].update_offscreen_size(800, 600)  # a bigger camera: b gets its own context, a keeps the shared one
+        assert ctx[b].con is not ctx[a].con and (ctx[b].con.offWidth, ctx[b].con.offHeight) == (800, 600)
+        a.close()
+        for seed in (1, 2):
+            for want, have in zip(expected[seed], frames(b, seed), strict=True):
+                np.testing.assert_array_equal(want["agentview"], have["agentview"])
+        ctx.clear()
+    finally:
+        a.close()
+        b.close()
+    assert not SHARED_CONTEXTS.held  # the last env of a scene frees its context
+
+
 _INITIAL: dict = {}
 
 

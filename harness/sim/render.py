@@ -37,20 +37,86 @@ logging.getLogger("robosuite_logs").addFilter(_QuietRobosuiteImport())
 _PATCHED = False
 
 
+class _SharedContexts:
+    """One GL context and MjrContext per compiled scene, used by every env of that scene in
+    this process.
+
+    An MjrContext is the model's meshes, textures and planes uploaded once (display lists built
+    on the CPU under llvmpipe): 0.4-0.9 s and hundreds of MB for a tabletop scene. An env worker
+    with two slots of one task holds two envs of the same scene, and a fresh context for the
+    second would hold the very same uploads. robosuite compiles every scene from its XML string
+    and makes the context right after, so envs compiled from the same XML (at the same offscreen
+    buffer size) get the same context; what differs between them (the data, cameras and lights a
+    perturbation edits) lives in each env's own scene, built from its own model at every render.
+    Envs draw one at a time (one thread per process), and each frame clears the buffer it reads.
+    """
+
+    def __init__(self):
+        self.held: dict[tuple, list] = {}  # key -> [gl context, MjrContext, envs using them]
+
+    @staticmethod
+    def key(render_context) -> tuple | None:
+        xml_sha = getattr(render_context.sim, "thaw_xml_sha", None)
+        if xml_sha is None:  # a scene not compiled through MjSim.from_xml_string: never shared
+            return None
+        vis = render_context.model._model.vis
+        return (xml_sha, vis.global_.offwidth, vis.global_.offheight, vis.quality.offsamples)
+
+    def attach(self, render_context, make) -> None:
+        """Give `render_context` the context of its scene, calling `make()` for a first one."""
+        key = self.key(render_context)
+        held = self.held.get(key) if key else None
+        if held is None:
+            make()
+            if key:
+                self.held[key] = [render_context.gl_ctx, render_context.con, 1]
+        else:
+            render_context.gl_ctx.free()  # the one robosuite made for it: never drawn into
+            render_context.gl_ctx, render_context.con = held[0], held[1]
+            render_context.gl_ctx.make_current()
+            held[2] += 1
+        render_context.thaw_context_key = key
+
+    def release(self, render_context) -> bool:
+        """-> whether `render_context` was the last env on its context (then it frees it)."""
+        key = getattr(render_context, "thaw_context_key", None)
+        held = self.held.get(key) if key else None
+        if held is None or held[1] is not render_context.con:
+            return True
+        render_context.thaw_context_key = None
+        held[2] -= 1
+        if held[2]:
+            return False
+        del self.held[key]
+        return True
+
+
+SHARED_CONTEXTS = _SharedContexts()
+
+
 def use_cheap_rendering() -> None:
     """Patch robosuite's render context: no MSAA, no reflection, own GL context (drawing and
-    freeing). Idempotent."""
+    freeing), one context per scene (`_SharedContexts`). Idempotent."""
     global _PATCHED
     if _PATCHED:
         return
+    import hashlib
+
     import mujoco
     from robosuite.utils import binding_utils
+
+    compile_sim = binding_utils.MjSim.from_xml_string.__func__
+
+    def from_xml_string(cls, xml):
+        sim = compile_sim(cls, xml)
+        sim.thaw_xml_sha = hashlib.sha1(xml.encode()).hexdigest()  # what the scene's render context is made of
+        return sim
 
     original = binding_utils.MjRenderContext._set_mujoco_context_and_buffers
 
     def cheap(self):
         self.model._model.vis.quality.offsamples = 0  # must precede the GL context creation
-        original(self)
+        SHARED_CONTEXTS.attach(self, lambda: original(self))
         self.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
 
     render = binding_utils.MjRenderContext.render
@@ -62,9 +128,27 @@ def use_cheap_rendering() -> None:
         self.gl_ctx.make_current()
         return render(self, *args, **kwargs)
 
+    def resize(self, width, height):
+        # robosuite frees the context and makes a bigger one when a camera outgrows the buffer;
+        # a shared one stays with the other envs, and this env gets a context of its new size
+        if (width, height) == (self.con.offWidth, self.con.offHeight):
+            return
+        last = SHARED_CONTEXTS.release(self)
+        gl_type = type(self.gl_ctx)
+        if last:
+            self.gl_ctx.make_current()
+            self.con.free()
+            self.gl_ctx.free()
+        self.model.vis.global_.offwidth, self.model.vis.global_.offheight = width, height
+        self.gl_ctx = gl_type(max_width=width, max_height=height, device_id=self.device_id)
+        self.gl_ctx.make_current()
+        self._set_mujoco_context_and_buffers()
+
     free = binding_utils.MjRenderContext.__del__
 
     def free_own(self):
+        if not SHARED_CONTEXTS.release(self):  # other envs still draw with it
+            return
         # and MuJoCo frees a render context's textures and buffers in whichever GL context is
         # current: closing one env while another env's context is current would delete the
         # other's (an executor closes the last task's env while its other slots' envs render on)
@@ -74,7 +158,9 @@ def use_cheap_rendering() -> None:
             pass
         free(self)
 
+    binding_utils.MjSim.from_xml_string = classmethod(from_xml_string)
     binding_utils.MjRenderContext._set_mujoco_context_and_buffers = cheap
     binding_utils.MjRenderContext.render = render_current
+    binding_utils.MjRenderContext.update_offscreen_size = resize
     binding_utils.MjRenderContext.__del__ = free_own
     _PATCHED = True
