@@ -138,6 +138,44 @@ def test_envs_of_one_scene_share_a_render_context_and_draw_the_pixels_of_their_o
     assert not SHARED_CONTEXTS.held  # the last env of a scene frees its context
 
 
+def test_robot_models_compiled_on_read_leave_the_scene_and_the_robot_model_as_robosuite_builds_them(monkeypatch):
+    """The robot-alone MjModel robosuite compiles at every build is compiled when first read: the
+    scene's model and a rollout are those of robosuite's own build, and the robot model read is the
+    one it would have compiled."""
+    import mujoco
+    from robosuite.models.robots.robot_model import RobotModel
+
+    from harness.sim import robot_models
+
+    def saved(model):
+        buf = np.empty(mujoco.mj_sizeModel(model), np.uint8)
+        mujoco.mj_saveModel(model, None, buf)
+        return buf
+
+    def build():
+        env = TabletopEnv("lift", image_size=32)
+        obs = [env.reset(seed=3)[0]] + [env.step(np.full(7, 0.3))[0] for _ in range(4)]
+        return env, obs
+
+    ours, ours_obs = build()
+    robot = ours.robosuite.robots[0].robot_model
+    assert isinstance(robot.__dict__["_thaw_mujoco_model"], str)  # not compiled while building
+    with monkeypatch.context() as m:
+        m.setattr(RobotModel, "set_mujoco_model", robot_models.ROBOSUITE_SET_MUJOCO_MODEL)
+        theirs, theirs_obs = build()
+    try:
+        assert isinstance(theirs.robosuite.robots[0].robot_model.__dict__["_thaw_mujoco_model"], mujoco.MjModel)
+        np.testing.assert_array_equal(saved(ours.robosuite.sim.model._model), saved(theirs.robosuite.sim.model._model))
+        for a, b in zip(ours_obs, theirs_obs, strict=True):
+            np.testing.assert_array_equal(a["state"], b["state"])
+            for view in ("agentview", "wrist"):
+                np.testing.assert_array_equal(a["images"][view], b["images"][view])
+        np.testing.assert_array_equal(saved(robot.mujoco_model), saved(theirs.robosuite.robots[0].robot_model.mujoco_model))
+    finally:
+        ours.close()
+        theirs.close()
+
+
 _INITIAL: dict = {}
 
 

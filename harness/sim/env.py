@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.sim import render
+from harness.sim import render, robot_models
 from harness.sim.tasks import ACTION_DIM, CONTROL_HZ, VIEW_CAMERAS, VIEWS, check_views, get_task
 
 
@@ -40,6 +40,7 @@ class SeededRobosuiteEnv:
         self.control_hz = control_hz
         self.action_dim = action_dim
         render.use_cheap_rendering()
+        robot_models.compile_robot_models_on_read()
         import robosuite
         from robosuite.controllers import load_composite_controller_config
 
