@@ -22,6 +22,7 @@ from harness.errors import ThawError
 from harness.eval import EvalJob, evaluate, protocol_runs
 from harness.eval.episodes import episode_list, shard_items
 from harness.eval.shards import merge_shards
+from harness.sim import cpu_share
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -226,6 +227,8 @@ def test_workers_without_a_spare_core_gather_their_requests_into_batches(policy_
     sizes = stats["batch_sizes"]
     assert sum(sizes) == 5 * 3 and stats["batch_timeouts"] == 0, stats  # 12 steps, a request every 4
     assert sum(sizes) / len(sizes) >= 1.5, sizes
+    # and with fewer cores than processes the workers yield to the policy's process
+    assert stats["worker_niceness"] == [os.nice(0) + cpu_share.WORKER_NICENESS] * 2, stats["worker_niceness"]
     one = evaluate(cfg, policy_dir, 0, "local-a", tmp_path / "one")
     outcome = [(r["task"], r["episode"], r["success"], r["steps"]) for r in _episodes(tmp_path / "one", one)]
     assert [(r["task"], r["episode"], r["success"], r["steps"]) for r in _episodes(tmp_path / "gathered", run)] == outcome

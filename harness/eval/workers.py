@@ -29,13 +29,16 @@ policy, so a worker's start-up (interpreter, robosuite, the scene's compile and 
 seconds on a CPU) is not added to the policy's.
 
 Each worker, and the policy here while they run, gets an equal share of the cores
-(harness.sim.cpu_share): N workers never start N x cores renderer and BLAS threads.
+(harness.sim.cpu_share): N workers never start N x cores renderer and BLAS threads. Where the
+workers and this process outnumber the cores, the workers run nicer than this process, which
+every one of them waits on.
 """
 
 from __future__ import annotations
 
 import collections
 import multiprocessing as mp
+import os
 import queue
 import time
 import traceback
@@ -49,7 +52,9 @@ from harness.sim.affinity import TaskAffinity
 
 
 def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm: list, conn: Connection, results,
-                 threads: int) -> None:
+                 threads: int, niceness: int) -> None:
+    if niceness:
+        os.nice(niceness)
     cpu_share.limit_this_process(threads)
     # one executor per slot: its own envs, so the episodes in flight never share a simulator
     executors = [EpisodeExecutor(spec) for _ in range(slots if spec.kind == "model" else 1)]
@@ -97,7 +102,7 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm: list, conn: Conn
         results.put(("error", wid, None, traceback.format_exc(), None))
     finally:
         out = {"span": span, "env_cpu_s": sum(executor.cpu_s() for executor in executors),
-               "env_builds": sum(executor.builds for executor in executors)}
+               "env_builds": sum(executor.builds for executor in executors), "niceness": os.nice(0)}
         try:
             for executor in executors:
                 executor.close()
@@ -128,14 +133,17 @@ class EnvWorkerPool:
         # the policy's process is busy too: with one worker the two alternate, and a torch pool sized
         # to the machine spins on the core the worker is rendering on
         self.threads = cpu_share.threads_per_process(workers + 1)
+        self.niceness = cpu_share.worker_niceness(workers)  # and with too few cores the policy goes first
         self.warm = [list(warm[w]) if warm and w < len(warm) else [] for w in range(workers)]
         self.started = time.time()
         self.ready_s: dict[int, float] = {}  # worker -> seconds from the pool's start to its env built
         self.spans: dict[int, tuple] = {}  # worker -> its first episode's start, last one's end (pool seconds)
         self.env_cpu_s: dict[int, float] = {}  # worker -> its envs' CPU seconds (EpisodeExecutor.cpu_s)
         self.env_builds: dict[int, int] = {}  # worker -> the envs it built
+        self.niceness_seen: dict[int, int] = {}  # worker -> its niceness as it exited
         self.procs = [ctx.Process(target=_worker_main, daemon=True,
-                                  args=(w, spec, self.slots, self.warm[w], pipes[w][1], self.result_q, self.threads))
+                                  args=(w, spec, self.slots, self.warm[w], pipes[w][1], self.result_q, self.threads,
+                                        self.niceness))
                       for w in range(workers)]
         with cpu_share.children_threads(self.threads):
             for p in self.procs:
@@ -195,6 +203,7 @@ class EnvWorkerPool:
                 stats["env_slots"] = self.slots
                 stats["env_cpu_s"] = sum(self.env_cpu_s.values())
                 stats["env_builds"] = sum(self.env_builds.values())
+                stats["worker_niceness"] = [self.niceness_seen[w] for w in sorted(self.niceness_seen)]
                 stats["pool_started"] = self.started
                 stats["core_marks"] = self.core_marks
 
@@ -307,6 +316,7 @@ class EnvWorkerPool:
                 if None not in payload["span"]:
                     self.spans[wid] = tuple(t - self.started for t in payload["span"])
                 self.env_cpu_s[wid], self.env_builds[wid] = payload["env_cpu_s"], payload["env_builds"]
+                self.niceness_seen[wid] = payload["niceness"]
                 alive.discard(wid)
 
 

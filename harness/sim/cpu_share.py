@@ -65,6 +65,23 @@ def threads_per_process(processes: int, cores: int | None = None) -> int:
     return max(1, (cores or available_cores()) // max(1, processes))
 
 
+# How much nicer than the evaluating process an env worker runs when there are not cores enough for
+# all: Linux's scheduler weighs nice 5 at 335 against nice 0's 1024, so two busy workers weigh less
+# together than the policy's process and it keeps a core to itself whenever it has work
+WORKER_NICENESS = 5
+
+
+def worker_niceness(workers: int, cores: int | None = None) -> int:
+    """The niceness increment of each of `workers` env workers beside the policy's process.
+
+    0 while each process has a core of its own. With fewer cores, every worker waits on the policy's
+    process (its imports and load at start-up, its forwards in the run), and it waited while sharing
+    a core with workers: at start-up the workers built their envs first and then sat idle while it
+    finished loading alone (9-11% of the cores' time idle before the first request, 0-1% with the
+    workers nicer; docs/benchmarks.md). The workers then share what it leaves."""
+    return WORKER_NICENESS if workers + 1 > (cores or available_cores()) else 0
+
+
 def thread_env(threads: int) -> dict[str, str]:
     # llvmpipe's LP_NUM_THREADS counts rasterizer threads besides the calling one; 0 rasterizes
     # in the calling thread, which at one thread is the same work without the hand-offs
