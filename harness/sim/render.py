@@ -1,4 +1,5 @@
-"""Cheap, identical offscreen rendering for every robosuite env the harness builds.
+"""Cheap, identical offscreen rendering for every robosuite env the harness builds, with one
+render context per scene in a process.
 
 On a CPU (Mesa llvmpipe) most of a step's cost is rendering; multisampling and the table's
 reflection pass roughly triple it. Both are switched off here, once per process, before any
@@ -78,7 +79,7 @@ class _SharedContexts:
         render_context.thaw_context_key = key
 
     def release(self, render_context) -> bool:
-        """-> whether `render_context` was the last env on its context (then it frees it)."""
+        """-> whether `render_context` was the last env on its context (the caller then frees it)."""
         key = getattr(render_context, "thaw_context_key", None)
         held = self.held.get(key) if key else None
         if held is None or held[1] is not render_context.con:
