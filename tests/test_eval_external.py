@@ -4,6 +4,8 @@ protocol over a real LIBERO is marked `libero`."""
 
 import dataclasses
 import json
+import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -194,3 +196,26 @@ def test_libero_runs_the_two_seed_two_slot_protocol_through_eval_jobs(tmp_path):
     # a second call finds each record complete and returns at once, with the same ids
     assert [EvalJob(config_to_dict(cfg), str(tmp_path / "policy"), s, d, str(tmp_path / "store"))()
             for s, d in entries] == run_ids
+
+
+def test_clients_that_outnumber_the_cores_run_nicer_than_the_server(tmp_path):
+    """Two clients beside the serving process on one core: each runs at the workers' niceness
+    above this process's (as env workers do, harness.sim.cpu_share.worker_niceness)."""
+    from harness.eval.external import run_clients
+    from harness.sim import cpu_share
+
+    base = os.nice(0)
+    # each client waits for the niceness to be set (it is, right after it starts) and writes it down
+    probe = ("import os, sys, time\n"
+             "for _ in range(200):\n"
+             "    if os.nice(0) != int(sys.argv[2]):\n"
+             "        break\n"
+             "    time.sleep(0.025)\n"
+             "open(sys.argv[1], 'w').write(str(os.nice(0)))\n")
+    cores = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, cores[:1])  # the clients inherit it
+    try:
+        run_clients([[sys.executable, "-c", probe, str(tmp_path / f"c{j}"), str(base)] for j in range(2)], "libero")
+    finally:
+        os.sched_setaffinity(0, cores)
+    assert [int((tmp_path / f"c{j}").read_text()) for j in range(2)] == [base + cpu_share.WORKER_NICENESS] * 2

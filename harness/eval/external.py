@@ -152,12 +152,21 @@ def client_pieces(cfg: RunConfig, out_dir: Path, run_id: str) -> list[tuple[Path
 def run_clients(cmds: list[list[str]], benchmark: str, poll_s: float = 0.2) -> None:
     """Run the client commands at once and wait for all. The first to fail stops the others (what
     they finished is on disk, so a re-run resumes) and is reported by its own `error:` line."""
+    from harness.sim import cpu_share
+
     procs: list[tuple[subprocess.Popen, Any]] = []
     failed = None
+    # like env workers, clients that outnumber the cores beside this process (the policy's server,
+    # which every one of them waits on) run nicer than it; set from here as each one starts (a
+    # preexec hook is not safe with the server's threads running)
+    niceness = cpu_share.worker_niceness(len(cmds))
     try:
         for cmd in cmds:
             err = tempfile.TemporaryFile("w+")  # a file, not a pipe: nobody has to drain it while all run
-            procs.append((subprocess.Popen(cmd, stderr=err, text=True, env=client_env(len(cmds))), err))
+            proc = subprocess.Popen(cmd, stderr=err, text=True, env=client_env(len(cmds)))
+            procs.append((proc, err))
+            if niceness:
+                os.setpriority(os.PRIO_PROCESS, proc.pid, os.getpriority(os.PRIO_PROCESS, 0) + niceness)
         running = dict(enumerate(procs))
         while running and failed is None:
             time.sleep(poll_s)
