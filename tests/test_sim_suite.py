@@ -98,82 +98,66 @@ def test_closing_one_env_leaves_another_envs_pixels_unchanged():
         keep.close()
 
 
-def test_envs_of_one_scene_share_a_render_context_and_draw_the_pixels_of_their_own():
+def test_envs_of_one_scene_share_a_render_context_and_build_and_draw_as_robosuite_alone(monkeypatch):
     """Two envs of one task in one process (an env worker's two slots) draw with one uploaded
-    scene; stepped in turn, each gets the frames an env alone gets, also once the other is closed
-    or has outgrown the shared buffer."""
-    from harness.sim.render import SHARED_CONTEXTS
-
-    actions = np.random.default_rng(0).uniform(-1, 1, (6, 7))
-
-    def frames(env, seed):
-        seen = [env.reset(seed=seed)[0]["images"]]
-        return seen + [env.step(a)[0]["images"] for a in actions]
-
-    alone = TabletopEnv("lift", image_size=32)
-    expected = {seed: frames(alone, seed) for seed in (1, 2)}
-    alone.close()
-    a, b = TabletopEnv("lift", image_size=32), TabletopEnv("lift", image_size=32)
-    try:
-        ctx = {e: e.robosuite.sim._render_context_offscreen for e in (a, b)}
-        assert ctx[a].con is ctx[b].con and ctx[a].gl_ctx is ctx[b].gl_ctx
-        got = {a: [a.reset(seed=1)[0]["images"]], b: [b.reset(seed=2)[0]["images"]]}
-        for act in actions:  # one step each in turn: every frame drawn right after the other env's
-            for env in (a, b):
-                got[env].append(env.step(act)[0]["images"])
-        for env, seed in ((a, 1), (b, 2)):
-            for want, have in zip(expected[seed], got[env], strict=True):
-                for view in ("agentview", "wrist"):
-                    np.testing.assert_array_equal(want[view], have[view])
-        ctx[b].update_offscreen_size(800, 600)  # a bigger camera: b gets its own context, a keeps the shared one
-        assert ctx[b].con is not ctx[a].con and (ctx[b].con.offWidth, ctx[b].con.offHeight) == (800, 600)
-        a.close()
-        for seed in (1, 2):
-            for want, have in zip(expected[seed], frames(b, seed), strict=True):
-                np.testing.assert_array_equal(want["agentview"], have["agentview"])
-        ctx.clear()
-    finally:
-        a.close()
-        b.close()
-    assert not SHARED_CONTEXTS.held  # the last env of a scene frees its context
-
-
-def test_robot_models_compiled_on_read_leave_the_scene_and_the_robot_model_as_robosuite_builds_them(monkeypatch):
-    """The robot-alone MjModel robosuite compiles at every build is compiled when first read: the
-    scene's model and a rollout are those of robosuite's own build, and the robot model read is the
-    one it would have compiled."""
+    scene, and their robot-alone models are compiled only when read. Against robosuite's own build
+    (its robot model compiled at once, a render context of its own): the same scene model and
+    robot model, and, stepped in turn, each env gets the frames and states of an env alone, also
+    once the other is closed or has outgrown the shared buffer."""
     import mujoco
     from robosuite.models.robots.robot_model import RobotModel
 
     from harness.sim import robot_models
+    from harness.sim.render import SHARED_CONTEXTS
+
+    actions = np.random.default_rng(0).uniform(-1, 1, (6, 7))
 
     def saved(model):
         buf = np.empty(mujoco.mj_sizeModel(model), np.uint8)
         mujoco.mj_saveModel(model, None, buf)
         return buf
 
-    def build():
-        env = TabletopEnv("lift", image_size=32)
-        obs = [env.reset(seed=3)[0]] + [env.step(np.full(7, 0.3))[0] for _ in range(4)]
-        return env, obs
+    def assert_same(want, have, views=("agentview", "wrist")):
+        for w, h in zip(want, have, strict=True):
+            np.testing.assert_array_equal(w["state"], h["state"])
+            for view in views:
+                np.testing.assert_array_equal(w["images"][view], h["images"][view])
 
-    ours, ours_obs = build()
-    robot = ours.robosuite.robots[0].robot_model
-    assert isinstance(robot.__dict__["_thaw_mujoco_model"], str)  # not compiled while building
+    def episode(env, seed):
+        return [env.reset(seed=seed)[0]] + [env.step(a)[0] for a in actions]
+
+    robot_models.compile_robot_models_on_read()  # what every env build does first; robosuite's own is kept
     with monkeypatch.context() as m:
         m.setattr(RobotModel, "set_mujoco_model", robot_models.ROBOSUITE_SET_MUJOCO_MODEL)
-        theirs, theirs_obs = build()
+        alone = TabletopEnv("lift", image_size=32)
+    robot = alone.robosuite.robots[0].robot_model
+    assert isinstance(robot.__dict__["_thaw_mujoco_model"], mujoco.MjModel)  # compiled during the build
+    models = saved(alone.robosuite.sim.model._model), saved(robot.mujoco_model)
+    expected = {seed: episode(alone, seed) for seed in (1, 2)}
+    alone.close()
+    del robot
+    a, b = TabletopEnv("lift", image_size=32), TabletopEnv("lift", image_size=32)
     try:
-        assert isinstance(theirs.robosuite.robots[0].robot_model.__dict__["_thaw_mujoco_model"], mujoco.MjModel)
-        np.testing.assert_array_equal(saved(ours.robosuite.sim.model._model), saved(theirs.robosuite.sim.model._model))
-        for a, b in zip(ours_obs, theirs_obs, strict=True):
-            np.testing.assert_array_equal(a["state"], b["state"])
-            for view in ("agentview", "wrist"):
-                np.testing.assert_array_equal(a["images"][view], b["images"][view])
-        np.testing.assert_array_equal(saved(robot.mujoco_model), saved(theirs.robosuite.robots[0].robot_model.mujoco_model))
+        assert isinstance(a.robosuite.robots[0].robot_model.__dict__["_thaw_mujoco_model"], str)  # not compiled
+        np.testing.assert_array_equal(saved(a.robosuite.sim.model._model), models[0])
+        np.testing.assert_array_equal(saved(a.robosuite.robots[0].robot_model.mujoco_model), models[1])
+        ctx = {e: e.robosuite.sim._render_context_offscreen for e in (a, b)}
+        assert ctx[a].con is ctx[b].con and ctx[a].gl_ctx is ctx[b].gl_ctx
+        got = {a: [a.reset(seed=1)[0]], b: [b.reset(seed=2)[0]]}
+        for act in actions:  # one step each in turn: every frame drawn right after the other env's
+            for env in (a, b):
+                got[env].append(env.step(act)[0])
+        assert_same(expected[1], got[a])
+        assert_same(expected[2], got[b])
+        ctx[b].update_offscreen_size(800, 600)  # a bigger camera: b gets its own context, a keeps the shared one
+        assert ctx[b].con is not ctx[a].con and (ctx[b].con.offWidth, ctx[b].con.offHeight) == (800, 600)
+        a.close()
+        assert_same(expected[1], episode(b, 1), views=("agentview",))
+        ctx.clear()
     finally:
-        ours.close()
-        theirs.close()
+        a.close()
+        b.close()
+    assert not SHARED_CONTEXTS.held  # the last env of a scene frees its context
 
 
 _INITIAL: dict = {}
