@@ -77,7 +77,7 @@ def worker_niceness(workers: int, cores: int | None = None) -> int:
     0 while each process has a core of its own. With fewer cores, every worker waits on the policy's
     process (its imports and load at start-up, its forwards in the run), and it waited while sharing
     a core with workers: at start-up the workers built their envs first and then sat idle while it
-    finished loading alone (9-11% of the cores' time idle before the first request, 0-1% with the
+    finished loading alone (7-11% of the cores' time idle before the first request, 0-1% with the
     workers nicer; docs/benchmarks.md). The workers then share what it leaves."""
     return WORKER_NICENESS if workers + 1 > (cores or available_cores()) else 0
 
