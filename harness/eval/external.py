@@ -160,13 +160,14 @@ def run_clients(cmds: list[list[str]], benchmark: str, poll_s: float = 0.2) -> N
     # which every one of them waits on) run nicer than it; set from here as each one starts (a
     # preexec hook is not safe with the server's threads running)
     niceness = cpu_share.worker_niceness(len(cmds))
+    client_priority = os.getpriority(os.PRIO_PROCESS, 0) + niceness
     try:
         for cmd in cmds:
             err = tempfile.TemporaryFile("w+")  # a file, not a pipe: nobody has to drain it while all run
             proc = subprocess.Popen(cmd, stderr=err, text=True, env=client_env(len(cmds)))
             procs.append((proc, err))
             if niceness:
-                os.setpriority(os.PRIO_PROCESS, proc.pid, os.getpriority(os.PRIO_PROCESS, 0) + niceness)
+                os.setpriority(os.PRIO_PROCESS, proc.pid, client_priority)
         running = dict(enumerate(procs))
         while running and failed is None:
             time.sleep(poll_s)

@@ -8,6 +8,7 @@ render context exists, so data collection and evaluation see the very same pixel
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 
@@ -38,6 +39,13 @@ logging.getLogger("robosuite_logs").addFilter(_QuietRobosuiteImport())
 _PATCHED = False
 
 
+@dataclasses.dataclass
+class _Held:
+    gl_ctx: object  # robosuite's GL context (EGL or OSMesa)
+    con: object  # the MjrContext made in it
+    users: int = 1  # the envs drawing with them
+
+
 class _SharedContexts:
     """One GL context and MjrContext per compiled scene, used by every env of that scene in
     this process.
@@ -53,7 +61,7 @@ class _SharedContexts:
     """
 
     def __init__(self):
-        self.held: dict[tuple, list] = {}  # key -> [gl context, MjrContext, envs using them]
+        self.held: dict[tuple, _Held] = {}
 
     @staticmethod
     def key(render_context) -> tuple | None:
@@ -70,23 +78,23 @@ class _SharedContexts:
         if held is None:
             make()
             if key:
-                self.held[key] = [render_context.gl_ctx, render_context.con, 1]
+                self.held[key] = _Held(render_context.gl_ctx, render_context.con)
         else:
             render_context.gl_ctx.free()  # the one robosuite made for it: never drawn into
-            render_context.gl_ctx, render_context.con = held[0], held[1]
+            render_context.gl_ctx, render_context.con = held.gl_ctx, held.con
             render_context.gl_ctx.make_current()
-            held[2] += 1
+            held.users += 1
         render_context.thaw_context_key = key
 
     def release(self, render_context) -> bool:
         """-> whether `render_context` was the last env on its context (the caller then frees it)."""
         key = getattr(render_context, "thaw_context_key", None)
         held = self.held.get(key) if key else None
-        if held is None or held[1] is not render_context.con:
+        if held is None or held.con is not render_context.con:
             return True
         render_context.thaw_context_key = None
-        held[2] -= 1
-        if held[2]:
+        held.users -= 1
+        if held.users:
             return False
         del self.held[key]
         return True

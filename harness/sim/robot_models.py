@@ -19,21 +19,20 @@ class _CompiledOnRead:
     """`robot_model.mujoco_model`: the MjModel set, or the XML taken at `set_mujoco_model` time
     compiled at the first read."""
 
-    def __set_name__(self, owner, name):
-        self.slot = f"_thaw_{name}"
+    SLOT = "_thaw_mujoco_model"  # where each robot model keeps either
 
     def __get__(self, obj, owner=None):
         if obj is None:
             return self
-        value = obj.__dict__.get(self.slot)
+        value = obj.__dict__.get(self.SLOT)
         if isinstance(value, str):  # the robot's XML when robosuite asked for its model
             import mujoco
 
-            value = obj.__dict__[self.slot] = mujoco.MjModel.from_xml_string(value)
+            value = obj.__dict__[self.SLOT] = mujoco.MjModel.from_xml_string(value)
         return value
 
     def __set__(self, obj, value):
-        obj.__dict__[self.slot] = value
+        obj.__dict__[self.SLOT] = value
 
 
 def compile_robot_models_on_read() -> None:
@@ -52,6 +51,5 @@ def compile_robot_models_on_read() -> None:
 
     ROBOSUITE_SET_MUJOCO_MODEL = RobotModel.set_mujoco_model
     RobotModel.mujoco_model = _CompiledOnRead()
-    RobotModel.mujoco_model.__set_name__(RobotModel, "mujoco_model")
     RobotModel.set_mujoco_model = set_mujoco_model
     _PATCHED = True
