@@ -91,6 +91,7 @@ class Reproduction:
         if budget_name not in BUDGETS:
             raise ThawError(f"unknown reproduce preset '{budget_name}'; choose one of {', '.join(BUDGETS)}")
         self.name, self.b = budget_name, BUDGETS[budget_name]
+        self.progress = True  # the stages' own bars (run() sets it)
         self.out = Path(out).resolve()
         self.data = self.out / "data" / "tabletop-mini"
         self.corpus = self.out / "data" / "tabletop-mini-play"
@@ -107,7 +108,7 @@ class Reproduction:
         from harness.data.generate import GenerateSpec, generate
 
         spec = GenerateSpec.from_config(load_config("tiny"), self.b.tasks, self.b.demos_per_task, None)
-        generate(self.data, spec, workers=self.b.demo_workers)
+        generate(self.data, spec, workers=self.b.demo_workers, progress=self.progress)
 
     def corpus_stage(self) -> None:
         from harness.config import load_config
@@ -115,7 +116,7 @@ class Reproduction:
 
         spec = GenerateSpec.from_config(load_config("tiny"), None, self.b.corpus_per_task, CORPUS_SEED, kind="play",
                                         max_steps=self.b.corpus_max_steps)  # every task of the suite
-        generate(self.corpus, spec, workers=self.b.demo_workers)
+        generate(self.corpus, spec, workers=self.b.demo_workers, progress=self.progress)
 
     def teachers_stage(self) -> None:
         from harness.config import load_config
@@ -127,7 +128,8 @@ class Reproduction:
             if (folder / "config.json").is_file() or (folder / "model.safetensors").is_file():
                 continue  # trained by an earlier, interrupted run
             kind = "world" if name == "thaw-wm" else "control"
-            train_teacher(cfg, dataset_from_config(cfg), folder, kind=kind, steps=self.b.teacher_steps)
+            train_teacher(cfg, dataset_from_config(cfg), folder, kind=kind, steps=self.b.teacher_steps,
+                          progress=self.progress)
 
     def spec(self) -> dict[str, Any]:
         b = self.b
@@ -308,8 +310,22 @@ class Reproduction:
                 pass  # nothing launched yet
             shutil.rmtree(self.out)
         self.out.mkdir(parents=True, exist_ok=True)
-        if not progress:  # the stages' own bars too (tqdm reads this), in this process and the jobs it starts
+        self.progress = progress
+        # bars that leave `disable` to tqdm read TQDM_DISABLE: those of the jobs the sweep starts (they
+        # inherit it) and of the evaluations here; the stages above are told directly
+        saved = os.environ.get("TQDM_DISABLE")
+        if not progress:
             os.environ["TQDM_DISABLE"] = "1"
+        try:
+            return self._run_stages(log, publish)
+        finally:  # as it was before this run
+            if saved is None:
+                os.environ.pop("TQDM_DISABLE", None)
+            else:
+                os.environ["TQDM_DISABLE"] = saved
+
+    def _run_stages(self, log, publish: str | Path | None) -> dict[str, Any]:
+        progress = self.progress
         stages = [("demos", self.demos), ("corpus", self.corpus_stage), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
                   ("perturbed", self.perturbed), ("analysis", self.analysis)]
         log(f"thaw reproduce --preset {self.name} -> {self.out} ({self.b.description})")

@@ -1,6 +1,7 @@
 """`thaw reproduce --quick`: every stage of the recipe end to end, then a re-run that does nothing."""
 
 import json
+import os
 import re
 
 import pytest
@@ -13,7 +14,10 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     from harness.cli import main
 
     out = tmp_path / "repro"
+    tqdm_env = os.environ.get("TQDM_DISABLE")
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
+    assert "%|" not in capsys.readouterr().err  # no stage drew a progress bar
+    assert os.environ.get("TQDM_DISABLE") == tqdm_env  # and the switch is this run's only
     stages = json.loads((out / "stages.json").read_text())
     assert set(stages) == {"demos", "corpus", "teachers", "sweep", "perturbed", "analysis"}
     assert all(s["done"] and s["seconds"] > 0 for s in stages.values())
