@@ -28,7 +28,7 @@ eval.json::
 
     {"schema": 1, "run_id": ..., "checkpoint_id": ..., "benchmark": "libero" | "robocasa-gr1" | ...,
      "eval_seed": 0, "device_slot": "a100", "device": {"gpu": ..., "driver": ..., "cuda": ...,
-     "torch": ..., "cpu": ..., "mujoco_gl": ..., "renderer": ...},
+     "torch": ..., "cpu": ..., "cpu_capability": ..., "mujoco_gl": ..., "renderer": ...},
      "episodes_per_task": 50, "complete": true}
 
 episodes.jsonl, one line per episode::

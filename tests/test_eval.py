@@ -375,3 +375,16 @@ def test_fingerprint_names_the_slurm_node_the_job_ran_on(monkeypatch):
     assert fp["node"] == "node-rtx5090" and fp["slurm_job"] == "42" and fp["host"]
     monkeypatch.delenv("SLURMD_NODENAME")
     assert device_fingerprint("cpu")["node"] == fp["host"]
+
+
+def test_fingerprint_names_the_kernels_torch_dispatches_to():
+    import torch
+
+    from harness.eval.fingerprint import device_fingerprint
+
+    assert device_fingerprint("cpu")["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    # lowered by the environment on the same CPU: the fingerprint follows what torch runs, not the CPU's name
+    code = "from harness.eval.fingerprint import device_fingerprint; print(device_fingerprint('cpu')['cpu_capability'])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "ATEN_CPU_CAPABILITY": "default"})
+    assert out.stdout.strip() == "DEFAULT"

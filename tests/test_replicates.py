@@ -11,14 +11,15 @@ from analysis.variance_report import compare_report, variance_report
 from harness import results as store
 
 
-def _store(root, same_hardware: bool):
+def _store(root, same_hardware: bool, capabilities=("AVX2", "AVX2")):
     """Two arms x 2 train seeds x 2 eval seeds x 2 slots; with `same_hardware` the two slots'
-    episodes are identical (what one machine replays) and so are their fingerprints."""
+    episodes are identical (what one machine replays) and so are their fingerprints but for the
+    kernels torch dispatched to on each slot (`capabilities`)."""
     for variant, weight, k in (("base", 0.0, [10, 20]), ("dist", 0.5, [30, 35])):
         for train_seed in (0, 1):
             cfg = {"align": {"weight": weight}, "train": {"seed": train_seed}}
             for seed in (0, 1):
-                for slot in ("local-a", "local-b"):
+                for slot, capability in zip(("local-a", "local-b"), capabilities, strict=True):
                     rng = random.Random(f"{variant}{train_seed}{seed}" + ("" if same_hardware else slot))
                     run_id = f"eval-{variant}-{train_seed}-s{seed}-{slot}"
                     counts = [c + 5 * train_seed + 3 * seed for c in k]  # runs differ by seed
@@ -27,7 +28,8 @@ def _store(root, same_hardware: bool):
                     if same_hardware:  # the fingerprint of one machine, whatever the slot's label
                         folder = root / run_id
                         ev = store.read_eval(folder)
-                        device = {"gpu": None, "cpu": "x86", "host": "laptop", "node": "laptop", "torch": "2.13.0"}
+                        device = {"gpu": None, "cpu": "x86", "cpu_capability": capability, "host": "laptop",
+                                  "node": "laptop", "torch": "2.13.0"}
                         store.write_eval(root, store.EvalRecord(**{**ev.__dict__, "device": device}))
 
 
@@ -59,6 +61,14 @@ def test_identical_fingerprints_collapse_n_std_and_ci(tmp_path):
     assert "seeds x 2 device slots" in variance_report(two, "ckpt-base-0")
     md = recipe_report(one, GROUPS, "t").markdown(tmp_path)
     assert "| baseline | " in md and "| 4 | 1 |" in md and "Replication: 16 eval runs" in md
+
+
+def test_one_cpu_model_on_other_kernels_is_other_hardware(tmp_path):
+    # the same CPU name with torch's AVX2 kernels on one slot and its baseline kernels on the other
+    # (ATEN_CPU_CAPABILITY=default) can round differently: both slots stay replicates
+    _store(tmp_path, same_hardware=True, capabilities=("AVX2", "DEFAULT"))
+    res = load_results(tmp_path)
+    assert len(res.evals) == 16 and not res.notes
 
 
 def test_shard_slices_beside_their_merged_run_are_not_runs(tmp_path):
