@@ -31,6 +31,10 @@ eval.json::
      "torch": ..., "cpu": ..., "cpu_capability": ..., "mujoco_gl": ..., "renderer": ...},
      "episodes_per_task": 50, "complete": true}
 
+`device` is harness.eval.fingerprint's, read where the evaluation ran. A benchmark whose client
+runs in its own environment (LIBERO, RoboCasa-GR1) records the serving process's fingerprint (what
+computed the actions) with the client's own `client`, `host`, `node`, `mujoco` and `mujoco_gl`.
+
 episodes.jsonl, one line per episode::
 
     {"task": "pick_up_the_black_bowl", "suite": "libero_spatial", "episode": 0, "seed": 1234,

@@ -168,6 +168,41 @@ def test_sharded_clients_cover_every_episode_once_and_a_killed_shard_resumes(sta
         {k: r[k] for k in outcome} for r in expected]
 
 
+def test_client_records_carry_the_serving_process_fingerprint(standin_libero, tmp_path, monkeypatch):
+    """The 2-seed x 2-slot protocol through EvalJobs and a client in another process: each record names
+    the hardware that computed the actions (the server's fingerprint) beside the client's own fields, so
+    the analysis tells one machine's slots (one replicate per seed) from two GPU models (four)."""
+    import torch
+
+    from analysis.load import load_results
+    from harness import results
+    from harness.config import config_to_dict
+    from harness.eval import EvalJob, protocol_runs
+    from harness.eval import server as server_module
+
+    cfg, policy = standin_libero
+    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, tasks=("libero_spatial/0",), episodes_per_task=1,
+                                                            seeds=(0, 1), device_slots=("a100", "rtx5090")))
+    entries = protocol_runs(cfg)
+    ids = [EvalJob(config_to_dict(cfg), policy, s, d, str(tmp_path / "one"))() for s, d in entries]
+    devices = [results.read_eval(tmp_path / "one" / i).device for i in ids]
+    assert devices[0]["client"] == "standin_client" and devices[0]["torch"] == torch.__version__
+    assert devices[0]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert devices[0]["torch_device"] == "cpu" and devices[0]["gpu"] is None and devices[0]["renderer"]
+    one = load_results(tmp_path / "one")
+    assert len(one.evals) == 2 and "4 eval runs on identical hardware" in one.notes[0]
+
+    # the same jobs served from two GPU models (the cluster's slots), told apart only by the server
+    real = server_module.device_fingerprint
+    for (seed, slot) in entries:
+        gpu = {"a100": "NVIDIA A100-SXM4-80GB", "rtx5090": "NVIDIA GeForce RTX 5090"}[slot]
+        monkeypatch.setattr(server_module, "device_fingerprint", lambda device, gpu=gpu: {**real(device), "gpu": gpu})
+        EvalJob(config_to_dict(cfg), policy, seed, slot, str(tmp_path / "two"))()
+    two = load_results(tmp_path / "two")
+    assert len(two.evals) == 4 and not two.notes
+    assert set(two.evals["device.gpu"]) == {"NVIDIA A100-SXM4-80GB", "NVIDIA GeForce RTX 5090"}
+
+
 @pytest.mark.libero
 def test_libero_runs_the_two_seed_two_slot_protocol_through_eval_jobs(tmp_path):
     """Four EvalJobs on one LIBERO task, each one served episode: four complete records that the
@@ -190,9 +225,14 @@ def test_libero_runs_the_two_seed_two_slot_protocol_through_eval_jobs(tmp_path):
         record = results.read_eval(tmp_path / "store" / run_id)
         assert record.complete and (record.eval_seed, record.device_slot) == (seed, slot)
         assert results.read_run(tmp_path / "store" / run_id).tags["trial"] == 3  # typed through the client, not "3"
+    # both slots on this one machine replay the same episodes: one replicate per seed (two GPU models
+    # would keep four, test_client_records_carry_the_serving_process_fingerprint)
     res = load_results(tmp_path / "store")
     spatial = summarize(run_scores(res.episodes, res.runs)["libero_spatial"])
-    assert spatial.n == 4 and spatial.std is not None  # one suite: the LIBERO average itself stays NaN
+    assert spatial.n == 2 and spatial.std is not None  # one suite: the LIBERO average itself stays NaN
+    assert "4 eval runs on identical hardware" in res.notes[0]
+    raw = load_results(tmp_path / "store", collapse=False)
+    assert summarize(run_scores(raw.episodes, raw.runs)["libero_spatial"]).n == 4
     # a second call finds each record complete and returns at once, with the same ids
     assert [EvalJob(config_to_dict(cfg), str(tmp_path / "policy"), s, d, str(tmp_path / "store"))()
             for s, d in entries] == run_ids

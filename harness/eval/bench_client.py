@@ -75,6 +75,15 @@ def is_complete(args: argparse.Namespace, run_id: str) -> bool:
     return records.is_complete(results.run_dir(Path(args.out), run_id))
 
 
+def _version(package: str) -> str | None:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(package)
+    except PackageNotFoundError:
+        return None
+
+
 def open_run(args: argparse.Namespace, run_id: str, benchmark: str, client: str, meta: dict, spec: dict,
              **device: object):
     """Create or reopen the run folder -> (its EvalRecord, the (task, episode) keys already finished)."""
@@ -83,9 +92,12 @@ def open_run(args: argparse.Namespace, run_id: str, benchmark: str, client: str,
 
     run = results.RunRecord(run_id, "eval", config=meta.get("config", {}), tags={"benchmark": benchmark,
                             **dict(args.tag)}, checkpoint={"id": args.checkpoint_id, "source": args.checkpoint_source})
+    # the device: the serving process's fingerprint (the GPU, torch and the kernels that computed the
+    # actions), then this process's own fields (the simulator renders here, with its own MuJoCo)
+    here = {"client": client, "host": socket.gethostname(), "node": node_name(), "mujoco": _version("mujoco"),
+            "mujoco_gl": os.environ.get("MUJOCO_GL")}
     record = results.EvalRecord(run_id, args.checkpoint_id, benchmark, args.seed, args.slot,
-                                device={"client": client, "host": socket.gethostname(), "node": node_name(),
-                                        "mujoco_gl": os.environ.get("MUJOCO_GL"), **device},
+                                device={**meta.get("device", {}), **here, **device},
                                 episodes_per_task=args.episodes, replan_every=args.replan, complete=False)
     return record, records.open_run(Path(args.out), run, record, spec)
 

@@ -4,7 +4,7 @@ A benchmark that cannot live in this Python environment (LIBERO needs robosuite 
 robot has its own stack) connects, reads the handshake, and sends observations:
 
   server -> client on connect  {"type": "metadata", "protocol", "chunk", "action_dim", "state_dim",
-                                 "views", "image_size", "checkpoint", ...}
+                                 "views", "image_size", "checkpoint", "device", ...}
   client -> server             {"type": "infer", "obs": {"images": {view: uint8 HxWx3},
                                  "state": float32[S], "instruction": str}, "noise_seed": int?}
   server -> client             {"type": "actions", "actions": float32[K, A] (raw units),
@@ -47,6 +47,7 @@ import numpy as np
 
 from harness.errors import ThawError
 from harness.eval.episodes import stable_seed
+from harness.eval.fingerprint import device_fingerprint
 from harness.eval.wire import PROTOCOL, pack, unpack
 
 log = logging.getLogger("thaw.serve")
@@ -92,7 +93,10 @@ class PolicyServer:
                             f"and {max_wait_ms}")
         self.runner, self.host, self.port, self.seed = runner, host, port, seed
         self.max_batch, self.max_wait_s = int(max_batch), float(max_wait_ms) / 1000
-        self.metadata = {"type": "metadata", "protocol": PROTOCOL, **runner.metadata(), **(metadata or {})}
+        # "device": where the actions are computed (the GPU, torch and its kernels), which a client in
+        # another environment cannot see but its records need (analysis.replicates)
+        self.metadata = {"type": "metadata", "protocol": PROTOCOL, **runner.metadata(),
+                         "device": device_fingerprint(getattr(runner, "device", "cpu")), **(metadata or {})}
         self.requests = 0
         self.drawn = 0  # noise seeds drawn for requests that brought none
         self.batch_sizes: dict[int, int] = {}
