@@ -4,9 +4,10 @@ The protocol's device slots exist to measure how much the renderer and hardware 
 Two slots on one machine (the local profile), or on machines whose fingerprints match in every
 field that decides the pixels and the arithmetic (GPU, driver, CUDA, torch, CPU and the kernels
 torch dispatches to on it, MuJoCo, GL renderer), replay bit-identical episodes: counting both
-would double n and shrink every std, CI and power figure by about sqrt(2) without any new evidence. Such runs of one checkpoint, eval
-seed and eval config are collapsed into one replicate, whose device_slot names every slot it
-stands for ("local-a+local-b"), so episodes still pair across arms evaluated the same way.
+would double n and shrink every std, CI and power figure by about sqrt(2) without any new
+evidence. Such runs of one checkpoint, eval seed and eval config are collapsed into one
+replicate, whose device_slot names every slot it stands for ("local-a+local-b"), so episodes
+still pair across arms evaluated the same way.
 """
 
 from __future__ import annotations

@@ -55,13 +55,6 @@ def gl_renderer() -> str:
         return f"unavailable ({type(exc).__name__}: {exc})"
 
 
-def _cpu_capability(torch) -> str | None:
-    """The instruction set torch's CPU kernels dispatch to ("AVX2", "AVX512", "DEFAULT", ...): one CPU
-    model name covers machines whose float reductions differ, and ATEN_CPU_CAPABILITY can lower it."""
-    get = getattr(getattr(torch.backends, "cpu", None), "get_cpu_capability", None)
-    return get() if get is not None else None
-
-
 def device_fingerprint(torch_device: str = "cpu") -> dict[str, Any]:
     import torch
 
@@ -83,7 +76,9 @@ def device_fingerprint(torch_device: str = "cpu") -> dict[str, Any]:
         "torch": torch.__version__,
         "torch_device": str(torch_device),
         "cpu": _cpu_model(),
-        "cpu_capability": _cpu_capability(torch),
+        # the instruction set torch's CPU kernels dispatch to ("AVX2", "AVX512", "DEFAULT", ...): one CPU
+        # model name covers machines whose float reductions differ, and ATEN_CPU_CAPABILITY can lower it
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "host": platform.node(),
         "node": node_name(),
         "slurm_job": os.environ.get("SLURM_JOB_ID"),
