@@ -5,6 +5,8 @@
 
 `=`, `!=` and `in` compare as text (config values mix ints and strings, e.g. a layer is 8 or
 "1/3"); `<`, `<=`, `>`, `>=` compare as numbers. A key no run has is an error that names it.
+A tag that holds several values (a run shared by several sweeps' cells, harness.results.merged_tags)
+matches `=` and `in` when one of its values does, and `!=` when none does.
 """
 
 from __future__ import annotations
@@ -42,18 +44,24 @@ def parse_filter(text: str) -> Filter:
     return Filter(key, op, value)
 
 
-def _text(col: pd.Series) -> pd.Series:
+def _as_text(v) -> str:
     # Floats print as 0.5 / 0 (not 0.0) so "align.weight=0" matches a stored 0.0; None is "null".
-    def one(v):
-        if v is None or (isinstance(v, float) and v != v):
-            return "null"
-        if isinstance(v, bool):
-            return str(v).lower()
-        if isinstance(v, float) and v.is_integer():
-            return str(int(v))
-        return str(v)
+    if v is None or (isinstance(v, float) and v != v):
+        return "null"
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float) and v.is_integer():
+        return str(int(v))
+    return str(v)
 
-    return col.map(one)
+
+def _text(col: pd.Series) -> pd.Series:
+    return col.map(_as_text)
+
+
+def _tag_hits(col: pd.Series, wanted: set[str]) -> pd.Series:
+    """Rows where the tag, or one of its values where it holds several, is in `wanted`."""
+    return col.map(lambda v: any(_as_text(x) in wanted for x in (v if isinstance(v, tuple) else (v,))))
 
 
 def mask(frame: pd.DataFrame, filters: list[Filter | str], what: str = "filter") -> pd.Series:
@@ -68,6 +76,11 @@ def mask(frame: pd.DataFrame, filters: list[Filter | str], what: str = "filter")
             hint = did_you_mean(f.key, known)
             raise ThawError(f"{what} '{f}' names key '{f.key}', which no run in the results has{hint}")
         col = frame[f.key]
+        if f.key.startswith("tag.") and f.op in ("=", "!=", "in"):
+            wanted = {f.value} if f.op != "in" else {v.strip() for v in f.value.split(",")}
+            hit = _tag_hits(col, wanted)
+            keep &= ~hit if f.op == "!=" else hit
+            continue
         if f.op in ("=", "!="):
             hit = _text(col) == f.value
             keep &= hit if f.op == "=" else ~hit

@@ -59,10 +59,12 @@ class Results:
         return self.runs.empty and self.trials.empty
 
 
-def run_row(run: store.RunRecord, ev: store.EvalRecord | None) -> dict[str, Any]:
+def run_row(run: store.RunRecord, ev: store.EvalRecord | None, tags: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One run as one row; `tags` (harness.results.merged_tags) may hold a tuple where the run is filed
+    under several sweeps' cells, which analysis.filters matches by membership."""
     row: dict[str, Any] = {"run_id": run.run_id, "kind": run.kind, "created": run.created}
     row.update(flatten(run.config))
-    row.update(flatten(run.tags, "tag."))
+    row.update(flatten(run.tags if tags is None else tags, "tag."))
     row.update(flatten(run.checkpoint, "checkpoint."))
     if ev is not None:
         row.update(benchmark=ev.benchmark, eval_seed=ev.eval_seed, device_slot=ev.device_slot,
@@ -105,7 +107,7 @@ def load_results(root: str | Path, include_incomplete: bool = False, collapse: b
         ev = store.read_eval(folder) if run.kind == "eval" else None
         if ev is not None and not ev.complete and not include_incomplete:
             continue
-        run_rows.append(run_row(run, ev))
+        run_rows.append(run_row(run, ev, store.merged_tags(run, folder)))
         if ev is not None and (folder / store.EPISODES_FILE).is_file():
             for ep in store.read_episodes(folder):
                 ep = dict(ep)

@@ -7,6 +7,8 @@ Layout (schema version 1)::
         run.json          every run (train or eval): what it is and how it was configured
         eval.json         eval runs only: the evaluation record (checkpoint, seed, device)
         episodes.jsonl    eval runs only: one JSON object per line, one line per episode
+        memberships/      eval runs shared by several sweeps: one JSON object of tags per sweep cell
+                          that counts the run besides the one that wrote it (add_membership)
       trials.jsonl        real-robot trials (Table III), one JSON object per line
 
 run.json::
@@ -274,6 +276,56 @@ def read_episodes(folder: str | Path, check: bool = True) -> list[dict[str, Any]
             check_episode(row, f"{path}:{i}")
     latest = {(r["suite"], r["task"], r["episode"]): r for r in rows}
     return list(latest.values()) if len(latest) != len(rows) else rows
+
+
+MEMBERSHIPS_DIR = "memberships"
+
+
+def add_membership(folder: str | Path, tags: dict[str, Any]) -> None:
+    """File the run under `tags` too (another sweep's cell that shares this evaluation): one small file
+    per tag set, named by its hash, so adding the same membership twice, or from two processes, is one."""
+    import hashlib
+
+    run = read_run(folder)
+    if all(run.tags.get(k) == v for k, v in tags.items()):
+        return
+    body = json.dumps(tags, sort_keys=True)
+    path = Path(folder) / MEMBERSHIPS_DIR / f"{hashlib.sha256(body.encode()).hexdigest()[:12]}.json"
+    if not path.is_file():
+        atomic_write_json(path, tags)
+
+
+def memberships(folder: str | Path) -> list[dict[str, Any]]:
+    """The tag sets a run is filed under besides its own (add_membership), in a stable order."""
+    d = Path(folder) / MEMBERSHIPS_DIR
+    if not d.is_dir():
+        return []
+    out = []
+    for p in sorted(d.glob("*.json")):
+        data = read_json(p)
+        if not isinstance(data, dict):
+            raise ResultsError(f"{p}: a membership must be a JSON object of tags")
+        out.append(data)
+    return out
+
+
+def merged_tags(run: RunRecord, folder: str | Path) -> dict[str, Any]:
+    """The run's tags with its memberships': a tag every set agrees on stays one value, one they differ
+    on becomes a tuple of the values (first the run's own), so a filter `tag.study=students` finds a
+    run that Table II's study wrote and Table IV's shares."""
+    sets = [run.tags, *memberships(folder)]
+    if len(sets) == 1:
+        return dict(run.tags)
+    out: dict[str, Any] = {}
+    for key in dict.fromkeys(k for s in sets for k in s):
+        values = list(dict.fromkeys(json.dumps(s[key], sort_keys=True) for s in sets if key in s))
+        out[key] = json.loads(values[0]) if len(values) == 1 else tuple(json.loads(v) for v in values)
+    return out
+
+
+def tag_values(folder: str | Path, key: str) -> set[str]:
+    """Every value of tag `key` the run is filed under (its own and its memberships'), as text."""
+    return {str(s[key]) for s in [read_run(folder).tags, *memberships(folder)] if key in s}
 
 
 def iter_run_dirs(root: str | Path) -> Iterator[Path]:

@@ -4,6 +4,12 @@ A cell's id is a hash of its resolved config, leaving out what does not change t
 (harness.config.RESULT_NEUTRAL: names, where things go, the cache path the sweep injects), so the same
 config planned by two sweeps is the same cell, and editing an unrelated axis never renames one.
 Its name is for people: the axis labels, e.g. `student=internvl-1b,weight=0.5`.
+
+A cell is what a sweep aggregates (its protocol included); its stages have ids of their own, each the
+hash of what decides that stage's output and nothing else (`train_id`, `eval_id`): a training does not
+depend on how its checkpoint is later evaluated, so two cells that differ only in their protocol (Table
+IV's 0.8B GR1 cells and Table II's) share one training, and an evaluation (checkpoint, eval seed, slot,
+eval settings) shared by two protocols runs once.
 """
 
 from __future__ import annotations
@@ -60,6 +66,8 @@ class Cell:
     config: dict[str, Any]  # resolved RunConfig as a plain dict
     cache: CacheKey | None
     protocol: tuple[tuple[int, str], ...]  # (eval seed, device slot) runs
+    train: str = ""  # the training's id (train_id): shared by every cell whose training inputs are equal
+    evaluation: str = ""  # the evaluation settings' id (eval_id); one eval job per (evaluation, seed, slot)
 
     def get(self, dotted: str) -> Any:
         node: Any = self.config
@@ -75,6 +83,31 @@ def digest(obj: Any, n: int = 10) -> str:
 def cell_id(config: dict[str, Any]) -> str:
     """The hash of what decides the result (harness.config.RESULT_NEUTRAL keys left out)."""
     return "c" + digest(result_keys(config))
+
+
+# keys that say how a checkpoint is evaluated: none of them changes what a training produces
+EVAL_PREFIX = "eval."
+# the protocol (which eval seeds and device slots) lists the evaluations; each evaluation is one of them
+PROTOCOL_KEYS = ("eval.seeds", "eval.device_slots")
+
+
+def train_id(config: dict[str, Any], cache: CacheKey | None) -> str:
+    """The hash of what decides a training's checkpoint: model, data, align, train (seed included) and
+    the teacher cache it reads (by the cache's own id: the sweep injects its path), not eval.*, names
+    or tracking tags."""
+    keys = {k: v for k, v in result_keys(config).items() if not k.startswith(EVAL_PREFIX)}
+    if cache is not None:
+        keys["align.cache"] = cache.id
+    elif config["align"].get("cache"):  # a cache the spec names by path is known by its path
+        keys["align.cache"] = str(config["align"]["cache"])
+    return "t" + digest(keys)
+
+
+def eval_id(train: str, config: dict[str, Any]) -> str:
+    """The hash of what decides one evaluation's episodes besides its seed and slot: the training it
+    evaluates and the eval settings, not the protocol that lists the (seed, slot) runs."""
+    keys = {k: v for k, v in result_keys(config).items() if k.startswith(EVAL_PREFIX) and k not in PROTOCOL_KEYS}
+    return "e" + digest({"train": train, "eval": keys})
 
 
 class _Presets:
@@ -180,7 +213,9 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
             real = spec.dry_run.get("cells", {}).get(name)
             config["track"]["tags"] += ["dry_run=1", f"dry_run_of={spec.dry_run.get('of')}"] + (
                 [f"paper_cell={real}"] if real else [])
-        cells[cid] = Cell(cid, name, labels, config, _cache_key(spec, cfg, where), protocol)
+        cache = _cache_key(spec, cfg, where)
+        tid = train_id(config, cache)
+        cells[cid] = Cell(cid, name, labels, config, cache, protocol, tid, eval_id(tid, config))
     if not cells:
         raise SpecError(f"{spec.path}: the spec plans no cells (every cell was excluded)")
     return list(cells.values())

@@ -1,6 +1,7 @@
 """The job graph of a sweep: per cell, cache -> train -> eval x protocol -> aggregate.
 
-A cache shared by several cells is one node that all of their trainings depend on. Every node
+A cache, a training or an evaluation shared by several cells is one node that lists them all (its id
+is the hash of its own inputs, sweeps.cells.train_id / eval_id). Every node
 is data (import path + JSON kwargs + resources + done marker), so the manifest holds the whole
 graph and any backend can run it. Sibling nodes (same stage, same resources, same parents) form
 a `group`, which the SLURM backend submits as one job array.
@@ -9,9 +10,10 @@ Layout under a results root: what a job produces is content-addressed (named by 
 id, hashes of what decides the result), so a cell or cache planned by several sweeps is one folder,
 built once, whichever sweep got there first:
     <root>/caches/<cache id>/        teacher caches
-    <root>/runs/<cell id>/train/     training run folders (harness.train)
+    <root>/runs/<train id>/train/    training run folders (harness.train), one per training's inputs
     <root>/state/<stage>__<id>...    done markers of cache, train and eval jobs (<key>.done.json, and
-                                     <key>.attempts.jsonl with one line per (re)start)
+                                     <key>.attempts.jsonl with one line per (re)start); an eval job is
+                                     eval__<eval id>__s<seed>-<slot>
     <root>/results/                  the results store (eval records), read by the tables
 and per sweep, `<root>/<sweep name>/`:
     manifest.json                    what was planned and submitted (sweeps.manifest)
@@ -45,7 +47,7 @@ STANDIN_TARGETS = {"cache": "sweeps.standins:StandInCache", "train": "sweeps.sta
 
 @dataclass(frozen=True)
 class Node:
-    key: str  # "train/c1a2b...", "eval/c1a2b.../s0-a100"
+    key: str  # "train/t1a2b...", "eval/e3c4d.../s0-a100", "aggregate/c5e6f..."
     stage: str
     cells: tuple[str, ...]
     deps: tuple[str, ...]
@@ -112,6 +114,56 @@ def _group(stage: str, resources: dict, deps: tuple[str, ...]) -> str:
     return f"{stage}-{digest({'r': resources, 'd': sorted(deps)}, 8)}"
 
 
+def _add(g: Graph, node: Node) -> None:
+    """Add `node`, or list its cell on the node already there (a stage shared by several cells)."""
+    shared = g.nodes.get(node.key)
+    if shared is None:
+        g.nodes[node.key] = node
+    elif not set(node.cells) <= set(shared.cells):
+        g.nodes[node.key] = Node(**{**shared.__dict__, "cells": (*shared.cells, *node.cells)})
+
+
+def _legacy_trainings(cells: list[Cell], p: dict[str, Path]) -> dict[str, tuple[str, str]]:
+    """{train id: (run folder, done marker)} for trainings a root holds under the cell-named layout
+    (runs/<cell id>/train, state/train__<cell id>.done.json) that came before stage ids and that no
+    launch has moved to their train id yet (migrate_legacy): planned from where they are, so they are
+    resumed or reused instead of trained again. A finished one wins."""
+    found: dict[str, tuple[bool, str, str]] = {}
+    for cell in cells:
+        run_dir = p["runs"] / cell.id / "train"
+        if cell.id == cell.train or (p["runs"] / cell.train).exists() or not run_dir.is_dir():
+            continue
+        done = p["done"] / f"train__{cell.id}.done.json"
+        finished = done.is_file()
+        if cell.train not in found or (finished and not found[cell.train][0]):
+            found[cell.train] = (finished, str(run_dir), str(done))
+    return {t: (run_dir, done) for t, (_, run_dir, done) in found.items()}
+
+
+def migrate_legacy(cells: list[Cell], root: str | Path) -> list[str]:
+    """Give each cell-named training of the root its train id (runs/<train id> links to the cell's
+    folder, its done marker is copied to the train id's name), so every later plan, of any sweep and
+    protocol, finds it there. Run under the root's submission lock; -> the train ids moved."""
+    p = sweep_paths(root, "-")
+    moved = []
+    for train, (run_dir, done) in _legacy_trainings(cells, p).items():
+        alias = p["runs"] / train
+        alias.symlink_to(Path(run_dir).parent.name, target_is_directory=True)
+        if Path(done).is_file():
+            import shutil
+
+            tmp = p["done"] / f".train__{train}.done.json.tmp"
+            shutil.copyfile(done, tmp)
+            tmp.replace(p["done"] / f"train__{train}.done.json")
+        moved.append(train)
+    return moved
+
+
+def _membership(config: dict[str, Any]) -> dict[str, Any]:
+    """The tags by which the results store files an evaluation under this cell (sweep, cell, study, ...)."""
+    return dict(t.split("=", 1) for t in config["track"].get("tags", []) if "=" in t)
+
+
 def build_graph(spec: SweepSpec, cells: list[Cell], profile: Profile, root: str | Path,
                 targets: dict[str, str] | None = None) -> Graph:
     targets = {**DEFAULT_TARGETS, **(targets or {})}
@@ -124,6 +176,7 @@ def build_graph(spec: SweepSpec, cells: list[Cell], profile: Profile, root: str 
         folder = p["state"] if key.startswith("aggregate/") else p["done"]
         return str(folder / (key.replace("/", "__") + ".done.json"))
 
+    legacy = _legacy_trainings(cells, p)
     for cell in cells:
         config = copy.deepcopy(cell.config)
         train_deps: tuple[str, ...] = ()
@@ -132,37 +185,41 @@ def build_graph(spec: SweepSpec, cells: list[Cell], profile: Profile, root: str 
             cache_dir = str(p["caches"] / ck.id)
             key = f"cache/{ck.id}"
             res = profile.resources("cache", None, spec.resources)
-            g.add(Node(key, "cache", (cell.id,), (), targets["cache"],
-                       {"config": cell.config, "out": cache_dir, "teacher": ck.teacher, "weights": ck.weights,
-                        "layer": ck.layer, "clip_frames": ck.clip_frames, "image_size": ck.image_size,
-                        "dtype": ck.dtype}, done(key), res, _group("cache", res, ())))
-            if cell.id not in g.nodes[key].cells:  # a cache shared by later cells lists them all
-                shared = g.nodes[key]
-                g.nodes[key] = Node(**{**shared.__dict__, "cells": (*shared.cells, cell.id)})
+            _add(g, Node(key, "cache", (cell.id,), (), targets["cache"],
+                         {"config": cell.config, "out": cache_dir, "teacher": ck.teacher, "weights": ck.weights,
+                          "layer": ck.layer, "clip_frames": ck.clip_frames, "image_size": ck.image_size,
+                          "dtype": ck.dtype}, done(key), res, _group("cache", res, ())))
             # the trained run reads the cache; its width comes from the cache itself
             config["align"]["cache"] = cache_dir
             config["align"]["teacher_dim"] = None
             train_deps = (key,)
-        run_dir = str(p["runs"] / cell.id / "train")
-        tkey = f"train/{cell.id}"
+        # one training per train id, whichever cells (of this sweep or another of the root) need it
+        tkey = f"train/{cell.train}"
+        run_dir, tdone = legacy.get(cell.train) or (str(p["runs"] / cell.train / "train"), done(tkey))
         res = profile.resources("train", None, spec.resources)
-        config["out_dir"] = str(p["runs"] / cell.id)
-        g.add(Node(tkey, "train", (cell.id,), train_deps, targets["train"], {"config": config, "run_dir": run_dir},
-                   done(tkey), res, _group("train", res, train_deps)))
+        config["out_dir"] = str(Path(run_dir).parent)
+        _add(g, Node(tkey, "train", (cell.id,), train_deps, targets["train"],
+                     {"config": config, "run_dir": run_dir}, tdone, res, _group("train", res, train_deps)))
         eval_keys = []
         for seed, slot in cell.protocol:
-            ekey = f"eval/{cell.id}/s{seed}-{slot}"
+            ekey = f"eval/{cell.evaluation}/s{seed}-{slot}"
             res = profile.resources("eval", slot, spec.resources)
-            g.add(Node(ekey, "eval", (cell.id,), (tkey,), "sweeps.stages:EvalStage",
-                       {"impl": targets["eval"], "config": config, "train_run_dir": run_dir, "eval_seed": int(seed),
-                        "device_slot": slot, "out_dir": str(p["results"])},
-                       done(ekey), res, _group("eval", res, (tkey,)), slot))
+            legacy_done = p["done"] / f"eval__{cell.id}__s{seed}-{slot}.done.json"
+            _add(g, Node(ekey, "eval", (cell.id,), (tkey,), "sweeps.stages:EvalStage",
+                         {"impl": targets["eval"], "config": config, "train_run_dir": run_dir, "eval_seed": int(seed),
+                          "device_slot": slot, "out_dir": str(p["results"])},
+                         str(legacy_done) if legacy_done.is_file() else done(ekey), res,
+                         _group("eval", res, (tkey,)), slot))
             eval_keys.append(ekey)
         akey = f"aggregate/{cell.id}"
         res = profile.resources("aggregate", None, spec.resources)
         g.add(Node(akey, "aggregate", (cell.id,), tuple(eval_keys), targets["aggregate"],
                    {"results_root": str(p["results"]), "cell": cell.id, "expected_runs": len(eval_keys),
-                    "out": str(p["cells"] / f"{cell.id}.json")}, done(akey), res, akey))
+                    "out": str(p["cells"] / f"{cell.id}.json"),
+                    # the evaluations may be shared with other cells and sweeps: found by their done markers,
+                    # and the records say that this cell (its sweep, its study) counts them too
+                    "eval_done": [g.nodes[k].done_file for k in eval_keys],
+                    "membership": _membership(config)}, done(akey), res, akey))
     for n in g.nodes.values():
         json.dumps(n.kwargs)  # the manifest must hold every job as data
     return g

@@ -16,7 +16,7 @@ from harness.errors import ThawError
 from harness.locks import serialized
 from sweeps import local, slurm
 from sweeps.cells import plan_cells
-from sweeps.graph import build_graph, shared_state_dir, sweep_paths
+from sweeps.graph import build_graph, migrate_legacy, shared_state_dir, sweep_paths
 from sweeps.ledger import borrow_shared_jobs, lend_shared_jobs
 from sweeps.manifest import merge_plan, new_manifest, read_manifest, write_manifest
 from sweeps.preflight import check_cluster
@@ -65,6 +65,8 @@ def launch(spec_ref, profile_ref="local", root="runs/sweeps", targets=None) -> d
     if profile.backend == "slurm":
         check_cluster(graph, profile.settings())
     with submitting(root):
+        if migrate_legacy(cells, root):  # trainings of a root laid out by cell: now found by their train ids
+            graph = build_graph(spec, cells, profile, root, targets)
         return _launch(spec, cells, profile, graph, root)
 
 

@@ -26,7 +26,16 @@ from harness.errors import ThawError
 from harness.eval.fingerprint import node_name
 from harness.heap import no_collections
 from harness.io import atomic_write_json
-from harness.results import iter_run_dirs, mean_std, read_episodes, read_eval, read_run
+from harness.results import (
+    SHARD_RUN,
+    add_membership,
+    iter_run_dirs,
+    mean_std,
+    read_episodes,
+    read_eval,
+    read_run,
+    tag_values,
+)
 
 EVAL_TARGET = "harness.eval:EvalJob"  # the evaluation job EvalStage calls
 STANDIN_EVAL_TARGET = "sweeps.standins:StandInEval"
@@ -210,22 +219,57 @@ class EvalStage:
 
 
 def cell_eval_runs(results_root: str | Path, cell: str) -> list[Path]:
+    """Eval runs filed under `cell` (their own tags or a membership): how aggregates written before
+    their evaluations' done markers named the run found them."""
     root = Path(results_root)
     if not root.is_dir():
         return []
-    return [d for d in iter_run_dirs(root) if read_run(d).kind == "eval" and read_run(d).tags.get("cell") == cell]
+    return [d for d in iter_run_dirs(root) if read_run(d).kind == "eval" and cell in tag_values(d, "cell")]
+
+
+def _run_of_done(done_file: str | Path, results_root: Path) -> Path | None:
+    """The results-store folder an eval job's done marker names (its result: the run id written)."""
+    done = Path(done_file)
+    if not done.is_file():
+        return None
+    result = json.loads(done.read_text()).get("result")
+    run_id = result.get("run_id") if isinstance(result, dict) else result
+    if not isinstance(run_id, str):
+        return None
+    m = SHARD_RUN.match(run_id)  # a job's slice: the evaluation is the merged run
+    folder = results_root / (m["base"] if m else run_id)
+    return folder if (folder / "run.json").is_file() else None
 
 
 class AggregateStage:
-    """Per-cell summary: success rate of each protocol run, mean and std (ddof=1) over them."""
+    """Per-cell summary: success rate of each protocol run, mean and std (ddof=1) over them.
 
-    def __init__(self, results_root: str, cell: str, expected_runs: int, out: str):
+    The cell's evaluations are found through their jobs' done markers (`eval_done`): an evaluation
+    shared with another cell or sweep was written under that one's tags, so this stage files it under
+    this cell too (harness.results.add_membership), and the tables of both studies read it."""
+
+    def __init__(self, results_root: str, cell: str, expected_runs: int, out: str,
+                 eval_done: list[str] | None = None, membership: dict[str, Any] | None = None):
         self.results_root, self.cell, self.expected_runs, self.out = results_root, cell, expected_runs, out
+        self.eval_done, self.membership = eval_done, dict(membership or {})
+
+    def _folders(self) -> list[Path]:
+        if self.eval_done is None:  # a manifest planned before done markers were passed
+            return sorted(cell_eval_runs(self.results_root, self.cell))
+        root = Path(self.results_root)
+        found = [f for f in (_run_of_done(d, root) for d in self.eval_done) if f is not None]
+        if self.membership:
+            for folder in found:
+                add_membership(folder, self.membership)
+        if len(found) >= self.expected_runs:
+            return sorted(found)
+        # done markers written before they named their run: the records filed under this cell
+        return sorted(set(found) | set(cell_eval_runs(root, self.cell)))
 
     def __call__(self) -> dict[str, Any]:
         runs = []
         seen: set[tuple[str, int, str]] = set()
-        for d in sorted(cell_eval_runs(self.results_root, self.cell)):
+        for d in self._folders():
             ev = read_eval(d)
             # one evaluation per (checkpoint, eval seed, slot): the store is shared by every sweep of the
             # root, and an unfinished record is no run yet

@@ -32,7 +32,9 @@ def check_dry_run(root: Path, spec_name: str = "paper-main") -> dict:
     """Assert what a dry run promises; -> {(cell, seed, slot): node} of its evaluations."""
     _, manifest = find_manifest(f"{spec_name}-dry", root)
     real = {c.name: c for c in plan_cells(load_spec(spec_name))}
-    dry = {c["name"]: manifest["nodes"][f"train/{cid}"]["kwargs"]["config"] for cid, c in manifest["cells"].items()}
+    trainings = [n for n in manifest["nodes"].values() if n["stage"] == "train"]
+    dry = {c["name"]: next(n for n in trainings if cid in n["cells"])["kwargs"]["config"]
+           for cid, c in manifest["cells"].items()}
     assert dry.keys() == real.keys()
     for name, config in dry.items():
         flat, paper = result_keys(config), result_keys(real[name].config)

@@ -161,26 +161,27 @@ def test_failure_shows_log_blocks_children_and_retry_runs_only_them(tmp_path, ca
     root = tmp_path / "root"
     spec, profile = write_spec(tmp_path, name="tf"), write_profile(tmp_path, max_parallel=2)
     _, cells, _, graph = plan(spec, profile, root, STANDINS)
-    victim = cells[1].id
-    fail = Path(graph.nodes[f"train/{victim}"].kwargs["run_dir"]) / "FAIL"
+    victim, trained, evaluated = cells[1].id, cells[1].train, cells[1].evaluation
+    fail = Path(graph.nodes[f"train/{trained}"].kwargs["run_dir"]) / "FAIL"
     fail.parent.mkdir(parents=True)
     fail.write_text("")
     launch(spec, profile, root, STANDINS)
     states = wait_all("tf", root, timeout=120)
-    assert states[f"train/{victim}"]["state"] == "failed"
-    log = states[f"train/{victim}"]["log"]
+    assert states[f"train/{trained}"]["state"] == "failed"
+    log = states[f"train/{trained}"]["log"]
     assert log and "told to fail" in Path(log).read_text()
-    assert all(states[k]["state"] == "blocked" for k in states if k.startswith(("eval/" + victim, "aggregate/" + victim)))
+    assert all(states[k]["state"] == "blocked" for k in states
+               if k.startswith(("eval/" + evaluated, "aggregate/" + victim)))
     assert sum(s["state"] == "done" for s in states.values()) == 25 - 6
     assert thaw(["sweep", "status", "tf", "--root", str(root)]) == 0
     out = capsys.readouterr().out
-    assert f"FAILED train/{victim}" in out and log in out
+    assert f"FAILED train/{trained}" in out and log in out
     done_before = {p: p.stat().st_mtime for p in [*(root / "state").glob("*.done.json"),
                                                   *(root / "tf" / "state").glob("*.done.json")]}
     fail.unlink()
     r = retry("tf", root)
-    assert sorted(r["retried"]) == sorted([f"train/{victim}", f"aggregate/{victim}"]
-                                          + [k for k in states if k.startswith("eval/" + victim)])
+    assert sorted(r["retried"]) == sorted([f"train/{trained}", f"aggregate/{victim}"]
+                                          + [k for k in states if k.startswith("eval/" + evaluated)])
     states = wait_all("tf", root, timeout=120)
     assert {s["state"] for s in states.values()} == {"done"}
     assert all(p.stat().st_mtime == m for p, m in done_before.items())  # finished work was not redone
@@ -318,12 +319,13 @@ def test_two_sweeps_sharing_a_cell_run_it_once(tmp_path, monkeypatch):
     shared = {c.id for c in a} & {c.id for c in b}
     assert len(shared) == 1 and a[0].cache.id == b[0].cache.id
     (cell,) = shared
+    (shared_cell,) = [c for c in a if c.id == cell]
     r = launch(second, profile, root, STANDINS)
-    assert not [k for k in r["submitted"] if cell in k and not k.startswith("aggregate/")], r["submitted"]
+    assert not [k for k in r["submitted"] if shared_cell.train in k or shared_cell.evaluation in k], r["submitted"]
     assert not [k for k in r["submitted"] if k.startswith("cache/")]  # the shared cache is not rebuilt
     states = wait_all("second", root, timeout=120)
     assert {s["state"] for s in states.values()} == {"done"}, states
-    attempts = (root / "state" / f"train__{cell}.done.attempts.jsonl").read_text().splitlines()
+    attempts = (root / "state" / f"train__{shared_cell.train}.done.attempts.jsonl").read_text().splitlines()
     assert len(attempts) == 1  # trained once, by the first sweep
     runs = [read_eval(d) for d in iter_run_dirs(root / "results")]
     keys = [(e.checkpoint_id, e.eval_seed, e.device_slot) for e in runs]
@@ -347,8 +349,9 @@ def test_two_local_sweeps_running_at_once_run_a_shared_cell_once(tmp_path, monke
     for name in ("now-a", "now-b"):
         states = wait_all(name, root, timeout=180)
         assert {s["state"] for s in states.values()} == {"done"}, (name, states)
-    (cell,) = {c.id for c in plan(specs[0], profile, root, STANDINS)[1]}
-    for key in (f"train__{cell}", f"eval__{cell}__s0-a100", f"eval__{cell}__s1-a100"):
+    (c,) = plan(specs[0], profile, root, STANDINS)[1]
+    cell = c.id
+    for key in (f"train__{c.train}", f"eval__{c.evaluation}__s0-a100", f"eval__{c.evaluation}__s1-a100"):
         assert len((root / "state" / f"{key}.done.attempts.jsonl").read_text().splitlines()) == 1, key
     runs = [read_eval(d) for d in iter_run_dirs(root / "results")]
     assert len(runs) == 4 and len({(e.checkpoint_id, e.eval_seed, e.device_slot) for e in runs}) == 4

@@ -21,7 +21,7 @@ from sweep_fixtures import wait_all, write_profile, write_spec
 
 from harness.results import iter_run_dirs, read_episodes, read_eval, read_run
 from sweeps.graph import STANDIN_TARGETS
-from sweeps.launch import launch
+from sweeps.launch import find_manifest, launch
 
 pytestmark = pytest.mark.slurm
 CLUSTER = Path(__file__).resolve().parents[1] / "sweeps" / "cluster"
@@ -176,12 +176,15 @@ def test_two_sweeps_sharing_a_cell_train_and_evaluate_it_once(cluster, assets, t
     launch(first, "slurm", root, REAL)
     states = wait_all("share-a", root, timeout=420)
     assert {s["state"] for s in states.values()} == {"done"}, states
-    (cell,) = [k.split("/")[1] for k in states if k.startswith("train/")]
+    _, first_manifest = find_manifest("share-a", root)
+    (tkey,) = [k for k in states if k.startswith("train/")]
+    (cell,) = first_manifest["nodes"][tkey]["cells"]
+    shared = {k for k, n in first_manifest["nodes"].items() if not k.startswith("aggregate/")}
     r = launch(second, "slurm", root, REAL)
-    assert not [k for k in r["submitted"] if k.startswith("cache/") or (cell in k and not k.startswith("aggregate/"))]
+    assert not [k for k in r["submitted"] if k in shared], r["submitted"]
     states = wait_all("share-b", root, timeout=420)
     assert {s["state"] for s in states.values()} == {"done"}, states
-    assert len((root / "state" / f"train__{cell}.done.attempts.jsonl").read_text().splitlines()) == 1
+    assert len((root / "state" / f"{tkey.replace('/', '__')}.done.attempts.jsonl").read_text().splitlines()) == 1
     evals = [read_eval(d) for d in iter_run_dirs(root / "results")]
     assert len(evals) == 8 and len({(e.checkpoint_id, e.eval_seed, e.device_slot) for e in evals}) == 8
     for sweep in ("share-a", "share-b"):
@@ -361,18 +364,19 @@ def test_each_stage_and_role_is_one_array_and_a_failed_training_cancels_only_its
                                                        ("eval", "s1-a100"): 1, ("aggregate", ""): 1}, by_role
     cell_of_task: dict[str, set] = {}  # task i of every array is the same cell
     for key, job in manifest["jobs"].items():
-        cell_of_task.setdefault(str(job["job_id"]).partition("_")[2], set()).add(key.split("/")[1])
+        cell_of_task.setdefault(str(job["job_id"]).partition("_")[2], set()).update(manifest["nodes"][key]["cells"])
     assert all(len(c) == 1 for c in cell_of_task.values()), cell_of_task
     states = wait_all("corr", root, timeout=300)
     bad_cell = bad.cells[0]
+    of_bad = sorted(k for k, n in manifest["nodes"].items() if bad_cell in n["cells"])
     for key, s in states.items():
-        if bad_cell in key:
+        if key in of_bad:
             assert s["state"] == ("failed" if key.startswith("train/") else "blocked"), (key, s)
         else:
             assert s["state"] == "done", (key, s)
     (Path(bad.kwargs["run_dir"]) / "FAIL").unlink()
     r = retry("corr", root)
-    assert sorted(r["retried"]) == sorted(k for k in states if bad_cell in k)
+    assert sorted(r["retried"]) == of_bad
     states = wait_all("corr", root, timeout=300)
     assert {s["state"] for s in states.values()} == {"done"}, states
 

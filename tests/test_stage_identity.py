@@ -1,0 +1,150 @@
+"""Stage identity: each job's id is the hash of what decides its output. A training does not depend on
+how its checkpoint is later evaluated (eval.*), nor on tags or names; an evaluation is its training,
+seed, slot and eval settings. Cells that differ only in their protocol share their training and the
+evaluations their protocols have in common, and the tables of both studies read the shared records."""
+
+import json
+from pathlib import Path
+
+import pytest
+from dry_fixtures import paper_datasets
+from sweep_fixtures import wait_all, write_profile, write_spec
+
+import sweeps.cells
+from analysis.filters import mask
+from analysis.load import load_results
+from harness.cli import main as thaw
+from harness.results import iter_run_dirs, memberships, read_run
+from sweeps.cells import plan_cells
+from sweeps.dry import dry_spec
+from sweeps.graph import STANDIN_TARGETS
+from sweeps.launch import find_manifest, launch, plan
+from sweeps.spec import load_spec
+
+STANDINS = STANDIN_TARGETS
+
+
+def _pair(tmp_path: Path):
+    """Two sweeps of one cell: 'main' evaluates it 2 seeds x 2 slots, 'students' once (seed 0, a100)."""
+    axes = {"train.seed": [0], "align.weight": [0.5]}
+    main = write_spec(tmp_path, name="main", axes=axes, extra={"study": "main"})
+    students = write_spec(tmp_path, name="students", axes=axes, slots=("a100",),
+                          extra={"study": "students", "protocol": {"seeds": [0], "device_slots": ["a100"]}})
+    return main, students
+
+
+def test_the_training_id_leaves_out_the_protocol_tags_and_names(tmp_path):
+    main, students = _pair(tmp_path)
+    (a,), (b,) = plan_cells(load_spec(main)), plan_cells(load_spec(students))
+    assert a.id != b.id  # the cells aggregate different protocols ...
+    assert a.train == b.train and a.evaluation == b.evaluation  # ... of one training, evaluated alike
+    assert a.config["track"]["tags"] != b.config["track"]["tags"]
+    # what a training reads does change its id: the seed, the weight, the teacher cache
+    seeded = write_spec(tmp_path, name="seeded", axes={"train.seed": [1], "align.weight": [0.5]})
+    other_teacher = write_spec(tmp_path, name="other", axes={"train.seed": [0], "align.weight": [0.5]},
+                               teacher=tmp_path / "another-teacher")
+    (c,), (d,) = plan_cells(load_spec(seeded)), plan_cells(load_spec(other_teacher))
+    assert len({a.train, c.train, d.train}) == 3
+    # an eval setting changes the evaluation, not the training
+    episodes = write_spec(tmp_path, name="episodes", axes={"train.seed": [0], "align.weight": [0.5]},
+                          set_extra={"eval.episodes_per_task": 3})
+    (e,) = plan_cells(load_spec(episodes))
+    assert e.train == a.train and e.evaluation != a.evaluation
+
+
+def test_cells_differing_in_protocol_train_and_evaluate_once_and_both_tables_read_them(tmp_path, monkeypatch):
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "0")
+    root, profile = tmp_path / "root", write_profile(tmp_path)
+    main, students = _pair(tmp_path)
+    launch(main, profile, root, STANDINS)
+    assert {s["state"] for s in wait_all("main", root, timeout=120).values()} == {"done"}
+    r = launch(students, profile, root, STANDINS)
+    (cell,) = plan(students, profile, root, STANDINS)[1]
+    assert r["submitted"] == [f"aggregate/{cell.id}"], r["submitted"]  # nothing trained or evaluated again
+    assert {s["state"] for s in wait_all("students", root, timeout=120).values()} == {"done"}
+    assert len((root / "state" / f"train__{cell.train}.done.attempts.jsonl").read_text().splitlines()) == 1
+    summary = json.loads((root / "students" / "cells" / f"{cell.id}.json").read_text())
+    assert [(x["eval_seed"], x["device_slot"]) for x in summary["runs"]] == [(0, "a100")]
+    # the shared record is filed under the students' cell too, and only that one
+    runs = list(iter_run_dirs(root / "results"))
+    assert len(runs) == 4
+    filed = {d.name: memberships(d) for d in runs}
+    shared = [d for d, m in filed.items() if m]
+    assert len(shared) == 1 and filed[shared[0]][0]["study"] == "students"
+    assert read_run(root / "results" / shared[0]).tags["study"] == "main"
+    res = load_results(root / "results", collapse=False)
+    assert mask(res.evals, ["tag.study=main"]).sum() == 4
+    assert mask(res.evals, ["tag.study=students"]).sum() == 1
+    assert mask(res.evals, ["tag.study in students,layer"]).sum() == 1
+    assert mask(res.evals, ["tag.study!=students"]).sum() == 3
+    # launching the students sweep again adds nothing: the membership is one file however often it is filed
+    launch(students, profile, root, STANDINS)
+    assert len(memberships(root / "results" / shared[0])) == 1
+
+
+def test_a_root_in_the_cell_named_layout_is_not_trained_again(tmp_path, monkeypatch):
+    """Roots written before stage ids held trainings under runs/<cell id>/train with done markers named
+    by the cell: a launch on such a root reuses them (and their evaluations' markers) instead of retraining."""
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "0")
+    root, profile = tmp_path / "root", write_profile(tmp_path)
+    spec = write_spec(tmp_path, name="old", axes={"train.seed": [0, 1], "align.weight": [0.5]})
+    with monkeypatch.context() as m:  # the layout before stage ids: every stage named by its cell
+        m.setattr(sweeps.cells, "train_id", lambda config, cache: sweeps.cells.cell_id(config))
+        m.setattr(sweeps.cells, "eval_id", lambda train, config: train)
+        launch(spec, profile, root, STANDINS)
+        assert {s["state"] for s in wait_all("old", root, timeout=120).values()} == {"done"}
+        old_cells = plan_cells(load_spec(spec))
+    assert {c.train for c in old_cells} == {c.id for c in old_cells}
+    assert sorted(p.name for p in (root / "runs").iterdir()) == sorted(c.id for c in old_cells)
+    attempts = {p.name: p.read_text() for p in (root / "state").glob("*.attempts.jsonl")}
+    r = launch(spec, profile, root, STANDINS)
+    assert r["submitted"] == [], r["submitted"]
+    states = wait_all("old", root, timeout=60)
+    assert {s["state"] for s in states.values()} == {"done"}, states
+    # nothing ran again: no job started; each training is now also found under its train id
+    assert {p.name: p.read_text() for p in (root / "state").glob("*.attempts.jsonl")} == attempts
+    for c in plan_cells(load_spec(spec)):
+        assert (root / "runs" / c.train / "train" / "done.json").is_file()
+        assert (root / "state" / f"train__{c.train}.done.json").is_file()
+    # a new sweep that shares one of those trainings with another protocol reuses it too
+    again = write_spec(tmp_path, name="again", axes={"train.seed": [0], "align.weight": [0.5]}, slots=("a100",),
+                       extra={"protocol": {"seeds": [1], "device_slots": ["a100"]}})
+    r = launch(again, profile, root, STANDINS)
+    assert not [k for k in r["submitted"] if k.startswith("train/")], r["submitted"]
+    assert {s["state"] for s in wait_all("again", root, timeout=60).values()} == {"done"}
+
+
+@pytest.fixture
+def dry_pair(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "0")
+    paper_datasets(tmp_path)
+    root = tmp_path / "sweeps"
+    return root, {name: dry_spec(name, root)[0] for name in ("paper-main", "paper-students")}
+
+
+def test_paper_main_and_students_share_their_gr1_trainings_in_a_dry_run(dry_pair, tmp_path, capsys):
+    """paper-students' 0.8B RoboCasa-GR1 cells are paper-main's GR1 cells under another protocol: under
+    one root each of those trainings runs once, and Tables II and IV both find its evaluations."""
+    root, specs = dry_pair
+    cells = {name: plan_cells(load_spec(path)) for name, path in specs.items()}
+    main_trains = {c.train for c in cells["paper-main"]}
+    shared = [c for c in cells["paper-students"] if c.train in main_trains]
+    assert [c.name for c in shared] == ["student=qwen35-0.8b,weight=0", "student=qwen35-0.8b,weight=0.5"]
+    profile = write_profile(tmp_path)
+    launch(specs["paper-main"], profile, root, STANDINS)
+    assert {s["state"] for s in wait_all("paper-main-dry", root, timeout=180).values()} == {"done"}
+    r = launch(specs["paper-students"], profile, root, STANDINS)
+    trained = [k for k in r["submitted"] if k.startswith("train/")]
+    assert len(trained) == 4 and not {k.split("/")[1] for k in trained} & main_trains, trained
+    assert {s["state"] for s in wait_all("paper-students-dry", root, timeout=180).values()} == {"done"}
+    for c in shared:
+        assert len((root / "state" / f"train__{c.train}.done.attempts.jsonl").read_text().splitlines()) == 1
+    capsys.readouterr()
+    assert thaw(["tables", "--results", str(root / "results"), "--out", str(tmp_path / "t"), "--dry-runs",
+                 "--table", "II", "--table", "IV"]) == 0
+    gr1 = (tmp_path / "t" / "table_II.md").read_text()
+    students = (tmp_path / "t" / "table_IV.md").read_text()
+    assert "no runs" not in gr1.split("| Ours")[1], gr1
+    qwen = next(line for line in students.splitlines() if line.startswith("| Qwen3.5-VL"))
+    assert "no runs" not in qwen, students
