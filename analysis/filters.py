@@ -61,7 +61,7 @@ def _text(col: pd.Series) -> pd.Series:
 
 def _tag_hits(col: pd.Series, wanted: set[str]) -> pd.Series:
     """Rows where the tag, or one of its values where it holds several, is in `wanted`."""
-    return col.map(lambda v: any(_as_text(x) in wanted for x in (v if isinstance(v, tuple) else (v,))))
+    return col.map(lambda v: any(_as_text(x) in wanted for x in (v if isinstance(v, tuple) else (v,)))).astype(bool)
 
 
 def mask(frame: pd.DataFrame, filters: list[Filter | str], what: str = "filter") -> pd.Series:

@@ -55,5 +55,7 @@ def collapse_replicates(runs: pd.DataFrame, episodes: pd.DataFrame) -> tuple[pd.
     episodes = episodes[~episodes["run_id"].isin(dropped_ids)]
     note = (f"{len(drop) + len(merged)} eval runs on identical hardware (device slots {', '.join(sorted(slots_seen))} "
             f"share one fingerprint) count as {len(merged)} replicates: their episodes are the same, so the "
-            "device factor is not measured here (it needs two kinds of hardware, e.g. the slurm profile's slots)")
+            "device factor is not measured here (it needs slots that run on two kinds of hardware, GPUs of two "
+            "models or drivers that the profile's slots select, e.g. --constraint=a100 and --constraint=rtx5090 "
+            "on a cluster that has both; slots on one machine, as on a single-host test cluster, are one kind)")
     return runs, episodes, note

@@ -28,7 +28,8 @@ def _spec_and_targets(args):
         return args.spec, targets
     from sweeps.dry import prepare
 
-    return str(prepare(args.spec, args.root)), {"eval": "sweeps.dry:DryEval", **targets}
+    targets = {"eval": "sweeps.dry:DryEval", **targets}
+    return str(prepare(args.spec, args.root, getattr(args, "profile", "local"), targets)), targets
 
 
 def cmd_plan(args) -> int:

@@ -6,9 +6,11 @@ dispatch, tables) is exercised on a laptop or a test cluster before GPU time is 
 
 Kept: benchmarks and their clients, views, camera mapping, state/action layout, chunk, flow
 steps, aligned layer, lambda, teachers (of the same kind, with the paper's D_t), the protocol's
-seeds x device slots, the stage graph and the cell structure. Shrunk: the backbone becomes the
-random-weight `tiny` architecture of the same family, the head and image size are small, a few
-training steps, one episode per task, teacher layers at the same relative depth of a tiny teacher.
+seeds x device slots, the stage graph and the cell structure, and what tells cells apart (the
+quarter schedule against the full one; several tasks where the paper trains on several GPUs).
+Shrunk: the backbone becomes the random-weight `tiny` architecture of the same family, the head
+and image size are small, training steps in proportion to the paper's (dry_steps), two tasks for a
+multi-GPU stage, one episode per task, teacher layers at the same relative depth of a tiny teacher.
 
 The dry sweep is `<spec>-dry`, written as a spec of its own (`<root>/<spec>-dry.yaml`) whose
 `dry_run:` block names the real sweep and maps each dry cell to the real cell id it stands for.
@@ -25,6 +27,7 @@ from typing import Any
 
 import yaml
 
+from harness.config import preset_dict
 from harness.errors import ThawError
 from harness.io import atomic_write_text
 from sweeps.cells import plan_cells
@@ -35,10 +38,18 @@ SHRINK: dict[str, Any] = {
     "model.backbone.weights": None, "model.backbone.arch": "tiny", "model.backbone.dtype": "float32",
     "model.backbone.gradient_checkpointing": False,
     "model.head.hidden": 64, "model.head.layers": 2, "model.head.heads": 4, "model.image_size": 64,
-    "train.steps": 2, "train.batch_size": 4, "train.per_device_batch": 4, "train.warmup_steps": 1,
+    "train.batch_size": 4, "train.per_device_batch": 2,  # 2 tasks x 2 (DRY_TASKS): no accumulation "train.warmup_steps": 1,
     "train.checkpoint_every": 2, "train.log_every": 1, "train.precision": "fp32",
     "eval.episodes_per_task": 1, "track.wandb": "disabled",
 }
+# a dry training takes one step per this many paper steps (at least MIN_DRY_STEPS): the paper's full
+# 30,000-step schedule becomes 8 steps and Table V's quarter schedule 2, so the two stay distinct
+# trainings, as they are in the paper (a fixed step count would make them one)
+PAPER_STEPS_PER_DRY_STEP = 3750
+MIN_DRY_STEPS = 2
+# the most tasks (processes) a dry job of a multi-GPU stage runs: enough to exercise data-parallel
+# training and a sharded cache build on a laptop or a test cluster
+DRY_TASKS = 2
 TEACHER_IMAGE_SIZE = 64
 # depth of the paper's teachers (Qwen3-VL-8B's LM, Wan2.2-TI2V-5B's DiT) and of their tiny
 # stand-ins (harness.teachers.tiny): a layer is read at the same relative depth
@@ -56,6 +67,39 @@ def _dry_layer(teacher: str, layer: Any) -> Any:
     return max(1, min(tiny, round(layer / paper * tiny)))
 
 
+def dry_steps(paper_steps: int) -> int:
+    return max(MIN_DRY_STEPS, -(-int(paper_steps) // PAPER_STEPS_PER_DRY_STEP))
+
+
+def _scale_steps(data: dict[str, Any], base_steps: int) -> None:
+    """Every train.steps of the spec (set, axes, includes) scaled by dry_steps; the base preset's
+    schedule is set where the spec names none."""
+    section = data.setdefault("set", {})
+    section["train.steps"] = dry_steps(section.get("train.steps", base_steps))
+    for name, axis in (data.get("axes") or {}).items():
+        if name == "train.steps" and isinstance(axis, list):
+            data["axes"][name] = [dry_steps(v) for v in axis]
+        elif isinstance(axis, dict) and isinstance(axis.get("train.steps"), list):
+            axis["train.steps"] = [dry_steps(v) for v in axis["train.steps"]]
+    for rule in data.get("include") or []:
+        if "train.steps" in rule:
+            rule["train.steps"] = dry_steps(rule["train.steps"])
+
+
+def _dry_resources(resources: dict[str, Any]) -> dict[str, Any]:
+    """The spec's job shapes scaled down: a stage the paper runs as several tasks (one per GPU) keeps
+    several (DRY_TASKS), so data-parallel training and sharded cache builds run in a dry run; GPUs,
+    CPUs, memory and time are left to the profile, since shrunk jobs fit any node."""
+    out = {}
+    for stage, body in (resources or {}).items():
+        if stage not in ("train", "cache"):
+            continue
+        tasks = int(body.get("tasks_per_node") or body.get("gpus") or 0)
+        if tasks > 1:
+            out[stage] = {"tasks_per_node": min(DRY_TASKS, tasks)}
+    return out
+
+
 def _absolute(value: Any) -> Any:
     return str(Path(value).resolve()) if isinstance(value, str) else value
 
@@ -71,8 +115,17 @@ def _datasets(data: dict[str, Any]) -> None:
             section["data.dataset"] = [_absolute(x) for x in v] if isinstance(v, list) else _absolute(v)
 
 
-def dry_spec(spec_ref: str | Path, root: str | Path) -> tuple[Path, dict[str, int]]:
-    """Write the dry spec of `spec_ref` under `root` -> (its path, {teacher: D_t} to build)."""
+def dry_spec(spec_ref: str | Path, root: str | Path, write: bool = True) -> tuple[Path, dict[str, int]]:
+    """Write the dry spec of `spec_ref` under `root` -> (its path, {teacher: D_t} to build);
+    with write=False the spec is only made (dry_spec_data), for a pre-flight before anything is written."""
+    out, data, dims = dry_spec_data(spec_ref, root)
+    if write:
+        atomic_write_text(out, yaml.safe_dump(data, sort_keys=False))
+    return out, dims
+
+
+def dry_spec_data(spec_ref: str | Path, root: str | Path) -> tuple[Path, dict[str, Any], dict[str, int]]:
+    """(where the dry spec goes, its contents, {teacher: D_t} to build), nothing written."""
     path = resolve_spec_path(spec_ref)
     spec = load_spec(path)
     if spec.name.endswith("-dry") or spec.dry_run:
@@ -95,12 +148,15 @@ def dry_spec(spec_ref: str | Path, root: str | Path) -> tuple[Path, dict[str, in
     data["name"] = dry_name(spec.name)
     data["description"] = f"dry run of {spec.name} (paper shapes, shrunk sizes): {spec.description}"
     data["set"] = {**(data.get("set") or {}), **SHRINK}
-    data.pop("resources", None)  # the cluster profile's defaults: shrunk jobs fit any node
+    _scale_steps(data, int(real[0].get("train.steps")) if len({c.get("train.steps") for c in real}) == 1
+                 else int(preset_dict(spec.base).get("train", {}).get("steps", 1)))
+    shapes = _dry_resources(data.pop("resources", None))
+    if shapes:
+        data["resources"] = shapes
     data["dry_run"] = {"of": spec.name, "spec": str(path), "digest": spec.digest,
                        "cells": {c.name: c.id for c in real}}
     out = Path(root).resolve() / f"{data['name']}.yaml"
-    atomic_write_text(out, yaml.safe_dump(data, sort_keys=False))
-    return out, {t: dims[t] for t in sorted(dims) if t in data["teachers"]}
+    return out, data, {t: dims[t] for t in sorted(dims) if t in data["teachers"]}
 
 
 def build_teachers(spec_path: Path, dims: dict[str, int]) -> list[Path]:
@@ -120,11 +176,22 @@ def build_teachers(spec_path: Path, dims: dict[str, int]) -> list[Path]:
     return made
 
 
-def prepare(spec_ref: str | Path, root: str | Path) -> Path:
-    """The dry spec of `spec_ref`, with its tiny teachers built: what `launch` runs."""
-    path, dims = dry_spec(spec_ref, root)
-    build_teachers(path, dims)
-    return path
+def prepare(spec_ref: str | Path, root: str | Path, profile_ref: str | Path = "local",
+            targets: dict[str, str] | None = None) -> Path:
+    """The dry spec of `spec_ref`, with its tiny teachers built: what `launch` runs. The dry plan passes
+    the pre-flight of every job shape (and, on SLURM, the cluster's `sbatch --test-only`) before the
+    spec and the teachers' weights are written, so a refused launch leaves nothing behind."""
+    from sweeps.launch import plan
+    from sweeps.preflight import check_cluster
+    from sweeps.spec import parse_spec
+
+    out, data, dims = dry_spec_data(spec_ref, root)
+    _, _, profile, graph = plan(parse_spec(copy.deepcopy(data), str(out)), profile_ref, root, targets)
+    if profile.backend == "slurm":
+        check_cluster(graph, profile.settings())
+    atomic_write_text(out, yaml.safe_dump(data, sort_keys=False))
+    build_teachers(out, dims)
+    return out
 
 
 class DryEval:

@@ -19,18 +19,19 @@ from sweeps.cells import plan_cells
 from sweeps.graph import build_graph, migrate_legacy, shared_state_dir, sweep_paths
 from sweeps.ledger import borrow_shared_jobs, lend_shared_jobs
 from sweeps.manifest import merge_plan, new_manifest, read_manifest, write_manifest
-from sweeps.preflight import check_cluster
+from sweeps.preflight import check_cluster, check_shapes
 from sweeps.profiles import load_profile
-from sweeps.spec import SpecError, load_spec
+from sweeps.spec import SpecError, SweepSpec, load_spec
 from sweeps.stages import import_target
 from sweeps.state import node_states
 
 
 def plan(spec_ref, profile_ref="local", root="runs/sweeps", targets=None):
-    spec = load_spec(spec_ref)
+    spec = load_spec(spec_ref) if not isinstance(spec_ref, SweepSpec) else spec_ref
     cells = plan_cells(spec)
     profile = load_profile(profile_ref)
     graph = build_graph(spec, cells, profile, root, targets)
+    check_shapes(graph, {c.id: c.name for c in cells}, spec.resources)
     return spec, cells, profile, graph
 
 

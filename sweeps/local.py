@@ -90,7 +90,9 @@ def run(root: str | Path, sweep: str) -> int:
         while ready and len(live) + len(adopted) < cap:
             n = ready.pop(0)
             Path(n.done_file).parent.mkdir(parents=True, exist_ok=True)
-            ex.update_parameters(timeout_min=int(n.resources.get("time_min", 60)))
+            # a job of several tasks (data-parallel training, a sharded cache) runs them as processes
+            ex.update_parameters(timeout_min=int(n.resources.get("time_min", 60)),
+                                 tasks_per_node=int(n.resources.get("tasks_per_node", 1)))
             job = ex.submit(StageCall(n.key, n.target, n.kwargs, n.done_file, int(n.resources.get("cpus", 1))))
             live[n.key] = job
             state["jobs"][n.key] = {"status": "running", "job_id": int(job.job_id), "started": time.time(),

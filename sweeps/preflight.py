@@ -1,6 +1,11 @@
-"""Pre-flight for the SLURM backend: every distinct job shape of a plan is put to the cluster with
-`sbatch --test-only` (the very script submitit would submit, so nothing is queued) before anything
-is submitted. A refusal is one line naming the stage, the slot and SLURM's reason."""
+"""Pre-flight: every job of a plan is checked before anything is written or submitted.
+
+`check_shapes` (every backend) refuses a job shape that would fail inside its job: an effective batch
+that does not divide across the training's ranks (train.batch_size = per_device_batch x ranks x
+accumulation), more tasks on a node than it has GPUs for, an evaluation that its spec gives less time
+or memory than its benchmark's episodes need (sweeps.resources.eval_budget). `check_cluster` (SLURM) puts every
+distinct job shape to the cluster with `sbatch --test-only` (the very script submitit would submit, so
+nothing is queued). A refusal is one line naming the stage, the cell or slot, and what would be right."""
 
 from __future__ import annotations
 
@@ -24,6 +29,62 @@ def sbatch_script(res: dict[str, Any], name: str, settings: dict[str, Any], fold
     ex = submitit.AutoExecutor(folder=folder, cluster="slurm", slurm_max_num_timeout=int(settings.get("requeue", 3)))
     ex.update_parameters(**executor_params(res, name, [], settings))
     return _make_sbatch_string(command="true", folder=folder, **ex._executor.parameters)
+
+
+def _world(res: dict[str, Any]) -> int:
+    """Ranks of a job: one process per task, on every node."""
+    return int(res.get("tasks_per_node") or 1) * int(res.get("nodes") or 1)
+
+
+def check_shapes(graph: Graph, cell_names: dict[str, str] | None = None,
+                 spec_resources: dict[str, dict[str, Any]] | None = None) -> int:
+    """Refuse (SpecError) a job that cannot run as planned; returns the jobs checked. An evaluation's
+    budget is checked where the spec sizes it (`resources.eval`): a profile's defaults are generic."""
+    from harness.config import from_dict
+    from harness.config_schema import RunConfig
+    from harness.errors import ConfigError
+    from harness.train.schedule import accumulation_steps
+
+    names = cell_names or {}
+    for n in graph.order():
+        where = f"pre-flight: stage {n.stage}, cell {names.get(n.cells[0], n.cells[0])}"
+        res = n.resources
+        tasks, gpus = int(res.get("tasks_per_node") or 1), int(res.get("gpus") or 0)
+        if gpus and tasks > gpus:
+            raise SpecError(f"{where}: {tasks} tasks per node but {gpus} GPUs per node; each task needs a GPU "
+                            f"(set tasks_per_node <= gpus)")
+        if n.stage == "train":
+            cfg = from_dict(RunConfig, n.kwargs["config"])
+            try:
+                accumulation_steps(cfg, _world(res))
+            except ConfigError as exc:
+                raise SpecError(f"{where}: {exc} ({_world(res)} ranks: tasks_per_node x nodes); "
+                                "set train.batch_size or train.per_device_batch so that it divides") from None
+        elif n.stage == "eval" and (spec_resources or {}).get("eval"):
+            _check_eval_budget(where + f", slot {n.slot}", n.kwargs["config"], res)
+    return len(graph.nodes)
+
+
+def _check_eval_budget(where: str, config: dict[str, Any], res: dict[str, Any]) -> None:
+    """An evaluation's time and memory against what its episodes need at the job's cores (the paper
+    benchmarks only: the others have no step budget to plan from)."""
+    from sweeps.resources import eval_budget, registry_episodes_per_task
+
+    bench = config["data"]["benchmark"]
+    default_episodes = registry_episodes_per_task(bench)
+    if default_episodes is None or not ("time_min" in res or "mem_gb" in res):
+        return
+    cpus = int(res.get("cpus") or 1)
+    need = eval_budget(bench, cpus)
+    scale = int(config["eval"]["episodes_per_task"]) / default_episodes
+    minutes = max(1, int(need["time_min"] * scale + 0.999))
+    if "time_min" in res and int(res["time_min"]) < minutes:
+        raise SpecError(f"{where}: time_min={res['time_min']} is below the {minutes} min that "
+                        f"{config['eval']['episodes_per_task']} episodes per task of {bench} need on {cpus} cores "
+                        "if every episode runs to its step limit (sweeps.resources.eval_budget); raise time_min or cpus")
+    if "mem_gb" in res and float(res["mem_gb"]) < need["mem_gb"]:
+        raise SpecError(f"{where}: mem_gb={res['mem_gb']} is below the {need['mem_gb']} GB an evaluation with "
+                        f"{cpus} simulator processes and the policy needs; raise mem_gb")
 
 
 def _summary(res: dict[str, Any]) -> str:

@@ -68,6 +68,19 @@ def worst_case_steps(benchmark: str) -> int:
     raise ResourceError(f"no evaluation budget for benchmark '{benchmark}' (known: libero, robocasa-gr1)")
 
 
+def registry_episodes_per_task(benchmark: str) -> int | None:
+    """The episodes per task worst_case_steps plans for; None for a benchmark without a step budget."""
+    if benchmark == "libero":
+        from harness.libero.registry import EPISODES_PER_TASK
+
+        return EPISODES_PER_TASK
+    if benchmark == "robocasa-gr1":
+        from harness.robocasa.registry import EPISODES_PER_TASK
+
+        return EPISODES_PER_TASK
+    return None
+
+
 def eval_budget(benchmark: str, cpus: int) -> dict[str, int]:
     """The time (minutes) and memory (GB) one evaluation job with `cpus` cores needs."""
     seconds = worst_case_steps(benchmark) / (STEPS_PER_CORE_S * cpus) * MARGIN

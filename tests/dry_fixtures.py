@@ -9,7 +9,7 @@ from lerobot_fixtures import make_episodes, write_gr1, write_v2
 from harness.config import result_keys
 from harness.results import iter_run_dirs, read_eval, read_run
 from sweeps.cells import plan_cells
-from sweeps.dry import SHRINK
+from sweeps.dry import SHRINK, dry_steps
 from sweeps.launch import find_manifest
 from sweeps.spec import load_spec
 
@@ -43,6 +43,7 @@ def check_dry_run(root: Path, spec_name: str = "paper-main") -> dict:
         for key, value in SHRINK.items():
             if key in flat:
                 assert flat[key] == value, (name, key)
+        assert flat["train.steps"] == dry_steps(paper["train.steps"]), name  # in proportion to the paper's
         assert f"paper_cell={real[name].id}" in config["track"]["tags"] and "dry_run=1" in config["track"]["tags"]
     # every teacher cache holds the paper teacher's width
     for key, node in manifest["nodes"].items():

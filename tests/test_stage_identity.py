@@ -18,7 +18,7 @@ from harness.results import iter_run_dirs, memberships, read_run
 from sweeps.cells import plan_cells
 from sweeps.dry import dry_spec
 from sweeps.graph import STANDIN_TARGETS
-from sweeps.launch import find_manifest, launch, plan
+from sweeps.launch import launch, plan
 from sweeps.spec import load_spec
 
 STANDINS = STANDIN_TARGETS
@@ -148,3 +148,31 @@ def test_paper_main_and_students_share_their_gr1_trainings_in_a_dry_run(dry_pair
     assert "no runs" not in gr1.split("| Ours")[1], gr1
     qwen = next(line for line in students.splitlines() if line.startswith("| Qwen3.5-VL"))
     assert "no runs" not in qwen, students
+
+
+@pytest.mark.slow
+def test_a_dry_run_of_every_paper_spec_fills_every_table_row(tmp_path, monkeypatch, capsys):
+    """All five paper specs dry-run under one root (stand-in stages: the graph, ids and tables are what is
+    checked here): every row of Tables I, II, IV, V and VI that sweeps fill has runs. Each dry cell keeps
+    what tells the paper's cells apart: Table V's quarter schedule is another training than Table IV's
+    full one, and multi-GPU stages keep several tasks."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "0")
+    paper_datasets(tmp_path)
+    root, profile = tmp_path / "sweeps", write_profile(tmp_path)
+    trainings: dict[str, set] = {}
+    for name in ("paper-main", "paper-students", "paper-layer", "paper-teacher", "paper-lambda"):
+        path, _ = dry_spec(name, root)
+        spec = load_spec(path)
+        assert spec.resources["train"] == {"tasks_per_node": 2} and spec.resources["cache"] == {"tasks_per_node": 2}
+        trainings[name] = {c.train for c in plan_cells(spec)}
+        launch(path, profile, root, STANDINS)
+        assert {s["state"] for s in wait_all(f"{name}-dry", root, timeout=300).values()} == {"done"}, name
+    assert not trainings["paper-layer"] & trainings["paper-students"]  # 2 dry steps against 8
+    assert len(trainings["paper-students"] & trainings["paper-main"]) == 2
+    capsys.readouterr()
+    assert thaw(["tables", "--results", str(root / "results"), "--out", str(tmp_path / "t"), "--dry-runs"]) == 0
+    for table in ("I", "II", "IV", "V", "VI"):
+        ours = [line for line in (tmp_path / "t" / f"table_{table}_reproduced.md").read_text().splitlines()
+                if line.startswith("| ") and "re-evaluated" not in line and not line.startswith("| Row")]
+        assert ours and not [line for line in ours if "no runs" in line], (table, ours)

@@ -50,7 +50,7 @@ from harness.train import distributed as dist_utils
 from harness.train import fsdp, validation
 from harness.train.optim import build_optimizer
 from harness.train.sampler import StepSampler, flow_draws
-from harness.train.schedule import lr_factor
+from harness.train.schedule import accumulation_steps, lr_factor
 
 
 class TrainingDiverged(ThawError):
@@ -65,16 +65,6 @@ def check_same_config(stored: dict[str, Any], current: dict[str, Any], where: Pa
         what = "is finished" if finished else "cannot be resumed"
         raise ConfigError(f"run folder {where} {what} with {key}={old!r}, but this run asks for {key}={new!r}; "
                           f"use a new run folder or restore the old value")
-
-
-def accumulation_steps(cfg: RunConfig, world: int) -> int:
-    per_step = cfg.train.per_device_batch * world
-    if cfg.train.batch_size % per_step:
-        raise ConfigError(
-            f"train.batch_size ({cfg.train.batch_size}) must be a multiple of train.per_device_batch x world size "
-            f"({cfg.train.per_device_batch} x {world})"
-        )
-    return cfg.train.batch_size // per_step
 
 
 def _open_cache(cfg: RunConfig, dataset):

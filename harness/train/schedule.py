@@ -1,8 +1,23 @@
-"""Learning-rate schedule: linear warm-up, then cosine decay to a minimum over the full budget."""
+"""Learning-rate schedule: linear warm-up, then cosine decay to a minimum over the full budget; and the
+accumulation that makes the effective batch from the ranks' batches (torch-free, so a sweep's
+pre-flight checks it for every job before any is submitted)."""
 
 from __future__ import annotations
 
 import math
+
+from harness.errors import ConfigError
+
+
+def accumulation_steps(cfg, world: int) -> int:
+    """Micro-batches per optimizer step: train.batch_size = per_device_batch x world x accumulation."""
+    per_step = cfg.train.per_device_batch * world
+    if cfg.train.batch_size % per_step:
+        raise ConfigError(
+            f"train.batch_size ({cfg.train.batch_size}) must be a multiple of train.per_device_batch x world size "
+            f"({cfg.train.per_device_batch} x {world})"
+        )
+    return cfg.train.batch_size // per_step
 
 
 def lr_factor(step: int, total_steps: int, warmup_steps: int, min_ratio: float) -> float:
