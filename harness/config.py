@@ -280,6 +280,7 @@ def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+@cache  # a plan of 10^4 cells asks about the same few hundred keys
 def _neutral(key: str) -> bool:
     return any(key == n or (n.endswith(".") and key.startswith(n)) or key.startswith(n + ".") for n in RESULT_NEUTRAL)
 

@@ -80,9 +80,10 @@ def digest(obj: Any, n: int = 10) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:n]
 
 
-def cell_id(config: dict[str, Any]) -> str:
-    """The hash of what decides the result (harness.config.RESULT_NEUTRAL keys left out)."""
-    return "c" + digest(result_keys(config))
+def cell_id(config: dict[str, Any], keys: dict[str, Any] | None = None) -> str:
+    """The hash of what decides the result (harness.config.RESULT_NEUTRAL keys left out); `keys`:
+    result_keys(config) where the caller has them already."""
+    return "c" + digest(result_keys(config) if keys is None else keys)
 
 
 # keys that say how a checkpoint is evaluated: none of them changes what a training produces
@@ -91,11 +92,11 @@ EVAL_PREFIX = "eval."
 PROTOCOL_KEYS = ("eval.seeds", "eval.device_slots")
 
 
-def train_id(config: dict[str, Any], cache: CacheKey | None) -> str:
+def train_id(config: dict[str, Any], cache: CacheKey | None, keys: dict[str, Any] | None = None) -> str:
     """The hash of what decides a training's checkpoint: model, data, align, train (seed included) and
     the teacher cache it reads (by the cache's own id: the sweep injects its path), not eval.*, names
     or tracking tags."""
-    keys = {k: v for k, v in result_keys(config).items() if not k.startswith(EVAL_PREFIX)}
+    keys = {k: v for k, v in (result_keys(config) if keys is None else keys).items() if not k.startswith(EVAL_PREFIX)}
     if cache is not None:
         keys["align.cache"] = cache.id
     elif config["align"].get("cache"):  # a cache the spec names by path is known by its path
@@ -103,10 +104,11 @@ def train_id(config: dict[str, Any], cache: CacheKey | None) -> str:
     return "t" + digest(keys)
 
 
-def eval_id(train: str, config: dict[str, Any]) -> str:
+def eval_id(train: str, config: dict[str, Any], keys: dict[str, Any] | None = None) -> str:
     """The hash of what decides one evaluation's episodes besides its seed and slot: the training it
     evaluates and the eval settings, not the protocol that lists the (seed, slot) runs."""
-    keys = {k: v for k, v in result_keys(config).items() if k.startswith(EVAL_PREFIX) and k not in PROTOCOL_KEYS}
+    keys = {k: v for k, v in (result_keys(config) if keys is None else keys).items()
+            if k.startswith(EVAL_PREFIX) and k not in PROTOCOL_KEYS}
     return "e" + digest({"train": train, "eval": keys})
 
 
@@ -203,7 +205,8 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
         except ConfigError as exc:
             raise SpecError(f"{where}: {exc}") from None
         config = config_to_dict(cfg)
-        cid = cell_id(config)
+        keys = result_keys(config)  # the tracking labels set below are RESULT_NEUTRAL: these stay the ids' inputs
+        cid = cell_id(config, keys)
         if cid in cells:  # an include that repeats a crossed cell
             continue
         # tracking labels every run of the cell (wandb group, results-store tags)
@@ -214,8 +217,8 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
             config["track"]["tags"] += ["dry_run=1", f"dry_run_of={spec.dry_run.get('of')}"] + (
                 [f"paper_cell={real}"] if real else [])
         cache = _cache_key(spec, cfg, where)
-        tid = train_id(config, cache)
-        cells[cid] = Cell(cid, name, labels, config, cache, protocol, tid, eval_id(tid, config))
+        tid = train_id(config, cache, keys)
+        cells[cid] = Cell(cid, name, labels, config, cache, protocol, tid, eval_id(tid, config, keys))
     if not cells:
         raise SpecError(f"{spec.path}: the spec plans no cells (every cell was excluded)")
     return list(cells.values())

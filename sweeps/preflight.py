@@ -40,8 +40,8 @@ def check_shapes(graph: Graph, cell_names: dict[str, str] | None = None,
                  spec_resources: dict[str, dict[str, Any]] | None = None) -> int:
     """Refuse (SpecError) a job that cannot run as planned; returns the jobs checked. An evaluation's
     budget is checked where the spec sizes it (`resources.eval`): a profile's defaults are generic."""
-    from harness.config import from_dict
-    from harness.config_schema import RunConfig
+    from types import SimpleNamespace
+
     from harness.errors import ConfigError
     from harness.train.schedule import accumulation_steps
 
@@ -54,7 +54,8 @@ def check_shapes(graph: Graph, cell_names: dict[str, str] | None = None,
             raise SpecError(f"{where}: {tasks} tasks per node but {gpus} GPUs per node; each task needs a GPU "
                             f"(set tasks_per_node <= gpus)")
         if n.stage == "train":
-            cfg = from_dict(RunConfig, n.kwargs["config"])
+            # the config's train section as the rule reads it (a RunConfig per job costs a 10^4-cell plan seconds)
+            cfg = SimpleNamespace(train=SimpleNamespace(**n.kwargs["config"]["train"]))
             try:
                 accumulation_steps(cfg, _world(res))
             except ConfigError as exc:

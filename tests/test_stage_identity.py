@@ -89,8 +89,8 @@ def test_a_root_in_the_cell_named_layout_is_not_trained_again(tmp_path, monkeypa
     root, profile = tmp_path / "root", write_profile(tmp_path)
     spec = write_spec(tmp_path, name="old", axes={"train.seed": [0, 1], "align.weight": [0.5]})
     with monkeypatch.context() as m:  # the layout before stage ids: every stage named by its cell
-        m.setattr(sweeps.cells, "train_id", lambda config, cache: sweeps.cells.cell_id(config))
-        m.setattr(sweeps.cells, "eval_id", lambda train, config: train)
+        m.setattr(sweeps.cells, "train_id", lambda config, cache, keys=None: sweeps.cells.cell_id(config))
+        m.setattr(sweeps.cells, "eval_id", lambda train, config, keys=None: train)
         launch(spec, profile, root, STANDINS)
         assert {s["state"] for s in wait_all("old", root, timeout=120).values()} == {"done"}
         old_cells = plan_cells(load_spec(spec))
@@ -138,8 +138,9 @@ def test_paper_main_and_students_share_their_gr1_trainings_in_a_dry_run(dry_pair
     trained = [k for k in r["submitted"] if k.startswith("train/")]
     assert len(trained) == 4 and not {k.split("/")[1] for k in trained} & main_trains, trained
     assert {s["state"] for s in wait_all("paper-students-dry", root, timeout=180).values()} == {"done"}
-    for c in shared:
-        assert len((root / "state" / f"train__{c.train}.done.attempts.jsonl").read_text().splitlines()) == 1
+    for c in shared:  # one job (of two tasks, the dry run's data-parallel training) trained it
+        lines = (root / "state" / f"train__{c.train}.done.attempts.jsonl").read_text().splitlines()
+        assert len({json.loads(line)["job_id"] for line in lines}) == 1, lines
     capsys.readouterr()
     assert thaw(["tables", "--results", str(root / "results"), "--out", str(tmp_path / "t"), "--dry-runs",
                  "--table", "II", "--table", "IV"]) == 0
