@@ -194,6 +194,10 @@ def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
                                                      for s in states.values())
     # failed nodes stay failed until `retry` clears them: launch never resubmits on its own
     todo = [n for n in nodes(manifest) if states[n.key]["state"] == "not-submitted"]
+    # a node retried after a failure was submitted before: its attempts count on from its history
+    earlier: dict[str, int] = {}
+    for h in manifest.get("history", []):
+        earlier[h["key"]] = max(earlier.get(h["key"], 0), int(h.get("attempt", 1)))
     submitted: list[str] = []
     for stage in RANK:
         for batch in batches([n for n in todo if n.stage == stage], states, chunk):
@@ -230,7 +234,7 @@ def submit(manifest: dict[str, Any], root: str | Path, manifest_path: Path,
                     if old:
                         manifest["history"].append({"key": n.key, **old})
                     records[n.key] = {"backend": "slurm", "job_id": job.job_id, "folder": folder, "submitted": now,
-                                      "attempt": (old or {}).get("attempt", 0) + 1}
+                                      "attempt": (old or {}).get("attempt", earlier.get(n.key, 0)) + 1}
                     states[n.key] = {"state": "pending", "job_id": job.job_id, "log": None}
                     submitted.append(n.key)
                 manifest["jobs"].update(records)
