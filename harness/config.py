@@ -67,17 +67,24 @@ def _deep_merge(base: dict, update: dict) -> dict:
     return out
 
 
-def set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
-    """data["a"]["b"]["c"] = value for "a.b.c", making sections on the way; a value in the way fails."""
+def set_dotted(data: dict[str, Any], dotted: str, value: Any, fresh: set[int] | None = None) -> None:
+    """data["a"]["b"]["c"] = value for "a.b.c", making sections on the way; a value in the way fails.
+    `fresh` (copy on write): the ids of the sections of `data` that are its own; any other section on
+    the way is copied first (and added), so `data` may share its sections with a cached base."""
     node = data
     parts = dotted.split(".")
     for i, part in enumerate(parts[:-1]):
         child = node.get(part)
         if child is None:
             child = node[part] = {}
+            if fresh is not None:
+                fresh.add(id(child))
         if not isinstance(child, dict):
             raise ConfigError(f"config key '{'.'.join(parts[: i + 1])}' is a value, not a section, "
                               f"so '{dotted}' does not exist")
+        if fresh is not None and id(child) not in fresh:
+            child = node[part] = dict(child)
+            fresh.add(id(child))
         node = child
     node[parts[-1]] = value
 
@@ -344,11 +351,12 @@ def check_alignment(align, stage: str) -> None:
         raise ConfigError(f"align.weight > 0 needs {_ALIGN_HOW[what]} (or set align.weight=0 for a baseline)")
 
 
-def validate(cfg: RunConfig) -> None:
-    """Declared ranges (harness.config_ranges), then checks that single fields cannot express."""
+def validate(cfg: RunConfig, checked: frozenset[str] = frozenset()) -> None:
+    """Declared ranges (harness.config_ranges; `checked`: sections whose object passed them already),
+    then checks that single fields cannot express."""
     from harness.config_ranges import check_ranges
 
-    check_ranges(cfg)
+    check_ranges(cfg, checked)
     check_alignment(cfg.align, "config")
     if cfg.model.head.hidden % cfg.model.head.heads:
         raise ConfigError(

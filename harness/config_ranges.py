@@ -141,12 +141,18 @@ def _get(cfg: Any, dotted: str) -> Any:
     return cfg
 
 
-def check_ranges(cfg: Any) -> None:
-    """Refuse, in one line, the first numeric field of a RunConfig outside its declared range."""
+def check_ranges(cfg: Any, checked: frozenset[str] = frozenset()) -> None:
+    """Refuse, in one line, the first numeric field of a RunConfig outside its declared range.
+    `checked`: top-level sections (e.g. "model") whose very object was checked already (a sweep's cells
+    share their equal sections, so a plan checks each distinct section once)."""
     for key in NON_EMPTY:
+        if key.partition(".")[0] in checked:
+            continue
         if not _get(cfg, key):
             raise ConfigError(f"{key} must name at least one item, got an empty list")
     for key, rng in RANGES.items():
+        if key.partition(".")[0] in checked:
+            continue
         value = _get(cfg, key)
         items = value if isinstance(value, tuple) else (value,)
         for i, v in enumerate(items):

@@ -164,8 +164,11 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 
 
 def atomic_write_json(path: str | Path, data: Any, indent: int | None = 2) -> Path:
-    """JSON with sorted keys; NaN/inf are refused (they are not JSON)."""
-    return atomic_write_text(path, json.dumps(data, indent=indent, sort_keys=True, allow_nan=False) + "\n")
+    """JSON with sorted keys; NaN/inf are refused (they are not JSON). indent=None: compact (no spaces),
+    for large files read by programs."""
+    separators = (",", ":") if indent is None else None
+    return atomic_write_text(path, json.dumps(data, indent=indent, sort_keys=True, allow_nan=False,
+                                              separators=separators) + "\n")
 
 
 @contextmanager

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from sweeps.cells import plan_cells
-from sweeps.graph import STANDIN_TARGETS, build_graph, sweep_paths
+from sweeps.graph import STANDIN_TARGETS, build_graph, job_log_folder, sweep_paths
 from sweeps.manifest import (
     journal_path,
     new_manifest,
@@ -49,14 +49,16 @@ def launch_bookkeeping(manifest: dict, path: Path, max_array_size: int) -> tuple
     journal lines and the one manifest write, with made-up job ids in place of sbatch's."""
     t0 = time.perf_counter()
     calls = largest = 0
-    states = {n.key: {"state": "not-submitted", "job_id": None, "log": None} for n in nodes(manifest)}
+    todo = nodes(manifest)  # as sweeps.slurm.submit reads them: once
+    folder = str(job_log_folder(path.parent.parent, manifest["sweep"]))
+    states = {n.key: {"state": "not-submitted", "job_id": None, "log": None} for n in todo}
     for stage in RANK:
-        for batch in batches([n for n in nodes(manifest) if n.stage == stage], states, max_array_size - 1):
+        for batch in batches([n for n in todo if n.stage == stage], states, max_array_size - 1):
             calls += 1
             largest = max(largest, len(batch.members))
             token = f"t{calls}"
-            record_intent(path, manifest, token, f"thaw-bench-{token}", "logs/%j", [n.key for n in batch.members])
-            records = {n.key: {"backend": "slurm", "job_id": f"{calls}_{i}", "folder": "logs/%j",
+            record_intent(path, manifest, token, f"thaw-bench-{token}", folder, [n.key for n in batch.members])
+            records = {n.key: {"backend": "slurm", "job_id": f"{calls}_{i}", "folder": folder,
                                "submitted": time.time(), "attempt": 1} for i, n in enumerate(batch.members)}
             for key, rec in records.items():
                 states[key] = {"state": "pending", "job_id": rec["job_id"], "log": None}
@@ -80,6 +82,7 @@ def bench_plan(cells: int = 10_000, root: str | None = None) -> str:
     manifest = new_manifest(spec, planned, load_profile("local"), graph)
     path = sweep_paths(root_dir, spec.name)["manifest"]
     write_manifest(path, manifest)
+    planned_size = path.stat().st_size
     t.append(time.perf_counter())
     states = node_states(read_manifest(path), root_dir)
     t.append(time.perf_counter())
@@ -91,9 +94,11 @@ def bench_plan(cells: int = 10_000, root: str | None = None) -> str:
              f"  parse spec            {d[0] * 1e3:9.1f} ms",
              f"  cells (validate, id)  {d[1]:9.2f} s   ({d[1] / len(planned) * 1e6:.0f} us/cell)",
              f"  graph                 {d[2]:9.2f} s",
-             f"  write manifest        {d[3]:9.2f} s   ({path.stat().st_size / 2**20:.1f} MiB, atomic)",
+             f"  write manifest        {d[3]:9.2f} s   ({planned_size / 1e6:.1f} MB, atomic)",
              f"  read + node states    {d[4]:9.2f} s   ({len(states):,} nodes)",
              f"  launch bookkeeping    {launch_s:9.2f} s   ({calls:,} sbatch calls, largest array {largest:,} "
-             f"< MaxArraySize {slurm.max_array_size:,}; journal {journal / 2**20:.1f} MiB, 1 manifest write)",
+             f"< MaxArraySize {slurm.max_array_size:,}; journal {journal / 1e6:.1f} MB, 1 manifest write: "
+             f"{path.stat().st_size / 1e6:.1f} MB with the jobs)",
+             f"  planning              {sum(d[:4]):9.2f} s   (spec to manifest on disk)",
              f"  total                 {sum(d) + launch_s:9.2f} s"]
     return "\n".join(lines)

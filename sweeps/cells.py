@@ -15,6 +15,7 @@ eval settings) shared by two protocols runs once.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -92,38 +93,136 @@ EVAL_PREFIX = "eval."
 PROTOCOL_KEYS = ("eval.seeds", "eval.device_slots")
 
 
-def train_id(config: dict[str, Any], cache: CacheKey | None, keys: dict[str, Any] | None = None) -> str:
+def section_digests(config: dict[str, Any]) -> dict[str, str]:
+    """{section: hash of its result keys} for every section of `config` but tracking (all neutral),
+    the top-level values under "" (names and paths are neutral and left out): what the stage ids hash,
+    a section at a time, so a plan hashes each distinct section once."""
+    out = {name: digest(result_keys({name: value}), 16) for name, value in config.items()
+           if isinstance(value, dict) and name != "track"}
+    out[""] = digest(result_keys({k: v for k, v in config.items() if not isinstance(v, dict)}), 16)
+    return out
+
+
+def _eval_digest(config: dict[str, Any]) -> str:
+    """The eval section's hash without the protocol (the seeds and slots it lists are not one evaluation's)."""
+    keys = {k: v for k, v in result_keys({"eval": config["eval"]}).items() if k not in PROTOCOL_KEYS}
+    return digest(keys, 16)
+
+
+def train_id(config: dict[str, Any], cache: CacheKey | None, digests: dict[str, str] | None = None) -> str:
     """The hash of what decides a training's checkpoint: model, data, align, train (seed included) and
     the teacher cache it reads (by the cache's own id: the sweep injects its path), not eval.*, names
-    or tracking tags."""
-    keys = {k: v for k, v in (result_keys(config) if keys is None else keys).items() if not k.startswith(EVAL_PREFIX)}
+    or tracking tags. `digests`: section_digests(config) where the caller has them."""
+    d = section_digests(config) if digests is None else digests
+    body = {name: value for name, value in d.items() if name != "eval"}
     if cache is not None:
-        keys["align.cache"] = cache.id
+        body["cache"] = cache.id
     elif config["align"].get("cache"):  # a cache the spec names by path is known by its path
-        keys["align.cache"] = str(config["align"]["cache"])
-    return "t" + digest(keys)
+        body["cache"] = str(config["align"]["cache"])
+    return "t" + digest(body)
 
 
-def eval_id(train: str, config: dict[str, Any], keys: dict[str, Any] | None = None) -> str:
+def eval_id(train: str, config: dict[str, Any], eval_digest: str | None = None) -> str:
     """The hash of what decides one evaluation's episodes besides its seed and slot: the training it
     evaluates and the eval settings, not the protocol that lists the (seed, slot) runs."""
-    keys = {k: v for k, v in (result_keys(config) if keys is None else keys).items()
-            if k.startswith(EVAL_PREFIX) and k not in PROTOCOL_KEYS}
-    return "e" + digest({"train": train, "eval": keys})
+    return "e" + digest({"train": train, "eval": _eval_digest(config) if eval_digest is None else eval_digest})
+
+
+class _Sections:
+    """Each distinct config section built, checked and made plain once per plan: a grid's cells differ
+    in a few sections (train, align), and a 10^4-cell plan must not rebuild the same model section 10^4
+    times. Cells share the plain section dicts (nothing mutates them; the tracking section, which is
+    per cell, is copied), so the manifest stores each once (sweeps.manifest)."""
+
+    def __init__(self):
+        self._built: dict[tuple[str, str], tuple[Any, dict[str, Any]]] = {}
+        self._by_id: dict[int, tuple[Any, dict[str, Any]]] = {}  # sections of the cached presets themselves
+        self._ranges_checked: set[int] = set()
+        self._keys: dict[int, dict[str, Any]] = {}
+        self._digests: dict[int, str] = {}
+        self._eval_digests: dict[int, str] = {}
+        from harness.config import _hints
+
+        self._hints = _hints(RunConfig)
+        self._sections = [(k, tp) for k, tp in self._hints.items() if dataclasses.is_dataclass(tp)]
+
+    def config(self, data: dict[str, Any], fresh: set[int]) -> tuple[RunConfig, dict[str, Any]]:
+        """(RunConfig, its plain dict) of a nested mapping, as from_dict + validate + config_to_dict.
+        `fresh`: the ids of the sections this cell set keys in (set_dotted); the others are a cached
+        preset's own, known by identity."""
+        parts, plain = {}, {}
+        for key, tp in self._sections:
+            value = data.get(key, {})
+            if not isinstance(value, dict):
+                raise ConfigError(f"{key} must be a mapping of {tp.__name__} fields, got {value!r}")
+            # known by identity only while it is a cached preset's own section (alive for the plan)
+            shared = key in data and id(value) not in fresh
+            built = self._by_id.get(id(value)) if shared else None
+            if built is None:
+                memo = (key, json.dumps(value, sort_keys=True, default=str))
+                if memo not in self._built:
+                    obj = from_dict(tp, value, key)
+                    self._built[memo] = (obj, config_to_dict(obj))
+                built = self._built[memo]
+                if shared:
+                    self._by_id[id(value)] = built
+            parts[key], plain[key] = built
+        rest = {k: v for k, v in data.items() if k not in parts}
+        cfg = dataclasses.replace(from_dict(RunConfig, rest), **parts)
+        checked = frozenset(k for k, obj in parts.items() if id(obj) in self._ranges_checked)
+        validate(cfg, checked)
+        self._ranges_checked.update(id(obj) for obj in parts.values())
+        config = {f.name: plain[f.name] if f.name in plain else getattr(cfg, f.name) for f in dataclasses.fields(RunConfig)}
+        config["track"] = copy.deepcopy(config["track"])  # labelled per cell below
+        return cfg, config
+
+    def digests(self, config: dict[str, Any]) -> tuple[dict[str, str], str]:
+        """(section_digests(config), the eval section's digest without the protocol), each shared
+        section hashed once."""
+        out = {}
+        for name, value in config.items():
+            if isinstance(value, dict) and name != "track":
+                d = self._digests.get(id(value))
+                if d is None:
+                    d = self._digests[id(value)] = digest(result_keys({name: value}), 16)
+                out[name] = d
+        out[""] = digest(result_keys({k: v for k, v in config.items() if not isinstance(v, dict)}), 16)
+        e = self._eval_digests.get(id(config["eval"]))
+        if e is None:
+            e = self._eval_digests[id(config["eval"])] = _eval_digest(config)
+        return out, e
+
+    def result_keys(self, config: dict[str, Any]) -> dict[str, Any]:
+        """harness.config.result_keys(config), each shared section flattened once."""
+        keys: dict[str, Any] = {}
+        for name, value in config.items():
+            if name == "track":  # RESULT_NEUTRAL as a whole, and the one section that is per cell
+                continue
+            if isinstance(value, dict) and value:
+                part = self._keys.get(id(value))
+                if part is None:
+                    part = self._keys[id(value)] = result_keys({name: value})
+                keys.update(part)
+            else:
+                keys.update(result_keys({name: value}))
+        return keys
 
 
 class _Presets:
-    """Preset mappings read once per plan (a 10,000-cell plan must not re-read YAML per cell)."""
+    """Preset mappings (with the benchmark a cell names brought in) made once per plan: a 10,000-cell
+    plan must not re-read YAML or copy a whole preset per cell. A cell's layer is a shallow copy that
+    set_dotted copies on write (`fresh`), so the cached mapping is never changed."""
 
     def __init__(self):
-        self._cache: dict[str, dict[str, Any]] = {}
+        self._cache: dict[tuple[str, str | None], dict[str, Any]] = {}
 
-    def get(self, name: str) -> dict[str, Any]:
-        if name not in self._cache:
+    def get(self, name: str, benchmark: str | None) -> tuple[dict[str, Any], set[int]]:
+        if (name, benchmark) not in self._cache:
             data = preset_dict(name)
             data.pop("base", None)
-            self._cache[name] = data
-        return copy.deepcopy(self._cache[name])
+            self._cache[(name, benchmark)] = with_benchmark(data, benchmark)
+        layer = dict(self._cache[(name, benchmark)])
+        return layer, {id(layer)}
 
 
 def _protocol(cfg: RunConfig) -> tuple[tuple[int, str], ...]:
@@ -184,6 +283,7 @@ def expand(spec: SweepSpec) -> list[tuple[str, dict[str, str], dict[str, Any]]]:
 def plan_cells(spec: SweepSpec) -> list[Cell]:
     """Every cell of `spec`, resolved and validated; a bad key or value fails naming spec and cell."""
     presets = _Presets()
+    sections = _Sections()
     cells: dict[str, Cell] = {}
     for name, labels, settings in expand(spec):
         where = f"{spec.path}: cell {name}"
@@ -191,21 +291,20 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
         try:
             # the spec's keys are one layer over the preset: a benchmark it names brings its setup,
             # and what the spec sets explicitly wins over that
-            data = with_benchmark(presets.get(str(merged.pop("preset", spec.base))), named_benchmark(merged))
+            data, fresh = presets.get(str(merged.pop("preset", spec.base)), named_benchmark(merged))
             data["name"] = f"{spec.name}.{name}"
             if spec.seeds is not None:
-                set_dotted(data, "eval.seeds", list(spec.seeds))
+                set_dotted(data, "eval.seeds", list(spec.seeds), fresh)
             if spec.device_slots is not None:
-                set_dotted(data, "eval.device_slots", list(spec.device_slots))
+                set_dotted(data, "eval.device_slots", list(spec.device_slots), fresh)
             for key, value in merged.items():
-                set_dotted(data, str(key), value)
-            cfg = from_dict(RunConfig, data)
-            validate(cfg)
+                set_dotted(data, str(key), value, fresh)
+            cfg, config = sections.config(data, fresh)
             protocol = _protocol(cfg)
         except ConfigError as exc:
             raise SpecError(f"{where}: {exc}") from None
-        config = config_to_dict(cfg)
-        keys = result_keys(config)  # the tracking labels set below are RESULT_NEUTRAL: these stay the ids' inputs
+        # the tracking labels set below are RESULT_NEUTRAL: these stay the ids' inputs
+        keys = sections.result_keys(config)
         cid = cell_id(config, keys)
         if cid in cells:  # an include that repeats a crossed cell
             continue
@@ -217,8 +316,9 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
             config["track"]["tags"] += ["dry_run=1", f"dry_run_of={spec.dry_run.get('of')}"] + (
                 [f"paper_cell={real}"] if real else [])
         cache = _cache_key(spec, cfg, where)
-        tid = train_id(config, cache, keys)
-        cells[cid] = Cell(cid, name, labels, config, cache, protocol, tid, eval_id(tid, config, keys))
+        digests, eval_digest = sections.digests(config)
+        tid = train_id(config, cache, digests)
+        cells[cid] = Cell(cid, name, labels, config, cache, protocol, tid, eval_id(tid, config, eval_digest))
     if not cells:
         raise SpecError(f"{spec.path}: the spec plans no cells (every cell was excluded)")
     return list(cells.values())

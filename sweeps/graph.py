@@ -24,8 +24,8 @@ and per sweep, `<root>/<sweep name>/`:
 
 from __future__ import annotations
 
-import copy
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -108,33 +108,47 @@ def tidy_log_folder(pattern: Path) -> None:
         pass
 
 
-def _group(stage: str, resources: dict, deps: tuple[str, ...]) -> str:
-    from sweeps.cells import digest
+def _group(stage: str, resources_digest: str, deps: tuple[str, ...]) -> str:
+    """Siblings: the nodes of one stage with the same resources and parents."""
+    import hashlib
 
-    return f"{stage}-{digest({'r': resources, 'd': sorted(deps)}, 8)}"
+    text = "|".join([resources_digest, *sorted(deps)])
+    return f"{stage}-{hashlib.sha256(text.encode()).hexdigest()[:8]}"
 
 
-def _add(g: Graph, node: Node) -> None:
-    """Add `node`, or list its cell on the node already there (a stage shared by several cells)."""
-    shared = g.nodes.get(node.key)
-    if shared is None:
+def _listing(folder: Path) -> set[str]:
+    """The names in `folder` (none if absent): one directory read instead of a stat per node."""
+    try:
+        return set(os.listdir(folder))
+    except OSError:
+        return set()
+
+
+def _add(g: Graph, node: Node, sharing: dict[str, dict[str, None]]) -> None:
+    """Add `node`, or note its cell for the node already there (a stage shared by several cells; the
+    node's cells are set once at the end, so a cache shared by 10^4 cells is not copied 10^4 times)."""
+    if node.key not in g.nodes:
         g.nodes[node.key] = node
-    elif not set(node.cells) <= set(shared.cells):
-        g.nodes[node.key] = Node(**{**shared.__dict__, "cells": (*shared.cells, *node.cells)})
+    sharing.setdefault(node.key, {}).update(dict.fromkeys(node.cells))
 
 
-def _legacy_trainings(cells: list[Cell], p: dict[str, Path]) -> dict[str, tuple[str, str]]:
+def _legacy_trainings(cells: list[Cell], p: dict[str, Path], runs: set[str] | None = None,
+                      done_names: set[str] | None = None) -> dict[str, tuple[str, str]]:
     """{train id: (run folder, done marker)} for trainings a root holds under the cell-named layout
     (runs/<cell id>/train, state/train__<cell id>.done.json) that came before stage ids and that no
     launch has moved to their train id yet (migrate_legacy): planned from where they are, so they are
     resumed or reused instead of trained again. A finished one wins."""
+    runs = _listing(p["runs"]) if runs is None else runs
+    done_names = _listing(p["done"]) if done_names is None else done_names
     found: dict[str, tuple[bool, str, str]] = {}
     for cell in cells:
+        if cell.id == cell.train or cell.train in runs or cell.id not in runs:
+            continue
         run_dir = p["runs"] / cell.id / "train"
-        if cell.id == cell.train or (p["runs"] / cell.train).exists() or not run_dir.is_dir():
+        if not run_dir.is_dir():
             continue
         done = p["done"] / f"train__{cell.id}.done.json"
-        finished = done.is_file()
+        finished = done.name in done_names
         if cell.train not in found or (finished and not found[cell.train][0]):
             found[cell.train] = (finished, str(run_dir), str(done))
     return {t: (run_dir, done) for t, (_, run_dir, done) in found.items()}
@@ -159,6 +173,14 @@ def migrate_legacy(cells: list[Cell], root: str | Path) -> list[str]:
     return moved
 
 
+def _eval_refs(evals: list[Node], done) -> dict[str, Any]:
+    """How an aggregate finds its evaluations' done markers: their keys (short: a 10^4-cell manifest
+    holds 4 x 10^4 of them), or their paths where one is not where its key puts it."""
+    if all(n.done_file == done(n.key) for n in evals):
+        return {"evals": [n.key for n in evals], "state_dir": done("x").rpartition("/")[0]}
+    return {"eval_done": [n.done_file for n in evals]}
+
+
 def _membership(config: dict[str, Any]) -> dict[str, Any]:
     """The tags by which the results store files an evaluation under this cell (sweep, cell, study, ...)."""
     return dict(t.split("=", 1) for t in config["track"].get("tags", []) if "=" in t)
@@ -171,55 +193,81 @@ def build_graph(spec: SweepSpec, cells: list[Cell], profile: Profile, root: str 
     profile.check_slots({slot for c in cells for _, slot in c.protocol}, spec.path)
     g = Graph()
 
+    runs, caches, results = str(p["runs"]), str(p["caches"]), str(p["results"])
+    shared_done, own_done, cells_dir = str(p["done"]), str(p["state"]), str(p["cells"])
+
     def done(key: str) -> str:
         # an aggregate summarises the cell for this sweep; every other job's output is shared by the root
-        folder = p["state"] if key.startswith("aggregate/") else p["done"]
-        return str(folder / (key.replace("/", "__") + ".done.json"))
+        folder = own_done if key.startswith("aggregate/") else shared_done
+        return f"{folder}/{key.replace('/', '__')}.done.json"
 
-    legacy = _legacy_trainings(cells, p)
+    # one resources dict (and its digest) per stage and slot, shared by the nodes that have it
+    shapes: dict[tuple[str, str | None], tuple[dict[str, Any], str]] = {}
+
+    def resources(stage: str, slot: str | None = None) -> tuple[dict[str, Any], str]:
+        if (stage, slot) not in shapes:
+            from sweeps.cells import digest
+
+            res = profile.resources(stage, slot, spec.resources)
+            shapes[(stage, slot)] = (res, digest(res, 16))
+        return shapes[(stage, slot)]
+
+    done_names = _listing(p["done"])
+    legacy = _legacy_trainings(cells, p, _listing(p["runs"]), done_names)
+    sharing: dict[str, dict[str, None]] = {}
     for cell in cells:
-        config = copy.deepcopy(cell.config)
+        # the sections the graph sets are copied; the others are the cell's own (nothing mutates them),
+        # so a cell's nodes share them and the manifest stores each once (sweeps.manifest)
+        config = {**cell.config, "align": dict(cell.config["align"])}
         train_deps: tuple[str, ...] = ()
         if cell.cache is not None:
             ck = cell.cache
-            cache_dir = str(p["caches"] / ck.id)
+            cache_dir = f"{caches}/{ck.id}"
             key = f"cache/{ck.id}"
-            res = profile.resources("cache", None, spec.resources)
+            res, rd = resources("cache")
             _add(g, Node(key, "cache", (cell.id,), (), targets["cache"],
                          {"config": cell.config, "out": cache_dir, "teacher": ck.teacher, "weights": ck.weights,
                           "layer": ck.layer, "clip_frames": ck.clip_frames, "image_size": ck.image_size,
-                          "dtype": ck.dtype}, done(key), res, _group("cache", res, ())))
+                          "dtype": ck.dtype}, done(key), res, _group("cache", rd, ())), sharing)
             # the trained run reads the cache; its width comes from the cache itself
             config["align"]["cache"] = cache_dir
             config["align"]["teacher_dim"] = None
             train_deps = (key,)
         # one training per train id, whichever cells (of this sweep or another of the root) need it
         tkey = f"train/{cell.train}"
-        run_dir, tdone = legacy.get(cell.train) or (str(p["runs"] / cell.train / "train"), done(tkey))
-        res = profile.resources("train", None, spec.resources)
-        config["out_dir"] = str(Path(run_dir).parent)
+        run_dir, tdone = legacy.get(cell.train) or (f"{runs}/{cell.train}/train", done(tkey))
+        res, rd = resources("train")
+        config["out_dir"] = run_dir.rpartition("/")[0]
         _add(g, Node(tkey, "train", (cell.id,), train_deps, targets["train"],
-                     {"config": config, "run_dir": run_dir}, tdone, res, _group("train", res, train_deps)))
+                     {"config": config, "run_dir": run_dir}, tdone, res, _group("train", rd, train_deps)), sharing)
         eval_keys = []
         for seed, slot in cell.protocol:
             ekey = f"eval/{cell.evaluation}/s{seed}-{slot}"
-            res = profile.resources("eval", slot, spec.resources)
-            legacy_done = p["done"] / f"eval__{cell.id}__s{seed}-{slot}.done.json"
+            res, rd = resources("eval", slot)
+            legacy_done = f"eval__{cell.id}__s{seed}-{slot}.done.json"
             _add(g, Node(ekey, "eval", (cell.id,), (tkey,), "sweeps.stages:EvalStage",
                          {"impl": targets["eval"], "config": config, "train_run_dir": run_dir, "eval_seed": int(seed),
-                          "device_slot": slot, "out_dir": str(p["results"])},
-                         str(legacy_done) if legacy_done.is_file() else done(ekey), res,
-                         _group("eval", res, (tkey,)), slot))
+                          "device_slot": slot, "out_dir": results},
+                         f"{shared_done}/{legacy_done}" if legacy_done in done_names else done(ekey), res,
+                         _group("eval", rd, (tkey,)), slot), sharing)
             eval_keys.append(ekey)
         akey = f"aggregate/{cell.id}"
-        res = profile.resources("aggregate", None, spec.resources)
+        res, _ = resources("aggregate")
         g.add(Node(akey, "aggregate", (cell.id,), tuple(eval_keys), targets["aggregate"],
-                   {"results_root": str(p["results"]), "cell": cell.id, "expected_runs": len(eval_keys),
-                    "out": str(p["cells"] / f"{cell.id}.json"),
-                    # the evaluations may be shared with other cells and sweeps: found by their done markers,
-                    # and the records say that this cell (its sweep, its study) counts them too
-                    "eval_done": [g.nodes[k].done_file for k in eval_keys],
+                   {"results_root": results, "cell": cell.id, "expected_runs": len(eval_keys),
+                    "out": f"{cells_dir}/{cell.id}.json",
+                    # the evaluations may be shared with other cells and sweeps: found by their done markers
+                    # (named by their keys, in the root's state folder, unless a layout before stage ids
+                    # named one otherwise), and the records say that this cell (its sweep, its study)
+                    # counts them too
+                    **_eval_refs([g.nodes[k] for k in eval_keys], done),
                     "membership": _membership(config)}, done(akey), res, akey))
-    for n in g.nodes.values():
-        json.dumps(n.kwargs)  # the manifest must hold every job as data
+    for key, shared in sharing.items():
+        if len(shared) > 1:
+            g.nodes[key] = Node(**{**g.nodes[key].__dict__, "cells": tuple(shared)})
+    checked: set[tuple[str, str]] = set()
+    for n in g.nodes.values():  # the manifest must hold every job as data: one node of each stage and target
+        if (n.stage, n.target) not in checked:
+            json.dumps(n.kwargs)
+            checked.add((n.stage, n.target))
     return g

@@ -1,9 +1,16 @@
 """The sweep manifest: the planned graph and every submission, on disk, written atomically.
 
-    {"schema": 1, "sweep": ..., "spec": path, "spec_digest": ..., "profile": {...},
+    {"schema": 2, "sweep": ..., "spec": path, "spec_digest": ..., "profile": {...},
      "cells": {id: {"name", "labels", "cache"}}, "nodes": {key: Node.as_dict()},
-     "jobs": {key: {"backend", "job_id", "folder", "submitted", "attempt"}}, "history": [...],
-     "intents": {token: {"keys", "name", "folder", "jobs"}}}
+     "configs": {ref: {...}}, "sections": {id: {...}}, "jobs": {key: {"backend", "job_id", "folder", "submitted", "attempt"}},
+     "history": [...], "intents": {token: {"keys", "name", "folder", "jobs"}}}
+
+On disk a node's config is a reference into `configs`, which holds each distinct config once (a
+cell's train and eval nodes share one) as a map of its sections (model, data, align, train, eval,
+track) to ids in `sections`, each distinct section stored once: the cells of a grid differ in a few
+sections, and a 10^4-cell manifest would otherwise repeat the same model section 5 x 10^4 times. Reading puts the
+configs back together (the nodes of one cell share its section objects), so everything that reads a
+manifest sees full configs; schema 1 manifests (configs inline) are read as they are.
 
 `status` reads it from any shell; `launch` reads it to submit only what is neither done nor
 live. Writes go through a temp file + rename, so a killed launcher leaves the previous manifest.
@@ -27,7 +34,10 @@ from harness.results import ResultsError, read_json
 from sweeps.graph import Graph, Node
 from sweeps.spec import SpecError
 
-SCHEMA = 1
+SCHEMA = 2
+READABLE = (1, 2)
+CONFIG = "$config"  # a node's config on disk: {"$config": ref} into the manifest's `configs`
+SECTIONS = "$sections"  # a config there: {"$sections": {name: section id}, other top-level keys inline}
 
 
 def new_manifest(spec, cells, profile, graph: Graph) -> dict[str, Any]:
@@ -50,8 +60,9 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
         data = read_json(path)
     except ResultsError as exc:
         raise SpecError(f"no sweep here: {exc}") from None
-    if data.get("schema") != SCHEMA:
-        raise SpecError(f"{path}: manifest schema {data.get('schema')} is not {SCHEMA}")
+    if data.get("schema") not in READABLE:
+        raise SpecError(f"{path}: manifest schema {data.get('schema')} is not one of {', '.join(map(str, READABLE))}")
+    _join_configs(data, _root_of(path))
     journal = journal_path(path)
     if journal.is_file():
         for line in journal.read_text().splitlines():
@@ -110,9 +121,112 @@ def record_released(path: str | Path, manifest: dict[str, Any], token: str) -> N
     apply_entry(manifest, {"released": token})
 
 
+ROOT_MARK = "@/"  # a path under the results root, as the manifest stores it (the root is two folders up)
+
+
+def _root_of(path: str | Path) -> str:
+    return str(Path(path).resolve().parent.parent)
+
+
+def _relative(value: Any, root: str) -> Any:
+    """Paths under `root` (a node's done marker, its folders) as ROOT_MARK + the rest: every node names
+    several, and a 10^4-cell manifest would repeat the root's path 3 x 10^5 times."""
+    if isinstance(value, str) and value.startswith(root + "/"):
+        return ROOT_MARK + value[len(root) + 1:]
+    if isinstance(value, list):
+        return [_relative(v, root) for v in value]
+    return value
+
+
+def _absolute(value: Any, root: str) -> Any:
+    if isinstance(value, str) and value.startswith(ROOT_MARK):
+        return f"{root}/{value[len(ROOT_MARK):]}"
+    if isinstance(value, list):
+        return [_absolute(v, root) for v in value]
+    return value
+
+
+def _split_configs(manifest: dict[str, Any], root: str) -> dict[str, Any]:
+    """The manifest as written: each distinct node config once in `configs` (a cell's train and eval
+    nodes share theirs), as section ids, each distinct section once in `sections`; paths under the
+    root relative to it."""
+    import hashlib
+
+    sections: dict[str, Any] = {}
+    section_ids: dict[int, str] = {}
+    configs: dict[str, Any] = {}
+    config_ids: dict[int, str] = {}
+    out_nodes = {}
+    for key, node in manifest["nodes"].items():
+        kwargs = {k: _relative(v, root) for k, v in node.get("kwargs", {}).items() if k != "config"}
+        node = {**node, "done_file": _relative(node["done_file"], root), "kwargs": kwargs}
+        config = manifest["nodes"][key].get("kwargs", {}).get("config")
+        if not isinstance(config, dict) or CONFIG in config:
+            if config is not None:
+                kwargs["config"] = config
+            out_nodes[key] = node
+            continue
+        ref = config_ids.get(id(config))
+        if ref is None:
+            split: dict[str, Any] = {}
+            refs: dict[str, str] = {}
+            for name, value in config.items():
+                if not isinstance(value, dict):
+                    split[name] = _relative(value, root)
+                    continue
+                sid = section_ids.get(id(value))
+                if sid is None:
+                    text = json.dumps(value, sort_keys=True, allow_nan=False)
+                    sid = hashlib.blake2b(text.encode(), digest_size=8).hexdigest()
+                    sections.setdefault(sid, value)
+                    section_ids[id(value)] = sid
+                refs[name] = sid
+            split[SECTIONS] = refs
+            ref = config_ids[id(config)] = str(len(configs))
+            configs[ref] = split
+        kwargs["config"] = {CONFIG: ref}
+        out_nodes[key] = node
+    jobs = {k: {**j, "folder": _relative(j["folder"], root)} if "folder" in j else j
+            for k, j in manifest.get("jobs", {}).items()}
+    return {**manifest, "schema": SCHEMA, "nodes": out_nodes, "jobs": jobs, "configs": configs, "sections": sections}
+
+
+def _join_configs(data: dict[str, Any], root: str) -> None:
+    """In place: node configs as full nested dicts again and paths absolute (the inverse of
+    _split_configs; nodes that shared a config on disk share one dict in memory)."""
+    sections = data.pop("sections", None) or {}
+    configs = data.pop("configs", None) or {}
+    for job in data.get("jobs", {}).values():
+        if "folder" in job:
+            job["folder"] = _absolute(job["folder"], root)
+    joined: dict[str, dict[str, Any]] = {}
+    for node in data["nodes"].values():
+        node["done_file"] = _absolute(node["done_file"], root)
+        kwargs = node.get("kwargs", {})
+        for k, v in kwargs.items():
+            if k != "config":
+                kwargs[k] = _absolute(v, root)
+        config = kwargs.get("config")
+        if not (isinstance(config, dict) and CONFIG in config):
+            continue
+        ref = config[CONFIG]
+        if ref not in joined:
+            try:
+                split = dict(configs[ref])
+                refs = split.pop(SECTIONS)
+                joined[ref] = {**{k: _absolute(v, root) for k, v in split.items()},
+                               **{name: sections[sid] for name, sid in refs.items()}}
+            except KeyError as exc:
+                raise SpecError(f"manifest node {node['key']}: its config names {exc}, which the manifest does "
+                                "not hold (a damaged manifest; launch the sweep again to rewrite it)") from None
+        kwargs["config"] = joined[ref]
+    data["schema"] = SCHEMA
+
+
 def write_manifest(path: str | Path, manifest: dict[str, Any]) -> None:
-    """The whole manifest, atomically; it holds every journal entry, so the journal starts afresh."""
-    atomic_write_json(path, manifest)
+    """The whole manifest, atomically and compact (a 10^4-cell plan is read and written by every launch
+    and status); it holds every journal entry, so the journal starts afresh."""
+    atomic_write_json(path, _split_configs(manifest, _root_of(path)), indent=None)
     journal_path(path).unlink(missing_ok=True)
 
 

@@ -249,8 +249,11 @@ class AggregateStage:
     this cell too (harness.results.add_membership), and the tables of both studies read it."""
 
     def __init__(self, results_root: str, cell: str, expected_runs: int, out: str,
-                 eval_done: list[str] | None = None, membership: dict[str, Any] | None = None):
+                 eval_done: list[str] | None = None, membership: dict[str, Any] | None = None,
+                 evals: list[str] | None = None, state_dir: str | None = None):
         self.results_root, self.cell, self.expected_runs, self.out = results_root, cell, expected_runs, out
+        if evals is not None:  # done markers named by their keys (sweeps.graph), in the root's state folder
+            eval_done = [f"{state_dir}/{k.replace('/', '__')}.done.json" for k in evals]
         self.eval_done, self.membership = eval_done, dict(membership or {})
 
     def _folders(self) -> list[Path]:

@@ -89,8 +89,8 @@ def test_a_root_in_the_cell_named_layout_is_not_trained_again(tmp_path, monkeypa
     root, profile = tmp_path / "root", write_profile(tmp_path)
     spec = write_spec(tmp_path, name="old", axes={"train.seed": [0, 1], "align.weight": [0.5]})
     with monkeypatch.context() as m:  # the layout before stage ids: every stage named by its cell
-        m.setattr(sweeps.cells, "train_id", lambda config, cache, keys=None: sweeps.cells.cell_id(config))
-        m.setattr(sweeps.cells, "eval_id", lambda train, config, keys=None: train)
+        m.setattr(sweeps.cells, "train_id", lambda config, cache, digests=None: sweeps.cells.cell_id(config))
+        m.setattr(sweeps.cells, "eval_id", lambda train, config, eval_digest=None: train)
         launch(spec, profile, root, STANDINS)
         assert {s["state"] for s in wait_all("old", root, timeout=120).values()} == {"done"}
         old_cells = plan_cells(load_spec(spec))
@@ -177,3 +177,22 @@ def test_a_dry_run_of_every_paper_spec_fills_every_table_row(tmp_path, monkeypat
         ours = [line for line in (tmp_path / "t" / f"table_{table}_reproduced.md").read_text().splitlines()
                 if line.startswith("| ") and "re-evaluated" not in line and not line.startswith("| Row")]
         assert ours and not [line for line in ours if "no runs" in line], (table, ours)
+
+
+def test_the_plans_shortcuts_give_what_the_definitions_give():
+    """plan_cells builds, checks and hashes each distinct config section once (a 10^4-cell plan must);
+    every cell's config, cell id, train id and eval id are what the plain definitions give."""
+    from harness.config import config_to_dict, from_dict, validate
+    from harness.config_schema import RunConfig
+    from sweeps.bench import synthetic_spec
+    from sweeps.cells import cell_id, eval_id, train_id
+    from sweeps.spec import list_specs, parse_spec
+
+    specs = [load_spec(name) for name in list_specs()] + [parse_spec(synthetic_spec(40), "<bench>")]
+    for spec in specs:
+        for c in plan_cells(spec):
+            cfg = from_dict(RunConfig, c.config)
+            validate(cfg)
+            assert config_to_dict(cfg) == c.config, (spec.name, c.name)
+            assert c.id == cell_id(c.config) and c.train == train_id(c.config, c.cache), (spec.name, c.name)
+            assert c.evaluation == eval_id(c.train, c.config), (spec.name, c.name)
