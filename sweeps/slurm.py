@@ -142,13 +142,18 @@ def batches(todo: list[Node], states: dict[str, dict[str, Any]], chunk: int) -> 
 
     lined_up: dict[tuple, dict[int, tuple[Node, list[str]]]] = {}
     siblings: dict[str, list[tuple[Node, list[str]]]] = {}
+    shapes: dict[tuple, str] = {}  # the digest of each distinct resources mapping, made once
     for n in sorted(todo, key=lambda n: n.key):
         ids = _live_parents(n, states)
         if ids is None:
             continue
         elements = [_element(i) for i in ids]
         if ids and all(elements) and len({e[1] for e in elements}) == 1:
-            key = (_role(n), digest(n.resources, 8), tuple(sorted({e[0] for e in elements})))
+            items = tuple(sorted((k, str(v)) for k, v in n.resources.items()))
+            shape = shapes.get(items)
+            if shape is None:
+                shape = shapes[items] = digest(n.resources, 8)
+            key = (_role(n), shape, tuple(sorted({e[0] for e in elements})))
             slots = lined_up.setdefault(key, {})
             if elements[0][1] not in slots:
                 slots[elements[0][1]] = (n, ids)

@@ -123,10 +123,28 @@ def slurm_log(folder: str, job_id: str) -> str:
     return str(JobPaths(folder, job_id=job_id, task_id=0).stderr)
 
 
+class DoneMarkers:
+    """Which done markers exist, each folder listed once: a 10^4-cell sweep's status asks about 6 x 10^4
+    markers in two folders, and one listing per folder is far cheaper than a stat per marker."""
+
+    def __init__(self):
+        self._names: dict[str, set[str]] = {}
+
+    def __call__(self, done_file: str) -> bool:
+        folder, _, name = str(done_file).rpartition("/")
+        if folder not in self._names:
+            try:
+                self._names[folder] = set(os.listdir(folder))
+            except OSError:
+                self._names[folder] = set()
+        return name in self._names[folder]
+
+
 def node_states(manifest: dict[str, Any], root: str | Path) -> dict[str, dict[str, Any]]:
     """key -> {"state", "job_id", "log"} for every node of the manifest."""
     from sweeps.manifest import nodes
 
+    is_done = DoneMarkers()
     backend = manifest["profile"]["backend"]
     retried = manifest.get("retried", {})
     queue: dict[str, str] | None = {}
@@ -135,7 +153,7 @@ def node_states(manifest: dict[str, Any], root: str | Path) -> dict[str, dict[st
         queue = squeue_states()
         # what the queue lacks (finished, or the queue unreadable) is looked up in the accounting
         open_ids = [str(j["job_id"]) for k, j in manifest["jobs"].items()
-                    if k in manifest["nodes"] and not Path(manifest["nodes"][k]["done_file"]).is_file()]
+                    if k in manifest["nodes"] and not is_done(manifest["nodes"][k]["done_file"])]
         missing = [i for i in open_ids if queue is None or i not in queue]
         acct = sacct_states(missing) if missing else {}
     runner: dict[str, Any] = {}
@@ -145,12 +163,12 @@ def node_states(manifest: dict[str, Any], root: str | Path) -> dict[str, dict[st
     runner_alive = pid_alive(runner.get("pid"))
     out: dict[str, dict[str, Any]] = {}
     for n in nodes(manifest):  # manifest order is topological: parents are decided first
-        out[n.key] = _state(n, manifest, queue, acct, runner, runner_alive, retried, out)
+        out[n.key] = _state(n, manifest, queue, acct, runner, runner_alive, retried, out, is_done)
     return out
 
 
-def _state(n: Node, manifest, queue, acct, runner, runner_alive, retried, decided) -> dict[str, Any]:
-    if Path(n.done_file).is_file():
+def _state(n: Node, manifest, queue, acct, runner, runner_alive, retried, decided, is_done) -> dict[str, Any]:
+    if is_done(n.done_file):
         return {"state": "done", "job_id": manifest["jobs"].get(n.key, {}).get("job_id"), "log": None}
     job = manifest["jobs"].get(n.key)
     if manifest.get("cancelled") and job is not None:
