@@ -196,3 +196,25 @@ def test_the_plans_shortcuts_give_what_the_definitions_give():
             assert config_to_dict(cfg) == c.config, (spec.name, c.name)
             assert c.id == cell_id(c.config) and c.train == train_id(c.config, c.cache), (spec.name, c.name)
             assert c.evaluation == eval_id(c.train, c.config), (spec.name, c.name)
+
+
+def test_a_manifest_written_before_schema_2_is_read_and_relaunched(tmp_path, monkeypatch):
+    """Manifests of schema 1 held every node's config inline with absolute paths: read as they are,
+    and a launch on them submits nothing that is done (then writes schema 2)."""
+    from sweeps.manifest import SCHEMA, read_manifest
+
+    monkeypatch.setenv("THAW_STANDIN_SLEEP", "0")
+    root, profile = tmp_path / "root", write_profile(tmp_path)
+    spec = write_spec(tmp_path, name="s1", axes={"train.seed": [0], "align.weight": [0.0, 0.5]})
+    launch(spec, profile, root, STANDINS)
+    assert {s["state"] for s in wait_all("s1", root, timeout=120).values()} == {"done"}
+    path = root / "s1" / "manifest.json"
+    full = read_manifest(path)
+    old = {**full, "schema": 1}
+    path.write_text(json.dumps(old, indent=2, sort_keys=True))
+    again = read_manifest(path)
+    assert again["nodes"] == full["nodes"] and again["jobs"] == full["jobs"]
+    assert launch(spec, profile, root, STANDINS)["submitted"] == []
+    on_disk = json.loads(path.read_text())
+    assert on_disk["schema"] == SCHEMA and "sections" in on_disk
+    assert read_manifest(path)["nodes"] == full["nodes"]
