@@ -9,6 +9,7 @@ from sweep_fixtures import wait_all, write_spec
 from test_sweeps_slurm import REAL, assets, cluster  # noqa: F401  (module fixtures, shared)
 
 from sweeps.launch import launch
+from sweeps.manifest import read_manifest
 from sweeps.stages import CacheStage
 
 pytestmark = pytest.mark.slurm
@@ -21,7 +22,7 @@ def test_a_two_task_cache_job_builds_shards_and_merges_them(cluster, assets, tmp
     root = tmp_path / "slurm"
     launch(spec, "slurm", root, REAL)
     states = wait_all("cache2", root, timeout=600)
-    manifest = json.loads((root / "cache2" / "manifest.json").read_text())
+    manifest = read_manifest(root / "cache2" / "manifest.json")
     (ckey,) = [k for k in manifest["nodes"] if k.startswith("cache/")]
     assert states[ckey]["state"] == "done", states
     kwargs = manifest["nodes"][ckey]["kwargs"]

@@ -22,6 +22,7 @@ from sweep_fixtures import wait_all, write_profile, write_spec
 from harness.results import iter_run_dirs, read_episodes, read_eval, read_run
 from sweeps.graph import STANDIN_TARGETS
 from sweeps.launch import find_manifest, launch
+from sweeps.manifest import read_manifest
 
 pytestmark = pytest.mark.slurm
 CLUSTER = Path(__file__).resolve().parents[1] / "sweeps" / "cluster"
@@ -92,7 +93,7 @@ def test_tiny_sweep_end_to_end_on_slurm_routes_slots_and_matches_local(cluster, 
     assert all(node == f"node-{slot}" for (_, _, slot), node in nodes.items()), nodes
     print("slot -> node:", sorted({(k[2], v) for k, v in nodes.items()}))
     # the shared cache was built once, by one job, for the two distilled cells
-    manifest = json.loads((root / "e2e" / "manifest.json").read_text())
+    manifest = read_manifest(root / "e2e" / "manifest.json")
     caches = [k for k in manifest["nodes"] if k.startswith("cache/")]
     assert len(caches) == 1 and len(manifest["nodes"][caches[0]]["cells"]) == 2
     # train jobs went out as arrays (siblings), evals with afterok on their training job
@@ -115,7 +116,7 @@ def test_preempted_training_is_requeued_and_resumes_from_its_checkpoint(cluster,
     spec = _spec(tmp_path, assets, "preempt", steps=300, every=5, axes={"align.weight": [0.5]})
     root = tmp_path / "slurm"
     launch(spec, "slurm", root, REAL)
-    manifest = json.loads((root / "preempt" / "manifest.json").read_text())
+    manifest = read_manifest(root / "preempt" / "manifest.json")
     (tkey,) = [k for k in manifest["jobs"] if k.startswith("train/")]
     job = manifest["jobs"][tkey]
     ckpts = Path(manifest["nodes"][tkey]["kwargs"]["run_dir"]) / "checkpoints"
@@ -152,7 +153,7 @@ def test_a_two_task_training_job_is_one_data_parallel_run(cluster, assets, tmp_p
     launch(spec, "slurm", root, REAL)
     states = wait_all("ddp", root, timeout=600)
     assert {s["state"] for s in states.values()} == {"done"}, states
-    manifest = json.loads((root / "ddp" / "manifest.json").read_text())
+    manifest = read_manifest(root / "ddp" / "manifest.json")
     (tkey,) = [k for k in manifest["nodes"] if k.startswith("train/")]
     node = manifest["nodes"][tkey]
     done = json.loads((Path(node["kwargs"]["run_dir"]) / "done.json").read_text())
