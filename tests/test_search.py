@@ -110,3 +110,41 @@ def test_killed_driver_continues_without_duplicate_trials(tmp_path, dataset):
     assert sum(t.state.name == "COMPLETE" for t in study.trials) == 4
     assert len(study.trials) == 4  # nothing asked twice
     assert sorted(p.name for p in (root / "trials").iterdir()) == [f"trial-{n:04d}" for n in range(4)]
+
+
+def test_local_trials_get_the_profiles_train_time_limit(tmp_path):
+    import functools
+
+    from sweeps.search.driver import make_executor
+
+    # submitit's LocalExecutor alone gives 2 minutes and signals a trial at 90 s
+    assert make_executor(load_profile("local"), tmp_path / "a").parameters["timeout_min"] == 60
+    prof = tmp_path / "p.yaml"
+    prof.write_text("name: p\nbackend: local\nstages:\n  train: {cpus: 1, time_min: 7}\n")
+    ex = make_executor(load_profile(str(prof)), tmp_path / "b")
+    assert ex.parameters["timeout_min"] == 7
+    # and it reaches the process that runs the trial
+    assert ex.submit(functools.partial(os.getenv, "SUBMITIT_LOCAL_TIMEOUT_S")).result() == str(7 * 60)
+
+
+@pytest.mark.slow
+def test_trial_longer_than_submitits_local_default_completes(tmp_path, dataset):
+    """A trial held 100 s (past the 90 s at which LocalExecutor's default limit signals) then trained."""
+    import fcntl
+    import threading
+
+    spec = load_search_spec(write_spec(tmp_path, dataset, trials=1, workers=1, extra="pruner: none"))
+    root = tmp_path / "root"
+    run = root / "trials" / "trial-0000"
+    run.mkdir(parents=True)
+    # the trial job waits on its run folder's lock (no CPU burnt) until this test lets go
+    lock = open(run / ".lock", "w")
+    fcntl.flock(lock, fcntl.LOCK_EX)
+    threading.Timer(100, lock.close).start()
+    t0 = time.time()
+    run_search(spec, root, load_profile("local"), poll_s=0.5, timeout_s=400, log=lambda *_: None)
+    assert time.time() - t0 > 100
+    study = load_study(root)
+    assert [t.state.name for t in study.trials] == ["COMPLETE"]
+    logs = "".join(p.read_text(errors="replace") for p in (root / "submitit").rglob("*.err"))
+    assert "timed-out" not in logs and "timed out" not in logs

@@ -47,7 +47,16 @@ def make_executor(profile, folder: Path):
         ex = submitit.AutoExecutor(folder=str(folder), cluster="slurm")
         ex.update_parameters(**executor_params(profile.resources("train"), "thaw-search", []))
         return ex
-    return submitit.LocalExecutor(folder=str(folder))
+    ex = submitit.LocalExecutor(folder=str(folder))
+    # LocalExecutor's own limit is 2 minutes (USR2 at 90 s, then a requeue that starts the trial over):
+    # a trial gets the profile's train time, as the sweep runner gives its stages
+    ex.update_parameters(timeout_min=local_timeout_min(profile))
+    return ex
+
+
+def local_timeout_min(profile) -> int:
+    """The wall-clock limit (minutes) of one trial on the local backend: the profile's train stage."""
+    return int(profile.resources("train").get("time_min", 60))
 
 
 def open_study(spec: SearchSpec, root: Path):
