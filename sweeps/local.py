@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from harness.errors import ThawError
 from harness.io import atomic_write_json
 from harness.results import read_json
 from sweeps.graph import job_log_folder, sweep_paths, tidy_log_folder
@@ -27,6 +28,8 @@ from sweeps.stages import StageCall
 from sweeps.state import local_job_alive, node_states, pid_alive, process_started, runner_state_path
 
 POLL_S = 0.2
+# how long `launch` watches a new runner for a start-up failure (a missing extra, a broken install)
+FIRST_JOB_WAIT_S = 60.0
 
 
 def start_runner(root: str | Path, sweep: str) -> int | None:
@@ -45,7 +48,27 @@ def start_runner(root: str | Path, sweep: str) -> int | None:
     # claim the sweep for the new runner now, so a launch right after this one sees it alive
     state = read_json(rpath) if rpath.is_file() else {"jobs": {}}
     atomic_write_json(rpath, {**state, "pid": proc.pid})
+    wait_first_job(proc, rpath, p["logs"] / "runner.log")
     return proc.pid
+
+
+def wait_first_job(proc: subprocess.Popen, rpath: Path, log: Path, wait_s: float = FIRST_JOB_WAIT_S) -> None:
+    """Return once the new runner has started a job, exited cleanly, or outlived `wait_s`; a runner
+    that died first is a failed launch, reported with its log's last line (a sweep that reports
+    itself submitted while nothing will ever run is worse than an error)."""
+    t0 = time.time()
+    while time.time() - t0 < wait_s:
+        code = proc.poll()
+        if code is not None:
+            if code != 0:
+                lines = [x for x in log.read_text(errors="replace").splitlines() if x.strip()] if log.is_file() else []
+                last = lines[-1].strip() if lines else "(empty log)"
+                raise ThawError(f"the local runner exited with code {code} before its first job: {last} "
+                                f"(log: {log})")
+            return
+        if rpath.is_file() and any(float(r.get("started", 0)) >= t0 - 1 for r in read_json(rpath).get("jobs", {}).values()):
+            return
+        time.sleep(POLL_S)
 
 
 def run(root: str | Path, sweep: str) -> int:
@@ -156,5 +179,18 @@ def cancel(manifest: dict[str, Any], root: str | Path, wait_s: float = 10.0) -> 
     return [f"{key} (pid {state['jobs'][key]['job_id']})" for key in sorted(victims)]
 
 
+def main(argv: list[str]) -> int:
+    try:
+        return run(argv[0], argv[1])
+    except ModuleNotFoundError as exc:
+        from harness.cli.extras import missing_extra
+
+        line = missing_extra(exc)
+        if line is None:
+            raise
+        print(f"thaw sweep runner: error: {line}", file=sys.stderr, flush=True)  # the log's last line
+        return 2
+
+
 if __name__ == "__main__":
-    sys.exit(run(sys.argv[1], sys.argv[2]))
+    sys.exit(main(sys.argv[1:]))

@@ -13,6 +13,7 @@ import os
 import sys
 from importlib.metadata import entry_points
 
+from harness.cli.extras import missing_extra
 from harness.errors import ThawError
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # weights come from local folders only
@@ -33,7 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             register = entry.load()
         except ImportError as exc:  # one broken or missing package must not take every verb down
-            print(f"thaw: warning: verbs of '{entry.name}' unavailable ({exc})", file=sys.stderr)
+            hint = missing_extra(exc) if isinstance(exc, ModuleNotFoundError) else None
+            print(f"thaw: warning: verbs of '{entry.name}' unavailable ({hint or exc})", file=sys.stderr)
             continue
         register(verbs)
     return parser
@@ -70,6 +72,13 @@ def main(argv: list[str] | None = None) -> int:
         if exc.filename is None:
             raise
         print(f"thaw: error: '{exc.filename}': {exc.strerror.lower()}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:
+        # a bare install running a verb whose extra is absent: the install line, not a traceback
+        line = missing_extra(exc, getattr(args, "verb", None))
+        if line is None:
+            raise
+        print(f"thaw: error: {line}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # `thaw ... | head` closed the pipe: stop writing, quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

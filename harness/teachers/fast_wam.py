@@ -49,7 +49,9 @@ class FastWAMTeacher(Teacher):
         try:
             from diffusers import AutoencoderKLWan, WanTransformer3DModel
         except ImportError:
-            raise ThawError("the fast-wam teacher needs diffusers: pip install -e '.[teachers]'") from None
+            from harness.cli.extras import install_line
+
+            raise ThawError(f"the fast-wam teacher needs diffusers: {install_line('teachers')}") from None
         folder = Path(folder).expanduser()
         for sub in ("transformer", "vae"):
             if not (folder / sub / "config.json").is_file():
