@@ -65,3 +65,31 @@ def test_openpi_client_and_broker_get_the_harness_clients_actions(tmp_path):
         proc.terminate()
         log = proc.communicate(timeout=60)[0]
     assert "left without a close frame" in log and "Traceback" not in log, log
+
+
+@pytest.mark.parametrize("resize", [True, False])
+def test_openpis_libero_example_loop_at_its_defaults(tmp_path, resize):
+    """openpi's LIBERO example at its defaults (224-pixel images, replan every 5) against a 64-pixel
+    policy with an 8-action chunk: every call answered (resized as openpi's policies resize), each
+    episode runs to its step limit; with --no-resize the example's caught error names the size."""
+    python = compat_python("openpi")
+    assert thaw(["init", "--preset", "libero-tiny", "--out", str(tmp_path / "policy"), "align.weight=0"]) == 0
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "serve", str(tmp_path / "policy"), "--port",
+                             str(port), *([] if resize else ["--no-resize"])],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        _wait_healthy(port, proc)
+        out = run_script(python, "openpi_libero_loop.py", str(port), "2")
+    finally:
+        proc.terminate()
+        log = proc.communicate(timeout=60)[0]
+    assert out["markers"] == [{"type": "episode_start", "ok": True}] * 2
+    assert out["meta"] == {"chunk": 8, "image_size": 64, "replan_steps_max": 8,
+                           "image_resize": "resize_with_pad" if resize else None}
+    if resize:
+        assert out["caught"] == [] and out["steps"] == [230, 230] and out["calls"] == 2 * 44, out
+    else:
+        assert len(out["caught"]) == 2 and out["calls"] == 0
+        assert "224x224, the policy takes 64x64" in out["caught"][0] and "--args.resize-size 64" in out["caught"][0]
+    assert "Traceback" not in log, log

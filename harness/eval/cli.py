@@ -93,10 +93,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     with no_collections(then_freeze=True):
         runner = PolicyRunner(resolve_checkpoint(args.checkpoint), resolve_device(args.device))
     server = PolicyServer(runner, args.host, args.port, seed=args.seed, max_batch=args.max_batch,
-                          max_wait_ms=args.max_wait_ms)
+                          max_wait_ms=args.max_wait_ms, resize_images=not args.no_resize)
     meta = runner.metadata()
     print(f"serving {args.checkpoint} on ws://{args.host}:{args.port} (chunk {meta['chunk']}, action_dim "
-          f"{meta['action_dim']}, views {', '.join(meta['views'])}); health: http://{args.host}:{args.port}/healthz",
+          f"{meta['action_dim']}, views {', '.join(meta['views'])}, image {meta['image_size']}, replan every 1 to "
+          f"{meta['chunk']} steps); health: http://{args.host}:{args.port}/healthz",
           flush=True)
     server.serve_forever()
     return 0
@@ -167,6 +168,9 @@ def register(verbs) -> None:
                    help="concurrent clients' requests answered in one forward, at most this many (1: one at a time)")
     p.add_argument("--max-wait-ms", type=float, default=0.0,
                    help="wait this long for more requests to join a batch (0: only those already waiting)")
+    p.add_argument("--no-resize", action="store_true",
+                   help="refuse openpi observations whose images are not the served size (default: resize with "
+                        "padding, as openpi's policies do)")
     p.set_defaults(func=cmd_serve)
 
     p = bench.add_parser("eval", help="evaluation episodes/minute against the number of env workers")

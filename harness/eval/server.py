@@ -30,7 +30,8 @@ maps both ways (harness.eval.wire). A bare observation may use the harness's key
 openpi's LIBERO example client, mapped by OPENPI_KEYS: `observation/image` is the policy's first
 view, `observation/wrist_image` its "wrist" view, `observation/images/<view>` any view,
 `observation/state` the state and `prompt` the instruction. Images must already be the served
-size (`image_size` in the metadata; openpi's example resizes with `--resize-size`).
+size or are resized with padding to it, as openpi's policies do (harness.eval.openpi_compat; off
+with `--no-resize`); `replan_steps_max` in the metadata is the longest replan interval the chunk allows.
 A client that leaves without a close frame (openpi's never sends one) ends its connection normally.
 """
 
@@ -46,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from harness.errors import ThawError
+from harness.eval import openpi_compat
 from harness.eval.episodes import stable_seed
 from harness.eval.fingerprint import device_fingerprint
 from harness.eval.wire import PROTOCOL, pack, unpack
@@ -87,7 +89,7 @@ def _array(value: Any, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
 
 class PolicyServer:
     def __init__(self, runner, host: str = "127.0.0.1", port: int = 8000, seed: int = 0, metadata: dict | None = None,
-                 max_batch: int = 16, max_wait_ms: float = 0.0):
+                 max_batch: int = 16, max_wait_ms: float = 0.0, resize_images: bool = True):
         if max_batch < 1 or not 0 <= max_wait_ms < 10_000:
             raise ThawError(f"the server's max_batch must be >= 1 and max_wait_ms in [0, 10000), got {max_batch} "
                             f"and {max_wait_ms}")
@@ -97,6 +99,9 @@ class PolicyServer:
         # another environment cannot see but its records need (analysis.replicates)
         self.metadata = {"type": "metadata", "protocol": PROTOCOL, **runner.metadata(),
                          "device": device_fingerprint(getattr(runner, "device", "cpu")), **(metadata or {})}
+        self.resize_images = bool(resize_images)  # openpi observations of another size (openpi_compat)
+        if "chunk" in self.metadata:
+            self.metadata.update(openpi_compat.metadata(self.metadata["chunk"], self.resize_images))
         self.requests = 0
         self.drawn = 0  # noise seeds drawn for requests that brought none
         self.batch_sizes: dict[int, int] = {}
@@ -111,7 +116,10 @@ class PolicyServer:
     def bare_observation(self, obs: dict) -> dict:
         """A bare observation (openpi's convention) as the harness's {images, state, instruction}."""
         if {"images", "state", "instruction"} <= set(obs):
-            return {k: obs[k] for k in ("images", "state", "instruction")}
+            given = {k: obs[k] for k in ("images", "state", "instruction")}
+            if isinstance(given["images"], dict):
+                given["images"] = openpi_compat.fit_images(given["images"], self.runner.image_size, self.resize_images)
+            return given
         views = list(self.runner.views)
         out: dict[str, Any] = {"images": {}}
         for key, value in obs.items():
@@ -128,6 +136,7 @@ class PolicyServer:
             raise ValueError(f"observation lacks {', '.join(missing)}: send images/state/instruction, or openpi's "
                              f"keys {', '.join(OPENPI_KEYS)} (and observation/images/<view>); policy views: "
                              f"{', '.join(views)}")
+        out["images"] = openpi_compat.fit_images(out["images"], self.runner.image_size, self.resize_images)
         return out
 
     def _request(self, msg: dict) -> dict:
@@ -216,6 +225,8 @@ class PolicyServer:
                     "largest_batch": max(self.batch_sizes, default=0)}
         if kind == "metadata":
             return self.metadata
+        if kind in openpi_compat.CONTROL_TYPES:  # episode markers: nothing to reset in a stateless policy
+            return openpi_compat.control_reply(kind)
         if kind != "infer":
             return {"type": "error", "message": f"unknown message type '{kind}' (infer | health | metadata)"}
         t0 = time.perf_counter()
