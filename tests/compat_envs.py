@@ -31,6 +31,11 @@ ENVS = {
     "lerobot": ([*_torch_pair(), "torchcodec==1.0.0", "lerobot-dataset==0.4.4"],
                 "from ledataset.datasets.lerobot_dataset import LeRobotDataset; import torchcodec.decoders"),
     "optuna-dashboard": (["optuna-dashboard==0.21.0"], "import optuna_dashboard"),
+    # vla-eval's own connection client, episode runner and result collector (the benchmarks' side)
+    "vla-eval": (["vla-eval==0.8.0"], "from vla_eval.connection import Connection; import vla_eval.results.collector"),
+    # the whole LeRobot (its trainer and dataset tools), as `pip install lerobot` gives it: pip resolves a
+    # CUDA torch 2.10 with its nvidia-* wheels, about 8 GB; the first build takes about 20 minutes
+    "lerobot-train": (["lerobot==0.4.4"], "import lerobot.scripts.lerobot_train, lerobot.scripts.lerobot_edit_dataset"),
 }
 
 

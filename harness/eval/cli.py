@@ -92,14 +92,30 @@ def cmd_serve(args: argparse.Namespace) -> int:
     # the policy and the modules: out of the collector's walks for as long as this process serves
     with no_collections(then_freeze=True):
         runner = PolicyRunner(resolve_checkpoint(args.checkpoint), resolve_device(args.device))
-    server = PolicyServer(runner, args.host, args.port, seed=args.seed, max_batch=args.max_batch,
-                          max_wait_ms=args.max_wait_ms, resize_images=not args.no_resize)
+    kind, extra = PolicyServer, {}
+    if args.protocol == "vla-eval":  # vla-eval's benchmark clients: one action per observation
+        from harness.eval.vla_eval_server import VlaEvalServer
+
+        kind, extra = VlaEvalServer, {"replan_steps": args.replan_steps}
+    elif args.replan_steps is not None:
+        raise ThawError("--replan-steps applies to --protocol vla-eval (thaw's clients receive the whole chunk)")
+    server = kind(runner, args.host, args.port, seed=args.seed, max_batch=args.max_batch,
+                  max_wait_ms=args.max_wait_ms, resize_images=not args.no_resize, **extra)
     meta = runner.metadata()
     print(f"serving {args.checkpoint} on ws://{args.host}:{args.port} (chunk {meta['chunk']}, action_dim "
           f"{meta['action_dim']}, views {', '.join(meta['views'])}, image {meta['image_size']}, replan every 1 to "
           f"{meta['chunk']} steps); health: http://{args.host}:{args.port}/healthz",
           flush=True)
     server.serve_forever()
+    return 0
+
+
+def cmd_vla_eval_import(args: argparse.Namespace) -> int:
+    from harness.eval.vla_eval_results import import_results
+
+    rec = import_results(args.files, args.results, args.run_id, args.checkpoint_id, args.device_slot)
+    print(f"{rec.run_id}: {rec.benchmark}, checkpoint {rec.checkpoint_id}, seed {rec.eval_seed}, slot "
+          f"{rec.device_slot}{'' if rec.complete else ' (partial)'} -> {args.results}")
     return 0
 
 
@@ -171,7 +187,23 @@ def register(verbs) -> None:
     p.add_argument("--no-resize", action="store_true",
                    help="refuse openpi observations whose images are not the served size (default: resize with "
                         "padding, as openpi's policies do)")
+    p.add_argument("--protocol", choices=("thaw", "vla-eval"), default="thaw",
+                   help="thaw: the openpi/StarVLA convention (chunks); vla-eval: vla-eval's benchmark protocol "
+                        "(one action per observation)")
+    p.add_argument("--replan-steps", type=positive_int, default=None,
+                   help="vla-eval: actions of each chunk executed before the next inference (default: the chunk)")
     p.set_defaults(func=cmd_serve)
+
+    p = verbs.add_parser("vla-eval", help="vla-eval's results into the results store (serve for it: "
+                                          "`thaw serve CKPT --protocol vla-eval`)")
+    sub = p.add_subparsers(dest="vla_eval_verb", required=True, metavar="VERB")
+    q = sub.add_parser("import", help="one evaluation's vla-eval result files (its shards) -> one eval record")
+    q.add_argument("files", nargs="+", help="vla-eval result JSON files of one benchmark and seed")
+    q.add_argument("--results", default="results", help="results store (default: results)")
+    q.add_argument("--run-id", help="default: vla-eval-<benchmark>-<checkpoint>-seed<seed>-<device>")
+    q.add_argument("--checkpoint-id", help="default: the served checkpoint in the result's server_info")
+    q.add_argument("--device-slot", help="default: the serving GPU (or CPU) in the result's server_info")
+    q.set_defaults(func=cmd_vla_eval_import)
 
     p = bench.add_parser("eval", help="evaluation episodes/minute against the number of env workers")
     p.add_argument("checkpoint")
