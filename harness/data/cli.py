@@ -70,6 +70,18 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stats(args: argparse.Namespace) -> int:
+    from harness.data.upgrade import upgrade_stats
+
+    out = upgrade_stats(args.dataset)
+    print(f"{args.dataset}: statistics of {len(out['features'])} features over {out['episodes']} episodes written "
+          f"(meta/episodes stats/* columns, meta/stats.json)")
+    if out["fingerprint_before"] != out["fingerprint_after"]:
+        print(f"dataset fingerprint {out['fingerprint_before']} -> {out['fingerprint_after']}: teacher caches built "
+              f"on the old one must be rebuilt (`thaw cache build`)")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from harness.data.bench import demos_per_minute, env_steps_per_second, format_demos, physical_limits
     from harness.data.generate import GenerateSpec
@@ -125,6 +137,11 @@ def register(verbs) -> None:
     p = sub.add_parser("info", help="print a dataset's version, size, cameras, dims and tasks")
     p.add_argument("dataset", help="LeRobot dataset folder")
     p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("stats", help="add LeRobot's per-episode and camera statistics to a v3.0 dataset, in place "
+                                     "(what lerobot-train and lerobot-edit-dataset read)")
+    p.add_argument("dataset", help="LeRobot v3.0 dataset folder")
+    p.set_defaults(func=cmd_stats)
 
     p = sub.add_parser("bench", help="print env steps/s, demos/min per worker count and their physical limit")
     add_config_args(p)

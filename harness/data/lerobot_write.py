@@ -4,8 +4,9 @@ Layout (what `lerobot` 0.4 reads):
     meta/info.json                     version, fps, features, path templates, totals
     meta/tasks.parquet                 task (instruction text) <-> task_index
     meta/episodes/chunk-000/file-000.parquet   one row per episode: length, tasks, where its
-                                       rows and video segments live (from/to timestamps)
-    meta/stats.json                    normalisation stats per feature
+                                       rows and video segments live (from/to timestamps), and its
+                                       stats/<feature>/<stat> columns (LeRobot's tools read them)
+    meta/stats.json                    stats of every feature, cameras included (harness.data.lerobot_stats)
     data/chunk-000/file-000.parquet    frames of many episodes, rotated by size
     videos/<key>/chunk-000/file-000.mp4  that camera's frames of many episodes, concatenated
 Cameras go to mp4 (`storage="video"`) or as PNG bytes inside the parquet (`storage="image"`).
@@ -23,6 +24,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
+from harness.data import lerobot_stats
 from harness.data.episode import Episode
 from harness.data.stats import compute_stats
 from harness.data.video import CODECS, VideoWriter
@@ -66,6 +68,17 @@ def write_tasks(path: Path, tasks: dict[str, int]) -> None:
     frame.to_parquet(path)
 
 
+def dataset_stats(ep_stats: list[dict], state: np.ndarray | None, action: np.ndarray | None) -> dict:
+    """meta/stats.json: every feature combined from its episodes as LeRobot combines them; state and
+    action keep the exact statistics the harness normalises with (mean/std/min/max/q01/q99 over
+    all frames) beside the histogram quantiles q10/q50/q90."""
+    out = lerobot_stats.to_json(lerobot_stats.aggregate(ep_stats))
+    for key, values in (("observation.state", state), ("action", action)):
+        if values is not None and key in out:
+            out[key].update(compute_stats(values))
+    return out
+
+
 def write_lerobot_v3(root: str | Path, episodes: Iterable[Episode], fps: int, robot_type: str = "panda",
                      state_names: tuple[str, ...] | None = None, action_names: tuple[str, ...] | None = None,
                      storage: str = "video", codec: str = "libx264rgb", data_file_mb: float = 100.0,
@@ -81,7 +94,7 @@ def write_lerobot_v3(root: str | Path, episodes: Iterable[Episode], fps: int, ro
     root = Path(root)
     tasks: dict[str, int] = {}
     ep_rows: list[dict] = []
-    states, actions = [], []
+    states, actions, ep_stats = [], [], []
     data_pos, video_pos = _Rotating(data_file_mb), _Rotating(video_file_mb)
     data_writer: pq.ParquetWriter | None = None
     videos: dict[str, VideoWriter] = {}
@@ -128,6 +141,12 @@ def write_lerobot_v3(root: str | Path, episodes: Iterable[Episode], fps: int, ro
             data_writer = pq.ParquetWriter(path, table.schema)
         data_writer.write_table(table)
         row["meta/episodes/chunk_index"], row["meta/episodes/file_index"] = 0, 0
+        stats = lerobot_stats.episode_stats(
+            {"observation.state": ep.state, "action": ep.action,
+             **{k: columns[k].to_numpy() for k in lerobot_stats.SCALAR_FEATURES}},
+            {IMAGE_KEY.format(cam): ep.images[cam] for cam in cams})
+        row.update(lerobot_stats.episode_columns(stats))
+        ep_stats.append(stats)
         ep_rows.append(row)
         states.append(ep.state)
         actions.append(ep.action)
@@ -176,7 +195,7 @@ def write_lerobot_v3(root: str | Path, episodes: Iterable[Episode], fps: int, ro
     (meta / "episodes/chunk-000").mkdir(parents=True, exist_ok=True)
     write_tasks(meta / "tasks.parquet", tasks)
     pq.write_table(pa.Table.from_pylist(ep_rows), meta / "episodes/chunk-000/file-000.parquet")
-    write_json(meta / "stats.json", {"observation.state": compute_stats(state), "action": compute_stats(action)})
+    write_json(meta / "stats.json", dataset_stats(ep_stats, state, action))
     info = {
         "codebase_version": "v3.0",
         "robot_type": robot_type,
