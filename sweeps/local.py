@@ -53,9 +53,11 @@ def start_runner(root: str | Path, sweep: str) -> int | None:
 
 
 def wait_first_job(proc: subprocess.Popen, rpath: Path, log: Path, wait_s: float = FIRST_JOB_WAIT_S) -> None:
-    """Return once the new runner has started a job, exited cleanly, or outlived `wait_s`; a runner
-    that died first is a failed launch, reported with its log's last line (a sweep that reports
-    itself submitted while nothing will ever run is worse than an error)."""
+    """Return once the new runner is past its start-up (imports done, the sweep opened: it records
+    runner_started), has exited cleanly, or has outlived `wait_s`; a runner that died first is a
+    failed launch, reported with its log's last line (a sweep that reports itself submitted while
+    nothing will ever run is worse than an error). Failures of the jobs it then starts are the jobs'
+    records (`thaw sweep status`)."""
     t0 = time.time()
     while time.time() - t0 < wait_s:
         code = proc.poll()
@@ -66,7 +68,7 @@ def wait_first_job(proc: subprocess.Popen, rpath: Path, log: Path, wait_s: float
                 raise ThawError(f"the local runner exited with code {code} before its first job: {last} "
                                 f"(log: {log})")
             return
-        if rpath.is_file() and any(float(r.get("started", 0)) >= t0 - 1 for r in read_json(rpath).get("jobs", {}).values()):
+        if rpath.is_file() and float(read_json(rpath).get("runner_started") or 0) >= t0 - 1:
             return
         time.sleep(POLL_S)
 
@@ -81,6 +83,7 @@ def run(root: str | Path, sweep: str) -> int:
     if pid_alive(state.get("pid")) and state.get("pid") != os.getpid():
         return 0  # another runner is alive: it owns the sweep
     state["pid"] = os.getpid()
+    state["runner_started"] = time.time()  # past its imports: what `launch` waits for (wait_first_job)
     atomic_write_json(rpath, state)
     logs = job_log_folder(root, sweep)
     ex = submitit.LocalExecutor(folder=str(logs))

@@ -35,7 +35,10 @@ def _history(folder: Path, key: str) -> list[dict]:
     while True:
         cmd = [sys.executable, "-m", "wandb", "leet", "history", str(folder), "--keys", key, "--limit", "1000"]
         out = subprocess.run([*cmd, *(["--after", cursor] if cursor else [])], capture_output=True, text=True,
-                             timeout=120, check=True)
+                             timeout=120)
+        if out.returncode != 0 and not rows:
+            return None  # a record wandb cannot read (killed before it wrote one): a sync uploads nothing of it
+        assert out.returncode == 0, out.stderr[-2000:]
         page = json.loads(out.stdout)
         rows += page["rows"]
         cursor = page.get("next_cursor") if page.get("has_more") else None
@@ -62,10 +65,12 @@ def test_killed_and_resumed_offline_run_holds_every_step_once(tmp_path):
     run_id = (run / "wandb_id.txt").read_text().strip()
     folders = sorted((run / "wandb").glob(f"offline-run-*-{run_id}"))
     assert len(folders) == 2
-    steps = [r["_step"] for f in folders for r in _history(f, "loss")]
+    histories = [_history(f, "loss") for f in folders]
+    assert histories[-1] is not None  # the resumed process's record is whole
+    steps = [r["_step"] for h in histories if h for r in h]
     assert sorted(steps) == list(range(24)), steps  # none twice, none missing
     assert f"wandb run {run_id} resumed (offline)" in err and f"wandb sync --id {run_id}" in err, err
     logged = {r["step"]: r["loss"] for r in map(json.loads, metrics.read_text().splitlines()) if "loss" in r}
-    for f in folders:
-        for r in _history(f, "loss"):
+    for h in histories:
+        for r in h or []:
             assert r["loss"] == pytest.approx(logged[r["_step"]], rel=1e-6)
