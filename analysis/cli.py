@@ -131,7 +131,9 @@ def register(verbs) -> None:
     p.add_argument("--alpha", type=open_unit, default=0.05, help="two-sided significance level")
     p.add_argument("--where", action="append", default=[], metavar="FILTER", help="run filter, e.g. benchmark=libero")
     p.add_argument("--compare", nargs=2, metavar=("A", "B"),
-                   help="instead: paired bootstrap CI of checkpoint B minus A on the episodes both saw")
+                   help="instead: paired CIs of B minus A on the episodes both saw; A and B are checkpoint ids, or "
+                        "run filters (align.weight=0,tag.study=main) selecting one checkpoint per training seed, "
+                        "which adds the method interval over training seeds")
     p.set_defaults(func=cmd_variance)
 
     trials = verbs.add_parser("trials", help="record and summarize real-robot trials (Table III)")

@@ -111,35 +111,54 @@ def select(res: Results, group: Group) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def _paired_frame(evals: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
-    """Episodes keyed so runs pair across groups: the training seed joins the eval seed."""
+    """Episodes keyed so runs pair across groups: `train_seed` beside the eval seed and slot."""
     cols = [c for c in ("run_id", "train.seed", "eval_seed", "device_slot") if c in evals.columns]
     ep = episodes.drop(columns=[c for c in ("eval_seed", "device_slot") if c in episodes.columns]).merge(
         evals[cols], on="run_id")
-    seed = ep["train.seed"].astype(str) + "/" if "train.seed" in ep else ""
-    ep["eval_seed"] = seed + ep["eval_seed"].astype(str)
+    ep["train_seed"] = ep["train.seed"].astype(str) if "train.seed" in ep else "0"
     return ep
 
 
+def _checkpoints_frame(ep: pd.DataFrame) -> pd.DataFrame:
+    # episode-only pairing: the training seed joins the eval seed, so seed s of A meets seed s of B
+    return ep.assign(eval_seed=ep["train_seed"] + "/" + ep["eval_seed"].astype(str))
+
+
 def comparison(res: Results, base: Group, other: Group, confidence: float = 0.95) -> dict:
-    """Paired bootstrap of `other - base`, and what gain this many episodes could resolve."""
+    """Paired CI of `other - base`, and what gain this many episodes could resolve.
+
+    With two or more training seeds shared by both groups the verdict follows the method interval
+    (training seeds, then matched episodes: stats.method_bootstrap), and the episode-only interval
+    is stated beside it as being about these checkpoints; with one seed only the latter exists."""
     ea, pa = select(res, base)
     eb, pb = select(res, other)
     if pa.empty or pb.empty:
         return {"label": other.label, "resolved": None, "text": f"{other.label}: no episodes to compare"}
-    d = stats.paired_bootstrap(_paired_frame(ea, pa), _paired_frame(eb, pb), confidence=confidence)
+    fa, fb = _paired_frame(ea, pa), _paired_frame(eb, pb)
+    ck = stats.paired_bootstrap(_checkpoints_frame(fa), _checkpoints_frame(fb), confidence=confidence)
+    seeds = set(fa["train_seed"]) & set(fb["train_seed"])
+    d = stats.method_bootstrap(fa, fb, confidence=confidence) if len(seeds) >= 2 else ck
     p = float(pa["success"].mean())
     resolvable = stats.smallest_gain_episodes(min(max(p, 0.01), 0.99), d.episodes)  # points, NaN if none
     resolved = d.low > 0 or d.high < 0
     verdict = ("resolved: " + ("better" if d.low > 0 else "worse") if resolved else
                "not resolved: the interval includes 0")
-    text = (f"{other.label} − {base.label}: {d.diff:+.1f} points, {int(confidence * 100)}% paired bootstrap CI "
-            f"[{d.low:+.1f}, {d.high:+.1f}] over {d.episodes} matched episodes in {d.pairs} (seed, device) runs "
-            f"and {d.tasks} tasks; {verdict}. " + (
+    pct = int(confidence * 100)
+    if d.seeds > 1:
+        interval = (f"{pct}% method CI [{d.low:+.1f}, {d.high:+.1f}] over {d.seeds} training seeds (resampled, then "
+                    f"matched episodes within them); for these checkpoints alone the paired CI is "
+                    f"[{ck.low:+.1f}, {ck.high:+.1f}]")
+    else:
+        interval = (f"{pct}% paired bootstrap CI [{d.low:+.1f}, {d.high:+.1f}] (these checkpoints: one training "
+                    "seed, so nothing about retraining)")
+    text = (f"{other.label} − {base.label}: {d.diff:+.1f} points, {interval}; {d.episodes} matched episodes from "
+            f"{d.scenes} distinct scenes in {d.pairs} runs and {d.tasks} tasks; {verdict}. " + (
                 f"With this many episodes the smallest gain a two-proportion test resolves at 80% power is "
                 f"about {resolvable:.1f} points." if resolvable == resolvable else
                 "At this base rate no gain is resolvable with this many episodes."))
     return {"label": other.label, "diff": d.diff, "low": d.low, "high": d.high, "half_width": (d.high - d.low) / 2,
-            "episodes": d.episodes, "tasks": d.tasks, "resolvable": resolvable, "resolved": resolved, "text": text}
+            "episodes": d.episodes, "scenes": d.scenes, "seeds": d.seeds, "tasks": d.tasks, "level": d.level,
+            "checkpoints": (ck.low, ck.high), "resolvable": resolvable, "resolved": resolved, "text": text}
 
 
 def recipe_report(res: Results, groups: list[Group], title: str, stage_times: list[tuple[str, float]] = (),

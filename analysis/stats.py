@@ -1,4 +1,4 @@
-"""Statistics for evaluation claims: paired bootstrap, seed/device variance, power.
+"""Statistics for evaluation claims: paired and hierarchical bootstrap, variance components, power.
 
 All rates are in percent points unless a name says otherwise (p: a proportion in [0, 1]).
 Normal quantiles come from the standard library, so this needs numpy only.
@@ -13,6 +13,7 @@ from statistics import NormalDist
 import numpy as np
 import pandas as pd
 
+from analysis import bootstrap
 from harness.errors import ThawError
 
 _Z = NormalDist()
@@ -31,22 +32,23 @@ class PairedDiff:
     high: float
     se: float  # bootstrap standard error
     confidence: float
-    pairs: int  # matched (eval seed, device slot) runs
+    pairs: int  # matched (eval seed, device slot) runs (per training seed, summed over seeds)
     tasks: int
     episodes: int  # matched episode pairs
+    scenes: int = 0  # distinct initial states (task, episode) the pairs were played from
+    seeds: int = 1  # training seeds resampled (1: the interval is about these checkpoints)
+    exact: bool = True  # the exact bootstrap distribution (False: drawn, analysis.bootstrap.DRAWS)
+
+    @property
+    def level(self) -> str:
+        return "method" if self.seeds > 1 else "these checkpoints"
 
 
-def paired_bootstrap(a: pd.DataFrame, b: pd.DataFrame, n_boot: int = 2000, confidence: float = 0.95,
-                     seed: int = 0) -> PairedDiff:
-    """CI of checkpoint B minus A evaluated on the same seeds and devices.
+KEYS = ["eval_seed", "device_slot", "task", "episode"]
 
-    `a` and `b`: episode rows with eval_seed, device_slot, task, episode, success. Episodes are
-    matched on (eval_seed, device_slot, task, episode): the same seed gives both checkpoints the
-    same initial states, which is what makes the difference paired. Matched episode pairs are
-    resampled within each task (stratified), so every bootstrap draw keeps the task mix, and the
-    statistic is the mean over tasks of the per-task difference (the paper's aggregation).
-    """
-    keys = ["eval_seed", "device_slot", "task", "episode"]
+
+def matched(a: pd.DataFrame, b: pd.DataFrame, keys: list[str] = KEYS) -> pd.DataFrame:
+    """Episode pairs of A and B on the same keys: success_a, success_b, and the keys."""
     for name, frame in (("A", a), ("B", b)):
         missing = [k for k in (*keys, "success") if k not in frame.columns]
         if missing:
@@ -55,23 +57,64 @@ def paired_bootstrap(a: pd.DataFrame, b: pd.DataFrame, n_boot: int = 2000, confi
     if m.empty:
         raise ThawError("paired bootstrap: the two checkpoints share no (seed, device, task, episode); "
                         "evaluate both under the same protocol")
-    d = m["success_b"].astype(float).to_numpy() - m["success_a"].astype(float).to_numpy()
-    codes, _ = pd.factorize(m["task"])
-    rng = np.random.default_rng(seed)
-    boots = np.zeros(n_boot)
-    point = 0.0
-    tasks = codes.max() + 1
-    for t in range(tasks):
-        dt = d[codes == t]
-        point += dt.mean()
-        idx = rng.integers(0, dt.size, size=(n_boot, dt.size))
-        boots += dt[idx].mean(axis=1)
-    boots *= 100.0 / tasks
-    alpha = 1 - confidence
-    lo, hi = np.quantile(boots, [alpha / 2, 1 - alpha / 2])
+    return m
+
+
+def _task_strata(m: pd.DataFrame) -> list[bootstrap.Stratum]:
+    d = m["success_b"].astype(int).to_numpy() - m["success_a"].astype(int).to_numpy()
+    codes, _ = pd.factorize(m["task"], sort=True)
+    return [bootstrap.strata(d[codes == t]) for t in range(codes.max() + 1)]
+
+
+def scenes(frame: pd.DataFrame) -> int:
+    """Distinct initial states: they depend on (suite, task, episode) alone, never on the eval
+    seed or the device (harness.eval.episodes), so that many scenes stand behind the episodes."""
+    cols = [c for c in ("suite", "task", "episode") if c in frame.columns]
+    return int(frame[cols].drop_duplicates().shape[0]) if cols else 0
+
+
+def paired_bootstrap(a: pd.DataFrame, b: pd.DataFrame, n_boot: int = bootstrap.DRAWS, confidence: float = 0.95,
+                     seed: int = 0) -> PairedDiff:
+    """CI of checkpoint B minus A evaluated on the same seeds and devices ("these checkpoints").
+
+    `a` and `b`: episode rows with eval_seed, device_slot, task, episode, success. Episodes are
+    matched on (eval_seed, device_slot, task, episode): the same seed gives both checkpoints the
+    same initial states, which is what makes the difference paired. Matched episode pairs are
+    resampled within each task (stratified), so every bootstrap draw keeps the task mix, and the
+    statistic is the mean over tasks of the per-task difference (the paper's aggregation). The
+    bootstrap distribution is exact (analysis.bootstrap); `n_boot` and `seed` only matter where
+    it has to be drawn.
+    """
+    m = matched(a, b)
+    st = _task_strata(m)
+    dist = bootstrap.distribution([st], draws=n_boot, seed=seed)
+    lo, hi = dist.quantiles(confidence)
     pairs = m[["eval_seed", "device_slot"]].drop_duplicates().shape[0]
-    return PairedDiff(100.0 * point / tasks, float(lo), float(hi), float(boots.std(ddof=1)), confidence,
-                      pairs, int(tasks), int(d.size))
+    return PairedDiff(100.0 * float(np.mean([s.mean for s in st])), lo, hi, dist.se, confidence, pairs, len(st),
+                      len(m), scenes=scenes(m), exact=dist.exact)
+
+
+def method_bootstrap(a: pd.DataFrame, b: pd.DataFrame, seed_col: str = "train_seed", n_boot: int = bootstrap.DRAWS,
+                     confidence: float = 0.95, seed: int = 0) -> PairedDiff:
+    """CI of method B minus method A over training seeds, then matched episodes (hierarchical).
+
+    A method's claim is about what training it again would give, so its interval resamples the
+    training seeds (with replacement; seed s of A is paired with seed s of B, the two runs one
+    seed of the study made), then the matched episode pairs within each drawn seed's tasks. The
+    statistic is the mean over seeds of each seed's paired difference. The percentile interval is
+    the expanded one (analysis.bootstrap), because a few resampled seeds understate their spread.
+    With one shared training seed this is `paired_bootstrap`: about those two checkpoints only.
+    """
+    keys = [seed_col, *KEYS]
+    m = matched(a, b, keys)
+    per_seed = [_task_strata(g) for _, g in m.groupby(seed_col, sort=True)]
+    tasks = {len(s) for s in per_seed}
+    dist = bootstrap.distribution(per_seed, draws=n_boot, seed=seed)
+    lo, hi = dist.quantiles(confidence, expand=len(per_seed))  # small-S correction (bootstrap.quantiles)
+    diff = 100.0 * float(np.mean([np.mean([s.mean for s in st]) for st in per_seed]))
+    pairs = m[[seed_col, "eval_seed", "device_slot"]].drop_duplicates().shape[0]
+    return PairedDiff(diff, lo, hi, dist.se, confidence, pairs, max(tasks), len(m), scenes=scenes(m),
+                      seeds=len(per_seed), exact=dist.exact)
 
 
 # --- variance decomposition -------------------------------------------------------------------

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import pandas as pd
+
 from analysis import stats
 from analysis.aggregate import run_scores, summarize
 from analysis.filters import mask
@@ -67,16 +69,52 @@ def variance_report(res: Results, checkpoint: str | None = None, gain: float = 3
     return "\n".join(lines)
 
 
-def compare_report(res: Results, a: str, b: str, n_boot: int = 2000, confidence: float = 0.95) -> str:
-    """Paired bootstrap of checkpoint B minus A over the episodes both saw (same seeds, devices)."""
-    evals = res.evals.set_index("run_id")[["checkpoint_id", "eval_seed", "device_slot"]]
-    eps = res.episodes.join(evals, on="run_id")
+def _arm(res: Results, spec: str) -> pd.DataFrame:
+    """The episodes of one arm: a checkpoint id, or run filters ("align.weight=0,tag.study=main")
+    that may select one checkpoint per training seed (a method)."""
+    evals = res.evals
     known = sorted(map(str, set(evals["checkpoint_id"])))
-    for ck in (a, b):
-        if ck not in known:
-            raise ThawError(f"no eval runs of checkpoint '{ck}'; checkpoints: {', '.join(known)[:300]}")
-    d = stats.paired_bootstrap(eps[eps["checkpoint_id"] == a], eps[eps["checkpoint_id"] == b], n_boot=n_boot,
-                               confidence=confidence)
-    return "".join(f"note: {n}\n" for n in res.notes) + (f"{b} - {a}: {d.diff:+.2f} points, {100 * d.confidence:.0f}% paired bootstrap CI "
-            f"[{d.low:+.2f}, {d.high:+.2f}] (se {d.se:.2f}; {d.pairs} seed x device pairs, {d.tasks} tasks, "
-            f"{d.episodes:,} matched episodes, stratified by task, {n_boot} resamples)\n")
+    if spec in known:
+        chosen = evals[evals["checkpoint_id"] == spec]
+    elif any(op in spec for op in ("=", "<", ">", " in ")):
+        chosen = evals[mask(evals, [f.strip() for f in spec.split(",") if f.strip()], what="--compare")]
+        if chosen.empty:
+            raise ThawError(f"--compare '{spec}' selects no eval runs")
+    else:
+        raise ThawError(f"no eval runs of checkpoint '{spec}' (give a checkpoint id or run filters such as "
+                        f"align.weight=0); checkpoints: {', '.join(known)[:300]}")
+    cols = ["run_id", "checkpoint_id", "eval_seed", "device_slot"]
+    seeds = chosen["train.seed"] if "train.seed" in chosen else pd.Series(0, index=chosen.index)
+    runs = chosen[cols].assign(train_seed=seeds.astype(str))
+    eps = res.episodes.drop(columns=[c for c in ("eval_seed", "device_slot") if c in res.episodes.columns])
+    return eps.merge(runs, on="run_id")
+
+
+def _checkpoint_frame(eps: pd.DataFrame) -> pd.DataFrame:
+    # episode-only pairing across several training seeds: seed s of A meets seed s of B
+    return eps.assign(eval_seed=eps["train_seed"] + "/" + eps["eval_seed"].astype(str))
+
+
+def compare_report(res: Results, a: str, b: str, confidence: float = 0.95) -> str:
+    """Paired CIs of B minus A over the episodes both saw (same seeds, devices, scenes).
+
+    Each arm is a checkpoint or a method (run filters selecting one checkpoint per training
+    seed). With two or more shared training seeds the method interval (training seeds, then
+    matched episodes) comes first, and the episode-only interval is labelled as being about these
+    checkpoints; with one seed only the latter exists, and the text says so."""
+    ea, eb = _arm(res, a), _arm(res, b)
+    pct = f"{100 * confidence:.0f}%"
+    out = [f"note: {n}" for n in res.notes]
+    shared = sorted(set(ea["train_seed"]) & set(eb["train_seed"]))
+    if len(shared) >= 2:
+        m = stats.method_bootstrap(ea, eb, confidence=confidence)
+        out.append(f"{b} - {a}: {m.diff:+.2f} points, {pct} method CI [{m.low:+.2f}, {m.high:+.2f}] (se {m.se:.2f}; "
+                   f"hierarchical bootstrap: {m.seeds} training seeds, then matched episodes within task; "
+                   f"{m.pairs} runs, {m.tasks} tasks, {m.episodes:,} matched episodes, {m.scenes:,} distinct scenes)")
+    d = stats.paired_bootstrap(_checkpoint_frame(ea), _checkpoint_frame(eb), confidence=confidence)
+    how = "exact bootstrap distribution" if d.exact else f"{stats.bootstrap.DRAWS:,} resamples"
+    label = "these checkpoints" if len(shared) >= 2 else "these checkpoints only: one training seed, no method claim"
+    out.append(f"{b} - {a}: {d.diff:+.2f} points, {pct} paired bootstrap CI [{d.low:+.2f}, {d.high:+.2f}] "
+               f"({label}; se {d.se:.2f}; {d.pairs} seed x device pairs, {d.tasks} tasks, {d.episodes:,} matched "
+               f"episodes, {d.scenes:,} distinct scenes, stratified by task, {how})")
+    return "\n".join(out) + "\n"

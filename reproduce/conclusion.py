@@ -16,8 +16,10 @@ HALF_WIDTH_TARGET = 8.0  # points: the default preset's evaluation is sized for 
 
 
 def _interval(c: dict) -> str:
-    return (f"{c['diff']:+.1f} points, 95% paired CI [{c['low']:+.1f}, {c['high']:+.1f}] (half-width "
-            f"{c['half_width']:.1f}) over {c['episodes']} matched episodes on {c['tasks']} task(s)")
+    kind = f"method CI over {c['seeds']} training seeds" if c.get("seeds", 1) > 1 else "paired CI"
+    return (f"{c['diff']:+.1f} points, 95% {kind} [{c['low']:+.1f}, {c['high']:+.1f}] (half-width "
+            f"{c['half_width']:.1f}) over {c['episodes']} matched episodes ({c['scenes']} distinct scenes) on "
+            f"{c['tasks']} task(s)")
 
 
 def _verdict(c: dict, gain: str, loss: str) -> str:

@@ -81,3 +81,37 @@ def test_distilling_without_teacher_features_is_a_clear_error():
     batch.pop("teacher_features")
     with pytest.raises(ValueError, match="no teacher_features"):
         policy(batch)
+
+
+def test_training_loss_is_action_loss_plus_lambda_times_one_minus_cosine():
+    """The loss the trainer minimizes, rebuilt from parts computed here: the same weights without a
+    projector give the action loss (same flow draws), and the alignment term is 1 - cos by hand
+    over each view's image tokens; at two lambdas the loss moves by exactly lambda times it."""
+    cfg, policy = build_policy("tiny", ["align.weight=0.5"])
+    batch = make_batch(cfg)
+    g = torch.Generator().manual_seed(3)
+    batch["flow_noise"] = torch.randn(batch["actions"].shape, generator=g)
+    batch["flow_tau"] = torch.rand(batch["actions"].shape[0], generator=g)
+    state = {k: v for k, v in policy.state_dict().items() if not k.startswith("projector")}
+    _, base = build_policy("tiny", ["align.weight=0"])
+    base.load_state_dict(state, strict=True)
+    action = base(batch)["loss"].item()
+    with torch.no_grad():
+        inputs = policy._inputs(batch["images"], batch["instruction"])
+        hidden = policy.backbone(inputs)[policy.align_layer].float()
+        masks = policy.backbone.view_masks(inputs["input_ids"])
+        terms = []
+        for b in range(hidden.shape[0]):
+            for v in range(masks.shape[1]):
+                pooled = hidden[b][masks[b, v]].mean(0)
+                p, t = policy.projector(pooled), batch["teacher_features"][b, v]
+                terms.append(1 - float(p @ t) / (float(p.norm()) * float(t.norm())))
+    align = sum(terms) / len(terms)
+    assert abs(align - 1) > 0.01  # cos is not 0, so 1 + cos (= 2 - align) would not match
+    for weight in (0.5, 2.0):
+        _, p = build_policy("tiny", [f"align.weight={weight}"])
+        p.load_state_dict(policy.state_dict(), strict=True)
+        out = p(batch)
+        assert out["action_loss"].item() == pytest.approx(action, rel=1e-5)
+        assert out["align_loss"].item() == pytest.approx(align, rel=1e-5)
+        assert out["loss"].item() == pytest.approx(action + weight * align, rel=1e-5)

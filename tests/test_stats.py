@@ -81,3 +81,162 @@ def test_wilson_known_values():
     # 0/10: (0, 0.2775), the rule-of-three-like upper bound a plain Wald interval misses
     assert wilson(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
     assert wilson(10, 10)[1] == pytest.approx(1.0)
+
+
+# --- pairing, stability and the method interval ----------------------------------------------
+
+def _correlated(n=60, tasks=3, flip=0.1, seed=0):
+    """Two arms on shared scenes: each scene has a difficulty both arms face (common random
+    numbers), and B differs from A on about `flip` of the episodes, so the arms correlate."""
+    rng = np.random.default_rng(seed)
+    rows_a, rows_b = [], []
+    for t in range(tasks):
+        u = rng.random(n)
+        a = u < 0.5
+        b = np.where(rng.random(n) < flip, ~a, a)
+        for e in range(n):
+            key = {"eval_seed": e % 2, "device_slot": "a", "task": f"t{t}", "episode": e}
+            rows_a.append({**key, "success": bool(a[e])})
+            rows_b.append({**key, "success": bool(b[e])})
+    return pd.DataFrame(rows_a), pd.DataFrame(rows_b)
+
+
+def test_identical_arms_give_a_zero_width_interval():
+    a = _episodes([0.3, 0.5, 0.8], 40, seed=3)
+    res = stats.paired_bootstrap(a, a.copy())
+    assert (res.diff, res.low, res.high, res.se) == (0.0, 0.0, 0.0, 0.0)
+    # rows in another order are still matched by key, not by position
+    res = stats.paired_bootstrap(a, a.sample(frac=1.0, random_state=1))
+    assert (res.low, res.high) == (0.0, 0.0)
+    m = stats.method_bootstrap(a.assign(train_seed=a["episode"] % 3), a.assign(train_seed=a["episode"] % 3))
+    assert (m.low, m.high, m.seeds) == (0.0, 0.0, 3)
+
+
+def test_paired_interval_is_narrower_than_unpaired_on_correlated_arms():
+    a, b = _correlated()
+    paired = stats.paired_bootstrap(a, b)
+    # the same episodes with B's outcomes given to other episodes of its task: pairing broken
+    rng = np.random.default_rng(5)
+    shuffled = b.copy()
+    for _, idx in b.groupby("task").groups.items():
+        shuffled.loc[idx, "success"] = rng.permutation(b.loc[idx, "success"].to_numpy())
+    unpaired = stats.paired_bootstrap(a, shuffled)
+    print(f"paired width {paired.high - paired.low:.2f}, unpaired {unpaired.high - unpaired.low:.2f}")
+    assert paired.high - paired.low < 0.6 * (unpaired.high - unpaired.low)
+    # the matched difference's variance is P(d != 0) - mean^2 per task: the exact se follows it
+    m = a.merge(b, on=["eval_seed", "device_slot", "task", "episode"])
+    d = m["success_y"].astype(int) - m["success_x"].astype(int)
+    g = d.groupby(m["task"])
+    se = 100 * math.sqrt((g.var(ddof=0) / g.size()).sum()) / g.ngroups
+    assert paired.se == pytest.approx(se, rel=1e-6)
+
+
+def test_bounds_do_not_move_with_the_bootstrap_seed(monkeypatch):
+    # a 2.08-point grid (2 tasks x 24 pairs), where 2,000 draws moved a bound by a grid step
+    a = _episodes([0.4, 0.6], 24, seed=7)
+    b = _episodes([0.5, 0.6], 24, seed=8)
+    exact = {(r.low, r.high) for r in (stats.paired_bootstrap(a, b, seed=s) for s in range(10))}
+    assert len(exact) == 1
+    (lo, hi), = exact
+    step = 100 / 48
+    assert abs(lo / step - round(lo / step)) < 1e-9 and abs(hi / step - round(hi / step)) < 1e-9  # on the grid
+    # too fine a lattice for the exact distribution: drawn, and still stable to 0.1 point
+    a = _episodes([0.4, 0.5, 0.6], 400, seed=1).iloc[:-2]
+    b = _episodes([0.45, 0.5, 0.65], 400, seed=2).iloc[:-2]
+    from analysis import bootstrap
+
+    monkeypatch.setattr(bootstrap, "MAX_LATTICE", 1000)
+    drawn = [stats.paired_bootstrap(a, b, seed=s) for s in range(6)]
+    monkeypatch.undo()
+    ref = stats.paired_bootstrap(a, b)
+    assert ref.exact and not any(r.exact for r in drawn)
+    lows, highs = [r.low for r in drawn], [r.high for r in drawn]
+    print(f"drawn bounds over seeds: low {min(lows):.3f}..{max(lows):.3f}, high {min(highs):.3f}..{max(highs):.3f};"
+          f" exact [{ref.low:.3f}, {ref.high:.3f}]")
+    assert max(lows) - min(lows) <= 0.1 and max(highs) - min(highs) <= 0.1
+    assert abs(np.mean(lows) - ref.low) <= 0.1 and abs(np.mean(highs) - ref.high) <= 0.1
+
+
+def test_exact_distribution_equals_many_draws():
+    from analysis import bootstrap
+
+    rng = np.random.default_rng(0)
+    seeds = [[bootstrap.strata(rng.choice([-1, 0, 1], size=n, p=[0.2, 0.5, 0.3])) for n in (10, 15)]
+             for _ in range(3)]
+    exact = bootstrap.distribution(seeds)
+    drawn = bootstrap._drawn(seeds, 200_000, seed=1)
+    assert exact.exact and exact.probs.sum() == pytest.approx(1.0)
+    assert exact.se == pytest.approx(drawn.se, rel=0.01)
+    mean = lambda d: float((d.values * d.probs).sum())  # noqa: E731
+    assert mean(exact) == pytest.approx(mean(drawn), abs=0.05)
+    assert exact.quantiles(0.95) == pytest.approx(drawn.quantiles(0.95), abs=0.35)
+
+
+def test_t_quantiles_known_values():
+    from analysis.bootstrap import t_quantile
+
+    for df, want in ((1, 12.7062), (2, 4.3027), (3, 3.1824), (4, 2.7764), (9, 2.2622), (30, 2.0423)):
+        assert t_quantile(0.975, df) == pytest.approx(want, abs=1e-4)
+
+
+def test_one_training_seed_is_the_checkpoint_interval():
+    a, b = _correlated(seed=2)
+    one = stats.method_bootstrap(a.assign(train_seed=0), b.assign(train_seed=0))
+    ck = stats.paired_bootstrap(a, b)
+    assert (one.low, one.high, one.seeds, one.level) == (ck.low, ck.high, 1, "these checkpoints")
+    assert ck.scenes == 180 and ck.episodes == 180  # 3 tasks x 60 episodes, one eval seed each
+
+
+def _simulated_study(rng, seeds, tasks, n, tau, delta):
+    """Per training seed a per-task rate for each arm (the method's true difference `delta` plus
+    seed noise tau), episodes on shared scenes; -> the two arms' episode frames."""
+    base = rng.uniform(0.35, 0.65, tasks)
+    rows_a, rows_b = [], []
+    for s in range(seeds):
+        pa = base + rng.normal(0, tau, tasks)
+        pb = base + delta + rng.normal(0, tau, tasks)
+        u = rng.random((tasks, n))
+        for t in range(tasks):
+            for e in range(n):
+                key = {"train_seed": s, "eval_seed": 0, "device_slot": "a", "task": f"t{t}", "episode": e}
+                rows_a.append({**key, "success": bool(u[t, e] < pa[t])})
+                rows_b.append({**key, "success": bool(u[t, e] < pb[t])})
+    return pd.DataFrame(rows_a), pd.DataFrame(rows_b)
+
+
+def test_method_interval_covers_the_true_difference():
+    """1,000 simulated studies (4 training seeds per arm, 4 tasks, 25 episodes): the method
+    interval covers the true 10-point difference at close to its 95%; the episode-only interval,
+    which treats the training seeds' draws as fixed, covers it far less often."""
+    from analysis import bootstrap
+
+    rng = np.random.default_rng(1)
+    seeds, tasks, n, tau, delta = 4, 4, 25, 0.2, 0.1
+    hit_method = hit_episode = 0
+    studies = 1000
+    for _ in range(studies):
+        # the strata directly (the frames' path is tested above; this keeps 1,000 studies fast)
+        base = rng.uniform(0.35, 0.65, tasks)
+        per_seed = []
+        for _s in range(seeds):
+            pa = base + rng.normal(0, tau, tasks)
+            pb = base + delta + rng.normal(0, tau, tasks)
+            u = rng.random((tasks, n))
+            per_seed.append((u < pb[:, None]).astype(int) - (u < pa[:, None]).astype(int))
+        st = [[bootstrap.strata(d[t]) for t in range(tasks)] for d in per_seed]
+        lo, hi = bootstrap.distribution(st).quantiles(0.95, expand=seeds)
+        hit_method += lo <= 100 * delta <= hi
+        pooled = [bootstrap.strata(np.concatenate([d[t] for d in per_seed])) for t in range(tasks)]
+        lo, hi = bootstrap.distribution([pooled]).quantiles(0.95)
+        hit_episode += lo <= 100 * delta <= hi
+    print(f"coverage at 95% over {studies} studies: method interval {hit_method / studies:.3f}, "
+          f"episode-only interval {hit_episode / studies:.3f}")
+    assert 0.93 <= hit_method / studies <= 0.97
+    assert hit_episode / studies < 0.8
+    # and the frame path gives the same interval as the strata path on one such study
+    a, b = _simulated_study(np.random.default_rng(3), seeds, tasks, n, tau, delta)
+    m = stats.method_bootstrap(a, b)
+    st = [[bootstrap.strata((g_b["success"].astype(int).to_numpy() - g_a["success"].astype(int).to_numpy()))
+           for (_, g_a), (_, g_b) in zip(sa.groupby("task"), sb.groupby("task"), strict=True)]
+          for (_, sa), (_, sb) in zip(a.groupby("train_seed"), b.groupby("train_seed"), strict=True)]
+    assert (m.low, m.high) == bootstrap.distribution(st).quantiles(0.95, expand=seeds)

@@ -121,3 +121,27 @@ def test_cache_cli_info_verify_and_one_line_errors(tmp_path, episodes, wm_teache
     err = capsys.readouterr().err
     assert "layer='latent', but this run asks for layer=24" in err and err.count("\n") == 1
     assert main(["cache", "info", str(tmp_path / "nothing")]) == 2
+
+
+def test_every_key_finds_its_own_frame_with_margin(tmp_path, episodes, wm_teacher):
+    """Every frame made unlike its neighbours, so a row read one key off (the previous or next
+    frame, or another trajectory's) is far from the right one, not 1e-3 away from it."""
+    rng = np.random.default_rng(4)
+    data = samples(episodes)
+    for s in data:
+        s["images"] = rng.integers(0, 256, s["images"].shape, dtype=np.uint8)
+    cache = FeatureCache.open(build_cache(tmp_path / "c", wm_teacher, data, VIEWS, dataset="synthetic",
+                                          dataset_version="noise", progress=False))
+    want = torch.cat([wm_teacher.features({"images": torch.from_numpy(np.stack([s["images"] for s in data[i:i + 25]]))})
+                      for i in range(0, len(data), 25)]).numpy().astype(np.float64)
+    traj = np.array([s["trajectory_id"] for s in data])
+    base = np.array([s["base_index"] for s in data])
+    order = rng.permutation(len(data))  # looked up out of order, as a shuffled batch does
+    got = np.empty_like(want)
+    got[order] = cache.lookup(traj[order], base[order]).astype(np.float64)
+    err = np.linalg.norm((got - want).reshape(len(data), -1), axis=1)
+    flat = want.reshape(len(data), -1)
+    gaps = np.linalg.norm(flat[:, None] - flat[None], axis=-1) + np.diag(np.full(len(data), np.inf))
+    nearest = gaps.min(axis=1)  # the closest other frame's features: what any wrong row would be at best
+    print(f"largest lookup error {err.max():.2e}; smallest distance to another frame's row {nearest.min():.2e}")
+    assert err.max() < 0.05 * nearest.min()

@@ -79,7 +79,10 @@ def test_sigkill_and_resume_is_bit_identical(tmp_path):
     assert _run_worker(full).wait(timeout=300) == 0
     killed = tmp_path / "killed"
     proc = _run_worker(killed)
-    kill_after = random.Random().randint(5, 18)  # any step past the first checkpoint
+    # any step past the first checkpoint, from a seed printed so a failing kill point can be replayed
+    seed = int(os.environ.get("THAW_KILL_SEED", random.SystemRandom().randrange(10**6)))
+    kill_after = random.Random(seed).randint(5, 18)
+    print(f"killing after step {kill_after} (THAW_KILL_SEED={seed})")
     deadline = time.time() + 240
     metrics = killed / "metrics.jsonl"
     while time.time() < deadline and proc.poll() is None:
