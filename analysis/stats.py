@@ -163,6 +163,59 @@ def variance_components(runs: pd.DataFrame, score: str = "avg", episodes: int | 
                       binomial=binom)
 
 
+@dataclass(frozen=True)
+class OutcomeComponents:
+    """Variance of one episode's outcome (points^2: 1e4 x the variance of a 0/1 success) split by
+    what differs between episodes: the scene (task and initial state), the training seed, their
+    interaction (a seed that is good on some scenes and bad on others), and policy noise (the
+    eval seed's sampling, and the device, replaying one scene with one checkpoint).
+
+    From the balanced crossed design seeds x scenes with E replicates per cell, by expected mean
+    squares: noise = MS_E, seed x scene = (MS_SC - MS_E) / E, seed = (MS_S - MS_SC) / (C E),
+    scene = (MS_C - MS_SC) / (S E); negatives clipped to 0. One seed: seed terms are None."""
+
+    scene: float
+    seed: float | None
+    seed_scene: float | None
+    noise: float
+    total: float
+    seeds: int
+    scenes: int
+    replicates: int
+
+
+def outcome_components(episodes: pd.DataFrame, seed_col: str = "train_seed",
+                       rep_cols: tuple[str, ...] = ("eval_seed", "device_slot")) -> OutcomeComponents:
+    """`episodes`: rows with success, suite/task/episode (the scene), `rep_cols` and, for several
+    training seeds, `seed_col`. Every (seed, scene) must be replayed by the same replicates."""
+    scene_cols = [c for c in ("suite", "task", "episode") if c in episodes.columns]
+    frame = episodes.assign(_seed=episodes[seed_col].astype(str) if seed_col in episodes else "0")
+    frame = frame.assign(_scene=frame[scene_cols].astype(str).agg("/".join, axis=1),
+                         _rep=frame[list(rep_cols)].astype(str).agg("/".join, axis=1))
+    cube = frame.pivot_table(index=["_seed", "_scene"], columns="_rep", values="success", aggfunc="mean")
+    S, C, E = frame["_seed"].nunique(), frame["_scene"].nunique(), cube.shape[1]
+    if cube.isna().any().any() or len(cube) != S * C or E < 2 or C < 2:
+        raise ThawError("outcome variance split needs every scene replayed by every eval run (>= 2 runs, "
+                        f">= 2 scenes) for every training seed; got {S} seeds, {C} scenes, {E} runs, "
+                        f"{int(cube.isna().sum().sum())} missing cells")
+    y = 100.0 * cube.to_numpy(dtype=float).reshape(S, C, E)
+    grand = y.mean()
+    cell = y.mean(axis=2)
+    ss_e = ((y - cell[..., None]) ** 2).sum()
+    ms_e = ss_e / (S * C * (E - 1))
+    ss_c = S * E * ((cell.mean(axis=0) - grand) ** 2).sum()
+    ms_c = ss_c / (C - 1)
+    total = float(np.var(y, ddof=1))
+    if S == 1:
+        return OutcomeComponents(max((ms_c - ms_e) / E, 0.0), None, None, ms_e, total, 1, C, E)
+    ss_s = C * E * ((cell.mean(axis=1) - grand) ** 2).sum()
+    ss_sc = E * ((cell - cell.mean(axis=1, keepdims=True) - cell.mean(axis=0, keepdims=True) + grand) ** 2).sum()
+    ms_s, ms_sc = ss_s / (S - 1), ss_sc / ((S - 1) * (C - 1))
+    return OutcomeComponents(scene=max((ms_c - ms_sc) / (S * E), 0.0), seed=max((ms_s - ms_sc) / (C * E), 0.0),
+                             seed_scene=max((ms_sc - ms_e) / E, 0.0), noise=ms_e, total=total, seeds=S, scenes=C,
+                             replicates=E)
+
+
 # --- power ------------------------------------------------------------------------------------
 
 def episodes_per_arm(p1: float, p2: float, alpha: float = 0.05, power: float = 0.8) -> int:

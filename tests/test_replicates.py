@@ -11,7 +11,7 @@ from analysis.variance_report import compare_report, variance_report
 from harness import results as store
 
 
-def _store(root, same_hardware: bool, capabilities=("AVX2", "AVX2")):
+def _store(root, same_hardware: bool, capabilities=("AVX2", "AVX2"), hosts=("laptop", "laptop")):
     """Two arms x 2 train seeds x 2 eval seeds x 2 slots; with `same_hardware` the two slots'
     episodes are identical (what one machine replays) and so are their fingerprints but for the
     kernels torch dispatched to on each slot (`capabilities`)."""
@@ -19,7 +19,7 @@ def _store(root, same_hardware: bool, capabilities=("AVX2", "AVX2")):
         for train_seed in (0, 1):
             cfg = {"align": {"weight": weight}, "train": {"seed": train_seed}}
             for seed in (0, 1):
-                for slot, capability in zip(("local-a", "local-b"), capabilities, strict=True):
+                for slot, capability, host in zip(("local-a", "local-b"), capabilities, hosts, strict=True):
                     rng = random.Random(f"{variant}{train_seed}{seed}" + ("" if same_hardware else slot))
                     run_id = f"eval-{variant}-{train_seed}-s{seed}-{slot}"
                     counts = [c + 5 * train_seed + 3 * seed for c in k]  # runs differ by seed
@@ -28,8 +28,8 @@ def _store(root, same_hardware: bool, capabilities=("AVX2", "AVX2")):
                     if same_hardware:  # the fingerprint of one machine, whatever the slot's label
                         folder = root / run_id
                         ev = store.read_eval(folder)
-                        device = {"gpu": None, "cpu": "x86", "cpu_capability": capability, "host": "laptop",
-                                  "node": "laptop", "torch": "2.13.0"}
+                        device = {"gpu": None, "cpu": "x86", "cpu_capability": capability, "host": host,
+                                  "node": host, "torch": "2.13.0"}
                         store.write_eval(root, store.EvalRecord(**{**ev.__dict__, "device": device}))
 
 
@@ -82,3 +82,10 @@ def test_shard_slices_beside_their_merged_run_are_not_runs(tmp_path):
         store.write_run(tmp_path, store.RunRecord(**{**run.__dict__, "run_id": f"{base}-shard{i}of2"}))
     res = load_results(tmp_path)
     assert len(res.evals) == 16 and not res.evals["run_id"].str.contains("-shard").any()
+
+
+def test_two_identical_machines_under_other_names_are_one_replicate(tmp_path):
+    # where a run ran (host, node) is not what it ran on: identical machines replay the same episodes
+    _store(tmp_path, same_hardware=True, hosts=("node-1", "node-2"))
+    res = load_results(tmp_path)
+    assert len(res.evals) == 8 and "count as 8 replicates" in res.notes[0]

@@ -240,3 +240,43 @@ def test_method_interval_covers_the_true_difference():
            for (_, g_a), (_, g_b) in zip(sa.groupby("task"), sb.groupby("task"), strict=True)]
           for (_, sa), (_, sb) in zip(a.groupby("train_seed"), b.groupby("train_seed"), strict=True)]
     assert (m.low, m.high) == bootstrap.distribution(st).quantiles(0.95, expand=seeds)
+
+
+def test_variance_components_unbalanced_counts_by_hand():
+    # 3 seeds x 2 devices [[50, 54], [52, 57], [47, 53]]: MS_seed 61/6, MS_dev 37.5, MS_res 1/2
+    runs = pd.DataFrame({"eval_seed": [0, 0, 1, 1, 2, 2], "device_slot": ["a", "b"] * 3,
+                         "avg": [50.0, 54.0, 52.0, 57.0, 47.0, 53.0]})
+    c = stats.variance_components(runs)
+    assert c.seed == pytest.approx((61 / 6 - 0.5) / 2) and c.device == pytest.approx(37.0 / 3)
+    assert c.residual == pytest.approx(0.5) and (c.n_seeds, c.n_devices) == (3, 2)
+
+
+def _outcomes(seed_sd, scene_sd, seeds=6, scenes=60, reps=4, seed=0):
+    """Episodes from a known model: logit = scene effect + training-seed effect, each replay
+    (eval seed) an independent draw."""
+    rng = np.random.default_rng(seed)
+    scene = rng.normal(0, scene_sd, scenes)
+    rows = []
+    for s in range(seeds):
+        eff = rng.normal(0, seed_sd)
+        p = 1 / (1 + np.exp(-(scene + eff)))
+        for r in range(reps):
+            ok = rng.random(scenes) < p
+            rows += [{"train_seed": s, "eval_seed": r, "device_slot": "a", "task": f"t{c % 3}", "episode": c,
+                      "success": bool(ok[c])} for c in range(scenes)]
+    return pd.DataFrame(rows)
+
+
+def test_outcome_variance_split_finds_the_source():
+    only_scenes = stats.outcome_components(_outcomes(seed_sd=0.0, scene_sd=3.0))
+    only_seeds = stats.outcome_components(_outcomes(seed_sd=2.0, scene_sd=0.0))
+    only_noise = stats.outcome_components(_outcomes(seed_sd=0.0, scene_sd=0.0))
+    assert only_scenes.scene > 20 * only_scenes.seed and only_scenes.scene > 0.4 * only_scenes.total
+    assert only_seeds.seed > 20 * only_seeds.scene and only_seeds.seed > 0.2 * only_seeds.total
+    assert only_noise.noise > 0.9 * only_noise.total  # a 0/1 outcome at p = 0.5: 2,500 points^2
+    for c in (only_scenes, only_seeds, only_noise):  # the parts add up to about the whole
+        assert c.scene + c.seed + c.seed_scene + c.noise == pytest.approx(c.total, rel=0.15)
+    one = stats.outcome_components(_outcomes(0.0, 3.0, seeds=1))
+    assert one.seed is None and one.scene > 0.4 * one.total and (one.scenes, one.replicates) == (60, 4)
+    with pytest.raises(ThawError, match="every scene replayed by every eval run"):
+        stats.outcome_components(_outcomes(0.0, 3.0).iloc[:-1])
