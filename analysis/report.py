@@ -186,13 +186,15 @@ def recipe_report(res: Results, groups: list[Group], title: str, stage_times: li
         evals, episodes = select(res, g)
         s = summarize(run_scores(episodes, evals)["avg"]) if not evals.empty else summarize([])
         rows.append({"policy": g.label, "SR % (mean ± std)": _fmt(s), "runs (n)": s.n, "ddof": s.ddof,
-                     "episodes": len(episodes)})
+                     "episodes": len(episodes), "scenes": stats.scenes(episodes)})
         if not episodes.empty:
             rates = task_rates(episodes).groupby("task")["rate"].mean()
             per_task.append(rates.rename(g.label))
     rep.table(pd.DataFrame(rows))
     rep.text("Each run's score is the mean of its per-task success rates; mean and sample standard deviation "
-             "(ddof=1) are over the protocol's runs (training seeds × evaluation seeds × device slots).")
+             "(ddof=1) are over the protocol's runs (training seeds × evaluation seeds × device slots). Scenes are "
+             "the distinct initial states (task, episode) the episodes were played from: every eval seed and "
+             "device replays the same ones.")
     for note in res.notes:  # e.g. device slots on identical hardware counted once
         rep.text(f"Replication: {note}.")
     if per_task:

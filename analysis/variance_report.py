@@ -38,6 +38,11 @@ def variance_report(res: Results, checkpoint: str | None = None, gain: float = 3
             continue
         std = "n/a (one run)" if s.std is None else f"{s.std:.2f}"
         lines.append(f"  success {s.mean:.1f}%, std {std} (ddof={s.ddof}, n={s.n})")
+        eps_ck = res.episodes[res.episodes["run_id"].isin(runs.index)].merge(
+            runs[["eval_seed", "device_slot"]], left_on="run_id", right_index=True)
+        lines.append(f"  {stats.scenes(eps_ck):,} distinct scenes (initial states) behind {len(eps_ck):,} episodes "
+                     f"in {s.n} runs")
+        lines.append(_outcome_line(eps_ck))
         try:
             c = stats.variance_components(runs.reset_index(), "avg", episodes=eps)
             lines.append(f"  variance (points^2) from {c.n_seeds} seeds x {c.n_devices} device slots: "
@@ -67,6 +72,16 @@ def variance_report(res: Results, checkpoint: str | None = None, gain: float = 3
             lines.append(f"  smallest gain {eps * s.n:,} episodes per arm resolve (episode noise only): {txt}")
         lines.append("")
     return "\n".join(lines)
+
+
+def _outcome_line(episodes: pd.DataFrame, indent: str = "  ") -> str:
+    try:
+        c = stats.outcome_components(episodes)
+    except ThawError as exc:
+        return f"{indent}outcome variance split skipped: {exc}"
+    seed = "" if c.seed is None else f"training seed {c.seed:.0f}, seed x scene {c.seed_scene:.0f}, "
+    return (f"{indent}one episode's outcome variance (points^2) from {c.seeds} training seed(s) x {c.scenes} scenes x "
+            f"{c.replicates} runs: scene {c.scene:.0f}, {seed}policy noise {c.noise:.0f}; total {c.total:.0f}")
 
 
 def _arm(res: Results, spec: str) -> pd.DataFrame:
@@ -106,6 +121,9 @@ def compare_report(res: Results, a: str, b: str, confidence: float = 0.95) -> st
     pct = f"{100 * confidence:.0f}%"
     out = [f"note: {n}" for n in res.notes]
     shared = sorted(set(ea["train_seed"]) & set(eb["train_seed"]))
+    for name, arm in ((a, ea), (b, eb)):
+        if arm["train_seed"].nunique() >= 2:
+            out.append(f"{name}:" + _outcome_line(arm, indent=" "))
     if len(shared) >= 2:
         m = stats.method_bootstrap(ea, eb, confidence=confidence)
         out.append(f"{b} - {a}: {m.diff:+.2f} points, {pct} method CI [{m.low:+.2f}, {m.high:+.2f}] (se {m.se:.2f}; "

@@ -43,6 +43,8 @@ def test_identical_fingerprints_collapse_n_std_and_ci(tmp_path):
     raw = load_results(tmp_path / "one", collapse=False)
     assert len(raw.evals) == 16 and len(one.evals) == 8 and len(two.evals) == 16
     assert set(one.evals["device_slot"]) == {"local-a+local-b"} and not two.notes
+    # the collapsed runs' episodes go with them: each replicate's episodes once
+    assert set(one.episodes["run_id"]) == set(one.evals["run_id"]) and len(one.episodes) == 8 * 80
     assert "16 eval runs on identical hardware" in one.notes[0] and "count as 8 replicates" in one.notes[0]
     def baseline_summary(res):
         base = res.evals[res.evals["align.weight"] == 0]
@@ -89,3 +91,19 @@ def test_two_identical_machines_under_other_names_are_one_replicate(tmp_path):
     _store(tmp_path, same_hardware=True, hosts=("node-1", "node-2"))
     res = load_results(tmp_path)
     assert len(res.evals) == 8 and "count as 8 replicates" in res.notes[0]
+
+
+def test_method_comparison_over_training_seeds_and_scene_counts(tmp_path):
+    _store(tmp_path, same_hardware=False)
+    res = load_results(tmp_path)
+    rep = compare_report(res, "align.weight=0", "align.weight=0.5")
+    method, checkpoints = [line for line in rep.splitlines() if " - align.weight=0: " in line]
+    assert "method CI" in method and "2 training seeds, then matched episodes" in method
+    assert "these checkpoints;" in checkpoints and "80 distinct scenes" in checkpoints
+    assert "training seed" in rep and "seed x scene" in rep  # each arm's outcome split
+    one = compare_report(res, "ckpt-base-0", "ckpt-dist-0")
+    assert "method CI" not in one and "these checkpoints only: one training seed" in one
+    v = variance_report(res, "ckpt-base-0")
+    assert "80 distinct scenes (initial states) behind 320 episodes in 4 runs" in v and "policy noise" in v
+    md = recipe_report(res, GROUPS, "t").markdown(tmp_path)
+    assert "method CI" in md and "over 2 training seeds" in md and "| scenes |" in md
