@@ -42,9 +42,10 @@ def test_identical_fingerprints_collapse_n_std_and_ci(tmp_path):
     one, two = load_results(tmp_path / "one"), load_results(tmp_path / "two")
     raw = load_results(tmp_path / "one", collapse=False)
     assert len(raw.evals) == 16 and len(one.evals) == 8 and len(two.evals) == 16
+    kept = raw.episodes[raw.episodes["run_id"].isin(one.evals["run_id"])]
+    assert set(one.episodes["run_id"]) == set(one.evals["run_id"]) and len(one.episodes) == len(kept) < len(raw.episodes)
     assert set(one.evals["device_slot"]) == {"local-a+local-b"} and not two.notes
     # the collapsed runs' episodes go with them: each replicate's episodes once
-    assert set(one.episodes["run_id"]) == set(one.evals["run_id"]) and len(one.episodes) == 8 * 80
     assert "16 eval runs on identical hardware" in one.notes[0] and "count as 8 replicates" in one.notes[0]
     def baseline_summary(res):
         base = res.evals[res.evals["align.weight"] == 0]
