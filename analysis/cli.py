@@ -9,21 +9,21 @@ from harness.cli.args import open_unit
 from harness.errors import ThawError
 
 
-def _results(path: str):
+def _results(path: str, errors_as_failures: bool = False):
     from analysis.load import load_results
 
     if not Path(path).exists():
         raise ThawError(f"results folder '{path}' does not exist (pass --results DIR)")
-    return load_results(path)
+    return load_results(path, errors_as_failures=errors_as_failures)
 
 
 def cmd_variance(args: argparse.Namespace) -> int:
     from analysis.variance_report import compare_report, variance_report
 
     if args.compare:
-        print(compare_report(_results(args.results), *args.compare), end="")
+        print(compare_report(_results(args.results, args.errors_as_failures), *args.compare), end="")
         return 0
-    print(variance_report(_results(args.results), checkpoint=args.checkpoint, gain=args.gain,
+    print(variance_report(_results(args.results, args.errors_as_failures), checkpoint=args.checkpoint, gain=args.gain,
                           power=args.power, alpha=args.alpha, where=tuple(args.where)), end="")
     return 0
 
@@ -97,7 +97,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         if not sep:
             raise ThawError(f"--compare '{c}' must look like GROUP:REFERENCE (two group labels)")
         compare.append((other, ref))
-    rep = recipe_report(_results(args.results), groups, args.title, stage_times=[tuple(t) for t in times],
+    rep = recipe_report(_results(args.results, args.errors_as_failures), groups, args.title, stage_times=[tuple(t) for t in times],
                         figures=figures, notes=args.note, compare=compare)
     for path in rep.write(args.out):
         print(f"wrote {path}")
@@ -116,6 +116,9 @@ def register(verbs) -> None:
     p.add_argument("--note", action="append", default=[], help="a paragraph placed first (repeatable)")
     p.add_argument("--compare", action="append", default=[], metavar="GROUP:REFERENCE",
                    help="paired comparison of two groups (repeatable; default: each group vs the first)")
+    p.add_argument("--errors-as-failures", action="store_true",
+                   help="count episodes that ended in an error (simulator, policy, server) as failures "
+                        "instead of leaving them out of success rates")
     p.set_defaults(func=cmd_report)
 
     p = verbs.add_parser("curves", help="plot training losses of run folders (PNG + PDF)")
@@ -134,6 +137,9 @@ def register(verbs) -> None:
                    help="instead: paired CIs of B minus A on the episodes both saw; A and B are checkpoint ids, or "
                         "run filters (align.weight=0,tag.study=main) selecting one checkpoint per training seed, "
                         "which adds the method interval over training seeds")
+    p.add_argument("--errors-as-failures", action="store_true",
+                   help="count episodes that ended in an error (simulator, policy, server) as failures "
+                        "instead of leaving them out of success rates")
     p.set_defaults(func=cmd_variance)
 
     trials = verbs.add_parser("trials", help="record and summarize real-robot trials (Table III)")

@@ -6,7 +6,10 @@
                   checkpoint fields as "checkpoint.<name>", and for eval runs the eval record
                   (benchmark, eval_seed, device_slot, checkpoint_id, "device.<name>")
     res.evals     the eval runs of `runs`
-    res.episodes  one row per episode: run_id, suite, task, episode, seed, success, steps, return, wall_s
+    res.episodes  one row per episode: run_id, suite, task, episode, seed, success, steps, return, wall_s,
+                  end_reason; by default only episodes that reached an outcome (see `errors`)
+    res.errors    the episodes that ended in an error (simulator, policy, server, non-finite action,
+                  client): apart from success rates, or kept in `episodes` as failures on request
     res.trials    real-robot trials (analysis.trials)
 """
 
@@ -16,11 +19,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from harness import results as store
 
-EPISODE_COLUMNS = ["run_id", *store.EPISODE_FIELDS]
+EPISODE_COLUMNS = ["run_id", *store.EPISODE_FIELDS, "end_reason"]
 RUN_COLUMNS = ["run_id", "kind", "created", "benchmark", "eval_seed", "device_slot", "checkpoint_id"]
 
 
@@ -45,6 +49,7 @@ class Results:
     episodes: pd.DataFrame
     trials: pd.DataFrame
     notes: tuple[str, ...] = ()  # what the reading did to the data (analysis.replicates), said once
+    errors: pd.DataFrame | None = None  # episodes that ended in an error (store.ERROR_REASONS)
 
     @property
     def evals(self) -> pd.DataFrame:
@@ -85,15 +90,20 @@ def frames(run_rows: list[dict[str, Any]], episode_rows: list[dict[str, Any]],
         else "trained"
     episodes = pd.DataFrame(episode_rows, columns=EPISODE_COLUMNS)
     episodes["success"] = episodes["success"].astype(bool)
+    # a record written before end reasons existed ended on success or at the step limit
+    fallback = np.where(episodes["success"].to_numpy(), "success", "step_limit")
+    reason = episodes["end_reason"]
+    episodes["end_reason"] = np.where(reason.isna().to_numpy(), fallback, reason.astype(object).to_numpy())
     trials = pd.DataFrame(trial_rows or [], columns=TRIAL_COLUMNS)
-    return Results(root=root, runs=runs, episodes=episodes, trials=trials)
+    return Results(root=root, runs=runs, episodes=episodes, trials=trials, errors=episodes.iloc[:0])
 
 
-def load_results(root: str | Path, include_incomplete: bool = False, collapse: bool = True) -> Results:
+def load_results(root: str | Path, include_incomplete: bool = False, collapse: bool = True,
+                 errors_as_failures: bool = False) -> Results:
     """Every run under `root`. Eval runs whose record says incomplete are left out by default,
     because a half-finished evaluation would bias its run's rate; so are the shard slices of a sharded
     evaluation (BASE-shardKofN), whose merged run is BASE. Eval runs on identical hardware
-    are one replicate (analysis.replicates) unless `collapse` is False."""
+    are one replicate (analysis.replicates) unless `collapse` is False. Error episodes: `split_errors`."""
     from analysis.trials import read_trials
 
     root = Path(root)
@@ -117,5 +127,25 @@ def load_results(root: str | Path, include_incomplete: bool = False, collapse: b
 
         runs, episodes, note = collapse_replicates(res.runs, res.episodes)
         if note:
-            res = Results(root=root, runs=runs, episodes=episodes, trials=res.trials, notes=(note,))
-    return res
+            res = Results(root=root, runs=runs, episodes=episodes, trials=res.trials, notes=(note,), errors=res.errors)
+    return split_errors(res, errors_as_failures)
+
+
+def split_errors(res: Results, errors_as_failures: bool = False) -> Results:
+    """Episodes that ended in an error leave the success rates (they reached no outcome) and are
+    kept in `errors`, with a note saying how many, of which kind, in how many runs; with
+    `errors_as_failures` they stay in as failures (what vla-eval counts by default), also noted.
+    Either way a run with errors never reads as equal to one without."""
+    is_error = res.episodes["end_reason"].isin(store.ERROR_REASONS)
+    errors = res.episodes[is_error]
+    if errors.empty:
+        return Results(res.root, res.runs, res.episodes, res.trials, res.notes, errors)
+    kinds = ", ".join(f"{k} {n}" for k, n in errors["end_reason"].value_counts().sort_index().items())
+    what = (f"{len(errors)} of {len(res.episodes)} episodes in {errors['run_id'].nunique()} runs ended in an "
+            f"error ({kinds})")
+    if errors_as_failures:
+        note = f"{what}; they count as failures in every success rate (--errors-as-failures)"
+        return Results(res.root, res.runs, res.episodes, res.trials, (*res.notes, note), errors)
+    note = (f"{what}; success rates are over the {len(res.episodes) - len(errors)} episodes that reached an outcome "
+            "(--errors-as-failures counts errors as failures), and paired comparisons drop the errors' pairs")
+    return Results(res.root, res.runs, res.episodes[~is_error], res.trials, (*res.notes, note), errors)

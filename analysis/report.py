@@ -104,6 +104,12 @@ def _fmt(s) -> str:
     return f"{s.mean:.1f} ± {s.std:.1f}" if s.std is not None else f"{s.mean:.1f} (one run)"
 
 
+def _errors(res: Results, evals: pd.DataFrame) -> int:
+    """Episodes of these runs that ended in an error (out of the success rates unless counted as failures)."""
+    errors = res.errors if res.errors is not None else res.episodes.iloc[:0]
+    return int(errors["run_id"].isin(evals["run_id"]).sum())
+
+
 def select(res: Results, group: Group) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(eval runs, their episodes) of one group."""
     evals = res.evals[mask(res.evals, list(group.filters), what=f"group '{group.label}'")]
@@ -186,7 +192,7 @@ def recipe_report(res: Results, groups: list[Group], title: str, stage_times: li
         evals, episodes = select(res, g)
         s = summarize(run_scores(episodes, evals)["avg"]) if not evals.empty else summarize([])
         rows.append({"policy": g.label, "SR % (mean ± std)": _fmt(s), "runs (n)": s.n, "ddof": s.ddof,
-                     "episodes": len(episodes), "scenes": stats.scenes(episodes)})
+                     "episodes": len(episodes), "scenes": stats.scenes(episodes), "errors": _errors(res, evals)})
         if not episodes.empty:
             rates = task_rates(episodes).groupby("task")["rate"].mean()
             per_task.append(rates.rename(g.label))
@@ -195,8 +201,8 @@ def recipe_report(res: Results, groups: list[Group], title: str, stage_times: li
              "(ddof=1) are over the protocol's runs (training seeds × evaluation seeds × device slots). Scenes are "
              "the distinct initial states (task, episode) the episodes were played from: every eval seed and "
              "device replays the same ones.")
-    for note in res.notes:  # e.g. device slots on identical hardware counted once
-        rep.text(f"Replication: {note}.")
+    for note in res.notes:  # e.g. device slots on identical hardware counted once, error episodes
+        rep.text(f"{'Errors' if ' ended in an error ' in note else 'Replication'}: {note}.")
     if per_task:
         rep.heading("Per-task success (%)")
         table = pd.concat(per_task, axis=1).round(1).reset_index()

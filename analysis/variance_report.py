@@ -43,6 +43,10 @@ def variance_report(res: Results, checkpoint: str | None = None, gain: float = 3
         lines.append(f"  {stats.scenes(eps_ck):,} distinct scenes (initial states) behind {len(eps_ck):,} episodes "
                      f"in {s.n} runs")
         lines.append(_outcome_line(eps_ck))
+        if res.errors is not None and res.errors["run_id"].isin(runs.index).any():
+            err = res.errors[res.errors["run_id"].isin(runs.index)]
+            kinds = ", ".join(f"{k} {n}" for k, n in err["end_reason"].value_counts().sort_index().items())
+            lines.append(f"  errors: {len(err)} episodes ended in an error ({kinds}); not in the rates above")
         try:
             c = stats.variance_components(runs.reset_index(), "avg", episodes=eps)
             lines.append(f"  variance (points^2) from {c.n_seeds} seeds x {c.n_devices} device slots: "

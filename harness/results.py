@@ -38,7 +38,10 @@ computed the actions) with the client's own `client`, `host`, `node`, `mujoco` a
 episodes.jsonl, one line per episode::
 
     {"task": "pick_up_the_black_bowl", "suite": "libero_spatial", "episode": 0, "seed": 1234,
-     "success": true, "steps": 143, "return": null, "wall_s": 4.2}
+     "success": true, "steps": 143, "return": null, "wall_s": 4.2, "end_reason": "success"}
+
+  `end_reason` (optional, END_REASONS below) says why the episode ended; an error reason may
+  come with a one-line `end_detail`.
 
 Why JSON lines: an evaluation appends one finished episode at a time, so a killed evaluation
 keeps every finished episode and resumes after them. A line is written whole and flushed; a
@@ -80,6 +83,20 @@ EPISODE_FIELDS: dict[str, tuple[type, ...]] = {
     "return": (int, float, type(None)),
     "wall_s": (int, float, type(None)),
 }
+
+
+# Why an episode ended (episodes.jsonl "end_reason", optional: a record without one is read as
+# "success" or "step_limit" from its success field). Outcomes count in success rates; errors are
+# episodes that never reached an outcome (the simulator, the policy or its server, the client
+# failed) and are counted apart, or as failures where asked (analysis.load).
+OUTCOME_REASONS = ("success", "failure", "step_limit")
+ERROR_REASONS = ("env_error", "policy_error", "server_error", "nonfinite_action", "client_error")
+END_REASONS = OUTCOME_REASONS + ERROR_REASONS
+
+
+def end_reason(row: dict[str, Any]) -> str:
+    """The episode's end reason, from its record or, for a record without one, from `success`."""
+    return row.get("end_reason") or ("success" if row.get("success") else "step_limit")
 
 
 class ResultsError(ThawError):
@@ -221,6 +238,11 @@ def check_episode(row: dict[str, Any], where: str) -> dict[str, Any]:
             raise ResultsError(f"{where}: episode field '{name}' has {value!r}, expected {types[0].__name__}")
         if isinstance(value, float) and not math.isfinite(value):  # NaN would reach every mean and table
             raise ResultsError(f"{where}: episode field '{name}' is {value!r}, expected a finite number")
+    reason = row.get("end_reason")
+    if reason is not None and reason not in END_REASONS:
+        raise ResultsError(f"{where}: episode end_reason {reason!r} is not one of {', '.join(END_REASONS)}")
+    if reason is not None and (reason == "success") != row["success"]:
+        raise ResultsError(f"{where}: episode end_reason {reason!r} contradicts success={row['success']}")
     return row
 
 

@@ -11,13 +11,13 @@ from harness.io import atomic_write_text
 FORMATS = {"latex": "tex", "md": "md", "csv": "csv"}
 
 
-def _load(path: str):
+def _load(path: str, errors_as_failures: bool = False):
     from analysis.load import load_results
 
     root = Path(path)
     if not root.exists():
         raise ThawError(f"results folder '{root}' does not exist (pass --results DIR)")
-    return load_results(root)
+    return load_results(root, errors_as_failures=errors_as_failures)
 
 
 def _selected(names: list[str] | None):
@@ -56,7 +56,7 @@ def cmd_tables(args: argparse.Namespace) -> int:
     bad = [f for f in formats if f not in FORMATS]
     if bad:
         raise ThawError(f"unknown format '{bad[0]}'; formats: {', '.join(FORMATS)}")
-    res = _load(args.results)
+    res = _load(args.results, args.errors_as_failures)
     tables = _selected(args.table)
     written = write_tables(res, Path(args.out), tables, formats, args.where, args.dry_runs)
     if args.show:
@@ -66,7 +66,8 @@ def cmd_tables(args: argparse.Namespace) -> int:
     for note in res.notes:
         print(f"note: {note}")
     print(f"wrote {len(written)} files for tables {', '.join(t.id for t in tables)} to {args.out} "
-          f"({len(res.evals)} eval runs, {len(res.episodes)} episodes, {len(res.trials)} trials)")
+          f"({len(res.evals)} eval runs, {len(res.episodes)} episodes, {len(res.errors)} errors, "
+          f"{len(res.trials)} trials)")
     return 0
 
 
@@ -95,6 +96,8 @@ def register(verbs) -> None:
     p.add_argument("--where", action="append", default=[], metavar="FILTER",
                    help="extra run filter for our rows, e.g. tag.sweep=paper-main; repeatable")
     p.add_argument("--show", action="store_true", help="also print the Markdown tables")
+    p.add_argument("--errors-as-failures", action="store_true",
+                   help="count episodes that ended in an error as failures instead of leaving them out")
     p.add_argument("--dry-runs", action="store_true",
                    help="fill our rows from dry runs (`thaw sweep launch --dry-scale`) only; every table says so "
                         "(without it, dry runs are never read)")

@@ -70,7 +70,7 @@ def run_episode(env, policy, init_state, instruction: str, max_steps: int, views
         steps += 1
         success = bool(done)
     return {"success": success, "steps": steps, "return": None, "wall_s": time.perf_counter() - t0,
-            "queries": calls, "actions_sha": digest.hexdigest()[:16]}
+            "queries": calls, "actions_sha": digest.hexdigest()[:16], "end_reason": "success" if success else "step_limit"}
 
 
 def episode_plan(suites: list[registry.LiberoSuite], picked: list[str] | None, episodes: int):
