@@ -35,10 +35,10 @@ class LineEnv:
 
 def _run(env, action):
     gen = episode_steps(env, 0, replan_every=1)
-    obs = next(gen)
+    next(gen)  # the reset's observation
     try:
         while True:
-            obs = gen.send(np.array([[action]]))
+            gen.send(np.array([[action]]))
     except StopIteration as stop:
         return stop.value[0]
 

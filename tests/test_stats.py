@@ -236,7 +236,7 @@ def test_method_interval_covers_the_true_difference():
     # and the frame path gives the same interval as the strata path on one such study
     a, b = _simulated_study(np.random.default_rng(3), seeds, tasks, n, tau, delta)
     m = stats.method_bootstrap(a, b)
-    st = [[bootstrap.strata((g_b["success"].astype(int).to_numpy() - g_a["success"].astype(int).to_numpy()))
+    st = [[bootstrap.strata(g_b["success"].astype(int).to_numpy() - g_a["success"].astype(int).to_numpy())
            for (_, g_a), (_, g_b) in zip(sa.groupby("task"), sb.groupby("task"), strict=True)]
           for (_, sa), (_, sb) in zip(a.groupby("train_seed"), b.groupby("train_seed"), strict=True)]
     assert (m.low, m.high) == bootstrap.distribution(st).quantiles(0.95, expand=seeds)
