@@ -23,11 +23,12 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     assert all(s["done"] and s["seconds"] > 0 for s in stages.values())
 
     report = (out / "report" / "report.md").read_text()
-    rows = re.findall(r"^\| (baseline|distilled-wm|distilled-control)( \(camera\))? \| ([^|]+) \| (\d+) \| 1 \| (\d+) \|$",
-                      report, re.M)
+    rows = re.findall(r"^\| (baseline|distilled-wm|distilled-control)( \(camera\))? \| ([^|]+) \| (\d+) \| 1 \| (\d+) "
+                      r"\| (\d+) \| (\d+) \|$", report, re.M)
     assert len(rows) == 6, report
-    for _, _, sr, n, episodes in rows:
+    for _, _, sr, n, episodes, scenes, errors in rows:
         assert int(n) >= 1 and int(episodes) >= 1  # n stated, with the episodes behind it
+        assert 1 <= int(scenes) <= int(episodes) and int(errors) == 0  # and the distinct scenes, and no errors
         mean = float(sr.split()[0])
         assert 0.0 <= mean <= 100.0
     assert report.count("paired bootstrap CI") == 5  # each arm vs baseline (plain and perturbed), wm vs control
