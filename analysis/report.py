@@ -104,6 +104,12 @@ def _fmt(s) -> str:
     return f"{s.mean:.1f} ± {s.std:.1f}" if s.std is not None else f"{s.mean:.1f} (one run)"
 
 
+def _errors(res: Results, evals: pd.DataFrame) -> int:
+    """Episodes of these runs that ended in an error (out of the success rates unless counted as failures)."""
+    errors = res.errors if res.errors is not None else res.episodes.iloc[:0]
+    return int(errors["run_id"].isin(evals["run_id"]).sum())
+
+
 def select(res: Results, group: Group) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(eval runs, their episodes) of one group."""
     evals = res.evals[mask(res.evals, list(group.filters), what=f"group '{group.label}'")]
@@ -111,35 +117,54 @@ def select(res: Results, group: Group) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def _paired_frame(evals: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
-    """Episodes keyed so runs pair across groups: the training seed joins the eval seed."""
+    """Episodes keyed so runs pair across groups: `train_seed` beside the eval seed and slot."""
     cols = [c for c in ("run_id", "train.seed", "eval_seed", "device_slot") if c in evals.columns]
     ep = episodes.drop(columns=[c for c in ("eval_seed", "device_slot") if c in episodes.columns]).merge(
         evals[cols], on="run_id")
-    seed = ep["train.seed"].astype(str) + "/" if "train.seed" in ep else ""
-    ep["eval_seed"] = seed + ep["eval_seed"].astype(str)
+    ep["train_seed"] = ep["train.seed"].astype(str) if "train.seed" in ep else "0"
     return ep
 
 
+def _checkpoints_frame(ep: pd.DataFrame) -> pd.DataFrame:
+    # episode-only pairing: the training seed joins the eval seed, so seed s of A meets seed s of B
+    return ep.assign(eval_seed=ep["train_seed"] + "/" + ep["eval_seed"].astype(str))
+
+
 def comparison(res: Results, base: Group, other: Group, confidence: float = 0.95) -> dict:
-    """Paired bootstrap of `other - base`, and what gain this many episodes could resolve."""
+    """Paired CI of `other - base`, and what gain this many episodes could resolve.
+
+    With two or more training seeds shared by both groups the verdict follows the method interval
+    (training seeds, then matched episodes: stats.method_bootstrap), and the episode-only interval
+    is stated beside it as being about these checkpoints; with one seed only the latter exists."""
     ea, pa = select(res, base)
     eb, pb = select(res, other)
     if pa.empty or pb.empty:
         return {"label": other.label, "resolved": None, "text": f"{other.label}: no episodes to compare"}
-    d = stats.paired_bootstrap(_paired_frame(ea, pa), _paired_frame(eb, pb), confidence=confidence)
+    fa, fb = _paired_frame(ea, pa), _paired_frame(eb, pb)
+    ck = stats.paired_bootstrap(_checkpoints_frame(fa), _checkpoints_frame(fb), confidence=confidence)
+    seeds = set(fa["train_seed"]) & set(fb["train_seed"])
+    d = stats.method_bootstrap(fa, fb, confidence=confidence) if len(seeds) >= 2 else ck
     p = float(pa["success"].mean())
     resolvable = stats.smallest_gain_episodes(min(max(p, 0.01), 0.99), d.episodes)  # points, NaN if none
     resolved = d.low > 0 or d.high < 0
     verdict = ("resolved: " + ("better" if d.low > 0 else "worse") if resolved else
                "not resolved: the interval includes 0")
-    text = (f"{other.label} − {base.label}: {d.diff:+.1f} points, {int(confidence * 100)}% paired bootstrap CI "
-            f"[{d.low:+.1f}, {d.high:+.1f}] over {d.episodes} matched episodes in {d.pairs} (seed, device) runs "
-            f"and {d.tasks} tasks; {verdict}. " + (
+    pct = int(confidence * 100)
+    if d.seeds > 1:
+        interval = (f"{pct}% method CI [{d.low:+.1f}, {d.high:+.1f}] over {d.seeds} training seeds (resampled, then "
+                    f"matched episodes within them); for these checkpoints alone the paired CI is "
+                    f"[{ck.low:+.1f}, {ck.high:+.1f}]")
+    else:
+        interval = (f"{pct}% paired bootstrap CI [{d.low:+.1f}, {d.high:+.1f}] (these checkpoints: one training "
+                    "seed, so nothing about retraining)")
+    text = (f"{other.label} − {base.label}: {d.diff:+.1f} points, {interval}; {d.episodes} matched episodes from "
+            f"{d.scenes} distinct scenes in {d.pairs} runs and {d.tasks} tasks; {verdict}. " + (
                 f"With this many episodes the smallest gain a two-proportion test resolves at 80% power is "
                 f"about {resolvable:.1f} points." if resolvable == resolvable else
                 "At this base rate no gain is resolvable with this many episodes."))
     return {"label": other.label, "diff": d.diff, "low": d.low, "high": d.high, "half_width": (d.high - d.low) / 2,
-            "episodes": d.episodes, "tasks": d.tasks, "resolvable": resolvable, "resolved": resolved, "text": text}
+            "episodes": d.episodes, "scenes": d.scenes, "seeds": d.seeds, "tasks": d.tasks, "level": d.level,
+            "checkpoints": (ck.low, ck.high), "resolvable": resolvable, "resolved": resolved, "text": text}
 
 
 def recipe_report(res: Results, groups: list[Group], title: str, stage_times: list[tuple[str, float]] = (),
@@ -167,15 +192,17 @@ def recipe_report(res: Results, groups: list[Group], title: str, stage_times: li
         evals, episodes = select(res, g)
         s = summarize(run_scores(episodes, evals)["avg"]) if not evals.empty else summarize([])
         rows.append({"policy": g.label, "SR % (mean ± std)": _fmt(s), "runs (n)": s.n, "ddof": s.ddof,
-                     "episodes": len(episodes)})
+                     "episodes": len(episodes), "scenes": stats.scenes(episodes), "errors": _errors(res, evals)})
         if not episodes.empty:
             rates = task_rates(episodes).groupby("task")["rate"].mean()
             per_task.append(rates.rename(g.label))
     rep.table(pd.DataFrame(rows))
     rep.text("Each run's score is the mean of its per-task success rates; mean and sample standard deviation "
-             "(ddof=1) are over the protocol's runs (training seeds × evaluation seeds × device slots).")
-    for note in res.notes:  # e.g. device slots on identical hardware counted once
-        rep.text(f"Replication: {note}.")
+             "(ddof=1) are over the protocol's runs (training seeds × evaluation seeds × device slots). Scenes are "
+             "the distinct initial states (task, episode) the episodes were played from: every eval seed and "
+             "device replays the same ones.")
+    for note in res.notes:  # e.g. device slots on identical hardware counted once, error episodes
+        rep.text(f"{'Errors' if ' ended in an error ' in note else 'Replication'}: {note}.")
     if per_task:
         rep.heading("Per-task success (%)")
         table = pd.concat(per_task, axis=1).round(1).reset_index()

@@ -1,4 +1,4 @@
-"""Statistics for evaluation claims: paired bootstrap, seed/device variance, power.
+"""Statistics for evaluation claims: paired and hierarchical bootstrap, variance components, power.
 
 All rates are in percent points unless a name says otherwise (p: a proportion in [0, 1]).
 Normal quantiles come from the standard library, so this needs numpy only.
@@ -13,6 +13,7 @@ from statistics import NormalDist
 import numpy as np
 import pandas as pd
 
+from analysis import bootstrap
 from harness.errors import ThawError
 
 _Z = NormalDist()
@@ -31,22 +32,23 @@ class PairedDiff:
     high: float
     se: float  # bootstrap standard error
     confidence: float
-    pairs: int  # matched (eval seed, device slot) runs
+    pairs: int  # matched (eval seed, device slot) runs (per training seed, summed over seeds)
     tasks: int
     episodes: int  # matched episode pairs
+    scenes: int = 0  # distinct initial states (task, episode) the pairs were played from
+    seeds: int = 1  # training seeds resampled (1: the interval is about these checkpoints)
+    exact: bool = True  # the exact bootstrap distribution (False: drawn, analysis.bootstrap.DRAWS)
+
+    @property
+    def level(self) -> str:
+        return "method" if self.seeds > 1 else "these checkpoints"
 
 
-def paired_bootstrap(a: pd.DataFrame, b: pd.DataFrame, n_boot: int = 2000, confidence: float = 0.95,
-                     seed: int = 0) -> PairedDiff:
-    """CI of checkpoint B minus A evaluated on the same seeds and devices.
+KEYS = ["eval_seed", "device_slot", "task", "episode"]
 
-    `a` and `b`: episode rows with eval_seed, device_slot, task, episode, success. Episodes are
-    matched on (eval_seed, device_slot, task, episode): the same seed gives both checkpoints the
-    same initial states, which is what makes the difference paired. Matched episode pairs are
-    resampled within each task (stratified), so every bootstrap draw keeps the task mix, and the
-    statistic is the mean over tasks of the per-task difference (the paper's aggregation).
-    """
-    keys = ["eval_seed", "device_slot", "task", "episode"]
+
+def matched(a: pd.DataFrame, b: pd.DataFrame, keys: list[str] = KEYS) -> pd.DataFrame:
+    """Episode pairs of A and B on the same keys: success_a, success_b, and the keys."""
     for name, frame in (("A", a), ("B", b)):
         missing = [k for k in (*keys, "success") if k not in frame.columns]
         if missing:
@@ -55,23 +57,64 @@ def paired_bootstrap(a: pd.DataFrame, b: pd.DataFrame, n_boot: int = 2000, confi
     if m.empty:
         raise ThawError("paired bootstrap: the two checkpoints share no (seed, device, task, episode); "
                         "evaluate both under the same protocol")
-    d = m["success_b"].astype(float).to_numpy() - m["success_a"].astype(float).to_numpy()
-    codes, _ = pd.factorize(m["task"])
-    rng = np.random.default_rng(seed)
-    boots = np.zeros(n_boot)
-    point = 0.0
-    tasks = codes.max() + 1
-    for t in range(tasks):
-        dt = d[codes == t]
-        point += dt.mean()
-        idx = rng.integers(0, dt.size, size=(n_boot, dt.size))
-        boots += dt[idx].mean(axis=1)
-    boots *= 100.0 / tasks
-    alpha = 1 - confidence
-    lo, hi = np.quantile(boots, [alpha / 2, 1 - alpha / 2])
+    return m
+
+
+def _task_strata(m: pd.DataFrame) -> list[bootstrap.Stratum]:
+    d = m["success_b"].astype(int).to_numpy() - m["success_a"].astype(int).to_numpy()
+    codes, _ = pd.factorize(m["task"], sort=True)
+    return [bootstrap.strata(d[codes == t]) for t in range(codes.max() + 1)]
+
+
+def scenes(frame: pd.DataFrame) -> int:
+    """Distinct initial states: they depend on (suite, task, episode) alone, never on the eval
+    seed or the device (harness.eval.episodes), so that many scenes stand behind the episodes."""
+    cols = [c for c in ("suite", "task", "episode") if c in frame.columns]
+    return int(frame[cols].drop_duplicates().shape[0]) if cols else 0
+
+
+def paired_bootstrap(a: pd.DataFrame, b: pd.DataFrame, n_boot: int = bootstrap.DRAWS, confidence: float = 0.95,
+                     seed: int = 0) -> PairedDiff:
+    """CI of checkpoint B minus A evaluated on the same seeds and devices ("these checkpoints").
+
+    `a` and `b`: episode rows with eval_seed, device_slot, task, episode, success. Episodes are
+    matched on (eval_seed, device_slot, task, episode): the same seed gives both checkpoints the
+    same initial states, which is what makes the difference paired. Matched episode pairs are
+    resampled within each task (stratified), so every bootstrap draw keeps the task mix, and the
+    statistic is the mean over tasks of the per-task difference (the paper's aggregation). The
+    bootstrap distribution is exact (analysis.bootstrap); `n_boot` and `seed` only matter where
+    it has to be drawn.
+    """
+    m = matched(a, b)
+    st = _task_strata(m)
+    dist = bootstrap.distribution([st], draws=n_boot, seed=seed)
+    lo, hi = dist.quantiles(confidence)
     pairs = m[["eval_seed", "device_slot"]].drop_duplicates().shape[0]
-    return PairedDiff(100.0 * point / tasks, float(lo), float(hi), float(boots.std(ddof=1)), confidence,
-                      pairs, int(tasks), int(d.size))
+    return PairedDiff(100.0 * float(np.mean([s.mean for s in st])), lo, hi, dist.se, confidence, pairs, len(st),
+                      len(m), scenes=scenes(m), exact=dist.exact)
+
+
+def method_bootstrap(a: pd.DataFrame, b: pd.DataFrame, seed_col: str = "train_seed", n_boot: int = bootstrap.DRAWS,
+                     confidence: float = 0.95, seed: int = 0) -> PairedDiff:
+    """CI of method B minus method A over training seeds, then matched episodes (hierarchical).
+
+    A method's claim is about what training it again would give, so its interval resamples the
+    training seeds (with replacement; seed s of A is paired with seed s of B, the two runs one
+    seed of the study made), then the matched episode pairs within each drawn seed's tasks. The
+    statistic is the mean over seeds of each seed's paired difference. The percentile interval is
+    the expanded one (analysis.bootstrap), because a few resampled seeds understate their spread.
+    With one shared training seed this is `paired_bootstrap`: about those two checkpoints only.
+    """
+    keys = [seed_col, *KEYS]
+    m = matched(a, b, keys)
+    per_seed = [_task_strata(g) for _, g in m.groupby(seed_col, sort=True)]
+    tasks = {len(s) for s in per_seed}
+    dist = bootstrap.distribution(per_seed, draws=n_boot, seed=seed)
+    lo, hi = dist.quantiles(confidence, expand=len(per_seed))  # small-S correction (bootstrap.quantiles)
+    diff = 100.0 * float(np.mean([np.mean([s.mean for s in st]) for st in per_seed]))
+    pairs = m[[seed_col, "eval_seed", "device_slot"]].drop_duplicates().shape[0]
+    return PairedDiff(diff, lo, hi, dist.se, confidence, pairs, max(tasks), len(m), scenes=scenes(m),
+                      seeds=len(per_seed), exact=dist.exact)
 
 
 # --- variance decomposition -------------------------------------------------------------------
@@ -118,6 +161,59 @@ def variance_components(runs: pd.DataFrame, score: str = "avg", episodes: int | 
     return Components(seed=max((ms_seed - ms_res) / b, 0.0), device=max((ms_dev - ms_res) / a, 0.0),
                       residual=ms_res, total=float(np.var(y, ddof=1)), n_seeds=a, n_devices=b, mean=float(grand),
                       binomial=binom)
+
+
+@dataclass(frozen=True)
+class OutcomeComponents:
+    """Variance of one episode's outcome (points^2: 1e4 x the variance of a 0/1 success) split by
+    what differs between episodes: the scene (task and initial state), the training seed, their
+    interaction (a seed that is good on some scenes and bad on others), and policy noise (the
+    eval seed's sampling, and the device, replaying one scene with one checkpoint).
+
+    From the balanced crossed design seeds x scenes with E replicates per cell, by expected mean
+    squares: noise = MS_E, seed x scene = (MS_SC - MS_E) / E, seed = (MS_S - MS_SC) / (C E),
+    scene = (MS_C - MS_SC) / (S E); negatives clipped to 0. One seed: seed terms are None."""
+
+    scene: float
+    seed: float | None
+    seed_scene: float | None
+    noise: float
+    total: float
+    seeds: int
+    scenes: int
+    replicates: int
+
+
+def outcome_components(episodes: pd.DataFrame, seed_col: str = "train_seed",
+                       rep_cols: tuple[str, ...] = ("eval_seed", "device_slot")) -> OutcomeComponents:
+    """`episodes`: rows with success, suite/task/episode (the scene), `rep_cols` and, for several
+    training seeds, `seed_col`. Every (seed, scene) must be replayed by the same replicates."""
+    scene_cols = [c for c in ("suite", "task", "episode") if c in episodes.columns]
+    frame = episodes.assign(_seed=episodes[seed_col].astype(str) if seed_col in episodes else "0")
+    frame = frame.assign(_scene=frame[scene_cols].astype(str).agg("/".join, axis=1),
+                         _rep=frame[list(rep_cols)].astype(str).agg("/".join, axis=1))
+    cube = frame.pivot_table(index=["_seed", "_scene"], columns="_rep", values="success", aggfunc="mean")
+    S, C, E = frame["_seed"].nunique(), frame["_scene"].nunique(), cube.shape[1]
+    if cube.isna().any().any() or len(cube) != S * C or E < 2 or C < 2:
+        raise ThawError("outcome variance split needs every scene replayed by every eval run (>= 2 runs, "
+                        f">= 2 scenes) for every training seed; got {S} seeds, {C} scenes, {E} runs, "
+                        f"{int(cube.isna().sum().sum())} missing cells")
+    y = 100.0 * cube.to_numpy(dtype=float).reshape(S, C, E)
+    grand = y.mean()
+    cell = y.mean(axis=2)
+    ss_e = ((y - cell[..., None]) ** 2).sum()
+    ms_e = ss_e / (S * C * (E - 1))
+    ss_c = S * E * ((cell.mean(axis=0) - grand) ** 2).sum()
+    ms_c = ss_c / (C - 1)
+    total = float(np.var(y, ddof=1))
+    if S == 1:
+        return OutcomeComponents(max((ms_c - ms_e) / E, 0.0), None, None, ms_e, total, 1, C, E)
+    ss_s = C * E * ((cell.mean(axis=1) - grand) ** 2).sum()
+    ss_sc = E * ((cell - cell.mean(axis=1, keepdims=True) - cell.mean(axis=0, keepdims=True) + grand) ** 2).sum()
+    ms_s, ms_sc = ss_s / (S - 1), ss_sc / ((S - 1) * (C - 1))
+    return OutcomeComponents(scene=max((ms_c - ms_sc) / (S * E), 0.0), seed=max((ms_s - ms_sc) / (C * E), 0.0),
+                             seed_scene=max((ms_sc - ms_e) / E, 0.0), noise=ms_e, total=total, seeds=S, scenes=C,
+                             replicates=E)
 
 
 # --- power ------------------------------------------------------------------------------------

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import pandas as pd
+
 from analysis import stats
 from analysis.aggregate import run_scores, summarize
 from analysis.filters import mask
@@ -36,6 +38,15 @@ def variance_report(res: Results, checkpoint: str | None = None, gain: float = 3
             continue
         std = "n/a (one run)" if s.std is None else f"{s.std:.2f}"
         lines.append(f"  success {s.mean:.1f}%, std {std} (ddof={s.ddof}, n={s.n})")
+        eps_ck = res.episodes[res.episodes["run_id"].isin(runs.index)].merge(
+            runs[["eval_seed", "device_slot"]], left_on="run_id", right_index=True)
+        lines.append(f"  {stats.scenes(eps_ck):,} distinct scenes (initial states) behind {len(eps_ck):,} episodes "
+                     f"in {s.n} runs")
+        lines.append(_outcome_line(eps_ck))
+        if res.errors is not None and res.errors["run_id"].isin(runs.index).any():
+            err = res.errors[res.errors["run_id"].isin(runs.index)]
+            kinds = ", ".join(f"{k} {n}" for k, n in err["end_reason"].value_counts().sort_index().items())
+            lines.append(f"  errors: {len(err)} episodes ended in an error ({kinds}); not in the rates above")
         try:
             c = stats.variance_components(runs.reset_index(), "avg", episodes=eps)
             lines.append(f"  variance (points^2) from {c.n_seeds} seeds x {c.n_devices} device slots: "
@@ -67,16 +78,65 @@ def variance_report(res: Results, checkpoint: str | None = None, gain: float = 3
     return "\n".join(lines)
 
 
-def compare_report(res: Results, a: str, b: str, n_boot: int = 2000, confidence: float = 0.95) -> str:
-    """Paired bootstrap of checkpoint B minus A over the episodes both saw (same seeds, devices)."""
-    evals = res.evals.set_index("run_id")[["checkpoint_id", "eval_seed", "device_slot"]]
-    eps = res.episodes.join(evals, on="run_id")
+def _outcome_line(episodes: pd.DataFrame, indent: str = "  ") -> str:
+    try:
+        c = stats.outcome_components(episodes)
+    except ThawError as exc:
+        return f"{indent}outcome variance split skipped: {exc}"
+    seed = "" if c.seed is None else f"training seed {c.seed:.0f}, seed x scene {c.seed_scene:.0f}, "
+    return (f"{indent}one episode's outcome variance (points^2) from {c.seeds} training seed(s) x {c.scenes} scenes x "
+            f"{c.replicates} runs: scene {c.scene:.0f}, {seed}policy noise {c.noise:.0f}; total {c.total:.0f}")
+
+
+def _arm(res: Results, spec: str) -> pd.DataFrame:
+    """The episodes of one arm: a checkpoint id, or run filters ("align.weight=0,tag.study=main")
+    that may select one checkpoint per training seed (a method)."""
+    evals = res.evals
     known = sorted(map(str, set(evals["checkpoint_id"])))
-    for ck in (a, b):
-        if ck not in known:
-            raise ThawError(f"no eval runs of checkpoint '{ck}'; checkpoints: {', '.join(known)[:300]}")
-    d = stats.paired_bootstrap(eps[eps["checkpoint_id"] == a], eps[eps["checkpoint_id"] == b], n_boot=n_boot,
-                               confidence=confidence)
-    return "".join(f"note: {n}\n" for n in res.notes) + (f"{b} - {a}: {d.diff:+.2f} points, {100 * d.confidence:.0f}% paired bootstrap CI "
-            f"[{d.low:+.2f}, {d.high:+.2f}] (se {d.se:.2f}; {d.pairs} seed x device pairs, {d.tasks} tasks, "
-            f"{d.episodes:,} matched episodes, stratified by task, {n_boot} resamples)\n")
+    if spec in known:
+        chosen = evals[evals["checkpoint_id"] == spec]
+    elif any(op in spec for op in ("=", "<", ">", " in ")):
+        chosen = evals[mask(evals, [f.strip() for f in spec.split(",") if f.strip()], what="--compare")]
+        if chosen.empty:
+            raise ThawError(f"--compare '{spec}' selects no eval runs")
+    else:
+        raise ThawError(f"no eval runs of checkpoint '{spec}' (give a checkpoint id or run filters such as "
+                        f"align.weight=0); checkpoints: {', '.join(known)[:300]}")
+    cols = ["run_id", "checkpoint_id", "eval_seed", "device_slot"]
+    seeds = chosen["train.seed"] if "train.seed" in chosen else pd.Series(0, index=chosen.index)
+    runs = chosen[cols].assign(train_seed=seeds.astype(str))
+    eps = res.episodes.drop(columns=[c for c in ("eval_seed", "device_slot") if c in res.episodes.columns])
+    return eps.merge(runs, on="run_id")
+
+
+def _checkpoint_frame(eps: pd.DataFrame) -> pd.DataFrame:
+    # episode-only pairing across several training seeds: seed s of A meets seed s of B
+    return eps.assign(eval_seed=eps["train_seed"] + "/" + eps["eval_seed"].astype(str))
+
+
+def compare_report(res: Results, a: str, b: str, confidence: float = 0.95) -> str:
+    """Paired CIs of B minus A over the episodes both saw (same seeds, devices, scenes).
+
+    Each arm is a checkpoint or a method (run filters selecting one checkpoint per training
+    seed). With two or more shared training seeds the method interval (training seeds, then
+    matched episodes) comes first, and the episode-only interval is labelled as being about these
+    checkpoints; with one seed only the latter exists, and the text says so."""
+    ea, eb = _arm(res, a), _arm(res, b)
+    pct = f"{100 * confidence:.0f}%"
+    out = [f"note: {n}" for n in res.notes]
+    shared = sorted(set(ea["train_seed"]) & set(eb["train_seed"]))
+    for name, arm in ((a, ea), (b, eb)):
+        if arm["train_seed"].nunique() >= 2:
+            out.append(f"{name}:" + _outcome_line(arm, indent=" "))
+    if len(shared) >= 2:
+        m = stats.method_bootstrap(ea, eb, confidence=confidence)
+        out.append(f"{b} - {a}: {m.diff:+.2f} points, {pct} method CI [{m.low:+.2f}, {m.high:+.2f}] (se {m.se:.2f}; "
+                   f"hierarchical bootstrap: {m.seeds} training seeds, then matched episodes within task; "
+                   f"{m.pairs} runs, {m.tasks} tasks, {m.episodes:,} matched episodes, {m.scenes:,} distinct scenes)")
+    d = stats.paired_bootstrap(_checkpoint_frame(ea), _checkpoint_frame(eb), confidence=confidence)
+    how = "exact bootstrap distribution" if d.exact else f"{stats.bootstrap.DRAWS:,} resamples"
+    label = "these checkpoints" if len(shared) >= 2 else "these checkpoints only: one training seed, no method claim"
+    out.append(f"{b} - {a}: {d.diff:+.2f} points, {pct} paired bootstrap CI [{d.low:+.2f}, {d.high:+.2f}] "
+               f"({label}; se {d.se:.2f}; {d.pairs} seed x device pairs, {d.tasks} tasks, {d.episodes:,} matched "
+               f"episodes, {d.scenes:,} distinct scenes, stratified by task, {how})")
+    return "\n".join(out) + "\n"
