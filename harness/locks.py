@@ -22,8 +22,9 @@ _HELD: dict[Path, FileLock] = {}  # claims held by this process, so re-claiming 
 
 
 def lock_path(target: str | Path) -> Path:
-    """The lock file of `target`: a hidden sibling, so the target folder stays exactly its content."""
-    target = Path(target).absolute()
+    """The lock file of `target`: a hidden sibling, so the target folder stays exactly its content.
+    The path is resolved: a symlinked alias of a folder is the same writer, and takes the same lock."""
+    target = _resolved(target)
     return target.parent / f".{target.name}{LOCK_SUFFIX}"
 
 
@@ -44,9 +45,13 @@ def serialized(target: str | Path, timeout: float = 600.0):
         lock.release()
 
 
+def _resolved(target: str | Path) -> Path:
+    return Path(target).expanduser().resolve()
+
+
 def acquire_claim(target: str | Path, what: str) -> None:
     """Claim `target` for this process until `release_claim` (or the process ends), or refuse."""
-    target = Path(target).absolute()
+    target = _resolved(target)
     if target in _HELD:
         return
     path = lock_path(target)
@@ -61,7 +66,7 @@ def acquire_claim(target: str | Path, what: str) -> None:
 
 
 def release_claim(target: str | Path) -> None:
-    lock = _HELD.pop(Path(target).absolute(), None)
+    lock = _HELD.pop(_resolved(target), None)
     if lock is not None:
         lock.release()
 
@@ -69,7 +74,7 @@ def release_claim(target: str | Path) -> None:
 @contextmanager
 def claim(target: str | Path, what: str):
     """The block runs as `target`'s only writer; a concurrent claimant gets one line and exit 2."""
-    target = Path(target).absolute()
+    target = _resolved(target)
     held_before = target in _HELD
     acquire_claim(target, what)
     try:

@@ -64,6 +64,7 @@ from harness.io import atomic_write_json, atomic_write_text, read_json_file, rea
 
 SCHEMA = 1
 RUN_FILE, EVAL_FILE, EPISODES_FILE, TRIALS_FILE = "run.json", "eval.json", "episodes.jsonl", "trials.jsonl"
+SPEC_FILE = "eval_spec.json"  # what fixes an evaluation's outcomes (harness.eval.records writes it)
 KINDS = ("train", "eval")
 RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 # one slice of a sharded evaluation (harness.eval.shards writes them, then merges them into BASE):
@@ -242,11 +243,15 @@ def write_eval(root: str | Path, record: EvalRecord, episodes: Iterable[dict[str
 
     Episodes are written first, so a record marked complete never points at missing episodes.
     """
+    from harness import integrity
+
     record.validate()
     folder = run_dir(root, record.run_id)
     if episodes is not None:
         rows = [check_episode(dict(r), f"{folder / EPISODES_FILE}") for r in episodes]
         write_jsonl_atomic(folder / EPISODES_FILE, rows)
+        # the finished episode file and how many episodes it holds: a line lost later is refused
+        integrity.record(folder, [folder / EPISODES_FILE], episodes=len(rows))
     return atomic_write_json(folder / EVAL_FILE, asdict(record))
 
 
@@ -261,8 +266,41 @@ def read_run(folder: str | Path) -> RunRecord:
 
 
 def read_eval(folder: str | Path) -> EvalRecord:
+    """The evaluation record. One marked complete is checked against what was written when it was
+    completed (the episode file's digest) and against its spec (eval_spec.json: tasks x episodes,
+    its slice of them): a record whose episode file holds another count is read as incomplete."""
     path = Path(folder) / EVAL_FILE
-    return _from_dict(EvalRecord, read_json(path), str(path))
+    record = _from_dict(EvalRecord, read_json(path), str(path))
+    if not record.complete:
+        return record
+    from dataclasses import replace
+
+    from harness import integrity
+
+    episodes = Path(folder) / EPISODES_FILE
+    try:
+        integrity.verify(episodes, folder, "episode file")
+    except ThawError as exc:
+        raise ResultsError(str(exc)) from None
+    expected = expected_episodes(folder)
+    if expected is not None and (not episodes.is_file() or len(read_episodes(folder, check=False)) != expected):
+        return replace(record, complete=False)
+    return record
+
+
+def expected_episodes(folder: str | Path) -> int | None:
+    """Episodes an evaluation's spec asks for (its shard's slice of tasks x episodes_per_task), or None
+    where the folder has no eval_spec.json (a record written by hand or by an older tool)."""
+    path = Path(folder) / SPEC_FILE
+    if not path.is_file():
+        return None
+    spec = read_json(path)
+    tasks, per_task = spec.get("tasks"), spec.get("episodes_per_task")
+    shard, shards = spec.get("shard", 0) or 0, spec.get("shards", 1) or 1
+    if not isinstance(tasks, list) or not all(isinstance(v, int) and not isinstance(v, bool)
+                                              for v in (per_task, shard, shards)) or shards < 1:
+        raise ResultsError(f"{path}: expected tasks (a list), episodes_per_task, shard and shards (integers)")
+    return len(range(shard, len(tasks) * per_task, shards))
 
 
 def read_episodes(folder: str | Path, check: bool = True) -> list[dict[str, Any]]:

@@ -23,6 +23,8 @@ from eval_fixtures import save_tiny_policy
 from harness.cli import main
 
 NOT_UTF8 = b"name: caf\xe9\n"  # latin-1, as an editor set to another encoding saves it
+# a file that differs from what its writer recorded (harness.integrity): refused before it is parsed
+CHANGED = r"(is \d+ bytes, but \d+ were written|does not match the digest recorded|is missing, though)"
 
 
 @dataclass
@@ -161,9 +163,9 @@ ROWS = [
     # --- damaged checkpoints and policies ---
     Row("eval-weights-empty", EVAL, r"policy weights .*model\.safetensors",
         _damage("policy", "model.safetensors", "empty")),
-    Row("eval-weights-truncated", EVAL, r"model\.safetensors' is not a readable safetensors",
+    Row("eval-weights-truncated", EVAL, r"model\.safetensors' " + CHANGED,
         _damage("policy", "model.safetensors", "truncate")),
-    Row("eval-weights-huge-header", EVAL, r"model\.safetensors' is not a readable safetensors",
+    Row("eval-weights-huge-header", EVAL, r"model\.safetensors' " + CHANGED,
         _damage("policy", "model.safetensors", "huge-header")),
     Row("export-weights-truncated", ["export", P, f"{T}/exported"], r"model\.safetensors",
         _damage("policy", "model.safetensors", "truncate")),
@@ -174,15 +176,15 @@ ROWS = [
         _damage("run", "checkpoints/*/optimizer.pt", "garbage")),
     Row("resume-weights-truncated", RESUME, r"checkpoint weights .*model\.safetensors",
         _damage("run", "checkpoints/*/policy/model.safetensors", "truncate")),
-    Row("resume-trainer-json-corrupt", RESUME, r"trainer\.json' is not valid JSON",
+    Row("resume-trainer-json-corrupt", RESUME, r"trainer\.json' " + CHANGED,
         _damage("run", "checkpoints/*/trainer.json", "truncate")),
     Row("resume-config-yaml-not-utf8", RESUME, r"config\.yaml' is not UTF-8", _damage("run", "config.yaml", "not-utf8")),
     # --- damaged datasets ---
     Row("dataset-parquet-missing", ["data", "info", D], r"dataset file .*\.parquet",
         _damage("dataset", "data/*/*.parquet", "delete")),
-    Row("dataset-parquet-truncated", ["data", "info", D], r"dataset file .*\.parquet' cannot be read",
+    Row("dataset-parquet-truncated", ["data", "info", D], r"dataset file .*\.parquet' " + CHANGED,
         _damage("dataset", "data/*/*.parquet", "truncate")),
-    Row("dataset-video-missing", ["data", "show", D, "--out", f"{T}/strip.png"], r"video .*\.mp4' cannot be decoded",
+    Row("dataset-video-missing", ["data", "show", D, "--out", f"{T}/strip.png"], r"video .*\.mp4' " + CHANGED,
         _damage("dataset", "videos/*/*/*.mp4", "delete")),
     # --- text that is not UTF-8, YAML that is not YAML ---
     Row("config-not-utf8", ["config", "--config", f"{T}/bad.yaml"], r"bad\.yaml' is not UTF-8", _write("bad.yaml", NOT_UTF8)),
@@ -213,8 +215,10 @@ ROWS = [
 
 
 def _tree(folder: Path) -> dict[str, tuple[int, int]]:
+    # a writer's lock file (harness.locks: an empty hidden sibling) is no artefact: a refused
+    # command may leave one, as any claimant does
     return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(folder.rglob("*"))
-            if p.is_file()} | {str(p.relative_to(folder)) + "/": (0, 0) for p in folder.rglob("*") if p.is_dir()}
+            if p.is_file() and not (p.name.startswith(".") and p.name.endswith(".lock"))} | {str(p.relative_to(folder)) + "/": (0, 0) for p in folder.rglob("*") if p.is_dir()}
 
 
 @pytest.mark.parametrize("row", ROWS, ids=[r.id for r in ROWS])

@@ -11,6 +11,7 @@ from torch import nn
 
 from harness.config import from_dict
 from harness.config_schema import AlignConfig, ModelConfig
+from harness.errors import ThawError
 from harness.io import load_safetensors
 from harness.models.meta import assign_saved, parameters_on_meta, weight_bytes
 from harness.models.policy import QwenGR00T, _backbone_from_folder
@@ -103,5 +104,5 @@ def test_a_file_missing_a_key_is_refused(tmp_path):
     save_file({"weight": torch.zeros(3, 2)}, str(tmp_path / "m.safetensors"))
     with parameters_on_meta():
         model = nn.Linear(2, 3)
-    with pytest.raises(RuntimeError, match="bias"):
+    with pytest.raises(ThawError, match=r"do not fit this model \(Missing key\(s\) in state_dict: \"bias\""):
         assign_saved(model, tmp_path / "m.safetensors")

@@ -70,15 +70,34 @@ def test_bad_run_json_names_file_and_field(tmp_path, mutate, message):
 
 
 def test_bad_episode_row_is_refused_with_its_line(tmp_path):
-    _eval_run(tmp_path, episodes=[_episode(0)])
+    # a running evaluation's file (a finished one is also checked against its digest: see below)
+    _eval_run(tmp_path, episodes=[_episode(0)], complete=False)
     path = tmp_path / "eval-a" / store.EPISODES_FILE
     path.write_text(path.read_text() + json.dumps({**_episode(1), "success": "yes"}) + "\n")
     with pytest.raises(ThawError, match=r"episodes.jsonl:2: episode field 'success'"):
-        load_results(tmp_path)
+        load_results(tmp_path, include_incomplete=True)
     with pytest.raises(ThawError, match="episode is missing 'steps'"):
         store.write_eval(tmp_path, store.EvalRecord("eval-b", "c", "libero", 0, "a"), [{"task": "t", "suite": "s",
                                                                                          "episode": 0, "seed": 0,
                                                                                          "success": True}])
+
+
+def test_a_finished_record_missing_episodes_is_refused_or_incomplete(tmp_path):
+    """A line lost from a finished episode file is refused (its digest); one whose count disagrees with
+    its spec (a record without digests) is read as incomplete, never as a smaller complete result."""
+    _eval_run(tmp_path, episodes=[_episode(i) for i in range(3)])
+    path = tmp_path / "eval-a" / store.EPISODES_FILE
+    kept = path.read_text().splitlines(keepends=True)[:2]
+    path.write_text("".join(kept))
+    with pytest.raises(ThawError, match=r"episodes\.jsonl' is \d+ bytes, but \d+ were written") as err:
+        load_results(tmp_path)
+    assert "\n" not in str(err.value)
+    (tmp_path / "eval-a" / "digests.json").unlink()
+    (tmp_path / "eval-a" / store.SPEC_FILE).write_text(json.dumps({"tasks": ["t"], "episodes_per_task": 3}))
+    assert not store.read_eval(tmp_path / "eval-a").complete
+    assert load_results(tmp_path).evals.empty
+    path.write_text("".join(kept) + json.dumps(_episode(2)) + "\n")  # all three: complete again
+    assert store.read_eval(tmp_path / "eval-a").complete and len(load_results(tmp_path).evals) == 1
 
 
 def test_missing_root_is_one_line(tmp_path):

@@ -21,6 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
+from harness import integrity
 from harness.data import state_layout
 from harness.data.stats import compute_stats
 from harness.data.video import read_video
@@ -37,7 +38,8 @@ def _damaged(path, exc) -> ThawError:
 
 
 def _table(path, columns=None) -> pa.Table:
-    """A parquet table; a missing, truncated or foreign file is one line naming it."""
+    """A parquet table; a missing, truncated, foreign or changed file is one line naming it."""
+    integrity.verify(path, what="dataset file")
     try:
         return pq.read_table(path, columns=columns)
     except (OSError, pa.ArrowException) as exc:
@@ -45,6 +47,7 @@ def _table(path, columns=None) -> pa.Table:
 
 
 def _schema(path) -> pa.Schema:
+    integrity.verify(path, what="dataset file")
     try:
         return pq.read_schema(path)
     except (OSError, pa.ArrowException) as exc:
@@ -83,14 +86,40 @@ def _vectors(table, key: str) -> np.ndarray:
 
 
 def dataset_fingerprint(root: str | Path) -> str:
-    """A digest of a LeRobot dataset's meta/ folder (info, episodes, tasks, stats): which dataset,
-    and which version of it, wherever it is stored. Teacher caches record it; training checks it."""
+    """A digest of a LeRobot dataset's meta/ folder (info, episodes, tasks, stats) and of its data
+    files' digests (digests.json): which dataset, and which version of it, wherever it is stored.
+    Teacher caches record it; training checks it, so a cache notices changed frames too."""
     root = Path(root)
     h = hashlib.sha256()
     for p in sorted((root / "meta").rglob("*")):
         if p.is_file():
             h.update(p.relative_to(root).as_posix().encode() + p.read_bytes())
+    data = integrity.digest_of_manifest(root)
+    if data is not None:
+        h.update(b"digests.json" + data.encode())
     return h.hexdigest()[:16]
+
+
+def ensure_digests(root: Path) -> None:
+    """A dataset another tool wrote (LeRobot's) carries no digests: record them at its first use,
+    and say so, so that a later change to its frames or videos is refused like one of ours.
+    A folder that cannot be written (a read-only share) is read unverified, and that is said too."""
+    if integrity.read_manifest(root) is not None:
+        return
+    import sys
+
+    from harness.data.lerobot_write import record_data_digests
+
+    try:
+        record_data_digests(root, source="first-use")
+    except OSError as exc:
+        print(f"thaw: dataset '{root}' carries no digests and they cannot be recorded there ({exc.strerror}); "
+              "its files are read unverified", file=sys.stderr)
+        return
+    count = len(integrity.read_manifest(root)["files"])
+    print(f"thaw: dataset '{root}' carries no digests (written by another tool): recorded those of its {count} "
+          f"data and video files in {integrity.manifest_path(root)} at first use; later changes to them are refused",
+          file=sys.stderr)
 
 
 class LeRobotDataset:
@@ -105,6 +134,7 @@ class LeRobotDataset:
         if not info_path.is_file():
             raise ThawError(f"'{self.root}' is not a LeRobot dataset (no meta/info.json)")
         self.info = _read_json(info_path)
+        ensure_digests(self.root)
         self.version = str(self.info.get("codebase_version", ""))
         if not self.version.startswith(("v2", "v3")):
             raise ThawError(f"'{self.root}' has LeRobot codebase_version {self.version!r}; readable: v2.0, v2.1, v3.0")
@@ -260,8 +290,11 @@ class LeRobotDataset:
             r = ep.row
             path = self.root / self.info["video_path"].format(
                 video_key=key, chunk_index=r[f"videos/{key}/chunk_index"], file_index=r[f"videos/{key}/file_index"])
+            integrity.verify(path, self.root, "video")
             return read_video(path, r[f"videos/{key}/from_timestamp"], r[f"videos/{key}/to_timestamp"], self.fps)
-        return read_video(self._v2_path("video_path", ep.index, key), fps=self.fps)
+        path = self._v2_path("video_path", ep.index, key)
+        integrity.verify(path, self.root, "video")
+        return read_video(path, fps=self.fps)
 
     def _image_frames(self, ep: EpisodeRecord, key: str) -> np.ndarray:
         if self.version.startswith("v3"):

@@ -193,4 +193,13 @@ def write_lerobot_v3(root: str | Path, episodes: Iterable[Episode], fps: int, ro
         "features": features,
     }
     write_json(meta / "info.json", info)  # last: its presence marks a complete dataset
+    record_data_digests(root)
     return info
+
+
+def record_data_digests(root: str | Path, source: str = "thaw") -> Path:
+    """digests.json for the frame and video files (meta/ is covered by the dataset fingerprint,
+    which includes this manifest): a reader refuses a data file that changed after writing."""
+    from harness import integrity
+
+    return integrity.record_tree(root, source, skip=("meta/",))

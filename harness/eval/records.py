@@ -23,7 +23,7 @@ from typing import Any
 
 from harness import results
 from harness.errors import ThawError
-from harness.io import atomic_write_json
+from harness.io import atomic_write_json, read_json_file
 from harness.locks import acquire_claim, release_claim
 
 SPEC_FILE = "eval_spec.json"
@@ -69,7 +69,7 @@ def open_run(out_dir: Path, run: results.RunRecord, record: results.EvalRecord, 
     acquire_claim(folder, "evaluation run")
     spec_path = folder / SPEC_FILE
     if spec_path.is_file():
-        stored = json.loads(spec_path.read_text())
+        stored = read_json_file(spec_path, "evaluation spec")
         if stored != spec:
             diff = sorted(k for k in set(stored) | set(spec) if stored.get(k) != spec.get(k))
             raise ThawError(f"{folder} holds an evaluation with a different spec (differs in: {', '.join(diff)}); "

@@ -15,14 +15,13 @@ is re-run.
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict
 from pathlib import Path
 
 from harness import results
 from harness.errors import ThawError
 from harness.eval import records
-from harness.io import atomic_write_json
+from harness.io import atomic_write_json, read_json_file
 
 SHARD = results.SHARD_RUN
 
@@ -62,7 +61,7 @@ def merge_shards(out_dir: str | Path, shard_run_ids: list[str], into: str | Path
             raise ThawError(f"shard {run_id} is missing or unfinished in {out_dir}; re-run that shard alone "
                             f"(eval.shard={i} eval.shards={n}), then merge again")
     folders = [results.run_dir(out_dir, f"{base}-shard{i}of{n}") for i in range(n)]
-    specs = [json.loads((f / records.SPEC_FILE).read_text()) for f in folders]
+    specs = [read_json_file(f / records.SPEC_FILE, "evaluation spec") for f in folders]
     parent = slice_of(base)
     spec = {k: v for k, v in specs[0].items() if k not in records.SHARD_KEYS}
     total = len(spec["tasks"]) * spec["episodes_per_task"]

@@ -68,7 +68,15 @@ def assign_state(module: nn.Module, state: dict, what: str = "weights") -> nn.Mo
         saved = next((n for n in names if n in state), None)
         for name in names if saved is not None else ():
             state.setdefault(name, state[saved])
-    module.load_state_dict(state, strict=True, assign=True)
+    try:
+        module.load_state_dict(state, strict=True, assign=True)
+    except RuntimeError as exc:  # missing, unexpected or misshaped tensors: a file of another model
+        from harness.errors import ThawError
+
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        detail = (lines[1] if len(lines) > 1 else lines[0] if lines else "mismatch")[:200]
+        raise ThawError(f"{what} do not fit this model ({detail}); the file belongs to another model "
+                        "or is damaged") from None
     for names in ties:  # assign wraps each name's tensor in its own Parameter: make them one again
         param = module.get_parameter(names[0])
         for name in names[1:]:

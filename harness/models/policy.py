@@ -18,10 +18,11 @@ import torch
 from safetensors.torch import save_file
 from torch import nn
 
+from harness import integrity
 from harness.batch import Batch
 from harness.config import check_alignment, config_to_dict, from_dict
 from harness.config_schema import AlignConfig, ModelConfig
-from harness.errors import ConfigError
+from harness.errors import ConfigError, ThawError
 from harness.io import read_json_file
 from harness.models.action_head import build_head, flow_interpolant, sample_tau
 from harness.models.align import Projector, alignment_loss
@@ -148,6 +149,8 @@ class QwenGR00T(nn.Module):
         tmp = folder / "policy.json.tmp"
         tmp.write_text(json.dumps(meta, indent=2))
         tmp.replace(folder / "policy.json")
+        backbone = [p for p in sorted((folder / "backbone").rglob("*")) if p.is_file()]
+        integrity.record(folder, [folder / "model.safetensors", folder / "policy.json", *backbone])
         return folder
 
     @classmethod
@@ -156,15 +159,38 @@ class QwenGR00T(nn.Module):
         meta_path = folder / "policy.json"
         if not meta_path.is_file():
             raise ConfigError(f"'{folder}' is not a policy folder (no policy.json); pass a folder written by thaw export")
+        integrity.verify(meta_path, folder, "policy metadata")
         meta = read_json_file(meta_path, "policy metadata")
         if meta.get("format") != POLICY_FORMAT:
             raise ConfigError(f"'{meta_path}' has format {meta.get('format')!r}, expected {POLICY_FORMAT!r}")
         cfg = from_dict(ModelConfig, meta["model"], "model")
         align = from_dict(AlignConfig, meta["align"], "align") if meta.get("align") else None
+        for path in sorted((folder / "backbone").rglob("*")):
+            if path.is_file():
+                integrity.verify(path, folder, "policy backbone file")
+        integrity.verify(folder / "model.safetensors", folder, "policy weights")
         with parameters_on_meta():  # no random init: the saved tensors become the parameters
             policy = cls(_backbone_from_folder(folder / "backbone", cfg), cfg, align)
         assign_saved(policy, folder / "model.safetensors", "policy weights")
+        check_finite(policy.state_dict(), folder / "model.safetensors", "policy weights")
         return policy.to(device).eval()
+
+
+def check_finite(state: dict[str, torch.Tensor], path: str | Path, what: str) -> None:
+    """Refuse weights holding NaN or inf: they would evaluate to a normal-looking record."""
+    for key, tensor in state.items():
+        if not tensor.is_floating_point() or tensor.is_meta:
+            continue
+        # a NaN or inf anywhere makes the sum non-finite; the sum allocates nothing the size of the
+        # tensor (isfinite on the whole would add several bytes per weight to the load's peak)
+        flat = tensor.detach().reshape(-1)
+        if bool(torch.isfinite(flat.sum())):
+            continue
+        # a non-finite sum may be an overflow of finite values (float16): count exactly, in slices
+        bad = sum(int((~torch.isfinite(part)).sum()) for part in flat.split(1 << 12))
+        if bad:
+            raise ThawError(f"{what} '{path}': tensor '{key}' holds {bad} non-finite values (NaN or inf); "
+                            "it is not a usable result: retrain or restore it")
 
 
 def _backbone_from_folder(folder: Path, cfg: ModelConfig) -> VLBackbone:
@@ -174,6 +200,12 @@ def _backbone_from_folder(folder: Path, cfg: ModelConfig) -> VLBackbone:
     from harness.models.backbone import DTYPES
 
     config_cls, model_cls = family(cfg.backbone.family).classes()
-    hf_config = config_cls.from_pretrained(str(folder))
-    model = model_cls._from_config(hf_config, dtype=DTYPES[cfg.backbone.dtype])
-    return VLBackbone.from_hf(model, AutoTokenizer.from_pretrained(str(folder)), cfg)
+    try:  # a damaged config.json or tokenizer.json of a folder written before digests were kept
+        hf_config = config_cls.from_pretrained(str(folder))
+        model = model_cls._from_config(hf_config, dtype=DTYPES[cfg.backbone.dtype])
+        tokenizer = AutoTokenizer.from_pretrained(str(folder))
+    except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError) as exc:
+        reason = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+        raise ThawError(f"policy backbone '{folder}' (config.json / tokenizer files) cannot be loaded ({reason}); "
+                        "it is damaged: restore or re-export it") from None
+    return VLBackbone.from_hf(model, tokenizer, cfg)

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from harness import integrity
 from harness.io import atomic_dir, atomic_write_json, load_torch_state
 
 PREFIX = "step_"
@@ -85,6 +86,8 @@ def save(root: Path, step: int, policy, optimizer, scheduler, trainer: dict[str,
         for rank, state in enumerate(rng_states):
             (tmp / f"rng_rank{rank}.pt").write_bytes(state)
         atomic_write_json(tmp / "trainer.json", {**trainer, "step": step})
+        # the policy folder keeps its own digests (save_pretrained); this one covers the rest
+        integrity.record(tmp, [p for p in sorted(tmp.iterdir()) if p.is_file()] + [tmp / "policy" / integrity.MANIFEST])
     for old in checkpoint_dirs(root)[:-keep_last] if keep_last > 0 else []:
         shutil.rmtree(old, ignore_errors=True)
     return final
@@ -100,10 +103,29 @@ def saved_world(folder: Path) -> int:
 
 def load_states(folder: Path, rank: int) -> tuple[dict, dict | None]:
     """(optimizer + scheduler state, this rank's RNG state or None where the checkpoint has no such rank)."""
-    opt = load_torch_state(folder / "optimizer.pt", "optimizer state")
+    opt = load_torch_state(integrity.verify(folder / "optimizer.pt", folder, "optimizer state"), "optimizer state")
     if rank >= saved_world(folder):
         return opt, None
-    return opt, load_torch_state(folder / f"rng_rank{rank}.pt", "RNG state")
+    rng = integrity.verify(folder / f"rng_rank{rank}.pt", folder, "RNG state")
+    return opt, load_torch_state(rng, "RNG state")
+
+
+def verify(folder: Path) -> dict[str, Any]:
+    """Check a checkpoint against the digests written with it before resuming from it; -> trainer.json.
+    Its step must be the one its folder is named after (a forged or mixed-up trainer state)."""
+    from harness.errors import ThawError
+    from harness.io import read_json_file
+
+    integrity.verify(folder / "policy" / integrity.MANIFEST, folder, "checkpoint digests")
+    integrity.verify(folder / "trainer.json", folder, "trainer state")
+    integrity.verify(folder / "policy" / "model.safetensors", folder / "policy", "checkpoint weights")
+    trainer = read_json_file(folder / "trainer.json", "trainer state")
+    step = trainer.get("step") if isinstance(trainer, dict) else None
+    named = int(folder.name.removeprefix(PREFIX))
+    if isinstance(step, bool) or not isinstance(step, int) or step != named:
+        raise ThawError(f"trainer state '{folder / 'trainer.json'}' says step {step!r}, but its folder is step "
+                        f"{named}: the checkpoint is damaged; delete that checkpoint folder to resume from the one before")
+    return trainer
 
 
 def derive_rng_state(seed: int, step: int, rank: int) -> None:

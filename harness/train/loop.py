@@ -43,7 +43,8 @@ from harness.io import (
     load_yaml,
     read_json_file,
 )
-from harness.models.policy import QwenGR00T
+from harness.locks import acquire_claim, release_claim
+from harness.models.policy import QwenGR00T, check_finite
 from harness.tracking import MetricsLog, WandbMirror
 from harness.train import checkpoint as ckpt
 from harness.train import distributed as dist_utils
@@ -122,14 +123,20 @@ def train(cfg: RunConfig, run_dir: str | Path | None = None, dataset=None, progr
         config_file = run_dir / "config.yaml"
         if config_file.is_file():
             check_same_config(load_yaml(config_file, "run config"), config_to_dict(cfg), run_dir, finished=True)
-        return json.loads(done_file.read_text())
+        return read_json_file(done_file, "finished run summary")
     info = dist_utils.setup(cfg.train.device)
     finished = False
+    claimed = False
     try:
+        if info.is_main:  # one writer per run folder: a second `thaw train` on it is refused, not interleaved
+            acquire_claim(run_dir, "training run")
+            claimed = True
         summary = _train(cfg, run_dir, dataset, progress, info, on_validation)
         finished = True
         return summary
     finally:
+        if claimed:
+            release_claim(run_dir)
         # a finished run's ranks leave the group together: one rank destroying its gloo group while
         # another still works (rank 0 writes the summary) aborted a rank at exit (SIGABRT, once)
         dist_utils.teardown(synchronize=finished)
@@ -259,7 +266,9 @@ def _resume(run: _Run) -> None:
     last = ckpt.latest(run.ckpt_root)
     history = [[0, run.info.world]]  # [first step, world size] of each stretch of the run
     if last is not None:
+        trainer = ckpt.verify(last)
         state = load_safetensors(last / "policy" / "model.safetensors", "checkpoint weights")
+        check_finite(state, last / "policy" / "model.safetensors", "checkpoint weights")
         opt_state, rng = ckpt.load_states(last, run.info.rank)
         if fsdp.is_sharded(run.policy):  # the same full-state files, each rank keeping its shard
             fsdp.load_model_state(run.policy, state)
@@ -268,7 +277,6 @@ def _resume(run: _Run) -> None:
             run.policy.load_state_dict(state, strict=True)
             run.optimizer.load_state_dict(opt_state["optimizer"])
         run.scheduler.load_state_dict(opt_state["scheduler"])
-        trainer = read_json_file(last / "trainer.json", "trainer state")
         run.start = int(trainer["step"])
         saved = ckpt.saved_world(last)
         if rng is not None:

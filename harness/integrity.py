@@ -1,0 +1,184 @@
+"""Digests of the files an artefact holds, so that what is read is what was written.
+
+Every folder the harness writes (a dataset, a policy, a checkpoint, an evaluation run) keeps
+`digests.json` at its root::
+
+    {"format": "thaw-digests/1", "algorithm": "sha256", "source": "thaw" | "first-use",
+     "files": {"data/chunk-000/file-000.parquet": {"sha256": "...", "size": 1234}, ...}}
+
+Writers `record` each file once it is complete (the manifest is rewritten atomically, merged with
+what it already lists); readers `verify` a file before using it and refuse a mismatch in one line
+naming the file. A file is hashed once per process while its inode, size and mtime stay the same
+(a training start verifies each data file when it first opens it, never again per sample).
+
+sha256 because hashlib's uses the CPU's SHA instructions where present (about twice blake2b's
+speed on the machines measured) and needs no dependency. A file the manifest does not list (a
+folder written before digests existed, or a file added by another tool) is read unverified;
+a listed file that is missing, shorter, longer or different is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import threading
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from harness.errors import ThawError
+
+MANIFEST = "digests.json"
+FORMAT = "thaw-digests/1"
+ALGORITHM = "sha256"
+_BLOCK = 1 << 22
+
+_verified: dict[tuple, bool] = {}  # (path, dev, inode, size, mtime, digest) already checked by this process
+_manifests: dict[tuple, dict] = {}  # manifest path + its stat -> parsed files mapping
+_lock = threading.Lock()
+
+
+class IntegrityError(ThawError):
+    """A file differs from the digest recorded when it was written; the message names the file."""
+
+
+def file_digest(path: str | Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, ALGORITHM).hexdigest()
+
+
+def _entry(path: Path) -> dict[str, Any]:
+    return {ALGORITHM: file_digest(path), "size": path.stat().st_size}
+
+
+def manifest_path(root: str | Path) -> Path:
+    return Path(root) / MANIFEST
+
+
+def read_manifest(root: str | Path) -> dict[str, Any] | None:
+    """The manifest of `root`, or None where it has none; a damaged one is one line naming it."""
+    path = manifest_path(root)
+    try:
+        st = path.stat()
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    key = (str(path), st.st_ino, st.st_size, st.st_mtime_ns)
+    cached = _manifests.get(key)
+    if cached is not None:
+        return cached
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        data = None
+    except OSError as exc:
+        raise IntegrityError(f"digest manifest '{path}' cannot be read: {exc.strerror}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("files"), dict):
+        raise IntegrityError(f"digest manifest '{path}' is damaged (not a {FORMAT} JSON object); "
+                             "restore the folder or regenerate it")
+    _manifests[key] = data
+    return data
+
+
+def record(root: str | Path, paths: Iterable[str | Path], source: str = "thaw", **fields: Any) -> Path:
+    """Add (or replace) the digests of `paths` (files under `root`) to root's manifest.
+
+    `fields`: facts stored beside the files (an evaluation's episode count)."""
+    from harness.io import atomic_write_json
+
+    root = Path(root)
+    old = read_manifest(root) or {}
+    files = dict(old.get("files", {}))
+    for p in paths:
+        p = Path(p)
+        full = p if p.is_absolute() else root / p
+        rel = full.relative_to(root).as_posix()
+        if rel == MANIFEST:
+            continue
+        files[rel] = _entry(full)
+    data = {**{k: v for k, v in old.items() if k != "files"}, **fields,
+            "format": FORMAT, "algorithm": ALGORITHM, "source": old.get("source", source), "files": files}
+    return atomic_write_json(manifest_path(root), data)
+
+
+def record_tree(root: str | Path, source: str = "thaw", skip: Iterable[str] = (), **fields: Any) -> Path:
+    """Record every file under `root` (hidden files, lock files and `skip` prefixes excluded)."""
+    root = Path(root)
+    skip = tuple(skip)
+    return record(root, [p for p in sorted(root.rglob("*")) if p.is_file() and _listed(p.relative_to(root), skip)],
+                  source, **fields)
+
+
+def _listed(rel: Path, skip: tuple[str, ...]) -> bool:
+    return not any(part.startswith(".") for part in rel.parts) and not rel.as_posix().startswith(skip) \
+        and rel.as_posix() != MANIFEST
+
+
+def recorded(root: str | Path, rel: str) -> dict | None:
+    m = read_manifest(root)
+    return None if m is None else m["files"].get(rel)
+
+
+def verify(path: str | Path, root: str | Path | None = None, what: str = "file") -> Path:
+    """Check `path` against the digest `root`'s manifest holds for it (root: the nearest folder above
+    `path` whose manifest lists it) and return it; a mismatch is one IntegrityError naming the file."""
+    path = Path(path)
+    found = _find(path, root)
+    if found is None:
+        return path
+    base, entry = found
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise IntegrityError(f"{what} '{path}' is missing, though {manifest_path(base)} lists it: the folder is "
+                             "incomplete; restore or regenerate it") from None
+    want = entry.get(ALGORITHM)
+    key = (str(path.absolute()), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, want)
+    if key in _verified:
+        return path
+    if st.st_size != entry.get("size"):
+        raise IntegrityError(f"{what} '{path}' is {st.st_size} bytes, but {entry.get('size')} were written "
+                             f"({manifest_path(base)}): it is truncated or was changed; restore or regenerate it")
+    if file_digest(path) != want:
+        raise IntegrityError(f"{what} '{path}' does not match the digest recorded when it was written "
+                             f"({manifest_path(base)}): it is damaged or was changed; restore or regenerate it")
+    with _lock:
+        _verified[key] = True
+    return path
+
+
+def _find(path: Path, root: str | Path | None) -> tuple[Path, dict] | None:
+    candidates = [Path(root)] if root is not None else list(path.absolute().parents)
+    for base in candidates:
+        try:
+            rel = path.absolute().relative_to(base.absolute()).as_posix()
+        except ValueError:
+            continue
+        entry = recorded(base, rel)
+        if entry is not None:
+            return base, entry
+    return None
+
+
+def verify_tree(root: str | Path, what: str = "file") -> int:
+    """Verify every file root's manifest lists; -> how many."""
+    m = read_manifest(root)
+    if m is None:
+        return 0
+    for rel in sorted(m["files"]):
+        verify(Path(root) / rel, root, what)
+    return len(m["files"])
+
+
+def digest_of_manifest(root: str | Path) -> str | None:
+    """One digest for everything root's manifest lists (a dataset's content identity), or None."""
+    m = read_manifest(root)
+    if m is None:
+        return None
+    return hashlib.sha256(json.dumps(m["files"], sort_keys=True).encode()).hexdigest()
+
+
+def forget() -> None:
+    """Drop what this process has verified (tests that damage a file in place and read it again)."""
+    with _lock:
+        _verified.clear()
+        _manifests.clear()
