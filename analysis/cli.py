@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from harness.cli.args import open_unit
+from harness.cli.args import open_unit, positive_float
 from harness.errors import ThawError
 
 
@@ -79,17 +79,23 @@ def _group(text: str):
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    import json
-
     from analysis.report import recipe_report
 
     groups = [_group(g) for g in args.group]
     if not groups:
         raise ThawError("give at least one --group LABEL:FILTER (the first is the reference)")
-    times = json.loads(Path(args.stage_times).read_text()) if args.stage_times else []
+    from harness.io import read_json_file
+
+    times = read_json_file(args.stage_times, "--stage-times file") if args.stage_times else []
+    if not isinstance(times, list) or not all(
+            isinstance(t, list) and len(t) == 2 and isinstance(t[0], str) and isinstance(t[1], int | float)
+            and not isinstance(t[1], bool) for t in times):
+        raise ThawError(f"--stage-times file '{args.stage_times}' must hold a JSON list of [stage, seconds] pairs")
     figures = []
     for f in args.figure:
         path, _, caption = f.partition(":")
+        if not Path(path).is_file():
+            raise ThawError(f"--figure '{path}' does not exist; give the path of an image file")
         figures.append((Path(path), caption or Path(path).stem.replace("_", " ")))
     compare = []
     for c in args.compare:
@@ -126,7 +132,7 @@ def register(verbs) -> None:
     p = verbs.add_parser("variance", help="seed/device variance of each checkpoint's runs and the power to detect a gain")
     p.add_argument("--results", default="results", help="results store folder")
     p.add_argument("--checkpoint", help="only this checkpoint id")
-    p.add_argument("--gain", type=float, default=3.0, help="gain to detect, in success-rate points (default 3)")
+    p.add_argument("--gain", type=positive_float, default=3.0, help="gain to detect, in success-rate points (default 3)")
     p.add_argument("--power", type=open_unit, default=0.8)
     p.add_argument("--alpha", type=open_unit, default=0.05, help="two-sided significance level")
     p.add_argument("--where", action="append", default=[], metavar="FILTER", help="run filter, e.g. benchmark=libero")

@@ -17,7 +17,18 @@ def load_metrics(run_dir: str | Path) -> pd.DataFrame:
     path = Path(run_dir) / "metrics.jsonl"
     if not path.is_file():
         raise ThawError(f"'{run_dir}' is not a training run folder (no metrics.jsonl)")
-    return pd.DataFrame(MetricsLog(path).read())
+    import math
+
+    rows = MetricsLog(path).read()
+    for i, row in enumerate(rows, 1):
+        if not isinstance(row, dict) or not isinstance(row.get("step"), int):
+            raise ThawError(f"{path}: row {i} is not a metrics record (a JSON object with an integer 'step'): "
+                            f"{str(row)[:60]!r}")
+        bad = [k for k in LOSSES if isinstance(row.get(k), float) and not math.isfinite(row[k])]
+        if bad:
+            raise ThawError(f"{path}: step {row['step']} has {bad[0]}={row[bad[0]]!r}, not a finite number: "
+                            "that run diverged or its log is damaged")
+    return pd.DataFrame(rows)
 
 
 def plot_curves(run_dirs: list[str | Path], stem: str | Path) -> list[Path]:

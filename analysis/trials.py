@@ -47,7 +47,12 @@ def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
 
 def read_trials(root: str | Path) -> list[dict[str, Any]]:
     path = store.trials_path(root)
-    return store.read_jsonl(path) if path.is_file() else []
+    rows = store.read_jsonl(path) if path.is_file() else []
+    for i, row in enumerate(rows, 1):
+        trial = row.get("trial")
+        if isinstance(trial, bool) or not isinstance(trial, int) or trial < 0:
+            raise ThawError(f"{path}:{i}: trial must be a whole number >= 0, got {trial!r}; fix or remove that line")
+    return rows
 
 
 def _check(row: dict[str, Any], where: str) -> dict[str, Any]:
@@ -56,8 +61,18 @@ def _check(row: dict[str, Any], where: str) -> dict[str, Any]:
             raise ThawError(f"{where}: '{key}' is empty")
     return {"policy": str(row["policy"]).strip(), "task": str(row["task"]).strip(),
             "platform": str(row["platform"]).strip(), "success": parse_success(row.get("success"), where),
-            "trial": int(row["trial"]) if str(row.get("trial") or "").strip() else None,
+            "trial": _trial_number(row.get("trial"), where),
             "note": str(row.get("note") or "")}
+
+
+def _trial_number(value: Any, where: str) -> int | None:
+    """A trial index: a whole number >= 0, or empty (numbered after the cell's recorded trials)."""
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return None
+    text = str(value).strip()
+    if isinstance(value, bool) or not (isinstance(value, int) or (text.isdigit() and len(text) <= 9)):
+        raise ThawError(f"{where}: trial must be a whole number >= 0 (or empty to number it), got {value!r}")
+    return int(text)
 
 
 def add_trials(root: str | Path, policy: str, task: str, platform: str, outcomes: list[Any],
@@ -97,10 +112,17 @@ def _append_numbered(root: str | Path, rows: list[dict[str, Any]]) -> None:
     for r in existing:
         key = (r["policy"], r["task"], r["platform"])
         counts[key] = counts.get(key, 0) + 1
+    taken = {(r["policy"], r["task"], r["platform"], r.get("trial")) for r in existing}
     for r in rows:
         key = (r["policy"], r["task"], r["platform"])
         if r["trial"] is None:
             r["trial"] = counts.get(key, 0)
+            while (*key, r["trial"]) in taken:
+                r["trial"] += 1
+        if (*key, r["trial"]) in taken:  # one trial is one outcome: a second row for it is a mistake
+            raise ThawError(f"trial {r['trial']} of policy {key[0]!r}, task {key[1]!r}, platform {key[2]!r} is "
+                            f"already recorded in {store.trials_path(root)}; leave 'trial' empty to number it")
+        taken.add((*key, r["trial"]))
         counts[key] = counts.get(key, 0) + 1
     store.write_jsonl_atomic(store.trials_path(root), existing + rows)
 

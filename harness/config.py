@@ -150,6 +150,9 @@ def _parse_override(text: str) -> tuple[list[str], Any]:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError:
         value = raw
+    except ValueError:  # an integer past Python's digit limit: no setting takes one that long
+        raise ConfigError(f"{key.strip()}: the value has {len(raw.strip())} characters, more digits than any "
+                          "setting takes; give a number in the field's range") from None
     return key.strip().split("."), value
 
 

@@ -111,6 +111,9 @@ RANGES: dict[str, Range] = {
 
 # Sequences that must name at least one item (an empty list would silently run nothing)
 NON_EMPTY = ("model.views", "eval.seeds", "eval.device_slots")
+# Sequences whose items must differ (a view twice would feed one camera as two; a seed twice would
+# count one evaluation as two replicates)
+UNIQUE = ("model.views", "eval.seeds")
 
 
 def _numeric(tp: Any) -> bool:
@@ -146,6 +149,11 @@ def check_ranges(cfg: Any) -> None:
     for key in NON_EMPTY:
         if not _get(cfg, key):
             raise ConfigError(f"{key} must name at least one item, got an empty list")
+    for key in UNIQUE:
+        items = list(_get(cfg, key))
+        dup = next((v for i, v in enumerate(items) if v in items[:i]), None)
+        if dup is not None:
+            raise ConfigError(f"{key} names {dup!r} twice; each item may appear once, e.g. {key}={list(dict.fromkeys(items))}")
     for key, rng in RANGES.items():
         value = _get(cfg, key)
         items = value if isinstance(value, tuple) else (value,)

@@ -9,9 +9,20 @@ from harness.models.policy import QwenGR00T
 
 def export_policy(source: str | Path, out: str | Path) -> Path:
     """Read a training checkpoint folder, write the deployable policy (projector dropped)."""
+    from harness.errors import ThawError
     from harness.eval.normalization import copy_normalization
     from harness.io import read_json_file
 
+    if Path(out).resolve() == Path(source).resolve():
+        raise ThawError(f"export would overwrite its source '{source}' (and drop its projector); "
+                        "write the deployable policy to another folder")
+    target = Path(out)
+    if target.exists() and (not target.is_dir() or any(target.iterdir())):
+        # re-exporting the same checkpoint replaces its export; anything else there is another artefact
+        prior = read_json_file(target / "policy.json", "policy metadata") if (target / "policy.json").is_file() else {}
+        if prior.get("exported_from") != str(Path(source).resolve()):
+            raise ThawError(f"export target '{out}' already holds {'another policy' if prior else 'other files'}; "
+                            "export to a new or empty folder (or remove that one)")
     policy = QwenGR00T.from_pretrained(source)
     meta = read_json_file(Path(source) / "policy.json", "policy metadata")
     # an imported checkpoint stays what it is: its provenance travels with every copy

@@ -82,7 +82,61 @@ def _damage(name, rel, how):
                 path.write_bytes(NOT_UTF8)
             elif how == "delete":
                 path.unlink()
+            elif how == "flip":  # one byte of the data changed, the size kept: only a digest sees it
+                at = len(data) * 3 // 4
+                path.write_bytes(data[:at] + bytes([data[at] ^ 0x01]) + data[at + 1:])
     return prepare
+
+
+def _rewritten(name, rel, change):
+    """Copy artefact `name`, rewrite its file `rel` with `change(bytes) -> bytes` and record the new
+    digest, as a writer would: what is refused is the value, not the file's integrity."""
+    def prepare(d, world):
+        from harness import integrity
+
+        shutil.copytree(world / name, d / name)
+        (d / name / "done.json").unlink(missing_ok=True)
+        path = d / name / rel
+        path.write_bytes(change(path.read_bytes()))
+        integrity.record(path.parent, [path])
+    return prepare
+
+
+def _nan_head_weight(data: bytes) -> bytes:
+    import io
+
+    from safetensors.torch import load, save
+
+    state = load(data)
+    key = next(k for k in sorted(state) if k.startswith("head.") and state[k].is_floating_point())
+    state[key] = state[key].clone()
+    state[key].view(-1)[0] = float("nan")
+    return save(state)
+
+
+def _nan_stats(data: bytes) -> bytes:
+    import json
+
+    stats = json.loads(data)
+    stats["action"]["stats"]["mean"][0] = float("nan")
+    return json.dumps(stats).encode()
+
+
+def _forged_step(data: bytes) -> bytes:
+    import json
+
+    return json.dumps({**json.loads(data), "step": 1}).encode()
+
+
+def _eval_missing_lines(d, world):
+    from harness import results
+
+    rows = [{"task": "lift", "suite": "tabletop-mini", "episode": i, "seed": i, "success": True, "steps": 3,
+             "return": None, "wall_s": 0.1} for i in range(6)]
+    results.write_run(d / "results", results.RunRecord("eval-x", "eval", config={}, tags={}))
+    results.write_eval(d / "results", results.EvalRecord("eval-x", "ckpt-x", "tabletop-mini", 0, "local-a"), rows)
+    path = d / "results" / "eval-x" / "episodes.jsonl"
+    path.write_text("".join(path.read_text().splitlines(keepends=True)[:4]))
 
 
 def _write(rel, content: bytes | str, then=None):
@@ -171,6 +225,25 @@ ROWS = [
         _damage("policy", "model.safetensors", "truncate")),
     Row("serve-weights-truncated", ["serve", P, "--port", "0"], r"model\.safetensors",
         _damage("policy", "model.safetensors", "truncate")),
+    Row("eval-weights-flipped", EVAL, r"model\.safetensors' does not match the digest",
+        _damage("policy", "model.safetensors", "flip")),
+    Row("export-weights-flipped", ["export", P, f"{T}/exported"], r"model\.safetensors' does not match the digest",
+        _damage("policy", "model.safetensors", "flip")),
+    Row("serve-weights-flipped", ["serve", P, "--port", "0"], r"model\.safetensors' does not match the digest",
+        _damage("policy", "model.safetensors", "flip")),
+    Row("policy-config-json-flipped", EVAL, r"backbone/config\.json' " + CHANGED,
+        _damage("policy", "backbone/config.json", "truncate")),
+    Row("policy-tokenizer-json-flipped", EVAL, r"backbone/tokenizer\.json' " + CHANGED,
+        _damage("policy", "backbone/tokenizer.json", "flip")),
+    Row("policy-normalization-flipped", EVAL, r"normalization\.json' " + CHANGED,
+        _damage("policy", "normalization.json", "garbage")),
+    Row("policy-weights-nan", EVAL, r"model\.safetensors': tensor 'head\..*' holds 1 non-finite",
+        _rewritten("policy", "model.safetensors", _nan_head_weight)),
+    Row("policy-normalization-nan", EVAL, r"normalization\.json': action\.stats\.mean\[0\] is nan",
+        _rewritten("policy", "normalization.json", _nan_stats)),
+    Row("export-onto-itself", ["export", P, P], r"export would overwrite its source", _copy("policy")),
+    Row("export-onto-another-artefact", ["export", P, f"{T}/run"], r"export target .*run' already holds other files",
+        lambda d, w: (_copy("policy")(d, w), _copy("run")(d, w))),
     Row("policy-json-corrupt", EVAL, r"policy\.json' is not valid JSON", _damage("policy", "policy.json", "truncate")),
     Row("resume-optimizer-garbage", RESUME, r"optimizer state .*optimizer\.pt",
         _damage("run", "checkpoints/*/optimizer.pt", "garbage")),
@@ -178,6 +251,15 @@ ROWS = [
         _damage("run", "checkpoints/*/policy/model.safetensors", "truncate")),
     Row("resume-trainer-json-corrupt", RESUME, r"trainer\.json' " + CHANGED,
         _damage("run", "checkpoints/*/trainer.json", "truncate")),
+    Row("resume-optimizer-flipped", RESUME, r"optimizer\.pt' does not match the digest",
+        _damage("run", "checkpoints/*/optimizer.pt", "flip")),
+    Row("resume-rng-flipped", RESUME, r"rng_rank0\.pt' does not match the digest",
+        _damage("run", "checkpoints/*/rng_rank0.pt", "flip")),
+    Row("resume-weights-flipped", RESUME, r"checkpoint weights .*model\.safetensors' does not match the digest",
+        _damage("run", "checkpoints/*/policy/model.safetensors", "flip")),
+    Row("resume-trainer-step-forged", RESUME, r"trainer\.json' says step 1, but its folder is step 2",
+        _rewritten("run", "checkpoints/step_00000002/trainer.json", _forged_step)),
+    Row("resume-done-json-broken", RESUME, r"done\.json' is not valid JSON", _write("run/done.json", "{\"steps\": 2", _copy("run"))),
     Row("resume-config-yaml-not-utf8", RESUME, r"config\.yaml' is not UTF-8", _damage("run", "config.yaml", "not-utf8")),
     # --- damaged datasets ---
     Row("dataset-parquet-missing", ["data", "info", D], r"dataset file .*\.parquet",
@@ -186,6 +268,47 @@ ROWS = [
         _damage("dataset", "data/*/*.parquet", "truncate")),
     Row("dataset-video-missing", ["data", "show", D, "--out", f"{T}/strip.png"], r"video .*\.mp4' " + CHANGED,
         _damage("dataset", "videos/*/*/*.mp4", "delete")),
+    Row("dataset-parquet-flipped", ["data", "info", D], r"dataset file .*\.parquet' does not match the digest",
+        _damage("dataset", "data/*/*.parquet", "flip")),
+    Row("dataset-video-flipped", ["data", "show", D, "--out", f"{T}/strip.png"], r"video .*\.mp4' does not match the digest",
+        _damage("dataset", "videos/*/*/*.mp4", "flip")),
+    Row("digest-manifest-broken", ["data", "info", D], r"digests\.json' is damaged",
+        _damage("dataset", "digests.json", "truncate")),
+    Row("tables-episodes-missing-lines", ["tables", "--results", f"{T}/results", "--out", f"{T}/tables"],
+        r"episodes\.jsonl' is \d+ bytes, but \d+ were written", _eval_missing_lines),
+    Row("variance-episodes-missing-lines", ["variance", "--results", f"{T}/results"],
+        r"episodes\.jsonl' is \d+ bytes, but \d+ were written", _eval_missing_lines),
+    # --- values no setting or argument takes ---
+    Row("override-5000-digits", ["config", "train.steps=" + "9" * 5000], r"train\.steps: the value has 5000 characters"),
+    Row("views-twice", ["config", "model.views=[agentview,agentview]"], r"model\.views names 'agentview' twice"),
+    Row("train-unknown-task", ["train", "--run-dir", f"{T}/run", "data.tasks=[nosuchtask]"], r"unknown task 'nosuchtask'"),
+    Row("show-frames-zero", ["data", "show", D, "--frames", "0", "--out", f"{T}/s.png"], r"--frames: must be >= 1",
+        _copy("dataset")),
+    Row("teacher-lr-negative", ["teacher", "train", "--out", f"{T}/t", "--lr", "-1"], r"--lr: must be a finite number > 0"),
+    Row("teacher-steps-zero", ["teacher", "train", "--out", f"{T}/t", "--steps", "0"], r"--steps: must be >= 1"),
+    Row("teacher-horizon-zero", ["teacher", "train", "--out", f"{T}/t", "--horizon", "0"], r"--horizon: must be >= 1"),
+    Row("search-timeout-negative", ["search", "x", "--timeout", "-5"], r"--timeout: must be a finite number > 0"),
+    Row("variance-gain-negative", ["variance", "--gain", "-5"], r"--gain: must be a finite number > 0"),
+    Row("report-stage-times-missing", ["report", "--results", f"{T}", "--group", "a:align.weight=0", "--stage-times",
+                                       f"{T}/nosuch.json"], r"nosuch\.json' cannot be read"),
+    Row("report-figure-missing", ["report", "--results", f"{T}", "--group", "a:align.weight=0", "--figure",
+                                  f"{T}/nosuch.png"], r"--figure .*nosuch\.png' does not exist"),
+    Row("trials-csv-trial-text", ["trials", "import", "--results", f"{T}/results", f"{T}/t.csv"],
+        r"t\.csv:2: trial must be a whole number", _write("t.csv", "policy,task,platform,success,trial\np,lift,franka,1,two\n")),
+    Row("trials-csv-trial-negative", ["trials", "import", "--results", f"{T}/results", f"{T}/t.csv"],
+        r"t\.csv:2: trial must be a whole number", _write("t.csv", "policy,task,platform,success,trial\np,lift,franka,1,-3\n")),
+    Row("trials-csv-duplicate", ["trials", "import", "--results", f"{T}/results", f"{T}/t.csv"],
+        r"trial 0 of policy 'p', task 'lift', platform 'franka' is already recorded",
+        _write("t.csv", "policy,task,platform,success,trial\np,lift,franka,1,0\n",
+               _write("results/trials.jsonl", '{"policy": "p", "task": "lift", "platform": "franka", "trial": 0, '
+                                             '"success": true, "note": ""}\n'))),
+    Row("trials-jsonl-trial-text", ["trials", "show", "--results", f"{T}/results"], r"trials\.jsonl:1: trial must be",
+        _write("results/trials.jsonl", '{"policy": "p", "task": "lift", "platform": "franka", "trial": "x", '
+                                       '"success": true, "note": ""}\n')),
+    Row("curves-nan-line", ["curves", f"{T}/r", "--out", f"{T}/c"], r"metrics\.jsonl: step 1 has action_loss=nan",
+        _write("r/metrics.jsonl", '{"step": 0, "action_loss": 1.0}\n{"step": 1, "action_loss": NaN}\n')),
+    Row("curves-garbage-line", ["curves", f"{T}/r", "--out", f"{T}/c"], r"metrics\.jsonl: row 2 is not a metrics record",
+        _write("r/metrics.jsonl", '{"step": 0, "action_loss": 1.0}\n[1, 2]\n')),
     # --- text that is not UTF-8, YAML that is not YAML ---
     Row("config-not-utf8", ["config", "--config", f"{T}/bad.yaml"], r"bad\.yaml' is not UTF-8", _write("bad.yaml", NOT_UTF8)),
     Row("config-yaml-syntax", ["config", "--config", f"{T}/bad.yaml"], r"bad\.yaml' is not valid YAML at line",
@@ -296,3 +419,61 @@ def test_a_failed_train_start_leaves_no_config_behind(world, tmp_path):
     shutil.copytree(world / "dataset", tmp_path / "dataset")
     assert main(["train", "--run-dir", str(run), f"data.dataset={tmp_path / 'dataset'}", "train.steps=1",
                  "train.per_device_batch=2", "train.batch_size=2", "track.wandb=disabled", "align.weight=0"]) == 0
+
+
+def test_a_changed_video_stops_training_where_it_is_read(world, tmp_path, capsys):
+    """Frames are verified when their file is first opened (not all at the start): the step that
+    would read a changed video stops the run in one line naming it, and no checkpoint is written."""
+    _damage("dataset", "videos/*/*/*.mp4", "flip")(tmp_path, world)
+    capsys.readouterr()
+    code = main(["train", "--run-dir", str(tmp_path / "run"), f"data.dataset={tmp_path / 'dataset'}", "train.steps=1",
+                 "train.per_device_batch=2", "train.batch_size=2", "track.wandb=disabled", "align.weight=0"])
+    err = [line for line in capsys.readouterr().err.replace("\r", "\n").splitlines() if "error" in line]
+    assert code == 2 and len(err) == 1 and re.search(r"video .*\.mp4' does not match the digest", err[0]), err
+    assert not (tmp_path / "run" / "checkpoints").exists() or not any((tmp_path / "run" / "checkpoints").iterdir())
+
+
+def test_a_second_trainer_or_a_symlinked_alias_is_refused(world, tmp_path):
+    """One writer per run folder, whatever path names it: a process holding the folder's claim
+    refuses a second `thaw train`, also one given through a symlink to it."""
+    shutil.copytree(world / "run", tmp_path / "run")
+    (tmp_path / "run" / "done.json").unlink()  # unfinished: a second trainer would resume it
+    (tmp_path / "alias").symlink_to(tmp_path / "run")
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time; from harness.locks import acquire_claim; "
+        f"acquire_claim({str(tmp_path / 'run')!r}, 'training run'); print('held', flush=True); time.sleep(60)")],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        for folder in ("run", "alias"):
+            proc = subprocess.run([sys.executable, "-m", "harness.cli", *[
+                a.replace("{run}", str(tmp_path / folder)).replace("{world}", str(world)) for a in RESUME]],
+                capture_output=True, text=True, timeout=120)
+            err = proc.stderr.strip().splitlines()
+            assert proc.returncode == 2 and len(err) == 1, (folder, proc.stderr)
+            assert "is being written by another process" in err[0] and str(tmp_path / "run") in err[0], err
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_dataset_without_digests_gets_them_at_first_use(world, tmp_path, capsys):
+    """A dataset another tool wrote carries no digests: its first reader records them and says so;
+    a later change to a data file is then refused like one of ours."""
+    from harness import integrity
+    from harness.data.lerobot_read import LeRobotDataset
+
+    shutil.copytree(world / "dataset", tmp_path / "dataset")
+    (tmp_path / "dataset" / integrity.MANIFEST).unlink()
+    capsys.readouterr()
+    LeRobotDataset(tmp_path / "dataset")
+    note = capsys.readouterr().err
+    assert "carries no digests (written by another tool)" in note and "at first use" in note, note
+    manifest = integrity.read_manifest(tmp_path / "dataset")
+    assert manifest["source"] == "first-use" and any(k.endswith(".mp4") for k in manifest["files"])
+    LeRobotDataset(tmp_path / "dataset")
+    assert capsys.readouterr().err == ""  # recorded once
+    _damage("dataset", "data/*/*.parquet", "flip")(tmp_path / "again", tmp_path)
+    with pytest.raises(integrity.IntegrityError, match=r"\.parquet' does not match the digest"):
+        LeRobotDataset(tmp_path / "again" / "dataset")
+

@@ -121,3 +121,43 @@ def test_cache_cli_info_verify_and_one_line_errors(tmp_path, episodes, wm_teache
     err = capsys.readouterr().err
     assert "layer='latent', but this run asks for layer=24" in err and err.count("\n") == 1
     assert main(["cache", "info", str(tmp_path / "nothing")]) == 2
+
+
+def test_a_finished_cache_of_another_dataset_is_refused_and_leftovers_go(tmp_path, episodes, wm_teacher):
+    """A build onto a finished cache of another dataset is refused (never reported as built); the
+    same build again does nothing; a killed commit's .old-/.tmp- folders are removed by the next one;
+    a damaged staging chunk or build spec is one line naming the file."""
+    kw = dict(batch_size=16, progress=False)
+    data = samples(episodes)
+    built = build_cache(tmp_path / "c", wm_teacher, data, VIEWS, dataset="a", dataset_version="1", **kw)
+    before = (built / "meta.json").read_bytes()
+    with pytest.raises(ThawError, match=r"already holds a finished cache built with dataset='a', this build has "
+                                        r"dataset='b'"):
+        build_cache(tmp_path / "c", wm_teacher, data, VIEWS, dataset="b", dataset_version="1", **kw)
+    assert build_cache(tmp_path / "c", wm_teacher, data, VIEWS, dataset="a", dataset_version="1", **kw) == built
+    assert (built / "meta.json").read_bytes() == before
+
+    (tmp_path / ".d.old-12345678").mkdir()  # a commit killed between its two renames
+    (tmp_path / ".d.tmp-12345678").mkdir()
+    build_cache(tmp_path / "d", wm_teacher, data, VIEWS, dataset="a", dataset_version="1", **kw)
+    assert not list(tmp_path.glob(".d.old-*")) and not list(tmp_path.glob(".d.tmp-*"))
+
+    class Dying:  # killed after its first chunks are staged
+        info, calls = wm_teacher.info, 0
+
+        def features(self, batch):
+            Dying.calls += 1
+            if Dying.calls == 5:
+                raise _Killed
+            return wm_teacher.features(batch)
+
+    with pytest.raises(_Killed):
+        build_cache(tmp_path / "e", Dying(), data, VIEWS, dataset="a", dataset_version="1", chunk_size=32, **kw)
+    chunk = sorted((tmp_path / "e").rglob("chunk-*.npz"))[0]
+    chunk.write_bytes(chunk.read_bytes()[:100])
+    with pytest.raises(ThawError, match=r"staged cache chunk '.*chunk-.*\.npz' is damaged") as err:
+        build_cache(tmp_path / "e", wm_teacher, data, VIEWS, dataset="a", dataset_version="1", chunk_size=32, **kw)
+    assert "\n" not in str(err.value)
+    (tmp_path / "e" / "building.json").write_text('{"fingerprint": ')
+    with pytest.raises(ThawError, match=r"building\.json' is not valid JSON"):
+        build_cache(tmp_path / "e", wm_teacher, data, VIEWS, dataset="a", dataset_version="1", chunk_size=32, **kw)

@@ -8,11 +8,13 @@ leaves something `FeatureCache.open` would accept.
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import json
 import os
 import shutil
 import uuid
+import zipfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -32,6 +34,7 @@ from harness.cache.format import (
 )
 from harness.cache.reader import FeatureCache
 from harness.errors import ThawError
+from harness.io import read_json_file
 
 BLOCK_ROWS = 8192  # rows per streamed write block: bounded memory at paper scale
 BUILD_SPEC, CHUNKS = "building.json", "chunks"
@@ -41,6 +44,14 @@ def _check_dtype(dtype: str) -> np.dtype:
     if dtype not in DTYPES:
         raise ThawError(f"cache dtype must be one of {', '.join(DTYPES)}, got '{dtype}'")
     return np.dtype(DTYPES[dtype])
+
+
+def remove_leftovers(path: Path) -> None:
+    """Remove what a killed commit of `path` left beside it (its temporary and old copies): the next
+    commit's caller holds the folder's claim, so no other writer is using them."""
+    for prefix in (f".{path.name}.tmp-", f".{path.name}.old-"):
+        for p in path.parent.glob(f"{glob.escape(prefix)}*"):
+            shutil.rmtree(p, ignore_errors=True)
 
 
 def _first_duplicate(sorted_keys: np.ndarray) -> tuple[int, int] | None:
@@ -54,6 +65,7 @@ def _commit_folder(path: Path, sorted_keys: np.ndarray, blocks: Iterator[np.ndar
     np_dtype = _check_dtype(dtype)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_leftovers(path)
     tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
     tmp.mkdir()
     try:
@@ -194,7 +206,9 @@ class ChunkedCacheWriter:
         if (folder / META).is_file() and not spec_path.is_file():
             raise ThawError(f"'{folder}' already holds a finished cache; pass --force to rebuild it")
         if spec_path.is_file():
-            old = json.loads(spec_path.read_text())
+            old = read_json_file(spec_path, "cache build spec")
+            if not isinstance(old, dict):
+                raise ThawError(f"cache build spec '{spec_path}' is damaged; pass --force to start the build over")
             for key in spec:
                 if old.get(key) != spec[key]:
                     where = key
@@ -248,9 +262,14 @@ class ChunkedCacheWriter:
             pos += done[pos]
         keys_list, feats_list = [], []
         for start in sorted(done):
-            with np.load(self.chunk_dir / f"chunk-{start:012d}-{done[start]:08d}.npz", allow_pickle=False) as z:
-                keys_list.append(z["keys"])
-                feats_list.append(z["features"])
+            chunk = self.chunk_dir / f"chunk-{start:012d}-{done[start]:08d}.npz"
+            try:
+                with np.load(chunk, allow_pickle=False) as z:
+                    keys_list.append(z["keys"])
+                    feats_list.append(z["features"])
+            except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+                raise ThawError(f"staged cache chunk '{chunk}' is damaged ({type(exc).__name__}: "
+                                f"{str(exc)[:80]}); delete that file and re-run the build to recompute it") from None
         V, D = len(self.spec["views"]), self.spec["teacher_dim"]
         keys = np.concatenate(keys_list) if keys_list else np.zeros((0, 2), np.int64)
         feats = np.concatenate(feats_list) if feats_list else np.zeros((0, V, D), DTYPES[self.spec["dtype"]])

@@ -116,7 +116,7 @@ def register(verbs) -> None:
     p = sub.add_parser("show", help="write a PNG strip of one episode's camera views")
     p.add_argument("dataset", help="LeRobot dataset folder")
     p.add_argument("--episode", type=int, default=0)
-    p.add_argument("--frames", type=int, default=8, help="frames sampled across the episode")
+    p.add_argument("--frames", type=positive_int, default=8, help="frames sampled across the episode")
     p.add_argument("--views", help="comma-separated camera names (default: all cameras)")
     p.add_argument("--camera-keys", help="VIEW=CAMERA pairs, comma-separated")
     p.add_argument("--out", help="PNG path (default: <dataset>-episode<N>.png)")

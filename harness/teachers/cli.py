@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from harness.cli.args import add_config_args, dataset_from_args, layer_arg, positive_int
+from harness.cli.args import add_config_args, dataset_from_args, layer_arg, positive_float, positive_int
 
 
 def cmd_teacher_train(args) -> int:
@@ -54,13 +54,13 @@ def register(verbs) -> None:
     p.add_argument("--dataset", help="LeRobot dataset folder (default: data.dataset of the config)")
     p.add_argument("--kind", choices=("world", "control"), default="world",
                    help="world: predict frame t+k from frame t and actions; control: reconstruct frame t only")
-    p.add_argument("--horizon", type=int, default=4, help="k, frames ahead (world model)")
-    p.add_argument("--action-steps", type=int, default=4, help="actions a[t:t+S] fed to the decoder")
+    p.add_argument("--horizon", type=positive_int, default=4, help="k, frames ahead (world model)")
+    p.add_argument("--action-steps", type=positive_int, default=4, help="actions a[t:t+S] fed to the decoder")
     p.add_argument("--latent-channels", type=int, default=4, help="D_t = this x 4 x 4 at 64 px")
-    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--steps", type=positive_int, default=1000)
     p.add_argument("--batch-size", type=positive_int, default=32)
-    p.add_argument("--lr", type=float, default=3e-3)
-    p.add_argument("--stride", type=int, default=1, help="use every N-th frame")
+    p.add_argument("--lr", type=positive_float, default=3e-3)
+    p.add_argument("--stride", type=positive_int, default=1, help="use every N-th frame")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_teacher_train)
 

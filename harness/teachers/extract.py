@@ -9,6 +9,7 @@ Shard i of n covers a contiguous range of positions, so n jobs can build in para
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -72,13 +73,28 @@ def build_cache(out: str | Path, teacher: Teacher, samples: Sequence[dict], view
     """Build (or resume) one shard of the cache; with shard (0, 1) the whole cache at `out`."""
     out = Path(out)
     folder = shard_folder(out, shard)
+    fp = fingerprint(teacher, views, dataset, dataset_version, dtype)
     if is_finished(folder):
-        return folder  # re-running a finished build does nothing
+        return _same_finished(folder, fp)  # re-running a finished build does nothing
     with claim(folder, "cache build"):  # one builder per folder; a second one is told so
         if is_finished(folder):  # finished while this process waited to start
-            return folder
+            return _same_finished(folder, fp)
         return _build(folder, teacher, samples, views, dataset, dataset_version, dtype, batch_size, chunk_size,
                       shard, progress)
+
+
+def _same_finished(folder: Path, fp: dict) -> Path:
+    """A finished cache at `folder` is this build's result only if it was built from the same
+    dataset, teacher, layer, views and dtype; another one is refused, never reported as built."""
+    from harness.cache.format import read_meta
+
+    have = json.loads(json.dumps(read_meta(folder).get("fingerprint", {})))
+    want = json.loads(json.dumps(fp))
+    diff = next((k for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k)), None)
+    if diff is not None:
+        raise ThawError(f"'{folder}' already holds a finished cache built with {diff}={have.get(diff)!r}, this build "
+                        f"has {diff}={want.get(diff)!r}; write it elsewhere or pass --force to replace it")
+    return folder
 
 
 def _build(folder: Path, teacher: Teacher, samples, views, dataset, dataset_version, dtype, batch_size,

@@ -207,6 +207,11 @@ def _setup(cfg: RunConfig, run_dir: Path, dataset, info: dist_utils.DistInfo) ->
     config_file = run_dir / "config.yaml"
     if config_file.is_file():
         check_same_config(load_yaml(config_file, "run config"), cfg_dict, run_dir)
+    if cfg.data.tasks:  # training reads no task list: a misspelt one must not pass unnoticed
+        from harness.sim.benchmarks import BENCHMARKS
+
+        if cfg.data.benchmark in BENCHMARKS:
+            BENCHMARKS[cfg.data.benchmark].resolve_tasks(cfg.data.tasks)
     dataset = dataset if dataset is not None else _default_dataset(cfg)
     cache, cfg = _open_cache(cfg, dataset)
 

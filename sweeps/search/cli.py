@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from harness.cli.args import positive_float
 from harness.errors import ThawError
 
 
@@ -43,5 +44,5 @@ def register(verbs) -> None:
     p.add_argument("words", nargs="+", metavar="[report] SPEC", help="a search spec (name or YAML path)")
     p.add_argument("--root", help="search folder (default: searches/<spec name>)")
     p.add_argument("--profile", default="local", help="cluster profile: local (default), slurm, or a YAML path")
-    p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds")
+    p.add_argument("--timeout", type=positive_float, default=None, help="give up after this many seconds")
     p.set_defaults(func=cmd_search)
