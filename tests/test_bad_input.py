@@ -103,8 +103,6 @@ def _rewritten(name, rel, change):
 
 
 def _nan_head_weight(data: bytes) -> bytes:
-    import io
-
     from safetensors.torch import load, save
 
     state = load(data)
