@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import threading
+import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -36,6 +38,8 @@ _BLOCK = 1 << 22
 _verified: dict[tuple, bool] = {}  # (path, dev, inode, size, mtime, digest) already checked by this process
 _manifests: dict[tuple, dict] = {}  # manifest path + its stat -> parsed files mapping
 _lock = threading.Lock()
+# what this process has hashed to verify files: what `thaw bench integrity` reports as the cost
+hashed = {"files": 0, "bytes": 0, "seconds": 0.0}
 
 
 class IntegrityError(ThawError):
@@ -138,12 +142,35 @@ def verify(path: str | Path, root: str | Path | None = None, what: str = "file")
     if st.st_size != entry.get("size"):
         raise IntegrityError(f"{what} '{path}' is {st.st_size} bytes, but {entry.get('size')} were written "
                              f"({manifest_path(base)}): it is truncated or was changed; restore or regenerate it")
-    if file_digest(path) != want:
+    t0 = time.perf_counter()
+    actual = file_digest(path)
+    with _lock:
+        hashed["files"] += 1
+        hashed["bytes"] += st.st_size
+        hashed["seconds"] += time.perf_counter() - t0
+    if actual != want:
         raise IntegrityError(f"{what} '{path}' does not match the digest recorded when it was written "
                              f"({manifest_path(base)}): it is damaged or was changed; restore or regenerate it")
     with _lock:
         _verified[key] = True
     return path
+
+
+def verify_many(paths: Iterable[str | Path], root: str | Path | None = None, what: str = "file",
+                threads: int | None = None) -> None:
+    """`verify` each path, several at once: hashlib releases the GIL while it hashes, so a start that
+    checks many files (a dataset's frame files) runs at the disk's speed on a multi-core node."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    paths = list(paths)
+    threads = threads or min(8, os.cpu_count() or 1, max(len(paths), 1))
+    if threads <= 1 or len(paths) <= 1:
+        for p in paths:
+            verify(p, root, what)
+        return
+    with ThreadPoolExecutor(threads) as pool:
+        for _ in pool.map(lambda p: verify(p, root, what), paths):
+            pass
 
 
 def _find(path: Path, root: str | Path | None) -> tuple[Path, dict] | None:

@@ -85,6 +85,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_integrity(args) -> int:
+    from harness.data.integrity_bench import integrity_costs
+
+    for line in integrity_costs(args.mb, args.episodes, args.frames, args.size, args.folder):
+        print(line)
+    return 0
+
+
 def register(verbs) -> None:
     from harness.cli.args import add_config_args
 
@@ -134,3 +142,14 @@ def register(verbs) -> None:
     p.add_argument("--workers", default="1,2", help="comma-separated worker counts")
     p.add_argument("--no-limits", action="store_true", help="skip measuring the physical limit")
     p.set_defaults(func=cmd_bench)
+
+    from harness.cli.args import bench_verbs
+
+    p = bench_verbs(verbs).add_parser(
+        "integrity", help="what verifying files against their digests adds to a dataset open and a pass over the data")
+    p.add_argument("--mb", type=positive_int, default=256, help="size of the file hashed for the throughput")
+    p.add_argument("--episodes", type=positive_int, default=40)
+    p.add_argument("--frames", type=positive_int, default=120, help="frames per episode")
+    p.add_argument("--size", type=positive_int, default=128, help="camera frame size in pixels")
+    p.add_argument("--folder", help="where to write the files (default: the temp folder)")
+    p.set_defaults(func=cmd_bench_integrity)

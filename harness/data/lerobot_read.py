@@ -225,6 +225,8 @@ class LeRobotDataset:
             by_file: dict[tuple[int, int], list[dict]] = {}
             for r in rows:
                 by_file.setdefault((r["data/chunk_index"], r["data/file_index"]), []).append(r)
+            integrity.verify_many([self.root / self.info["data_path"].format(chunk_index=c, file_index=f)
+                                   for c, f in by_file], self.root, "dataset file")
             episodes = []
             for (chunk, file), file_rows in sorted(by_file.items()):
                 path = self.root / self.info["data_path"].format(chunk_index=chunk, file_index=file)
@@ -237,7 +239,9 @@ class LeRobotDataset:
         if not (meta / "episodes.jsonl").is_file():
             raise ThawError(f"dataset '{self.root}' ({self.version}) has no meta/episodes.jsonl")
         episodes = []
-        for r in sorted(_jsonl(meta / "episodes.jsonl"), key=lambda r: r["episode_index"]):
+        listed = sorted(_jsonl(meta / "episodes.jsonl"), key=lambda r: r["episode_index"])
+        integrity.verify_many([self._v2_path("data_path", r["episode_index"]) for r in listed], self.root, "dataset file")
+        for r in listed:
             path = self._v2_path("data_path", r["episode_index"])
             table = _table(path, columns=self._scalar_columns(_schema(path).names))
             episodes.append(self._episode(table, r))
@@ -324,6 +328,14 @@ class LeRobotDataset:
                 s = stored.get(key)
                 if not s or not all(k in s for k in ("mean", "std", "min", "max", "q01", "q99")):
                     s = compute_stats(np.concatenate(arrays))
+                for name, value in s.items():  # NaN statistics would normalise every sample to NaN
+                    try:
+                        finite = bool(np.all(np.isfinite(np.asarray(value, dtype=np.float64))))
+                    except (TypeError, ValueError):
+                        finite = True  # not a numeric statistic (names, counts as text): not ours to judge
+                    if not finite:
+                        raise ThawError(f"dataset '{self.root}': {key} statistic '{name}' in meta/stats.json holds "
+                                        "NaN or inf; recompute the statistics (or delete them to have them computed)")
                 self._stats[key] = s
         return self._stats
 

@@ -1,0 +1,53 @@
+"""harness.integrity: digests recorded by writers, checked once per file by readers."""
+
+import pytest
+
+from harness import integrity
+
+
+def test_record_verify_once_and_refuse_a_change(tmp_path):
+    a, b = tmp_path / "a.bin", tmp_path / "sub" / "b.bin"
+    b.parent.mkdir()
+    a.write_bytes(b"x" * 1000)
+    b.write_bytes(b"y" * 10)
+    integrity.record(tmp_path, [a, b], episodes=3)
+    m = integrity.read_manifest(tmp_path)
+    assert set(m["files"]) == {"a.bin", "sub/b.bin"} and m["episodes"] == 3 and m["source"] == "thaw"
+    before = integrity.hashed["files"]
+    for _ in range(3):
+        integrity.verify(a, tmp_path)
+        integrity.verify(b)  # the nearest manifest above that lists it
+    assert integrity.hashed["files"] - before == 2  # once per file while it is unchanged
+    a.write_bytes(b"x" * 999 + b"z")  # same size, one byte different
+    with pytest.raises(integrity.IntegrityError, match=r"a\.bin' does not match the digest") as err:
+        integrity.verify(a, tmp_path, "weights")
+    assert str(err.value).startswith("weights '") and "\n" not in str(err.value)
+    b.unlink()
+    with pytest.raises(integrity.IntegrityError, match=r"b\.bin' is missing, though .*digests\.json lists it"):
+        integrity.verify(b)
+    (tmp_path / "unlisted").write_bytes(b"?")
+    integrity.verify(tmp_path / "unlisted")  # not recorded: read unverified
+
+
+def test_verify_many_and_a_damaged_manifest(tmp_path):
+    files = [tmp_path / f"f{i}" for i in range(5)]
+    for i, f in enumerate(files):
+        f.write_bytes(bytes([i]) * 4096)
+    integrity.record(tmp_path, files)
+    integrity.forget()
+    integrity.verify_many(files, tmp_path, threads=3)
+    files[3].write_bytes(b"\0" * 4095)
+    with pytest.raises(integrity.IntegrityError, match=r"f3' is 4095 bytes, but 4096 were written"):
+        integrity.verify_many(files, tmp_path, threads=3)
+    integrity.manifest_path(tmp_path).write_text("{not json")
+    with pytest.raises(integrity.IntegrityError, match=r"digests\.json' is damaged"):
+        integrity.verify(files[0], tmp_path)
+
+
+def test_the_benchmark_prints_its_figures(tmp_path):
+    from harness.data.integrity_bench import integrity_costs
+
+    lines = integrity_costs(mb=4, episodes=2, frames=8, size=32, folder=str(tmp_path))
+    assert lines[0].startswith("sha256: ") and any("verification adds" in line for line in lines)
+    assert any(line.startswith("at paper size, RoboCasa-GR1") for line in lines)
+    assert not list(tmp_path.iterdir())  # its files are removed
