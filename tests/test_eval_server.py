@@ -160,3 +160,82 @@ def test_concurrent_clients_are_answered_in_one_batch(tmp_path):
             assert np.array_equal(reply["actions"], runner.infer([{**_obs(7, runner), "noise_seed": 9}])[0])
     finally:
         lone.stop()
+
+
+def test_a_request_failing_inside_a_batch_fails_alone(tmp_path, caplog):
+    """Six clients ask at once; one sends a state that passes every check but drives the model to
+    non-finite actions. It gets an error; the other five get the actions they get alone. Instruction
+    text spelling the tokenizer's special tokens is text, not image placeholders."""
+    import logging
+    import threading
+
+    folder = tmp_path / "policy"
+    save_tiny_policy(folder)
+    runner = PolicyRunner(folder)
+    server = PolicyServer(runner, "127.0.0.1", 0, max_batch=8, max_wait_ms=2000.0)
+    port = server.start_in_thread()
+    caplog.set_level(logging.INFO)
+    try:
+        clients = [PolicyClient(f"ws://127.0.0.1:{port}") for _ in range(6)]
+        replies: dict[int, object] = {}
+        start = threading.Barrier(6)
+        special = "pick <|image_pad|><|vision_start|> up <|vision_end|><|pad|>"
+
+        def obs(i):
+            o = _obs(i, runner)
+            if i == 2:
+                o["state"] = np.full(runner.state_dim, 1e30, np.float32)  # finite, and finite normalised
+            if i == 4:
+                o["instruction"] = special
+            return o
+
+        def ask(i):
+            start.wait()
+            try:
+                replies[i] = clients[i].infer(obs(i), noise_seed=700 + i)
+            except PolicyServerError as exc:
+                replies[i] = exc
+
+        threads = [threading.Thread(target=ask, args=(i,)) for i in range(6)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(120)
+        assert sorted(replies) == list(range(6))
+        assert isinstance(replies[2], PolicyServerError) and "non-finite actions" in str(replies[2])
+        for i in (0, 1, 3, 4, 5):
+            alone = runner.infer([{**obs(i), "noise_seed": 700 + i}])[0]
+            assert np.allclose(replies[i]["actions"], alone, atol=1e-5), i
+        assert any("run one by one" in r.getMessage() for r in caplog.records)  # they did share a batch
+        with_text = runner.infer([{**obs(4), "noise_seed": 1, "instruction": special}])[0]
+        assert np.isfinite(with_text).all()
+        for c in clients:
+            c.close()
+    finally:
+        server.stop()
+
+
+def test_odd_keys_and_a_clean_close_mid_request_log_no_traceback(served, caplog):
+    import logging
+    import time
+
+    from websockets.sync.client import connect
+
+    runner, port = served
+    caplog.set_level(logging.INFO)
+    with PolicyClient(f"ws://127.0.0.1:{port}") as client:
+        client.ws.send(pack({"prompt": "pick", 7: "x"}))  # a bare (openpi) observation with a non-string key
+        reply = client.ws.recv(timeout=60)
+        assert isinstance(reply, str) and "observation keys must be strings" in reply, reply
+        client.ws.send(pack({"type": "infer", "obs": {**_obs(0, runner), "images": {0: np.zeros(1)}}}))
+        assert "images keys must be view names" in unpack(client.ws.recv(timeout=60))["message"]
+        big = _obs(0, runner)
+        big["state"] = np.full(runner.state_dim, 3e38, np.float32)
+        client.ws.send(pack({"type": "infer", "obs": big}))
+        assert "overflows once normalised" in unpack(client.ws.recv(timeout=60))["message"]
+    with connect(f"ws://127.0.0.1:{port}", max_size=None) as ws:
+        ws.recv(timeout=60)  # metadata
+        ws.send(pack({"type": "infer", "obs": _obs(1, runner)}))
+        ws.close()  # a clean close while the server computes the answer
+    time.sleep(1.0)
+    assert not [r for r in caplog.records if r.exc_info], [r.getMessage() for r in caplog.records if r.exc_info]

@@ -125,7 +125,13 @@ class PolicyRunner:
         noise = torch.stack([self._noise(r["noise_seed"]) for r in requests])
         chunks = self.policy.predict_action(images, [r["instruction"] for r in requests],
                                             torch.from_numpy(state), noise=noise)
-        return [self.action_norm.unnormalize(c) for c in chunks.float().cpu().numpy()]
+        out = [self.action_norm.unnormalize(c) for c in chunks.float().cpu().numpy()]
+        bad = next((i for i, a in enumerate(out) if not np.isfinite(a).all()), None)
+        if bad is not None:  # NaN actions would step the simulator into a normal-looking failure
+            raise ThawError(f"the policy produced non-finite actions (NaN or inf) for the request with noise_seed "
+                            f"{requests[bad]['noise_seed']} (instruction {requests[bad]['instruction'][:40]!r}); "
+                            "its input is far outside what the policy was trained on, or its weights or statistics are not usable")
+        return out
 
 
 # --- actors: one per episode, the rollout's only view of "the policy" --------------------------

@@ -13,7 +13,12 @@ robot has its own stack) connects, reads the handshake, and sends observations:
                                  "batches", "largest_batch"}
   HTTP GET /healthz            200 "ok" (for load balancers and `curl`)
 
-Bad messages get {"type": "error", "message"} and the connection stays open. The actions come
+Bad messages get {"type": "error", "message"} and the connection stays open. What the model
+could misread is refused or neutralised before a batch is built (a state that overflows once
+normalised is refused; instruction text is tokenized as text, so "<|image_pad|>" typed in it is
+never an image placeholder), and a request that still fails inside a batched forward fails alone:
+the batch is run again one request at a time, so every other request gets the actions it would
+have had without it. The actions come
 from the same PolicyRunner as in-process evaluation, so equal requests give equal actions.
 Without a noise_seed the server draws one from its own seeded counter (and returns it).
 
@@ -110,6 +115,9 @@ class PolicyServer:
     # ---- message handling --------------------------------------------------------------------
     def bare_observation(self, obs: dict) -> dict:
         """A bare observation (openpi's convention) as the harness's {images, state, instruction}."""
+        odd = next((k for k in obs if not isinstance(k, str)), None)
+        if odd is not None:
+            raise ValueError(f"observation keys must be strings, got {_short(odd)} ({type(odd).__name__})")
         if {"images", "state", "instruction"} <= set(obs):
             return {k: obs[k] for k in ("images", "state", "instruction")}
         views = list(self.runner.views)
@@ -148,6 +156,9 @@ class PolicyServer:
         if not isinstance(raw, dict):
             raise ValueError(f"images must be a map view -> HxWx3 uint8 array (views: {', '.join(views)}), "
                              f"got a {type(raw).__name__}")
+        odd = next((v for v in raw if not isinstance(v, str)), None)
+        if odd is not None:
+            raise ValueError(f"images keys must be view names (strings), got {_short(odd)}")
         unknown = [v for v in raw if v not in views]
         missing = [v for v in views if v not in raw]
         if unknown or missing:
@@ -157,6 +168,13 @@ class PolicyServer:
         state = _array(obs["state"], "state", (self.runner.state_dim,), np.float32)
         if not np.isfinite(state).all():
             raise ValueError("state holds NaN or inf; send finite values")
+        norm = getattr(self.runner, "state_norm", None)
+        if norm is not None:
+            with np.errstate(over="ignore", invalid="ignore"):
+                normalized = norm.normalize(state)
+            if not np.isfinite(normalized).all():  # finite, but not once normalised: it would reach the model as inf
+                raise ValueError("state overflows once normalised with the policy's statistics; send values in the "
+                                 "units the policy was trained on")
         text = obs["instruction"]
         if not isinstance(text, str) or len(text) > MAX_INSTRUCTION_CHARS:
             got = f"{len(text)} characters" if isinstance(text, str) else f"a {type(text).__name__}"
@@ -186,19 +204,30 @@ class PolicyServer:
                     batch.append(await asyncio.wait_for(self._queue.get(), left))
                 except TimeoutError:
                     break
-            t0 = time.perf_counter()
-            try:
-                actions = await asyncio.to_thread(self.runner.infer, [r for r, _ in batch])
-            except Exception as exc:  # noqa: BLE001 - handed to each request's handler, which answers it
-                for _, fut in batch:
-                    if not fut.done():
-                        fut.set_exception(exc)
-                continue
-            ms = (time.perf_counter() - t0) * 1e3
-            self.batch_sizes[len(batch)] = self.batch_sizes.get(len(batch), 0) + 1
-            for (_, fut), a in zip(batch, actions, strict=True):
-                if not fut.done():  # its client may have left meanwhile
-                    fut.set_result((np.asarray(a, np.float32), ms, len(batch)))
+            await self._run_batch(batch)
+
+    async def _run_batch(self, batch: list) -> None:
+        """One forward for the batch; if it fails, each request runs alone: the one that fails is
+        answered with its own error and every other one with the actions it would have had if the
+        failing request had never come (batch-1 actions, which batched ones equal up to rounding)."""
+        t0 = time.perf_counter()
+        try:
+            actions = await asyncio.to_thread(self.runner.infer, [r for r, _ in batch])
+        except Exception as exc:  # noqa: BLE001 - handed to the request's handler, which answers it
+            if len(batch) == 1:
+                if not batch[0][1].done():
+                    batch[0][1].set_exception(exc)
+                return
+            log.warning("a batch of %d failed (%s: %s); its requests run one by one", len(batch),
+                        type(exc).__name__, exc)
+            for item in batch:
+                await self._run_batch([item])
+            return
+        ms = (time.perf_counter() - t0) * 1e3
+        self.batch_sizes[len(batch)] = self.batch_sizes.get(len(batch), 0) + 1
+        for (_, fut), a in zip(batch, actions, strict=True):
+            if not fut.done():  # its client may have left meanwhile
+                fut.set_result((np.asarray(a, np.float32), ms, len(batch)))
 
     async def _answer(self, msg: Any) -> dict:
         if not isinstance(msg, dict):
@@ -231,7 +260,7 @@ class PolicyServer:
                 "timing": {"infer_ms": infer_ms, "server_ms": (time.perf_counter() - t0) * 1e3, "batch": size}}
 
     async def _handle(self, ws) -> None:
-        from websockets.exceptions import ConnectionClosedError
+        from websockets.exceptions import ConnectionClosedError, ConnectionClosedOK
 
         try:
             await ws.send(pack(self.metadata))
@@ -254,6 +283,8 @@ class PolicyServer:
                     await ws.send(pack(reply))
         except ConnectionClosedError:  # left without a close frame: how openpi's client always leaves
             log.info("client %s left without a close frame", getattr(ws, "remote_address", "?"))
+        except ConnectionClosedOK:  # closed cleanly while its answer was computed: nothing to send it
+            log.info("client %s closed before its answer was sent", getattr(ws, "remote_address", "?"))
 
     @staticmethod
     def _http(connection, request):

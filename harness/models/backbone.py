@@ -136,8 +136,11 @@ class VLBackbone(nn.Module):
         enc = self.pixels(images.reshape(B * V, *images.shape[2:]))  # sample-major, views in order
         grid = enc.get("image_grid_thw")
         counts = self.family.image_token_counts(self.hf_config, grid, B * V)
+        # split_special_tokens: an instruction is text, whatever it spells; "<|image_pad|>" typed in it
+        # must not become an image placeholder (it would shift every view's token span, or fail the
+        # forward of the whole batch it shares)
         text = self.tokenizer(list(instructions), add_special_tokens=False, truncation=True,
-                              max_length=self.cfg.max_instruction_tokens)["input_ids"]
+                              max_length=self.cfg.max_instruction_tokens, split_special_tokens=True)["input_ids"]
         start, end = self.ids[self.family.start_token], self.ids[self.family.end_token]
         rows = []
         for b in range(B):
