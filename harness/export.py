@@ -27,7 +27,9 @@ def export_policy(source: str | Path, out: str | Path) -> Path:
     meta = read_json_file(Path(source) / "policy.json", "policy metadata")
     # an imported checkpoint stays what it is: its provenance travels with every copy
     provenance = {k: meta[k] for k in ("source", "imported") if k in meta}
-    folder = policy.save_pretrained(out, deploy=True, extra={"exported_from": str(Path(source).resolve()),
-                                                             **provenance})
-    copy_normalization(source, folder)  # the deployed policy un-normalises its actions with these
-    return folder
+    from harness.io import atomic_dir
+
+    with atomic_dir(out) as tmp:  # a failed export (a full disk) leaves no half policy behind
+        policy.save_pretrained(tmp, deploy=True, extra={"exported_from": str(Path(source).resolve()), **provenance})
+        copy_normalization(source, tmp)  # the deployed policy un-normalises its actions with these
+    return Path(out)

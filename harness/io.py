@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
@@ -17,6 +18,30 @@ from harness.errors import ThawError
 # A name that becomes one folder: no separator (it would climb out of its root), no leading dot
 # ('..', or a folder hidden from listings), no control characters
 FOLDER_NAME = re.compile(r"^[^./\\\x00-\x1f][^/\\\x00-\x1f]*$")
+# the filesystem refused a write for a reason of its own: one line naming the path, never a traceback
+DISK_ERRORS = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota exceeded",
+               errno.EROFS: "the filesystem is read-only"}
+
+
+def disk_error(exc: BaseException, path: Path, size: int | None = None) -> ThawError | None:
+    """A ThawError naming `path` (and the bytes it needed, where known) for a full or read-only disk.
+    Writers in other languages report it in their own way: safetensors (Rust) as "os error 28",
+    torch.save as a failed write with no code, which the filesystem's own state then explains."""
+    code = exc.errno if isinstance(exc, OSError) else None
+    if code is None and isinstance(exc, Exception):
+        found = re.search(r"os error (\d+)", str(exc))
+        code = int(found.group(1)) if found else None
+        if code is None and "write" in str(exc).lower():
+            code = _filesystem_state(path)
+    if code not in DISK_ERRORS:
+        return None
+    need = f", {size:,} bytes needed" if size is not None else ""
+    return ThawError(f"{DISK_ERRORS[code]} writing '{path}'{need}; {disk_remedy(code)}")
+
+
+def disk_remedy(code: int) -> str:
+    first = "write to a writable folder" if code == errno.EROFS else "free space or write elsewhere"
+    return f"{first}, then re-run: finished work is kept and resumes"
 
 
 def child_folder(root: str | Path, name: str, what: str) -> Path:
@@ -135,32 +160,48 @@ def load_torch_state(path: str | Path, what: str = "training state") -> Any:
                         "delete that checkpoint folder to resume from the one before") from None
 
 
-def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
+def _filesystem_state(path: Path) -> int | None:
+    """ENOSPC or EROFS where the filesystem holding `path` is full or read-only, else None."""
+    try:
+        st = os.statvfs(path.parent if not path.is_dir() else path)
+    except OSError:
+        return None
+    if st.f_flag & os.ST_RDONLY:
+        return errno.EROFS
+    return errno.ENOSPC if st.f_bavail * st.f_frsize < (1 << 20) else None
+
+
+def atomic_write(path: str | Path, write: Callable[[Path], None], size: int | None = None) -> Path:
     """Call `write(tmp_path)` on a temporary sibling, fsync it, then rename it over `path`.
 
     For writers that want a file name (parquet, video, safetensors); a crash leaves no partial `path`.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise (disk_error(exc, path, size) or exc) from None
     os.close(fd)
     try:
         write(Path(tmp))
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if (err := disk_error(exc, path, size)) is not None:
+            raise err from None
         raise
     return path
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    return atomic_write(path, lambda tmp: tmp.write_bytes(data))
+    return atomic_write(path, lambda tmp: tmp.write_bytes(data), len(data))
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
-    return atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    return atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"), len(text.encode()))
 
 
 def atomic_write_json(path: str | Path, data: Any, indent: int | None = 2) -> Path:
@@ -172,8 +213,11 @@ def atomic_write_json(path: str | Path, data: Any, indent: int | None = 2) -> Pa
 def atomic_dir(final: str | Path):
     """Yield a temporary sibling folder; on success it is renamed to `final` (replacing it)."""
     final = Path(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.", suffix=".tmp"))
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.", suffix=".tmp"))
+    except OSError as exc:
+        raise (disk_error(exc, final) or exc) from None
     try:
         yield tmp
         if final.exists():
@@ -184,6 +228,8 @@ def atomic_dir(final: str | Path):
             shutil.rmtree(old, ignore_errors=True)
         else:
             tmp.rename(final)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        if (err := disk_error(exc, final)) is not None:
+            raise err from None
         raise

@@ -475,3 +475,39 @@ def test_a_dataset_without_digests_gets_them_at_first_use(world, tmp_path, capsy
     with pytest.raises(integrity.IntegrityError, match=r"\.parquet' does not match the digest"):
         LeRobotDataset(tmp_path / "again" / "dataset")
 
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MB tmpfs (needs the right to mount: root, as on the CI machines; skipped elsewhere)."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_full_or_read_only_disk_is_one_line_naming_the_path(world, small_disk, capsys):
+    def run(argv):
+        capsys.readouterr()
+        code = main(argv)
+        err = [line for line in capsys.readouterr().err.replace("\r", "\n").splitlines() if "error" in line]
+        return code, err
+
+    code, err = run(["export", str(world / "policy"), str(small_disk / "out")])
+    assert code == 2 and len(err) == 1 and "no space left on the device writing" in err[0], err
+    assert "bytes needed" in err[0] and str(small_disk) in err[0]
+    assert not list(small_disk.iterdir())  # nothing half-written is left
+    code, err = run(["train", "--run-dir", str(small_disk / "run"), f"data.dataset={world / 'dataset'}", "train.steps=1",
+                     "train.per_device_batch=2", "train.batch_size=2", "track.wandb=disabled", "align.weight=0"])
+    assert code == 2 and len(err) == 1 and "no space left on the device" in err[0] and str(small_disk) in err[0], err
+    assert not list((small_disk / "run" / "checkpoints").glob("step_*"))
+    for leftover in list(small_disk.iterdir()):
+        shutil.rmtree(leftover) if leftover.is_dir() else leftover.unlink()
+    subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
+    for argv in (["export", str(world / "policy"), str(small_disk / "out")], ["init", "--out", str(small_disk / "p")]):
+        code, err = run(argv)
+        assert code == 2 and len(err) == 1 and "the filesystem is read-only" in err[0] and str(small_disk) in err[0], err

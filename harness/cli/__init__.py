@@ -57,6 +57,17 @@ def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.N
 PATH_ERRORS = (PermissionError, IsADirectoryError, NotADirectoryError, FileExistsError)
 
 
+def disk_full_line(exc: OSError) -> str | None:
+    """The one line for a full disk, a quota or a read-only filesystem (the machine's state, not a
+    bug: what was finished before is kept, and a re-run resumes), or None for any other error."""
+    from harness.io import DISK_ERRORS, disk_remedy
+
+    if exc.errno not in DISK_ERRORS:
+        return None
+    where = f" writing '{exc.filename}'" if exc.filename else ""
+    return f"{DISK_ERRORS[exc.errno]}{where}; {disk_remedy(exc.errno)}"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse(build_parser(), argv)
     try:
@@ -70,6 +81,12 @@ def main(argv: list[str] | None = None) -> int:
         if exc.filename is None:
             raise
         print(f"thaw: error: '{exc.filename}': {exc.strerror.lower()}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        line = disk_full_line(exc)
+        if line is None:
+            raise
+        print(f"thaw: error: {line}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # `thaw ... | head` closed the pipe: stop writing, quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -23,7 +23,7 @@ from harness.batch import Batch
 from harness.config import check_alignment, config_to_dict, from_dict
 from harness.config_schema import AlignConfig, ModelConfig
 from harness.errors import ConfigError, ThawError
-from harness.io import read_json_file
+from harness.io import atomic_write, read_json_file
 from harness.models.action_head import build_head, flow_interpolant, sample_tau
 from harness.models.align import Projector, alignment_loss
 from harness.models.backbone import VLBackbone, resolve_layer
@@ -143,9 +143,8 @@ class QwenGR00T(nn.Module):
         meta = {"format": POLICY_FORMAT, "model": config_to_dict(model_cfg), "align": align, **(extra or {})}
         self.backbone.hf_config.save_pretrained(str(folder / "backbone"))
         self.backbone.tokenizer.save_pretrained(str(folder / "backbone"))
-        tmp = folder / "model.safetensors.tmp"
-        save_file(state, str(tmp))
-        tmp.replace(folder / "model.safetensors")
+        atomic_write(folder / "model.safetensors", lambda tmp: save_file(state, str(tmp)),
+                     sum(t.numel() * t.element_size() for t in state.values()))
         tmp = folder / "policy.json.tmp"
         tmp.write_text(json.dumps(meta, indent=2))
         tmp.replace(folder / "policy.json")
