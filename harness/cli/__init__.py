@@ -82,15 +82,16 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"thaw: error: '{exc.filename}': {exc.strerror.lower()}", file=sys.stderr)
         return 2
-    except OSError as exc:
-        line = disk_full_line(exc)
-        if line is None:
-            raise
-        print(f"thaw: error: {line}", file=sys.stderr)
-        return 2
     except BrokenPipeError:  # `thaw ... | head` closed the pipe: stop writing, quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
     except KeyboardInterrupt:
         print("thaw: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # after BrokenPipeError, which is one
+        line = disk_full_line(exc)
+        if line is None:
+            raise
+        print(f"thaw: error: {line}", file=sys.stderr)
+        return 2
+
