@@ -186,6 +186,26 @@ def _find(path: Path, root: str | Path | None) -> tuple[Path, dict] | None:
     return None
 
 
+def check_present(root: str | Path, prefix: str = "", what: str = "file") -> int:
+    """Every file root's manifest lists under `prefix` exists with its recorded size (a stat each,
+    no hashing): a start finds a missing or cut video at once, not at the step that reads it."""
+    m = read_manifest(root)
+    if m is None:
+        return 0
+    listed = [(rel, e) for rel, e in sorted(m["files"].items()) if rel.startswith(prefix)]
+    for rel, entry in listed:
+        path = Path(root) / rel
+        try:
+            size = path.stat().st_size
+        except FileNotFoundError:
+            raise IntegrityError(f"{what} '{path}' is missing, though {manifest_path(root)} lists it: the folder "
+                                 "is incomplete; restore or regenerate it") from None
+        if size != entry.get("size"):
+            raise IntegrityError(f"{what} '{path}' is {size} bytes, but {entry.get('size')} were written "
+                                 f"({manifest_path(root)}): it is truncated or was changed; restore or regenerate it")
+    return len(listed)
+
+
 def verify_tree(root: str | Path, what: str = "file") -> int:
     """Verify every file root's manifest lists; -> how many."""
     m = read_manifest(root)

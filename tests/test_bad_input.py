@@ -270,6 +270,9 @@ ROWS = [
         _damage("dataset", "data/*/*.parquet", "flip")),
     Row("dataset-video-flipped", ["data", "show", D, "--out", f"{T}/strip.png"], r"video .*\.mp4' does not match the digest",
         _damage("dataset", "videos/*/*/*.mp4", "flip")),
+    Row("generate-seed-negative", ["data", "generate", "--out", f"{T}/ds", "--seed", "-1"], r"--seed: must be >= 0"),
+    Row("generate-settings-broken", ["data", "generate", "--out", D, "--episodes", "1"],
+        r"thaw_generate\.json' is not valid JSON", _write("dataset/meta/thaw_generate.json", '{"tasks": [', _copy("dataset"))),
     Row("digest-manifest-broken", ["data", "info", D], r"digests\.json' is damaged",
         _damage("dataset", "digests.json", "truncate")),
     Row("tables-episodes-missing-lines", ["tables", "--results", f"{T}/results", "--out", f"{T}/tables"],
@@ -410,10 +413,29 @@ def test_a_closed_pipe_ends_quietly():
     assert proc.wait(60) == 141 and "Traceback" not in err and "BrokenPipe" not in err, err
 
 
-def test_a_failed_train_start_leaves_no_config_behind(world, tmp_path):
+def test_a_failed_train_start_leaves_no_config_behind(world, tmp_path, capsys):
+    import json
+
     run = tmp_path / "run"
     assert main(["train", "--run-dir", str(run), f"data.dataset={tmp_path / 'missing'}", "train.steps=1"]) == 2
     assert not (run / "config.yaml").exists()
+    # a missing video, NaN statistics, widths the model does not take: refused before config.yaml
+    base = ["train", "--run-dir", str(run), "train.steps=1", "train.per_device_batch=2", "train.batch_size=2",
+            "track.wandb=disabled", "align.weight=0"]
+    _damage("dataset", "videos/*/*/*.mp4", "delete")(tmp_path / "a", world)
+    shutil.copytree(world / "dataset", tmp_path / "b" / "dataset")
+    stats_path = tmp_path / "b" / "dataset" / "meta" / "stats.json"
+    stats = json.loads(stats_path.read_text())
+    stats["action"]["mean"][0] = float("nan")
+    stats_path.write_text(json.dumps(stats))
+    for extra, expect in (([f"data.dataset={tmp_path / 'a' / 'dataset'}"], r"video .*\.mp4' is missing"),
+                          ([f"data.dataset={tmp_path / 'b' / 'dataset'}"], r"statistic 'mean' in meta/stats\.json"),
+                          ([f"data.dataset={world / 'dataset'}", "model.head.state_dim=5"],
+                           r"has state width 9, the model takes 5; set model\.head\.state_dim=9")):
+        capsys.readouterr()
+        assert main([*base, *extra]) == 2, extra
+        assert re.search(expect, capsys.readouterr().err), extra
+        assert not (run / "config.yaml").exists(), extra
     shutil.copytree(world / "dataset", tmp_path / "dataset")
     assert main(["train", "--run-dir", str(run), f"data.dataset={tmp_path / 'dataset'}", "train.steps=1",
                  "train.per_device_batch=2", "train.batch_size=2", "track.wandb=disabled", "align.weight=0"]) == 0

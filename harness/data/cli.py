@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from harness.cli.args import positive_int
+from harness.cli.args import nonnegative_int, positive_int
 
 
 def _config(args):
@@ -105,7 +105,7 @@ def register(verbs) -> None:
     p.add_argument("--tasks", help="comma-separated task names (default: data.tasks, else all)")
     p.add_argument("--episodes", type=positive_int, help="episodes per task (default: data.episodes_per_task)")
     p.add_argument("--workers", type=int, help="simulator processes (default: data.workers)")
-    p.add_argument("--seed", type=int, help="generation seed (default: data.seed)")
+    p.add_argument("--seed", type=nonnegative_int, help="generation seed (default: data.seed)")
     p.add_argument("--kind", choices=("demos", "play"), default="demos",
                    help="demos: successful expert demonstrations; play: noisy expert rollouts kept whatever "
                         "their outcome, e.g. a corpus for a world-model teacher (default demos)")
@@ -115,7 +115,7 @@ def register(verbs) -> None:
     p = sub.add_parser("experts", help="print each scripted expert's success rate over seeded episodes")
     p.add_argument("--tasks", help="comma-separated task names (default: all)")
     p.add_argument("--episodes", type=positive_int, default=50)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--cameras", action="store_true", help="render cameras too (same physics, slower)")
     p.add_argument("--benchmark", default="tabletop-mini", help="simulated suite: tabletop-mini or gr1-tabletop")
     p.add_argument("--min-rate", type=float, default=0.95, help="exit 1 if any task is below this rate")

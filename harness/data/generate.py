@@ -25,6 +25,7 @@ from harness.data.episode import Episode
 from harness.data.workers import run_jobs
 from harness.errors import ThawError
 from harness.io import atomic_write_json as write_json
+from harness.io import read_json_file
 from harness.locks import claim
 from harness.sim.benchmarks import get_benchmark
 
@@ -118,7 +119,7 @@ def _is_complete(out: Path, spec: GenerateSpec) -> bool:
     info, manifest = out / "meta/info.json", out / "meta" / MANIFEST
     if not info.is_file():
         return False
-    if not manifest.is_file() or json.loads(manifest.read_text()) != spec.as_json():
+    if not manifest.is_file() or read_json_file(manifest, "generation settings") != spec.as_json():
         raise ThawError(f"'{out}' already holds a dataset made with other settings; choose another --out or delete it")
     return True
 
@@ -138,9 +139,21 @@ def _generate(out: Path, spec: GenerateSpec, workers: int, progress: bool) -> di
     if out.exists() and any(out.iterdir()):
         raise ThawError(f"'{out}' exists and is not a dataset made by `thaw data generate`; choose another --out")
     staging, building = _paths(out)
+    fresh = not staging.exists()
+    try:
+        return _generate_into(out, spec, workers, progress, staging, building)
+    except BaseException:
+        # a start that failed before any demonstration was staged leaves no staging folder behind
+        if fresh and staging.is_dir() and not any(staging.rglob("*.npz")):
+            shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+
+def _generate_into(out: Path, spec: GenerateSpec, workers: int, progress: bool, staging: Path,
+                   building: Path) -> dict:
     staging.mkdir(parents=True, exist_ok=True)
     manifest = staging / MANIFEST
-    if manifest.is_file() and json.loads(manifest.read_text()) != spec.as_json():
+    if manifest.is_file() and read_json_file(manifest, "generation settings") != spec.as_json():
         raise ThawError(f"'{staging}' holds a killed run with other settings; rerun with those or delete the folder")
     write_json(manifest, spec.as_json())
 
@@ -176,13 +189,23 @@ def _generate(out: Path, spec: GenerateSpec, workers: int, progress: bool) -> di
             "demos_per_min": 60 * len(jobs) / seconds if jobs and seconds > 0 else None, "already_complete": False}
 
 
+def _load_staged(path: Path) -> Episode:
+    import zipfile
+
+    try:
+        return Episode.load(path)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        raise ThawError(f"staged demonstration '{path}' is damaged ({type(exc).__name__}); delete that file and "
+                        "re-run: it is recorded again, the others are kept") from None
+
+
 def _finalize(out: Path, spec: GenerateSpec, staging: Path, building: Path) -> None:
     from harness.data.lerobot_write import write_lerobot_v3
 
     if building.exists():
         shutil.rmtree(building)  # a killed finalize: start it over
     order = [staged_path(staging, t, i) for t in spec.tasks for i in range(spec.episodes_per_task)]
-    episodes = (Episode.load(p) for p in order)
+    episodes = (_load_staged(p) for p in order)
     bench = get_benchmark(spec.benchmark)
     write_lerobot_v3(building, episodes, fps=bench.control_hz, robot_type=bench.robot_type,
                      state_names=bench.state_names, action_names=bench.action_names, storage=spec.storage,

@@ -135,6 +135,7 @@ class LeRobotDataset:
             raise ThawError(f"'{self.root}' is not a LeRobot dataset (no meta/info.json)")
         self.info = _read_json(info_path)
         ensure_digests(self.root)
+        integrity.check_present(self.root, "videos/", "video")
         self.version = str(self.info.get("codebase_version", ""))
         if not self.version.startswith(("v2", "v3")):
             raise ThawError(f"'{self.root}' has LeRobot codebase_version {self.version!r}; readable: v2.0, v2.1, v3.0")

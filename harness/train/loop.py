@@ -213,6 +213,7 @@ def _setup(cfg: RunConfig, run_dir: Path, dataset, info: dist_utils.DistInfo) ->
         if cfg.data.benchmark in BENCHMARKS:
             BENCHMARKS[cfg.data.benchmark].resolve_tasks(cfg.data.tasks)
     dataset = dataset if dataset is not None else _default_dataset(cfg)
+    _check_fits(cfg, dataset)
     cache, cfg = _open_cache(cfg, dataset)
 
     torch.manual_seed(cfg.train.seed)
@@ -236,6 +237,21 @@ def _setup(cfg: RunConfig, run_dir: Path, dataset, info: dist_utils.DistInfo) ->
         atomic_write_text(config_file, yaml.safe_dump(cfg_dict, sort_keys=False))
     return _Run(cfg, run_dir, info, accum, dataset, cache, normalization_of(dataset), policy, policy, optimizer,
                 scheduler, MetricsLog(run_dir / "metrics.jsonl"))
+
+
+def _check_fits(cfg: RunConfig, dataset) -> None:
+    """The dataset's state and action widths are the model's, checked on its first episode before
+    anything is written (a mismatch would otherwise fail the first step, after config.yaml)."""
+    source = getattr(dataset, "source", None)
+    if source is None or not getattr(source, "episodes", None):
+        return
+    first = source.episodes[0]
+    head = cfg.model.head
+    for what, have, want, key in (("state", first.state.shape[-1], head.state_dim, "model.head.state_dim"),
+                                  ("action", first.action.shape[-1], head.action_dim, "model.head.action_dim")):
+        if have != want:
+            raise ConfigError(f"dataset '{source.root}' has {what} width {have}, the model takes {want}; "
+                              f"set {key}={have} (or choose the dataset's preset)")
 
 
 def _resumable_accumulation(cfg: RunConfig, run_dir: Path, world: int) -> int:
