@@ -41,6 +41,8 @@ def load_teacher(name: str, weights: str | Path, views, layer=None, clip_frames:
         return FastWAMTeacher.from_pretrained(weights, layer=layer)
     from harness.teachers.world_model import WorldModelTeacher
 
+    if layer != "latent":  # it has one layer to read: any other would be stamped "latent" silently
+        raise ThawError(f"teacher {name} has one readable layer, 'latent'; --layer {layer!r} names none of its layers")
     teacher = WorldModelTeacher.from_pretrained(weights)
     if teacher.info.name != name:
         raise ThawError(f"'{weights}' holds a {teacher.info.name} teacher, not {name}")

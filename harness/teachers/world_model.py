@@ -237,6 +237,10 @@ def train_teacher(run_cfg, ds, out: str | Path, kind: str = "world", horizon: in
                           action_dim=int(ds.source.episodes[0].action.shape[1]), action_steps=action_steps,
                           horizon=horizon_used, latent_channels=latent_channels)
     # the control sees the same frames/actions; its `future` is simply never read
+    longest = max((e.length for e in ds.source.episodes), default=0)
+    if horizon_used >= longest:  # every target would be the clamped last frame: no future to learn
+        raise ThawError(f"--horizon {horizon_used} is not shorter than the longest episode ({longest} frames); "
+                        f"use a horizon below {longest}")
     tr = transitions_from_dataset(ds, max(horizon_used, horizon), action_steps, stride=stride)
     model, metrics = train_world_model(tr, wm, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
                                        progress=progress)

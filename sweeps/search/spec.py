@@ -140,11 +140,23 @@ def _param(key: str, body: Any, where: str) -> Param:
 
 def _check_keys(spec: SearchSpec) -> None:
     """Resolve the config at one point of the space: unknown keys and bad types fail here."""
+    from harness.config_ranges import RANGES
+
     probe = {p.key: (p.choices[0] if p.type == "categorical" else p.low) for p in spec.space}
     try:
         from_dict(RunConfig, apply_overrides(preset_dict(spec.preset), spec.trial_overrides(probe)))
     except ConfigError as exc:
         raise SearchSpecError(f"{spec.path}: {exc}") from None
+    # both ends of a numeric range, and every choice, against the field's own range: a space that
+    # reaches outside it would run trials before the first one out of range failed
+    for p in spec.space:
+        rng = RANGES.get(p.key)
+        values = list(p.choices) if p.type == "categorical" else [p.low, p.high]
+        bad = next((v for v in values if rng is not None and isinstance(v, int | float) and not isinstance(v, bool)
+                    and not rng.holds(float(v))), None)
+        if bad is not None:
+            raise SearchSpecError(f"{spec.path}: space.{p.key} reaches {bad!r}, outside the field's range "
+                                  f"({p.key} must be {rng.text()})")
 
 
 def load_search_spec(name_or_path: str | Path) -> SearchSpec:
