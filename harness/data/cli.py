@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from harness.cli.args import positive_int
+from harness.cli.args import nonnegative_int, positive_int
 
 
 def _config(args):
@@ -97,6 +97,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_integrity(args) -> int:
+    from harness.data.integrity_bench import integrity_costs
+
+    for line in integrity_costs(args.mb, args.episodes, args.frames, args.size, args.folder):
+        print(line)
+    return 0
+
+
 def register(verbs) -> None:
     from harness.cli.args import add_config_args
 
@@ -109,7 +117,7 @@ def register(verbs) -> None:
     p.add_argument("--tasks", help="comma-separated task names (default: data.tasks, else all)")
     p.add_argument("--episodes", type=positive_int, help="episodes per task (default: data.episodes_per_task)")
     p.add_argument("--workers", type=int, help="simulator processes (default: data.workers)")
-    p.add_argument("--seed", type=int, help="generation seed (default: data.seed)")
+    p.add_argument("--seed", type=nonnegative_int, help="generation seed (default: data.seed)")
     p.add_argument("--kind", choices=("demos", "play"), default="demos",
                    help="demos: successful expert demonstrations; play: noisy expert rollouts kept whatever "
                         "their outcome, e.g. a corpus for a world-model teacher (default demos)")
@@ -119,7 +127,7 @@ def register(verbs) -> None:
     p = sub.add_parser("experts", help="print each scripted expert's success rate over seeded episodes")
     p.add_argument("--tasks", help="comma-separated task names (default: all)")
     p.add_argument("--episodes", type=positive_int, default=50)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--cameras", action="store_true", help="render cameras too (same physics, slower)")
     p.add_argument("--benchmark", default="tabletop-mini", help="simulated suite: tabletop-mini or gr1-tabletop")
     p.add_argument("--min-rate", type=float, default=0.95, help="exit 1 if any task is below this rate")
@@ -128,7 +136,7 @@ def register(verbs) -> None:
     p = sub.add_parser("show", help="write a PNG strip of one episode's camera views")
     p.add_argument("dataset", help="LeRobot dataset folder")
     p.add_argument("--episode", type=int, default=0)
-    p.add_argument("--frames", type=int, default=8, help="frames sampled across the episode")
+    p.add_argument("--frames", type=positive_int, default=8, help="frames sampled across the episode")
     p.add_argument("--views", help="comma-separated camera names (default: all cameras)")
     p.add_argument("--camera-keys", help="VIEW=CAMERA pairs, comma-separated")
     p.add_argument("--out", help="PNG path (default: <dataset>-episode<N>.png)")
@@ -151,3 +159,14 @@ def register(verbs) -> None:
     p.add_argument("--workers", default="1,2", help="comma-separated worker counts")
     p.add_argument("--no-limits", action="store_true", help="skip measuring the physical limit")
     p.set_defaults(func=cmd_bench)
+
+    from harness.cli.args import bench_verbs
+
+    p = bench_verbs(verbs).add_parser(
+        "integrity", help="what verifying files against their digests adds to a dataset open and a pass over the data")
+    p.add_argument("--mb", type=positive_int, default=256, help="size of the file hashed for the throughput")
+    p.add_argument("--episodes", type=positive_int, default=40)
+    p.add_argument("--frames", type=positive_int, default=120, help="frames per episode")
+    p.add_argument("--size", type=positive_int, default=128, help="camera frame size in pixels")
+    p.add_argument("--folder", help="where to write the files (default: the temp folder)")
+    p.set_defaults(func=cmd_bench_integrity)
