@@ -3,12 +3,14 @@ the paper's shapes (LIBERO- and GR1-layout datasets, tiny same-family students, 
 the paper's D_t, the 2 x 2 protocol), evaluated through the benchmark's client where its environment
 exists and a recorded stand-in where not; tables read its runs only when asked, and then say so."""
 
+import pytest
 from dry_fixtures import check_dry_run, paper_datasets
 from sweep_fixtures import wait_all
 
 from harness.cli import main as thaw
 
 
+@pytest.mark.slow  # about a minute: .ci/run runs it in its slow group
 def test_paper_main_dry_run_on_the_local_profile(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     paper_datasets(tmp_path)

@@ -71,6 +71,7 @@ def test_shipped_search_spec_loads():
     assert spec.trials == 8 and spec.workers == 2 and {p.key for p in spec.space} >= {"train.lr"}
 
 
+@pytest.mark.slow  # 20-40 s: .ci/run runs it in its slow group
 def test_study_with_two_workers_pruning_and_results(tmp_path, dataset):
     spec = load_search_spec(write_spec(tmp_path, dataset, trials=4, workers=2, extra="pruner: median"))
     root = tmp_path / "root"

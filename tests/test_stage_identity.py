@@ -123,6 +123,7 @@ def dry_pair(tmp_path, monkeypatch):
     return root, {name: dry_spec(name, root)[0] for name in ("paper-main", "paper-students")}
 
 
+@pytest.mark.slow  # 15 s: .ci/run runs it in its slow group
 def test_paper_main_and_students_share_their_gr1_trainings_in_a_dry_run(dry_pair, tmp_path, capsys):
     """paper-students' 0.8B RoboCasa-GR1 cells are paper-main's GR1 cells under another protocol: under
     one root each of those trainings runs once, and Tables II and IV both find its evaluations."""

@@ -46,6 +46,7 @@ def _history(folder: Path, key: str) -> list[dict]:
             return rows
 
 
+@pytest.mark.slow  # about 20 s: .ci/run runs it in its slow group
 def test_killed_and_resumed_offline_run_holds_every_step_once(tmp_path):
     run = tmp_path / "run"
     proc = _worker(run)
@@ -66,6 +67,12 @@ def test_killed_and_resumed_offline_run_holds_every_step_once(tmp_path):
     folders = sorted((run / "wandb").glob(f"offline-run-*-{run_id}"))
     assert len(folders) == 2
     histories = [_history(f, "loss") for f in folders]
+    # the resumed run's wandb service may still be writing its record after the trainer exits (it runs
+    # in its own process): its folder is read again until it is whole, for at most a minute
+    deadline = time.time() + 60
+    while histories[-1] is None and time.time() < deadline:
+        time.sleep(1)
+        histories[-1] = _history(folders[-1], "loss")
     assert histories[-1] is not None  # the resumed process's record is whole
     steps = [r["_step"] for h in histories if h for r in h]
     assert sorted(steps) == list(range(24)), steps  # none twice, none missing
