@@ -140,6 +140,7 @@ class _Sections:
         self._ranges_checked: set[int] = set()
         self._keys: dict[int, dict[str, Any]] = {}
         self._digests: dict[int, str] = {}
+        self._texts: dict[int, str] = {}
         self._eval_digests: dict[int, str] = {}
         from harness.config import _hints
 
@@ -192,20 +193,27 @@ class _Sections:
             e = self._eval_digests[id(config["eval"])] = _eval_digest(config)
         return out, e
 
-    def result_keys(self, config: dict[str, Any]) -> dict[str, Any]:
-        """harness.config.result_keys(config), each shared section flattened once."""
-        keys: dict[str, Any] = {}
+    def cell_id(self, config: dict[str, Any]) -> str:
+        """cell_id(config), each shared section's part of the hashed text made once: the text of the
+        sorted result keys is the sections' own sorted texts in section order, since every key of a
+        section starts with its name and a dot."""
+        parts = []
         for name, value in config.items():
-            if name == "track":  # RESULT_NEUTRAL as a whole, and the one section that is per cell
+            if name == "track":  # RESULT_NEUTRAL as a whole
                 continue
+            if not (isinstance(value, dict) and value) and result_keys({name: value}):
+                return cell_id(config)  # a result key outside the sections: the plain definition
             if isinstance(value, dict) and value:
-                part = self._keys.get(id(value))
-                if part is None:
-                    part = self._keys[id(value)] = result_keys({name: value})
-                keys.update(part)
-            else:
-                keys.update(result_keys({name: value}))
-        return keys
+                text = self._texts.get(id(value))
+                if text is None:
+                    part = self._keys.get(id(value))
+                    if part is None:
+                        part = self._keys[id(value)] = result_keys({name: value})
+                    text = self._texts[id(value)] = json.dumps(part, sort_keys=True, default=str)[1:-1]
+                if text:
+                    parts.append((name, text))
+        body = "{" + ", ".join(text for _, text in sorted(parts)) + "}"
+        return "c" + hashlib.sha256(body.encode()).hexdigest()[:10]
 
 
 class _Presets:
@@ -303,9 +311,8 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
             protocol = _protocol(cfg)
         except ConfigError as exc:
             raise SpecError(f"{where}: {exc}") from None
-        # the tracking labels set below are RESULT_NEUTRAL: these stay the ids' inputs
-        keys = sections.result_keys(config)
-        cid = cell_id(config, keys)
+        # the tracking labels set below are RESULT_NEUTRAL: the ids' inputs stay as they are
+        cid = sections.cell_id(config)
         if cid in cells:  # an include that repeats a crossed cell
             continue
         # tracking labels every run of the cell (wandb group, results-store tags)
