@@ -6,6 +6,7 @@ from eval_fixtures import save_tiny_policy
 from harness.cli import main
 
 
+@pytest.mark.slow  # 15-20 s: two policies timed; .ci/run runs it in its slow group
 def test_latency_bench_prints_both_variants_ratio_and_kernel_path(tmp_path, capsys):
     """Tiny Qwen3.5 on CPU: no flash-linear-attention / causal-conv1d, so transformers' fallbacks ran."""
     import json
@@ -39,6 +40,7 @@ def test_latency_bench_peak_memory_is_the_kernel_high_water_mark_in_gib():
     assert abs(_peak_rss_gib() - hwm_kib / 2**20) <= 0.01 * hwm_kib / 2**20
 
 
+@pytest.mark.slow  # 20-25 s: evaluations at 1 and 2 workers and the limits; .ci/run runs it in its slow group
 def test_eval_bench_prints_the_physical_limit_beside_the_measured_rate(tmp_path, capsys):
     save_tiny_policy(tmp_path / "policy")
     assert main(["bench", "eval", str(tmp_path / "policy"), "eval.tasks=[lift]", "eval.episodes_per_task=2",
