@@ -224,11 +224,16 @@ class _Presets:
     def __init__(self):
         self._cache: dict[tuple[str, str | None], dict[str, Any]] = {}
 
-    def get(self, name: str, benchmark: str | None) -> tuple[dict[str, Any], set[int]]:
+    def get(self, name: str, benchmark: str | None, fixed: list[tuple[str, Any]]) -> tuple[dict[str, Any], set[int]]:
+        """A cell's layer over preset `name` with `benchmark` brought in and the keys every cell of the
+        spec sets (`fixed`: the protocol, the spec's `set`) applied, these made once per plan."""
         if (name, benchmark) not in self._cache:
-            data = preset_dict(name)
+            data = copy.deepcopy(preset_dict(name))
             data.pop("base", None)
-            self._cache[(name, benchmark)] = with_benchmark(data, benchmark)
+            data = with_benchmark(data, benchmark)
+            for key, value in fixed:
+                set_dotted(data, key, value)
+            self._cache[(name, benchmark)] = data
         layer = dict(self._cache[(name, benchmark)])
         return layer, {id(layer)}
 
@@ -293,20 +298,22 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
     presets = _Presets()
     sections = _Sections()
     cells: dict[str, Cell] = {}
+    # the keys every cell sets (the protocol, then `set`) are applied once per preset; an axis that sets
+    # one of them again wins, as it would applied after them
+    fixed = ([("eval.seeds", list(spec.seeds))] if spec.seeds is not None else []) + (
+        [("eval.device_slots", list(spec.device_slots))] if spec.device_slots is not None else []) + [
+        (str(k), v) for k, v in spec.set.items() if k != "preset"]
     for name, labels, settings in expand(spec):
         where = f"{spec.path}: cell {name}"
         merged = {**spec.set, **settings}
         try:
             # the spec's keys are one layer over the preset: a benchmark it names brings its setup,
             # and what the spec sets explicitly wins over that
-            data, fresh = presets.get(str(merged.pop("preset", spec.base)), named_benchmark(merged))
+            data, fresh = presets.get(str(merged.pop("preset", spec.base)), named_benchmark(merged), fixed)
             data["name"] = f"{spec.name}.{name}"
-            if spec.seeds is not None:
-                set_dotted(data, "eval.seeds", list(spec.seeds), fresh)
-            if spec.device_slots is not None:
-                set_dotted(data, "eval.device_slots", list(spec.device_slots), fresh)
-            for key, value in merged.items():
-                set_dotted(data, str(key), value, fresh)
+            for key, value in settings.items():
+                if key != "preset":
+                    set_dotted(data, str(key), value, fresh)
             cfg, config = sections.config(data, fresh)
             protocol = _protocol(cfg)
         except ConfigError as exc:
