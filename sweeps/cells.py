@@ -81,10 +81,9 @@ def digest(obj: Any, n: int = 10) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:n]
 
 
-def cell_id(config: dict[str, Any], keys: dict[str, Any] | None = None) -> str:
-    """The hash of what decides the result (harness.config.RESULT_NEUTRAL keys left out); `keys`:
-    result_keys(config) where the caller has them already."""
-    return "c" + digest(result_keys(config) if keys is None else keys)
+def cell_id(config: dict[str, Any]) -> str:
+    """The hash of what decides the result (harness.config.RESULT_NEUTRAL keys left out)."""
+    return "c" + digest(result_keys(config))
 
 
 # keys that say how a checkpoint is evaluated: none of them changes what a training produces

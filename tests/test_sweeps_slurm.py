@@ -266,8 +266,6 @@ def test_sigterm_during_sbatch_leaves_no_unrecorded_job(cluster, assets, tmp_pat
     assert proc.returncode == -signal.SIGTERM, out  # it still ends by the signal, once the ids are recorded
     queued = subprocess.run(["squeue", "-h", "-r", "-o", "%i|%j"], capture_output=True, text=True, check=True).stdout
     ours = {line.split("|")[0] for line in queued.splitlines() if line.split("|")[1].startswith("thaw-sb-")}
-    from sweeps.manifest import read_manifest
-
     manifest = read_manifest(root / "sb" / "manifest.json")  # with the submission journal
     recorded = {str(j["job_id"]) for j in manifest["jobs"].values()}
     assert ours and ours <= recorded, (ours, recorded)

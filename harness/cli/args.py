@@ -55,26 +55,24 @@ def bench_verbs(verbs):
     return subverbs(verbs, "bench", "benchmarks that print figures", "BENCH")
 
 
-def positive_int(text: str) -> int:
-    """An argparse type: a whole number >= 1 (a count of episodes, iterations, rows per batch)."""
+def _whole(text: str, least: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    if value < least:
+        raise argparse.ArgumentTypeError(f"must be >= {least}, got {value}")
     return value
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1 (a count of episodes, iterations, rows per batch)."""
+    return _whole(text, 1)
 
 
 def nonnegative_int(text: str) -> int:
     """An argparse type: a whole number >= 0 (a seed, an index)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+    return _whole(text, 0)
 
 
 def positive_float(text: str) -> float:
