@@ -137,7 +137,6 @@ class _Sections:
         self._built: dict[tuple[str, str], tuple[Any, dict[str, Any]]] = {}
         self._by_id: dict[int, tuple[Any, dict[str, Any]]] = {}  # sections of the cached presets themselves
         self._ranges_checked: set[int] = set()
-        self._keys: dict[int, dict[str, Any]] = {}
         self._digests: dict[int, str] = {}
         self._texts: dict[int, str] = {}
         self._eval_digests: dict[int, str] = {}
@@ -173,18 +172,28 @@ class _Sections:
         validate(cfg, checked)
         self._ranges_checked.update(id(obj) for obj in parts.values())
         config = {f.name: plain[f.name] if f.name in plain else getattr(cfg, f.name) for f in dataclasses.fields(RunConfig)}
-        config["track"] = copy.deepcopy(config["track"])  # labelled per cell below
+        # labelled per cell below; a flat section of scalars and lists, so this is a deep copy
+        config["track"] = {k: list(v) if isinstance(v, list) else v for k, v in config["track"].items()}
         return cfg, config
+
+    def _text(self, name: str, value: dict[str, Any]) -> str:
+        """The JSON text of a shared section's sorted result keys without its braces, made once: the
+        cell id hashes the sections' texts joined, a stage id each section's digest of its own."""
+        text = self._texts.get(id(value))
+        if text is None:
+            text = self._texts[id(value)] = json.dumps(result_keys({name: value}), sort_keys=True, default=str)[1:-1]
+        return text
 
     def digests(self, config: dict[str, Any]) -> tuple[dict[str, str], str]:
         """(section_digests(config), the eval section's digest without the protocol), each shared
-        section hashed once."""
+        section hashed once (digest() of a section's result keys is the hash of its text in braces)."""
         out = {}
         for name, value in config.items():
             if isinstance(value, dict) and name != "track":
                 d = self._digests.get(id(value))
                 if d is None:
-                    d = self._digests[id(value)] = digest(result_keys({name: value}), 16)
+                    text = "{" + self._text(name, value) + "}"
+                    d = self._digests[id(value)] = hashlib.sha256(text.encode()).hexdigest()[:16]
                 out[name] = d
         out[""] = digest(result_keys({k: v for k, v in config.items() if not isinstance(v, dict)}), 16)
         e = self._eval_digests.get(id(config["eval"]))
@@ -203,12 +212,7 @@ class _Sections:
             if not (isinstance(value, dict) and value) and result_keys({name: value}):
                 return cell_id(config)  # a result key outside the sections: the plain definition
             if isinstance(value, dict) and value:
-                text = self._texts.get(id(value))
-                if text is None:
-                    part = self._keys.get(id(value))
-                    if part is None:
-                        part = self._keys[id(value)] = result_keys({name: value})
-                    text = self._texts[id(value)] = json.dumps(part, sort_keys=True, default=str)[1:-1]
+                text = self._text(name, value)
                 if text:
                     parts.append((name, text))
         body = "{" + ", ".join(text for _, text in sorted(parts)) + "}"

@@ -24,6 +24,7 @@ and per sweep, `<root>/<sweep name>/`:
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from dataclasses import dataclass, field
@@ -108,6 +109,7 @@ def tidy_log_folder(pattern: Path) -> None:
         pass
 
 
+@functools.lru_cache(maxsize=1 << 16)  # a cell's evaluations on one slot share theirs
 def _group(stage: str, resources_digest: str, deps: tuple[str, ...]) -> str:
     """Siblings: the nodes of one stage with the same resources and parents."""
     import hashlib
@@ -127,9 +129,11 @@ def _listing(folder: Path) -> set[str]:
 def _add(g: Graph, node: Node, sharing: dict[str, dict[str, None]]) -> None:
     """Add `node`, or note its cell for the node already there (a stage shared by several cells; the
     node's cells are set once at the end, so a cache shared by 10^4 cells is not copied 10^4 times)."""
-    if node.key not in g.nodes:
+    have = g.nodes.get(node.key)
+    if have is None:
         g.nodes[node.key] = node
-    sharing.setdefault(node.key, {}).update(dict.fromkeys(node.cells))
+    else:
+        sharing.setdefault(node.key, dict.fromkeys(have.cells)).update(dict.fromkeys(node.cells))
 
 
 def _legacy_trainings(cells: list[Cell], p: dict[str, Path], runs: set[str] | None = None,
@@ -215,10 +219,14 @@ def build_graph(spec: SweepSpec, cells: list[Cell], profile: Profile, root: str 
     done_names = _listing(p["done"])
     legacy = _legacy_trainings(cells, p, _listing(p["runs"]), done_names)
     sharing: dict[str, dict[str, None]] = {}
+    # (id of a cell's align section, cache folder) -> (that section, kept alive so its id stays its own; the
+    # section the cell's training reads)
+    aligns: dict[tuple[int, str], tuple[dict[str, Any], dict[str, Any]]] = {}
     for cell in cells:
-        # the sections the graph sets are copied; the others are the cell's own (nothing mutates them),
-        # so a cell's nodes share them and the manifest stores each once (sweeps.manifest)
-        config = {**cell.config, "align": dict(cell.config["align"])}
+        # the section the graph sets is made once per distinct (align section, cache); the others are the
+        # cell's own (nothing mutates them), so nodes share them and the manifest stores each once
+        # (sweeps.manifest knows sections by identity)
+        config = dict(cell.config)
         train_deps: tuple[str, ...] = ()
         if cell.cache is not None:
             ck = cell.cache
@@ -230,8 +238,10 @@ def build_graph(spec: SweepSpec, cells: list[Cell], profile: Profile, root: str 
                           "layer": ck.layer, "clip_frames": ck.clip_frames, "image_size": ck.image_size,
                           "dtype": ck.dtype}, done(key), res, _group("cache", rd, ())), sharing)
             # the trained run reads the cache; its width comes from the cache itself
-            config["align"]["cache"] = cache_dir
-            config["align"]["teacher_dim"] = None
+            made = (id(cell.config["align"]), cache_dir)
+            if made not in aligns:
+                aligns[made] = (cell.config["align"], {**cell.config["align"], "cache": cache_dir, "teacher_dim": None})
+            config["align"] = aligns[made][1]
             train_deps = (key,)
         # one training per train id, whichever cells (of this sweep or another of the root) need it
         tkey = f"train/{cell.train}"
@@ -263,7 +273,7 @@ def build_graph(spec: SweepSpec, cells: list[Cell], profile: Profile, root: str 
                     **_eval_refs([g.nodes[k] for k in eval_keys], done),
                     "membership": _membership(config)}, done(akey), res, akey))
     for key, shared in sharing.items():
-        if len(shared) > 1:
+        if len(shared) > len(g.nodes[key].cells):
             g.nodes[key] = Node(**{**g.nodes[key].__dict__, "cells": tuple(shared)})
     checked: set[tuple[str, str]] = set()
     for n in g.nodes.values():  # the manifest must hold every job as data: one node of each stage and target

@@ -25,12 +25,13 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any
 
-from harness.io import atomic_write_json
-from harness.results import ResultsError, read_json
+from harness.errors import ThawError
+from harness.io import atomic_write_text, read_text
 from sweeps.graph import Graph, Node
 from sweeps.spec import SpecError
 
@@ -56,13 +57,22 @@ def journal_path(path: str | Path) -> Path:
 
 
 def read_manifest(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError(f"no sweep here: {path}: file not found")
     try:
-        data = read_json(path)
-    except ResultsError as exc:
+        text = read_text(path, "results file")
+        data = json.loads(_unmarked(text, _root_of(path)))
+    except ThawError as exc:
         raise SpecError(f"no sweep here: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise SpecError(f"no sweep here: results file '{path}' is not valid JSON ({exc.msg} at line {exc.lineno}); "
+                        "it is damaged: restore or regenerate it") from None
+    if not isinstance(data, dict):
+        raise SpecError(f"no sweep here: {path}: expected a JSON object, got {type(data).__name__}")
     if data.get("schema") not in READABLE:
         raise SpecError(f"{path}: manifest schema {data.get('schema')} is not one of {', '.join(map(str, READABLE))}")
-    _join_configs(data, _root_of(path))
+    _join_configs(data)
     journal = journal_path(path)
     if journal.is_file():
         for line in journal.read_text().splitlines():
@@ -122,90 +132,88 @@ def record_released(path: str | Path, manifest: dict[str, Any], token: str) -> N
 
 
 ROOT_MARK = "@/"  # a path under the results root, as the manifest stores it (the root is two folders up)
+# Paths are marked on the JSON text, whichever field holds them (a node's done marker and folders, a
+# config's cache): a 10^4-cell manifest names the root 3 x 10^5 times. In JSON text a quote that opens a
+# string is never preceded by a backslash (a quote after one is escaped, inside a string) and a closing
+# quote is never followed by '/', so an unescaped '"<root>/' is exactly a string that starts with the root.
+_MARKED = re.compile(r'(?<!\\)"' + re.escape(ROOT_MARK))
 
 
 def _root_of(path: str | Path) -> str:
     return str(Path(path).resolve().parent.parent)
 
 
-def _relative(value: Any, root: str) -> Any:
-    """Paths under `root` (a node's done marker, its folders) as ROOT_MARK + the rest: every node names
-    several, and a 10^4-cell manifest would repeat the root's path 3 x 10^5 times."""
-    if isinstance(value, str) and value.startswith(root + "/"):
-        return ROOT_MARK + value[len(root) + 1:]
-    if isinstance(value, list):
-        return [_relative(v, root) for v in value]
-    return value
+def _opening(root: str) -> str:
+    """A JSON string that starts with `root` + '/' opens so (the root as json.dumps writes it)."""
+    return json.dumps(root + "/")[:-1]
 
 
-def _absolute(value: Any, root: str) -> Any:
-    if isinstance(value, str) and value.startswith(ROOT_MARK):
-        return f"{root}/{value[len(ROOT_MARK):]}"
-    if isinstance(value, list):
-        return [_absolute(v, root) for v in value]
-    return value
+def _marked(text: str, root: str) -> str:
+    """The manifest's JSON text with every string under `root` as ROOT_MARK + the rest."""
+    if '"' + ROOT_MARK in text and _MARKED.search(text):
+        raise SpecError(f"a value of the sweep starts with '{ROOT_MARK}', which the manifest reserves for paths "
+                        "under its results root: rename it")
+    opening = _opening(root)
+    if "\\" + opening in text:  # a quote inside a string before the root: only openings are marked
+        return re.sub(r'(?<!\\)' + re.escape(opening), lambda _: '"' + ROOT_MARK, text)
+    return text.replace(opening, '"' + ROOT_MARK)
 
 
-def _split_configs(manifest: dict[str, Any], root: str) -> dict[str, Any]:
-    """The manifest as written: each distinct node config once in `configs` (a cell's train and eval
-    nodes share theirs), as section ids, each distinct section once in `sections`; paths under the
-    root relative to it."""
-    import hashlib
+def _unmarked(text: str, root: str) -> str:
+    """The inverse of _marked, for the root the manifest is read under (the root may have moved)."""
+    opening = _opening(root)
+    if "\\" + '"' + ROOT_MARK in text:
+        return _MARKED.sub(lambda _: opening, text)
+    return text.replace('"' + ROOT_MARK, opening)
 
+
+def _split_configs(manifest: dict[str, Any]) -> tuple[dict[str, Any], list[tuple[dict[str, Any], Any]]]:
+    """(the manifest as written, what to put back): each distinct node config once in `configs` (a
+    cell's train and eval nodes share theirs), as section ids, each distinct section once in
+    `sections`. Each node's config is swapped for its reference in place, and swapped back by the
+    caller once the text is made: copying 6 x 10^4 nodes and their kwargs to write them would cost
+    more than encoding them. Configs and sections are known by identity: the planner shares one object
+    per distinct section (sweeps.cells._Sections, sweeps.graph) and reading a manifest shares them
+    again, so equal content is one object and nothing needs hashing here."""
     sections: dict[str, Any] = {}
     section_ids: dict[int, str] = {}
     configs: dict[str, Any] = {}
-    config_ids: dict[int, str] = {}
-    out_nodes = {}
-    for key, node in manifest["nodes"].items():
-        kwargs = {k: _relative(v, root) for k, v in node.get("kwargs", {}).items() if k != "config"}
-        node = {**node, "done_file": _relative(node["done_file"], root), "kwargs": kwargs}
-        config = manifest["nodes"][key].get("kwargs", {}).get("config")
-        if not isinstance(config, dict) or CONFIG in config:
-            if config is not None:
-                kwargs["config"] = config
-            out_nodes[key] = node
+    config_ids: dict[int, dict[str, str]] = {}
+    swapped: list[tuple[dict[str, Any], Any]] = []
+    for node in manifest["nodes"].values():
+        kwargs = node.get("kwargs", {})
+        config = kwargs.get("config")
+        if type(config) is not dict or CONFIG in config:
             continue
         ref = config_ids.get(id(config))
         if ref is None:
             split: dict[str, Any] = {}
             refs: dict[str, str] = {}
             for name, value in config.items():
-                if not isinstance(value, dict):
-                    split[name] = _relative(value, root)
+                if type(value) is not dict:
+                    split[name] = value
                     continue
                 sid = section_ids.get(id(value))
                 if sid is None:
-                    text = json.dumps(value, sort_keys=True, allow_nan=False)
-                    sid = hashlib.blake2b(text.encode(), digest_size=8).hexdigest()
-                    sections.setdefault(sid, value)
-                    section_ids[id(value)] = sid
+                    sid = section_ids[id(value)] = f"s{len(sections)}"
+                    sections[sid] = value
                 refs[name] = sid
             split[SECTIONS] = refs
-            ref = config_ids[id(config)] = str(len(configs))
-            configs[ref] = split
-        kwargs["config"] = {CONFIG: ref}
-        out_nodes[key] = node
-    jobs = {k: {**j, "folder": _relative(j["folder"], root)} if "folder" in j else j
-            for k, j in manifest.get("jobs", {}).items()}
-    return {**manifest, "schema": SCHEMA, "nodes": out_nodes, "jobs": jobs, "configs": configs, "sections": sections}
+            ref = config_ids[id(config)] = {CONFIG: str(len(configs))}
+            configs[ref[CONFIG]] = split
+        swapped.append((kwargs, config))
+        kwargs["config"] = ref
+    return {**manifest, "schema": SCHEMA, "configs": configs, "sections": sections}, swapped
 
 
-def _join_configs(data: dict[str, Any], root: str) -> None:
-    """In place: node configs as full nested dicts again and paths absolute (the inverse of
-    _split_configs; nodes that shared a config on disk share one dict in memory)."""
+def _join_configs(data: dict[str, Any]) -> None:
+    """In place: node configs as full nested dicts again (the inverse of _split_configs; nodes that
+    shared a config on disk share one dict in memory, and configs their sections)."""
     sections = data.pop("sections", None) or {}
     configs = data.pop("configs", None) or {}
-    for job in data.get("jobs", {}).values():
-        if "folder" in job:
-            job["folder"] = _absolute(job["folder"], root)
     joined: dict[str, dict[str, Any]] = {}
     for node in data["nodes"].values():
-        node["done_file"] = _absolute(node["done_file"], root)
         kwargs = node.get("kwargs", {})
-        for k, v in kwargs.items():
-            if k != "config":
-                kwargs[k] = _absolute(v, root)
         config = kwargs.get("config")
         if not (isinstance(config, dict) and CONFIG in config):
             continue
@@ -214,10 +222,9 @@ def _join_configs(data: dict[str, Any], root: str) -> None:
             try:
                 split = dict(configs[ref])
                 refs = split.pop(SECTIONS)
-                joined[ref] = {**{k: _absolute(v, root) for k, v in split.items()},
-                               **{name: sections[sid] for name, sid in refs.items()}}
-            except KeyError as exc:
-                raise SpecError(f"manifest node {node['key']}: its config names {exc}, which the manifest does "
+                joined[ref] = {**split, **{name: sections[sid] for name, sid in refs.items()}}
+            except (KeyError, TypeError, AttributeError) as exc:
+                raise SpecError(f"manifest node {node.get('key')}: its config names {exc}, which the manifest does "
                                 "not hold (a damaged manifest; launch the sweep again to rewrite it)") from None
         kwargs["config"] = joined[ref]
     data["schema"] = SCHEMA
@@ -226,7 +233,13 @@ def _join_configs(data: dict[str, Any], root: str) -> None:
 def write_manifest(path: str | Path, manifest: dict[str, Any]) -> None:
     """The whole manifest, atomically and compact (a 10^4-cell plan is read and written by every launch
     and status); it holds every journal entry, so the journal starts afresh."""
-    atomic_write_json(path, _split_configs(manifest, _root_of(path)), indent=None)
+    disk, swapped = _split_configs(manifest)
+    try:
+        text = json.dumps(disk, sort_keys=True, allow_nan=False, separators=(",", ":"))
+    finally:
+        for kwargs, config in swapped:
+            kwargs["config"] = config
+    atomic_write_text(path, _marked(text, _root_of(path)) + "\n")
     journal_path(path).unlink(missing_ok=True)
 
 

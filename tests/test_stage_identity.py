@@ -219,3 +219,61 @@ def test_a_manifest_written_before_schema_2_is_read_and_relaunched(tmp_path, mon
     on_disk = json.loads(path.read_text())
     assert on_disk["schema"] == SCHEMA and "sections" in on_disk
     assert read_manifest(path)["nodes"] == full["nodes"]
+
+
+def _planned_manifest(root: Path, cells: int = 8):
+    from sweeps.bench import synthetic_spec
+    from sweeps.graph import build_graph, sweep_paths
+    from sweeps.manifest import new_manifest
+    from sweeps.profiles import load_profile
+    from sweeps.spec import parse_spec
+
+    spec = parse_spec(synthetic_spec(cells), "<bench>")
+    planned = plan_cells(spec)
+    graph = build_graph(spec, planned, load_profile("local"), root, STANDIN_TARGETS)
+    return new_manifest(spec, planned, load_profile("local"), graph), sweep_paths(root, spec.name)["manifest"]
+
+
+def test_a_manifest_reads_back_as_written_under_a_root_json_escapes_and_after_the_root_moves(tmp_path):
+    """Paths under the root are stored relative to it in every field (a section's cache path too), so a
+    moved root reads with its new paths; a root whose name JSON escapes, and text that quotes the root
+    inside a longer string, read back unchanged."""
+    import shutil
+
+    from sweeps.manifest import read_manifest, write_manifest
+
+    root = tmp_path / 'ro"ot \\ é'
+    manifest, path = _planned_manifest(root)
+    first = next(iter(manifest["nodes"].values()))
+    quoted = f'see "{root}/runs" and \\"{root}/x'
+    first["kwargs"]["config"]["description"] = quoted  # shared by that cell's nodes
+    expected = json.loads(json.dumps(manifest))
+    write_manifest(path, manifest)
+    assert json.loads(json.dumps(manifest)) == expected  # writing leaves the manifest in memory as it was
+    text = path.read_text()
+    assert json.dumps(str(root) + "/runs/")[:-1] not in text  # every path under the root is relative
+    back = read_manifest(path)
+    assert back["nodes"] == expected["nodes"]
+    trains = [n for n in back["nodes"].values() if n["stage"] == "train"]
+    assert all(n["kwargs"]["config"]["align"]["cache"].startswith(f"{root}/caches/") for n in trains)
+
+    moved = tmp_path / "moved"
+    shutil.copytree(root, moved)
+    again = read_manifest(moved / path.relative_to(root))
+    assert all(n["done_file"].startswith(f"{moved}/") for n in again["nodes"].values())
+    assert all(n["kwargs"]["config"]["align"]["cache"].startswith(f"{moved}/caches/")
+               for n in again["nodes"].values() if n["stage"] == "train")
+    # text that only mentions the root is not a path of the root: it reads as it was written
+    assert {n["kwargs"]["config"]["description"] for n in again["nodes"].values()
+            if n["kwargs"].get("config", {}).get("description", "").startswith("see")} == {quoted}
+
+
+def test_a_value_that_looks_like_a_relative_manifest_path_is_refused_in_one_line(tmp_path):
+    from sweeps.manifest import write_manifest
+    from sweeps.spec import SpecError
+
+    manifest, path = _planned_manifest(tmp_path / "root", cells=2)
+    next(iter(manifest["nodes"].values()))["kwargs"]["config"]["description"] = "@/not-a-path"
+    with pytest.raises(SpecError, match="reserves for paths under its results root") as err:
+        write_manifest(path, manifest)
+    assert "\n" not in str(err.value) and not path.exists()
