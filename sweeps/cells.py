@@ -127,6 +127,9 @@ def eval_id(train: str, config: dict[str, Any], eval_digest: str | None = None) 
     return "e" + digest({"train": train, "eval": _eval_digest(config) if eval_digest is None else eval_digest})
 
 
+_NO_KEYS = digest({}, 16)
+
+
 class _Sections:
     """Each distinct config section built, checked and made plain once per plan: a grid's cells differ
     in a few sections (train, align), and a 10^4-cell plan must not rebuild the same model section 10^4
@@ -195,7 +198,8 @@ class _Sections:
                     text = "{" + self._text(name, value) + "}"
                     d = self._digests[id(value)] = hashlib.sha256(text.encode()).hexdigest()[:16]
                 out[name] = d
-        out[""] = digest(result_keys({k: v for k, v in config.items() if not isinstance(v, dict)}), 16)
+        top = result_keys({k: v for k, v in config.items() if not isinstance(v, dict)})
+        out[""] = digest(top, 16) if top else _NO_KEYS  # the top-level keys are names and paths (neutral)
         e = self._eval_digests.get(id(config["eval"]))
         if e is None:
             e = self._eval_digests[id(config["eval"])] = _eval_digest(config)
@@ -245,10 +249,19 @@ def _protocol(cfg: RunConfig) -> tuple[tuple[int, str], ...]:
     return tuple((int(s), str(d)) for s, d in protocol_runs(cfg))
 
 
-def _cache_key(spec: SweepSpec, cfg: RunConfig, where: str) -> CacheKey | None:
-    """The teacher cache a distilled cell needs; None for a baseline or an explicit align.cache."""
+def _cache_key(spec: SweepSpec, cfg: RunConfig, where: str,
+               made: dict[tuple[Any, ...], CacheKey] | None = None) -> CacheKey | None:
+    """The teacher cache a distilled cell needs; None for a baseline or an explicit align.cache.
+    `made`: the keys made so far in this plan, by what decides them (10^4 cells share a few caches)."""
     if cfg.align.weight == 0 or cfg.align.cache is not None:
         return None
+    if made is not None:
+        t = spec.teachers.get(cfg.align.teacher)
+        memo = (cfg.align, cfg.model.image_size, cfg.data.dataset, cfg.model.views, cfg.data.benchmark,
+                json.dumps(t, sort_keys=True, default=str))
+        if memo not in made:
+            made[memo] = _cache_key(spec, cfg, where)
+        return made[memo]
     try:
         check_alignment(cfg.align, "cache")
     except ConfigError as exc:
@@ -301,6 +314,7 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
     presets = _Presets()
     sections = _Sections()
     cells: dict[str, Cell] = {}
+    caches: dict[tuple[Any, ...], CacheKey] = {}
     # the keys every cell sets (the protocol, then `set`) are applied once per preset; an axis that sets
     # one of them again wins, as it would applied after them
     fixed = ([("eval.seeds", list(spec.seeds))] if spec.seeds is not None else []) + (
@@ -332,7 +346,7 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
             real = spec.dry_run.get("cells", {}).get(name)
             config["track"]["tags"] += ["dry_run=1", f"dry_run_of={spec.dry_run.get('of')}"] + (
                 [f"paper_cell={real}"] if real else [])
-        cache = _cache_key(spec, cfg, where)
+        cache = _cache_key(spec, cfg, where, caches)
         digests, eval_digest = sections.digests(config)
         tid = train_id(config, cache, digests)
         cells[cid] = Cell(cid, name, labels, config, cache, protocol, tid, eval_id(tid, config, eval_digest))

@@ -186,7 +186,7 @@ def test_the_plans_shortcuts_give_what_the_definitions_give():
     from harness.config import config_to_dict, from_dict, validate
     from harness.config_schema import RunConfig
     from sweeps.bench import synthetic_spec
-    from sweeps.cells import cell_id, eval_id, train_id
+    from sweeps.cells import _cache_key, cell_id, eval_id, train_id
     from sweeps.spec import list_specs, parse_spec
 
     specs = [load_spec(name) for name in list_specs()] + [parse_spec(synthetic_spec(40), "<bench>")]
@@ -197,6 +197,7 @@ def test_the_plans_shortcuts_give_what_the_definitions_give():
             assert config_to_dict(cfg) == c.config, (spec.name, c.name)
             assert c.id == cell_id(c.config) and c.train == train_id(c.config, c.cache), (spec.name, c.name)
             assert c.evaluation == eval_id(c.train, c.config), (spec.name, c.name)
+            assert c.cache == _cache_key(spec, cfg, c.name), (spec.name, c.name)  # made once per plan there
 
 
 def test_a_manifest_written_before_schema_2_is_read_and_relaunched(tmp_path, monkeypatch):
