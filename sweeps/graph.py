@@ -165,14 +165,16 @@ def migrate_legacy(cells: list[Cell], root: str | Path) -> list[str]:
     p = sweep_paths(root, "-")
     moved = []
     for train, (run_dir, done) in _legacy_trainings(cells, p).items():
-        alias = p["runs"] / train
-        alias.symlink_to(Path(run_dir).parent.name, target_is_directory=True)
+        # the done marker first: a training is known by its link, so a launch killed between the two steps
+        # leaves a marker the next plan does not read yet (it plans from the cell's folder and moves it
+        # again), never a link without its marker (which would plan a finished training as unfinished)
         if Path(done).is_file():
             import shutil
 
             tmp = p["done"] / f".train__{train}.done.json.tmp"
             shutil.copyfile(done, tmp)
             tmp.replace(p["done"] / f"train__{train}.done.json")
+        (p["runs"] / train).symlink_to(Path(run_dir).parent.name, target_is_directory=True)
         moved.append(train)
     return moved
 

@@ -82,19 +82,50 @@ def test_cells_differing_in_protocol_train_and_evaluate_once_and_both_tables_rea
     assert len(memberships(root / "results" / shared[0])) == 1
 
 
-def test_a_root_in_the_cell_named_layout_is_not_trained_again(tmp_path, monkeypatch):
-    """Roots written before stage ids held trainings under runs/<cell id>/train with done markers named
-    by the cell: a launch on such a root reuses them (and their evaluations' markers) instead of retraining."""
+def _cell_named_root(tmp_path, monkeypatch):
+    """A root written before stage ids: every stage named by its cell, all done."""
     monkeypatch.setenv("THAW_STANDIN_SLEEP", "0")
     root, profile = tmp_path / "root", write_profile(tmp_path)
     spec = write_spec(tmp_path, name="old", axes={"train.seed": [0, 1], "align.weight": [0.5]})
-    with monkeypatch.context() as m:  # the layout before stage ids: every stage named by its cell
+    with monkeypatch.context() as m:
         m.setattr(sweeps.cells, "train_id", lambda config, cache, digests=None: sweeps.cells.cell_id(config))
         m.setattr(sweeps.cells, "eval_id", lambda train, config, eval_digest=None: train)
         launch(spec, profile, root, STANDINS)
         assert {s["state"] for s in wait_all("old", root, timeout=120).values()} == {"done"}
         old_cells = plan_cells(load_spec(spec))
     assert {c.train for c in old_cells} == {c.id for c in old_cells}
+    return root, profile, spec, old_cells
+
+
+@pytest.mark.parametrize("linked", [False, True])
+def test_a_launch_killed_while_moving_a_cell_named_root_trains_nothing_again(tmp_path, monkeypatch, linked):
+    """Killed just before or just after a training's link under its train id is made (its done marker
+    copied or not): the next launch moves what is left and submits nothing."""
+    root, profile, spec, _ = _cell_named_root(tmp_path, monkeypatch)
+    attempts = {p.name: p.read_text() for p in (root / "state").glob("*.attempts.jsonl")}
+    link = Path.symlink_to
+
+    def killed(self, *args, **kwargs):
+        if linked:
+            link(self, *args, **kwargs)
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(Path, "symlink_to", killed)
+        with pytest.raises(KeyboardInterrupt):
+            launch(spec, profile, root, STANDINS)
+    assert len([p for p in (root / "runs").iterdir() if p.is_symlink()]) == int(linked)
+    r = launch(spec, profile, root, STANDINS)
+    assert r["submitted"] == [], r["submitted"]
+    assert {s["state"] for s in wait_all("old", root, timeout=60).values()} == {"done"}
+    assert {p.name: p.read_text() for p in (root / "state").glob("*.attempts.jsonl")} == attempts
+    assert len([p for p in (root / "runs").iterdir() if p.is_symlink()]) == 2
+
+
+def test_a_root_in_the_cell_named_layout_is_not_trained_again(tmp_path, monkeypatch):
+    """Roots written before stage ids held trainings under runs/<cell id>/train with done markers named
+    by the cell: a launch on such a root reuses them (and their evaluations' markers) instead of retraining."""
+    root, profile, spec, old_cells = _cell_named_root(tmp_path, monkeypatch)
     assert sorted(p.name for p in (root / "runs").iterdir()) == sorted(c.id for c in old_cells)
     attempts = {p.name: p.read_text() for p in (root / "state").glob("*.attempts.jsonl")}
     r = launch(spec, profile, root, STANDINS)
