@@ -314,3 +314,30 @@ def format_latency(r: dict, label: str) -> str:
             f"  in-process p50 {r['in_process_p50']:.2f} ms | server-side p50 {r['server_p50']:.2f} ms | "
             f"round trip p50 {r['round_trip_p50']:.2f} ms, p95 {r['round_trip_p95']:.2f} ms | "
             f"transport overhead p50 {r['overhead_p50']:.2f} ms | actions identical to in-process: {r['identical']}")
+
+
+def scene_rates(benchmark: str, tasks, image_size: int, views, steps: int = 200) -> dict:
+    """One core's physics steps/s, renders/s per view and reset seconds over `tasks` of an in-process
+    benchmark (harness.sim.limits), averaged as time is: an average episode's cost, not its rate."""
+    from harness.sim import limits
+
+    sims = [limits.measure(benchmark, t, image_size, tuple(views), steps=steps) for t in tasks]
+    n = len(sims)
+    return {"physics_steps_per_s": n / sum(1 / s.physics_steps_per_s for s in sims),
+            "renders_per_s": {v: n / sum(1 / s.renders_per_s[v] for s in sims) for v in sims[0].renders_per_s},
+            "reset_s": sum(s.reset_s for s in sims) / n}
+
+
+def cpu_supply(checkpoint: str, batches: list[int], iters: int = 10) -> dict[int, float]:
+    """The policy's observations/s at each batch on one CPU thread: a CPU node's supply per core."""
+    import torch
+
+    from harness.eval.policies import PolicyRunner, resolve_checkpoint
+
+    runner = PolicyRunner(resolve_checkpoint(checkpoint), "cpu")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return {r["batch"]: r["obs_per_s"] for r in policy_throughput(runner, batches, iters=iters)}
+    finally:
+        torch.set_num_threads(threads)

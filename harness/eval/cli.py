@@ -132,6 +132,59 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _given_rates(text: str) -> dict:
+    """'physics=400,render=150,reset=0.2' (one core: steps/s, renders/s per view, seconds) -> rates."""
+    try:
+        given = {k: float(v) for k, v in (item.split("=", 1) for item in text.split(","))}
+    except ValueError:
+        given = {}
+    if set(given) != {"physics", "render", "reset"} or not all(v > 0 for v in given.values()):
+        raise ThawError(f"--env-rates {text!r}: give physics=STEPS_PER_S,render=RENDERS_PER_S,reset=SECONDS "
+                        "(one core, each > 0), e.g. physics=400,render=150,reset=0.2")
+    return {"physics_steps_per_s": given["physics"], "renders_per_s": {"view": given["render"]},
+            "reset_s": given["reset"]}
+
+
+def cmd_bench_eval_plan(args: argparse.Namespace) -> int:
+    from harness.eval import bench, capacity
+    from harness.eval.protocol import protocol_runs
+    from harness.sim.benchmarks import get_benchmark
+    from harness.sim.cpu_share import available_cores
+
+    cfg = load_from_args(args)
+    cores = args.cores or available_cores()
+    slots = args.slots or cfg.eval.env_slots
+    if args.protocol == "config":
+        limits = get_benchmark(cfg.data.benchmark).step_limits(cfg.eval.tasks or cfg.data.tasks, cfg.eval.max_steps)
+        protocol = capacity.config_protocol(limits, cfg.eval.episodes_per_task, cfg.eval.replan_every,
+                                            len(protocol_runs(cfg)), f"{cfg.data.benchmark} (this config)")
+    else:
+        protocol = capacity.paper_protocol(args.protocol)
+    if args.env_rates:
+        rates, rates_from = _given_rates(args.env_rates), "given"
+    else:
+        tasks = [t.name for t in get_benchmark(cfg.data.benchmark).resolve_tasks(cfg.eval.tasks or cfg.data.tasks)]
+        rates = bench.scene_rates(cfg.data.benchmark, tasks, cfg.data.camera_size, cfg.model.views)
+        rates_from = f"measured here on {cfg.data.benchmark}: {', '.join(tasks)}"
+    if args.gpu_obs_per_s:
+        try:
+            supply = capacity.parse_supply(args.gpu_obs_per_s)
+        except ValueError as exc:
+            raise ThawError(str(exc)) from None
+        supply_from, accelerator = "given for the node's GPU", True
+    else:
+        if not args.checkpoint:
+            raise ThawError("bench eval-plan: give a checkpoint to measure the policy's supply on these CPU cores, "
+                            "or --gpu-obs-per-s BATCH:OBS_PER_S,... for a GPU node")
+        batches = sorted({1, 2, 4, 8, 16} | {min(cores * slots, 32)})
+        supply, supply_from, accelerator = bench.cpu_supply(args.checkpoint, batches), \
+            f"measured here, {args.checkpoint} on one CPU thread", False
+    node = capacity.Node(cores, supply, accelerator, args.reserved_cores, args.gpu_label or "")
+    prediction = capacity.predict(protocol, node, rates, slots, args.max_batch, args.startup_s)
+    print(capacity.format_prediction(prediction, rates, rates_from, supply_from))
+    return 0
+
+
 def _runner(args):
     import torch
 
@@ -217,6 +270,23 @@ def register(verbs) -> None:
                    help="draw the cameras at every step (the cost before rendering on demand; same episodes)")
     p.add_argument("--no-limits", action="store_true", help="skip measuring the physical limit")
     p.set_defaults(func=cmd_bench_eval)
+    p = bench.add_parser("eval-plan", help="client shards, --max-batch and the wall time of a protocol on a node, "
+                                           "from measured env demand and policy supply")
+    p.add_argument("checkpoint", nargs="?", help="a policy to measure on these CPU cores (not needed with --gpu-obs-per-s)")
+    add_config_args(p)
+    p.add_argument("--protocol", choices=("config", "libero", "robocasa-gr1"), default="config",
+                   help="the paper's LIBERO or RoboCasa-GR1 protocol, or this config's tasks and episodes (default)")
+    p.add_argument("--cores", type=positive_int, help="the node's cores (default: this machine's)")
+    p.add_argument("--gpu-obs-per-s", metavar="B:OBS,...",
+                   help="the policy's measured observations/s at batch sizes on the node's GPU, e.g. 1:150,8:900,32:2400")
+    p.add_argument("--gpu-label", help="what the GPU figure is, for the printout (e.g. H100, bf16)")
+    p.add_argument("--reserved-cores", type=positive_int, default=1, help="cores a GPU node's policy server keeps (default 1)")
+    p.add_argument("--env-rates", metavar="physics=S,render=R,reset=T",
+                   help="one core's rates for the benchmark's scenes, given (default: measured here on data.benchmark)")
+    p.add_argument("--slots", type=positive_int, help="episodes in flight per shard (default: eval.env_slots)")
+    p.add_argument("--max-batch", type=positive_int, help="the largest batch the server may form (default: as needed)")
+    p.add_argument("--startup-s", type=float, default=60.0, help="seconds a run spends before its first episode (default 60)")
+    p.set_defaults(func=cmd_bench_eval_plan)
     for name, func, what in (("policy", cmd_bench_policy, "policy observations/s against batch size"),
                              ("serve", cmd_bench_serve, "policy server latency vs in-process")):
         p = bench.add_parser(name, help=what)
