@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from harness.benchmarks import RECORDS
+from harness.benchmarks.records import RECORDS
 from harness.results import DDOF, mean_std
 
 

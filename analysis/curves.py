@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from analysis.figures import plt, save
+from analysis.plots import plt, save
 from harness.errors import ThawError
 from harness.tracking import MetricsLog
 

@@ -110,7 +110,7 @@ def with_benchmark(below: dict[str, Any], benchmark: str | None) -> dict[str, An
     """
     if benchmark is None or benchmark == _benchmark_of(below):
         return below
-    from harness.benchmarks import get
+    from harness.benchmarks.records import get
 
     try:
         record = get(benchmark)

@@ -81,7 +81,7 @@ def cmd_figures(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from paper_tables.bench import run_bench
+    from paper_tables.timing import run_bench
 
     print(run_bench(args.rows, seed=args.seed))
     return 0

@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from analysis import figures as fig
+from analysis import plots as fig
 from analysis.filters import mask
 from analysis.load import Results
 from paper_tables.fill import fill, scores_for

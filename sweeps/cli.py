@@ -89,7 +89,7 @@ def cmd_specs(args) -> int:
 
 
 def cmd_bench_plan(args) -> int:
-    from sweeps.bench import bench_plan
+    from sweeps.timing import bench_plan
 
     for n in args.cells:
         print(bench_plan(n, args.root))

@@ -58,11 +58,11 @@ POLICY_MEM_GB = 8.0  # the student's host copy, its processor and the episode bu
 def worst_case_steps(benchmark: str) -> int:
     """Control steps of one full evaluation if every episode runs to its limit."""
     if benchmark == "libero":
-        from harness.libero.registry import EPISODES_PER_TASK, SUITES
+        from harness.benchmarks.libero import EPISODES_PER_TASK, SUITES
 
         return sum(s.n_tasks * s.max_steps * EPISODES_PER_TASK for s in SUITES.values())
     if benchmark == "robocasa-gr1":
-        from harness.robocasa.registry import EPISODES_PER_TASK, MAX_STEPS, TASKS
+        from harness.benchmarks.robocasa import EPISODES_PER_TASK, MAX_STEPS, TASKS
 
         return len(TASKS) * EPISODES_PER_TASK * MAX_STEPS
     raise ResourceError(f"no evaluation budget for benchmark '{benchmark}' (known: libero, robocasa-gr1)")
@@ -71,11 +71,11 @@ def worst_case_steps(benchmark: str) -> int:
 def registry_episodes_per_task(benchmark: str) -> int | None:
     """The episodes per task worst_case_steps plans for; None for a benchmark without a step budget."""
     if benchmark == "libero":
-        from harness.libero.registry import EPISODES_PER_TASK
+        from harness.benchmarks.libero import EPISODES_PER_TASK
 
         return EPISODES_PER_TASK
     if benchmark == "robocasa-gr1":
-        from harness.robocasa.registry import EPISODES_PER_TASK
+        from harness.benchmarks.robocasa import EPISODES_PER_TASK
 
         return EPISODES_PER_TASK
     return None

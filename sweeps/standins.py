@@ -69,11 +69,11 @@ class StandInEval:
         analysis averages stand-in records the way it averages real ones."""
         bench = self.config["data"]["benchmark"]
         if bench == "libero":
-            from harness.libero.registry import SUITES
+            from harness.benchmarks.libero import SUITES
 
             return [(s.name, f"{s.name}/{i}") for s in SUITES.values() for i in range(s.n_tasks)]
         if bench == "robocasa-gr1":
-            from harness.robocasa.registry import TASKS
+            from harness.benchmarks.robocasa import TASKS
 
             return [(bench, t) for t in TASKS]
         return [(bench, t) for t in (self.config["data"].get("tasks") or ["task_a", "task_b"])]

@@ -24,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.eval import bench_client, records
+from harness.benchmarks import libero as registry
+from harness.eval import benchmark_client as bench_client
+from harness.eval import records
 from harness.eval.client import PolicyClient
 from harness.eval.episodes import stable_seed
 from harness.eval.shards import shard_run_id
-from harness.libero import registry
 from harness.libero.client import episode_plan, eval_spec
 
 

@@ -33,7 +33,7 @@ def test_latency_bench_prints_both_variants_ratio_and_kernel_path(tmp_path, caps
 
 def test_latency_bench_peak_memory_is_the_kernel_high_water_mark_in_gib():
     """ru_maxrss is KiB on Linux: the figure must agree with /proc's VmHWM (kB), not be KiB / 10^6."""
-    from harness.models.bench import _peak_rss_gib
+    from harness.models.timing import _peak_rss_gib
 
     with open("/proc/self/status") as f:
         hwm_kib = int(next(line for line in f if line.startswith("VmHWM:")).split()[1])
@@ -68,7 +68,7 @@ def test_eval_bench_prints_the_physical_limit_beside_the_measured_rate(tmp_path,
 
 def test_rounds_compare_rows_within_each_round():
     """A machine twice as fast in the second round: each round's ratio is 2x, whatever the drift."""
-    from harness.eval.bench import median_rounds
+    from harness.eval.timing import median_rounds
 
     def run(rate, tag):
         return {"episodes_per_min": rate, "tag": tag}

@@ -2,10 +2,9 @@
 
 import pytest
 
+from harness.benchmarks import libero, robocasa
 from harness.config import load_config
 from harness.errors import ThawError
-from harness.libero import registry as libero
-from harness.robocasa import registry as robocasa
 
 
 @pytest.mark.parametrize("preset,benchmark,state,action,views", [

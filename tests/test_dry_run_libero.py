@@ -10,8 +10,8 @@ from dry_fixtures import paper_datasets
 from sweep_fixtures import wait_all
 from test_libero import _libero_ready
 
+from harness.benchmarks import libero as registry
 from harness.cli import main as thaw
-from harness.libero import registry
 from harness.results import iter_run_dirs, read_episodes, read_eval, read_run
 from sweeps.spec import list_specs
 

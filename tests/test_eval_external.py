@@ -51,7 +51,7 @@ def test_client_command_carries_the_protocol_entry_and_typed_tags(tmp_path):
 
 
 def test_tags_read_back_as_json_values():
-    from harness.eval.bench_client import _tag
+    from harness.eval.benchmark_client import _tag
 
     assert _tag("eval_seed=1") == ("eval_seed", 1) and _tag('cell="a/b"') == ("cell", "a/b")
     assert _tag("cell=a/b") == ("cell", "a/b")
@@ -94,7 +94,7 @@ def standin_libero(monkeypatch, tmp_path):
     import os
     import sys
 
-    from harness import benchmarks
+    from harness.benchmarks import records as benchmarks
 
     tests = str(Path(__file__).parent)
     monkeypatch.setitem(benchmarks.RECORDS, "libero", dataclasses.replace(benchmarks.RECORDS["libero"],

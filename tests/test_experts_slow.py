@@ -2,7 +2,7 @@
 
 import pytest
 
-from harness.data.bench import expert_success
+from harness.data.timing import expert_success
 from harness.sim import TASKS
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from harness.errors import ThawError
-from harness.sim.benchmarks import BENCHMARKS, get_benchmark
+from harness.sim.registry import BENCHMARKS, get_benchmark
 
 pytest.importorskip("robosuite")
 
@@ -79,7 +79,7 @@ def test_gr1_demo_round_trips_into_a_tiny_gr1_sample(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("task", list(GR1.tasks))
 def test_gr1_expert_success_rate(task):
-    from harness.data.bench import expert_success
+    from harness.data.timing import expert_success
 
     (row,) = expert_success([task], episodes=50, benchmark="gr1-tabletop", progress=False)
     assert row["rate"] >= 0.9, row

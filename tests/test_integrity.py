@@ -45,7 +45,7 @@ def test_verify_many_and_a_damaged_manifest(tmp_path):
 
 
 def test_the_benchmark_prints_its_figures(tmp_path):
-    from harness.data.integrity_bench import integrity_costs
+    from harness.data.integrity_timing import integrity_costs
 
     lines = integrity_costs(mb=4, episodes=2, frames=8, size=32, folder=str(tmp_path))
     assert lines[0].startswith("sha256: ") and any("verification adds" in line for line in lines)

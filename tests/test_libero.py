@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from helpers import benchmark_python
 
+from harness.benchmarks import libero as registry
 from harness.errors import ThawError
-from harness.libero import registry
 from harness.libero.client import episode_plan, observation
 from harness.libero.setup import assets_problem
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from harness.benchmarks import get
+from harness.benchmarks.records import get
 from sweeps.cells import plan_cells
 from sweeps.spec import list_specs, load_spec
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from helpers import benchmark_python
 
-from harness.robocasa import registry
+from harness.benchmarks import robocasa as registry
 from harness.robocasa.client import action_parts, observation
 from harness.robocasa.setup import create_env
 
@@ -67,7 +67,7 @@ def test_env_commands_install_the_pypi_repack_or_a_source_tree(tmp_path):
 def test_registry_ids_are_the_packages_gym_ids():
     """Every paper task the installed release defines is registered under the id the client uses;
     the six articulated-receptacle tasks are in every release."""
-    code = ("import json, gymnasium as gym, importlib; from harness.robocasa import registry;"
+    code = ("import json, gymnasium as gym, importlib; from harness.benchmarks import robocasa as registry;"
             "importlib.import_module(registry.package() + '.utils.gym_utils.gymnasium_groot');"
             "print(json.dumps(sorted(k for k in gym.registry if k.startswith(registry.ENV_PREFIX))))")
     out = subprocess.run([str(benchmark_python("robocasa-gr1")), "-c", code], capture_output=True, text=True, timeout=600)

@@ -185,9 +185,9 @@ def test_the_plans_shortcuts_give_what_the_definitions_give():
     every cell's config, cell id, train id and eval id are what the plain definitions give."""
     from harness.config import config_to_dict, from_dict, validate
     from harness.config_schema import RunConfig
-    from sweeps.bench import synthetic_spec
     from sweeps.cells import cell_id, eval_id, train_id
     from sweeps.spec import list_specs, parse_spec
+    from sweeps.timing import synthetic_spec
 
     specs = [load_spec(name) for name in list_specs()] + [parse_spec(synthetic_spec(40), "<bench>")]
     for spec in specs:

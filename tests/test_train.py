@@ -240,7 +240,7 @@ def test_finished_run_rerun_with_a_result_changing_key_is_refused(tmp_path):
 
 def test_baseline_step_time_ratio_is_printed_by_a_benchmark():
     """The benchmark exists and reports a ratio (its figures are for people, not asserted)."""
-    from harness.train.bench import step_time
+    from harness.train.timing import step_time
 
     cfg = tiny_cfg()
     rows = step_time(cfg, SyntheticDataset(cfg), steps=2, warmup=1, online_teacher=False)

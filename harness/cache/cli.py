@@ -114,7 +114,7 @@ def cmd_cache_verify(args) -> int:
 
 
 def cmd_cache_bench(args) -> int:
-    from harness.cache.bench import read_throughput
+    from harness.cache.timing import read_throughput
 
     # default: the paper's teacher widths, Cosmos3-Nano (4096) and V-JEPA2-AC (1024)
     for dim in args.dim or (4096, 1024):

@@ -35,7 +35,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_experts(args: argparse.Namespace) -> int:
-    from harness.data.bench import expert_success
+    from harness.data.timing import expert_success
 
     rows = expert_success(_tasks(args.tasks), args.episodes, args.seed, cameras=args.cameras, benchmark=args.benchmark)
     print(f"{'task':<16} {'success':>9} {'rate':>7} {'mean steps':>11} {'limit':>6}")
@@ -83,8 +83,8 @@ def cmd_stats(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from harness.data.bench import demos_per_minute, env_steps_per_second, format_demos, physical_limits
     from harness.data.generate import GenerateSpec
+    from harness.data.timing import demos_per_minute, env_steps_per_second, format_demos, physical_limits
 
     cfg = _config(args)
     tasks = _tasks(args.tasks)
@@ -98,7 +98,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_integrity(args) -> int:
-    from harness.data.integrity_bench import integrity_costs
+    from harness.data.integrity_timing import integrity_costs
 
     for line in integrity_costs(args.mb, args.episodes, args.frames, args.size, args.folder):
         print(line)

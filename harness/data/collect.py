@@ -7,8 +7,8 @@ import zlib
 import numpy as np
 
 from harness.data.episode import Episode
-from harness.sim.benchmarks import benchmark_of
 from harness.sim.env import TabletopEnv
+from harness.sim.registry import benchmark_of
 
 MAX_ATTEMPTS = 10  # an expert failure is retried from the next seed of that episode
 # Play episodes cycle through these expert noise levels (std of the Gaussian added to every

@@ -27,7 +27,7 @@ from harness.errors import ThawError
 from harness.io import atomic_write_json as write_json
 from harness.io import read_json_file
 from harness.locks import claim
-from harness.sim.benchmarks import get_benchmark
+from harness.sim.registry import get_benchmark
 
 MANIFEST = "thaw_generate.json"
 KINDS = ("demos", "play")

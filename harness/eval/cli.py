@@ -120,7 +120,7 @@ def cmd_vla_eval_import(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_eval(args: argparse.Namespace) -> int:
-    from harness.eval import bench
+    from harness.eval import timing as bench
 
     cfg = load_from_args(args)
     rows = bench.episodes_per_minute(cfg, args.checkpoint, args.workers, args.render_every_step, args.slots,
@@ -145,7 +145,7 @@ def _runner(args):
 
 
 def cmd_bench_policy(args: argparse.Namespace) -> int:
-    from harness.eval import bench
+    from harness.eval import timing as bench
 
     runner, device = _runner(args)
     print(bench.format_throughput(bench.policy_throughput(runner, args.batch, args.iters), f"{args.checkpoint} on {device}"))
@@ -153,7 +153,7 @@ def cmd_bench_policy(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_serve(args: argparse.Namespace) -> int:
-    from harness.eval import bench
+    from harness.eval import timing as bench
 
     runner, device = _runner(args)
     print(bench.format_latency(bench.serve_latency(runner, args.requests), f"{args.checkpoint} on {device}"))

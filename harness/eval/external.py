@@ -27,7 +27,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from harness import benchenv, benchmarks, results
+from harness import results
+from harness import venvs as benchenv
+from harness.benchmarks import records as benchmarks
 from harness.config_schema import RunConfig
 from harness.errors import ThawError
 from harness.eval.shards import merge_shards, shard_run_id, sub_slice
@@ -93,7 +95,7 @@ def selection_args(cfg: RunConfig) -> list[str]:
         return []
     if cfg.data.benchmark == "robocasa-gr1":
         return ["--tasks", ",".join(tasks)]
-    from harness.libero import registry
+    from harness.benchmarks import libero as registry
 
     suites = [registry.get_suite(t.split("/", 1)[0]).name for t in tasks]
     whole = [t for t in tasks if "/" not in t]

@@ -68,7 +68,7 @@ def make_env(task: str, perturbation: str = "none", benchmark: str = "tabletop-m
 
     check_perturbation(perturbation)
     if benchmark != "tabletop-mini":
-        from harness.sim.benchmarks import get_benchmark
+        from harness.sim.registry import get_benchmark
 
         if perturbation != "none":
             raise ThawError(f"eval.perturbation={perturbation} exists only for tabletop-mini, not {benchmark}")

@@ -158,7 +158,7 @@ class ExpertActor:
     chunk = 1
 
     def __init__(self, task: str, env, seed: int, noise: float = 0.05):
-        from harness.sim.benchmarks import benchmark_of
+        from harness.sim.registry import benchmark_of
 
         self.expert = benchmark_of(env).make_expert(task, env, seed, noise)
 

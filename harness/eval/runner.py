@@ -23,8 +23,8 @@ from harness.eval.policies import SCRIPTED, PolicyRunner, checkpoint_id, resolve
 from harness.eval.shards import shard_run_id
 from harness.heap import no_collections, thaw
 from harness.io import read_json_file
-from harness.sim.benchmarks import BENCHMARKS as SIM_BENCHMARKS
-from harness.sim.benchmarks import get_benchmark
+from harness.sim.registry import BENCHMARKS as SIM_BENCHMARKS
+from harness.sim.registry import get_benchmark
 
 # Benchmarks this process can roll out itself (harness.sim.benchmarks). LIBERO and RoboCasa-GR1
 # need their own Python environments: harness.eval.external serves the policy to their client.

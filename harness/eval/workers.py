@@ -322,7 +322,7 @@ class EnvWorkerPool:
 
 def step_limits(spec: EpisodeSpec, items: list[tuple[str, int]]) -> dict[str, int]:
     """Each task's step limit: what one of its episodes costs at most, and a failing one costs."""
-    from harness.sim.benchmarks import get_benchmark
+    from harness.sim.registry import get_benchmark
 
     return get_benchmark(spec.benchmark).step_limits(sorted({task for task, _ in items}), spec.max_steps)
 

@@ -26,11 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.benchmarks import libero as registry
 from harness.errors import ThawError
-from harness.eval import bench_client, records
+from harness.eval import benchmark_client as bench_client
+from harness.eval import records
 from harness.eval.episodes import stable_seed
 from harness.eval.shards import shard_run_id
-from harness.libero import registry
 from harness.libero.setup import assets_problem
 
 

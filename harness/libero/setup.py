@@ -15,7 +15,7 @@ import os
 import sys
 from pathlib import Path
 
-from harness import benchenv
+from harness import venvs as benchenv
 
 DEFAULT_ENV = Path(os.environ.get("THAW_LIBERO_ENV", Path.home() / ".thaw" / "libero-env"))
 CLIENT_DEPS = ("numpy<2", "msgpack", "websockets>=12", "pyyaml", "filelock>=3.12")

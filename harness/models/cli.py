@@ -35,7 +35,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from harness.models import bench
+    from harness.models import timing as bench
 
     overrides = list(args.overrides)
     label = args.preset or "config"

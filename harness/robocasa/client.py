@@ -23,12 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.benchmarks import robocasa as registry
 from harness.data import state_layout
 from harness.errors import ThawError
-from harness.eval import bench_client, records
+from harness.eval import benchmark_client as bench_client
+from harness.eval import records
 from harness.eval.episodes import episode_list, stable_seed
 from harness.eval.shards import shard_run_id
-from harness.robocasa import registry
 
 ASSETS_HELP = ("RoboCasa-GR1's object and fixture meshes are not installed (they come from a hub, not with the "
                "package): run `python -m {package}.scripts.download_tabletop_assets -y` where it can reach the hub, "

@@ -14,7 +14,7 @@ import os
 import sys
 from pathlib import Path
 
-from harness import benchenv
+from harness import venvs as benchenv
 
 DEFAULT_ENV = Path(os.environ.get("THAW_ROBOCASA_ENV", Path.home() / ".thaw" / "robocasa-gr1-env"))
 PYPI_PACKAGE = "praxis-robocasa-gr1"

@@ -31,7 +31,7 @@ class SimRates:
 
 def _measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...], steps: int,
              renders: int) -> dict:
-    from harness.sim.benchmarks import get_benchmark
+    from harness.sim.registry import get_benchmark
 
     bench = get_benchmark(benchmark)
     env = bench.make_env(task, image_size=image_size, views=views)

@@ -34,7 +34,7 @@ def cmd_teacher_init(args) -> int:
 
 
 def cmd_teacher_bench(args) -> int:
-    from harness.teachers.bench import teacher_throughput
+    from harness.teachers.timing import teacher_throughput
 
     print(teacher_throughput(args.teacher, args.weights, layer=layer_arg(args.layer), batch_size=args.batch_size,
                              image_size=args.image_size, clip_frames=args.clip_frames, iters=args.iters,

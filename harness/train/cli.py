@@ -22,7 +22,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_bench_train_step(args: argparse.Namespace) -> int:
     import torch
 
-    from harness.train import bench as bench_train
+    from harness.train import timing as bench_train
 
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -198,7 +198,7 @@ def _setup(cfg: RunConfig, run_dir: Path, dataset, info: dist_utils.DistInfo) ->
     if config_file.is_file():
         check_same_config(load_yaml(config_file, "run config"), cfg_dict, run_dir)
     if cfg.data.tasks:  # training reads no task list: a misspelt one must not pass unnoticed
-        from harness.sim.benchmarks import BENCHMARKS
+        from harness.sim.registry import BENCHMARKS
 
         if cfg.data.benchmark in BENCHMARKS:
             BENCHMARKS[cfg.data.benchmark].resolve_tasks(cfg.data.tasks)

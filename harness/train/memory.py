@@ -134,7 +134,7 @@ def measured_activations(cfg: RunConfig, batch: int) -> dict[str, int]:
     """Bytes autograd keeps for one training forward of `cfg`'s student (real weights, CPU, fp32)."""
     from harness.batch import collate
     from harness.models.policy import QwenGR00T
-    from harness.train.bench import RandomFrames
+    from harness.train.timing import RandomFrames
 
     torch.manual_seed(0)
     policy = QwenGR00T.build(cfg.model, cfg.align, dtype="float32").train()

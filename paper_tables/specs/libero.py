@@ -1,6 +1,6 @@
 """Table I: LIBERO, per-suite success rate (%), four-run means for our rows."""
 
-from harness.benchmarks import get
+from harness.benchmarks.records import get
 from paper_tables.spec import Column, Measured, Quoted, Row, TableSpec, Text
 
 SUITES = get("libero").columns  # Spat., Obj., Goal, Long: the suites in the paper's column order

@@ -20,9 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from harness.benchmarks import libero, robocasa
 from harness.errors import ThawError, did_you_mean
-from harness.libero import registry as libero
-from harness.robocasa import registry as robocasa
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.load import Results, frames
-from harness.benchmarks import get
+from harness.benchmarks.records import get
 from paper_tables import render
 from paper_tables.fill import fill, scores_for
 from paper_tables.specs import TABLES

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from harness.data.collect import episode_seed, rollout
-from harness.sim.benchmarks import get_benchmark
+from harness.sim.registry import get_benchmark
 
 
 def expert_success(tasks=(), episodes: int = 50, seed: int = 0, noise: float = 0.05, cameras: bool = False,
