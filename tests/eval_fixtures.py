@@ -5,7 +5,7 @@ import dataclasses
 import torch
 
 from harness.config import load_config
-from harness.eval.normalization import write_normalization
+from harness.models.normalization import write_normalization
 from harness.models.policy import QwenGR00T
 
 # per-dimension statistics, repeated to the policy's state and action sizes

@@ -2,7 +2,7 @@ import torch
 from helpers import build_policy, make_batch
 
 from harness.cli import main
-from harness.export import export_policy
+from harness.models.export import export_policy
 from harness.models.policy import QwenGR00T
 
 

@@ -93,8 +93,8 @@ def test_gr1_evaluates_in_process_like_tabletop(tmp_path):
 
     from harness import results
     from harness.config import load_config
-    from harness.eval.normalization import write_normalization
     from harness.eval.runner import evaluate
+    from harness.models.normalization import write_normalization
     from harness.models.policy import QwenGR00T
 
     cfg = load_config(preset="tiny-gr1", overrides=["align.weight=0"])

@@ -251,7 +251,7 @@ def test_predict_action_and_training_loss_equal_the_reference_head(starvla_run, 
 
 
 def test_statistics_unnormalise_as_starvla_does(imported):
-    from harness.eval.normalization import load_normalization
+    from harness.models.normalization import load_normalization
 
     state_norm, action_norm, _ = load_normalization(imported)
     stats = json.loads((imported / "normalization.json").read_text())["action"]["stats"]
@@ -267,7 +267,7 @@ def test_statistics_unnormalise_as_starvla_does(imported):
 
 
 def test_min_max_bounds_and_the_dataset_key(starvla_run, tmp_path, capsys):
-    from harness.eval.normalization import load_normalization
+    from harness.models.normalization import load_normalization
 
     run, *_ = starvla_run
     out = tmp_path / "mm"
@@ -285,7 +285,7 @@ def test_min_max_bounds_and_the_dataset_key(starvla_run, tmp_path, capsys):
 
 
 def test_export_keeps_the_policy_and_its_provenance(imported, tmp_path):
-    from harness.export import export_policy
+    from harness.models.export import export_policy
     from harness.models.policy import QwenGR00T
 
     out = export_policy(imported, tmp_path / "deploy")

@@ -93,7 +93,7 @@ def test_fsdp_two_ranks_killed_and_resumed_equal_one_process_with_accumulation(t
     assert (meta["strategy"], meta["world_size"], meta["accumulation"]) == ("fsdp", 2, 1)
 
     # the gathered checkpoint is the single-process one, to float tolerance, and exports the same way
-    from harness.export import export_policy
+    from harness.models.export import export_policy
 
     ref = json.loads((single / "done.json").read_text())["final_checkpoint"]
     a = load_file(str(export_policy(ref, tmp_path / "export-single") / "model.safetensors"))

@@ -78,7 +78,7 @@ class PolicyRunner:
     """A loaded QwenGR00T + its normalisation: batched requests in, raw-unit action chunks out."""
 
     def __init__(self, folder: str | Path, device: str = "cpu"):
-        from harness.eval.normalization import load_normalization
+        from harness.models.normalization import load_normalization
 
         self.folder = Path(folder)
         self.device = device

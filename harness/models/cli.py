@@ -11,7 +11,7 @@ from harness.errors import ThawError
 def cmd_init(args: argparse.Namespace) -> int:
     import torch
 
-    from harness.eval.normalization import write_identity_normalization
+    from harness.models.normalization import write_identity_normalization
     from harness.models.policy import QwenGR00T
 
     cfg = load_from_args(args)
@@ -27,7 +27,7 @@ def cmd_init(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from harness.export import export_policy
+    from harness.models.export import export_policy
 
     out = export_policy(args.checkpoint, args.out)
     print(f"exported deployable policy (projector dropped) to {out}")

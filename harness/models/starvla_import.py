@@ -420,10 +420,10 @@ def import_policy(run: StarVLARun, out: str | Path, base_vlm: str | Path | None 
 
     from harness.config import config_to_dict, load_config, validate
     from harness.config_schema import RunConfig
-    from harness.eval.normalization import write_normalization
     from harness.io import atomic_dir
     from harness.models.architectures import family
     from harness.models.backbone import DTYPES, VLBackbone
+    from harness.models.normalization import write_normalization
     from harness.models.policy import QwenGR00T
 
     base, hf_config, fam = _base_config(run, base_vlm)

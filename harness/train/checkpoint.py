@@ -78,7 +78,7 @@ def save(root: Path, step: int, policy, optimizer, scheduler, trainer: dict[str,
     with atomic_dir(final) as tmp:
         policy.save_pretrained(tmp / "policy", state=model_state)
         if normalization is not None:
-            from harness.eval.normalization import write_normalization
+            from harness.models.normalization import write_normalization
 
             write_normalization(tmp / "policy", normalization["state"], normalization["action"])
         opt = optimizer_state if optimizer_state is not None else optimizer.state_dict()

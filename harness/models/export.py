@@ -10,8 +10,8 @@ from harness.models.policy import QwenGR00T
 def export_policy(source: str | Path, out: str | Path) -> Path:
     """Read a training checkpoint folder, write the deployable policy (projector dropped)."""
     from harness.errors import ThawError
-    from harness.eval.normalization import copy_normalization
     from harness.io import read_json_file
+    from harness.models.normalization import copy_normalization
 
     if Path(out).resolve() == Path(source).resolve():
         raise ThawError(f"export would overwrite its source '{source}' (and drop its projector); "
