@@ -129,8 +129,8 @@ class CacheStage:
         from harness.cache.writer import is_finished
         from harness.config import from_dict
         from harness.config_schema import RunConfig
-        from harness.data.dataset import dataset_from_config
-        from harness.teachers.extract import build_cache, dataset_identity, shard_folder, with_clips
+        from harness.data.dataset import dataset_from_config, dataset_identity
+        from harness.teachers.extract import build_cache, shard_folder, with_clips
         from harness.teachers.registry import load_teacher
         from harness.train.distributed import resolve_device
 

@@ -1,7 +1,8 @@
-"""`thaw cache build|merge|verify|info|bench`: the offline teacher-feature cache.
+"""`thaw cache merge|verify|info|bench`: the offline teacher-feature cache.
 
-Building a cache runs a teacher (imported only inside `cmd_cache_build`); the cache package itself
-never imports one, so training reads caches without teacher code.
+`thaw cache build` runs a teacher, so the teachers package registers it (harness.teachers.cli) into
+the same verb group: the cache package never imports teacher code, and training reads caches
+without it.
 """
 
 from __future__ import annotations
@@ -9,39 +10,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from harness.cli.args import add_config_args, dataset_from_args, layer_arg, positive_int
+from harness.cli.args import add_config_args, layer_arg, positive_int, subverbs
 from harness.errors import ThawError
-
-
-def cmd_cache_build(args) -> int:
-    import torch
-
-    from harness.teachers.extract import build_cache, dataset_identity, parse_shard, with_clips
-    from harness.teachers.registry import load_teacher
-
-    shard = parse_shard(args.shard)
-    cfg, ds = dataset_from_args(args)
-    out = Path(args.out)
-    if args.force:
-        import shutil
-
-        from harness.teachers.extract import shard_folder
-
-        shutil.rmtree(shard_folder(out, shard), ignore_errors=True)
-    teacher = load_teacher(args.teacher, args.weights, cfg.model.views, layer=layer_arg(args.layer),
-                           clip_frames=args.clip_frames)
-    if args.device != "cpu" and not torch.cuda.is_available():
-        raise ThawError(f"--device {args.device} requested but torch sees no CUDA device")
-    teacher.to(args.device)
-    name, version = dataset_identity(cfg.data.dataset)
-    folder = build_cache(out, teacher, with_clips(ds, teacher.info.clip_frames), cfg.model.views, dataset=name,
-                         dataset_version=version, dtype=args.dtype, batch_size=args.batch_size,
-                         chunk_size=args.chunk_size, shard=shard)
-    if shard[1] > 1:
-        print(f"shard {shard[0]}/{shard[1]} done: {folder}; when all are, run `thaw cache merge {out}`")
-    else:
-        print(_info_line(folder))
-    return 0
 
 
 def cmd_cache_merge(args) -> int:
@@ -57,11 +27,11 @@ def cmd_cache_merge(args) -> int:
         import shutil
 
         shutil.rmtree(shard_dir)
-    print(_info_line(out))
+    print(info_line(out))
     return 0
 
 
-def _info_line(folder) -> str:
+def info_line(folder) -> str:
     from harness.cache import FeatureCache
 
     c = FeatureCache.open(folder)
@@ -74,7 +44,7 @@ def cmd_cache_info(args) -> int:
 
     c = FeatureCache.open(args.out)
     size = c.meta["features_bytes"] + c.meta["index_bytes"]
-    print(_info_line(args.out) + f", {size / 2**20:.1f} MiB")
+    print(info_line(args.out) + f", {size / 2**20:.1f} MiB")
     print(json.dumps(c.fingerprint, indent=2, sort_keys=True))
     return 0
 
@@ -94,7 +64,7 @@ def cmd_cache_verify(args) -> int:
         expected[key] = layer_arg(value)
     covered = ""
     if args.dataset:
-        from harness.teachers.extract import dataset_identity, dataset_keys
+        from harness.data.dataset import dataset_from_args, dataset_identity, dataset_keys
 
         cfg, ds = dataset_from_args(args)
         name, version = dataset_identity(cfg.data.dataset)
@@ -123,29 +93,13 @@ def cmd_cache_bench(args) -> int:
     return 0
 
 
+def cache_verbs(verbs):
+    """`thaw cache ...`: this package's verbs and `build`, which the teachers package adds."""
+    return subverbs(verbs, "cache", "the offline teacher-feature cache: build, merge, verify, info, bench")
+
+
 def register(verbs) -> None:
-    from harness.teachers.registry import TEACHERS
-
-    names = ", ".join(TEACHERS)
-    cache = verbs.add_parser("cache", help="the offline teacher-feature cache: build, merge, verify, info, bench")
-    cv = cache.add_subparsers(dest="cache_verb", required=True, metavar="ACTION")
-    p = cv.add_parser("build", help="run a teacher over the dataset once and write the cache (resumable, shardable)")
-    add_config_args(p)
-    p.add_argument("out", help="cache folder")
-    p.add_argument("--teacher", required=True, help=names)
-    p.add_argument("--weights", required=True, help="teacher folder (from_pretrained / thaw teacher train)")
-    p.add_argument("--layer", help="where to read (default: the paper's layer for the teacher)")
-    p.add_argument("--clip-frames", type=int, default=1, help="frames of history for video teachers")
-    p.add_argument("--dataset", help="LeRobot dataset folder (default: data.dataset of the config)")
-    p.add_argument("--image-size", type=positive_int, help="frame size the teacher sees (default: model.image_size)")
-    p.add_argument("--dtype", default="float16", choices=("float16", "float32"))
-    p.add_argument("--batch-size", type=positive_int, default=16)
-    p.add_argument("--chunk-size", type=positive_int, default=256, help="frames per committed chunk (resume granularity)")
-    p.add_argument("--shard", default="0/1", help="I/N: build shard I of N (then `thaw cache merge`)")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--force", action="store_true", help="discard an existing or unfinished build first")
-    p.set_defaults(func=cmd_cache_build)
-
+    cv = cache_verbs(verbs)
     p = cv.add_parser("merge", help="merge OUT.shards/* into OUT")
     p.add_argument("out")
     p.add_argument("--keep-shards", action="store_true")

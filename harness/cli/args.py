@@ -19,20 +19,6 @@ def load_from_args(args: argparse.Namespace):
     return load_config(args.preset, args.config_file, args.overrides)
 
 
-def dataset_from_args(args: argparse.Namespace):
-    """(config, FrameDataset) of the config args, with --dataset / --image-size folded into the overrides."""
-    from harness.data.dataset import dataset_from_config
-
-    overrides = list(args.overrides)
-    if getattr(args, "dataset", None):
-        overrides.append(f"data.dataset={args.dataset}")
-    if getattr(args, "image_size", None):
-        overrides.append(f"model.image_size={args.image_size}")
-    args.overrides = overrides
-    cfg = load_from_args(args)
-    return cfg, dataset_from_config(cfg)
-
-
 def layer_arg(text: str | None):
     """A layer given on the command line: an index, or a name ("final", "predictor_norm")."""
     if text is None:

@@ -7,13 +7,15 @@ action (LeRobot's convention) and `action_is_pad` marks those steps so a loss ca
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 from PIL import Image
 from torch.utils.data import DataLoader, Dataset
 
 from harness.batch import collate
-from harness.data.lerobot_read import LeRobotDataset
+from harness.data.lerobot_read import LeRobotDataset, dataset_fingerprint
 from harness.data.stats import Normalizer
 from harness.errors import ThawError
 
@@ -97,3 +99,33 @@ def dataset_from_config(cfg, root: str | None = None) -> FrameDataset:
                             action_parts=d.action_parts, state_sin_cos=d.state_sin_cos)
     return FrameDataset(source, cfg.model.views, cfg.model.head.chunk, cfg.model.image_size,
                         parse_camera_map(cfg.data.camera_keys), cfg.data.state_norm, cfg.data.action_norm)
+
+
+def dataset_from_args(args):
+    """(config, FrameDataset) of a verb's config arguments (`harness.cli.args.add_config_args`), with
+    --dataset / --image-size folded into the overrides."""
+    from harness.cli.args import load_from_args
+
+    overrides = list(args.overrides)
+    if getattr(args, "dataset", None):
+        overrides.append(f"data.dataset={args.dataset}")
+    if getattr(args, "image_size", None):
+        overrides.append(f"model.image_size={args.image_size}")
+    args.overrides = overrides
+    cfg = load_from_args(args)
+    return cfg, dataset_from_config(cfg)
+
+
+def dataset_identity(root: str | Path) -> tuple[str, str]:
+    """(name, version) of a LeRobot dataset folder: its resolved path and its reader's fingerprint."""
+    return str(Path(root).resolve()), dataset_fingerprint(root)
+
+
+def dataset_keys(dataset) -> np.ndarray:
+    """int64 [N, 2] (trajectory_id, base_index) of every sample, without decoding frames when possible."""
+    if hasattr(dataset, "_episode") and hasattr(dataset, "source"):
+        eps = dataset.source.episodes
+        traj = np.array([eps[e].index for e in dataset._episode], np.int64)
+        base = np.array([eps[e].frame_index[t] for e, t in zip(dataset._episode, dataset._frame, strict=True)], np.int64)
+        return np.stack([traj, base], 1)
+    return np.array([(int(s["trajectory_id"]), int(s["base_index"])) for s in dataset], np.int64)

@@ -1,11 +1,17 @@
-"""`thaw teacher train|init|bench`: the frozen teachers."""
+"""`thaw teacher train|init|bench` and `thaw cache build`: the frozen teachers, and the one pass that
+runs one over a dataset to write its feature cache (the cache package itself never imports a teacher)."""
 
 from __future__ import annotations
 
-from harness.cli.args import add_config_args, dataset_from_args, layer_arg, positive_float, positive_int
+from pathlib import Path
+
+from harness.cache.cli import cache_verbs, info_line
+from harness.cli.args import add_config_args, layer_arg, positive_float, positive_int
+from harness.errors import ThawError
 
 
 def cmd_teacher_train(args) -> int:
+    from harness.data.dataset import dataset_from_args
     from harness.teachers.world_model import train_teacher
 
     cfg, ds = dataset_from_args(args)
@@ -39,6 +45,38 @@ def cmd_teacher_bench(args) -> int:
     print(teacher_throughput(args.teacher, args.weights, layer=layer_arg(args.layer), batch_size=args.batch_size,
                              image_size=args.image_size, clip_frames=args.clip_frames, iters=args.iters,
                              device=args.device))
+    return 0
+
+
+def cmd_cache_build(args) -> int:
+    import torch
+
+    from harness.data.dataset import dataset_from_args, dataset_identity
+    from harness.teachers.extract import build_cache, parse_shard, with_clips
+    from harness.teachers.registry import load_teacher
+
+    shard = parse_shard(args.shard)
+    cfg, ds = dataset_from_args(args)
+    out = Path(args.out)
+    if args.force:
+        import shutil
+
+        from harness.teachers.extract import shard_folder
+
+        shutil.rmtree(shard_folder(out, shard), ignore_errors=True)
+    teacher = load_teacher(args.teacher, args.weights, cfg.model.views, layer=layer_arg(args.layer),
+                           clip_frames=args.clip_frames)
+    if args.device != "cpu" and not torch.cuda.is_available():
+        raise ThawError(f"--device {args.device} requested but torch sees no CUDA device")
+    teacher.to(args.device)
+    name, version = dataset_identity(cfg.data.dataset)
+    folder = build_cache(out, teacher, with_clips(ds, teacher.info.clip_frames), cfg.model.views, dataset=name,
+                         dataset_version=version, dtype=args.dtype, batch_size=args.batch_size,
+                         chunk_size=args.chunk_size, shard=shard)
+    if shard[1] > 1:
+        print(f"shard {shard[0]}/{shard[1]} done: {folder}; when all are, run `thaw cache merge {out}`")
+    else:
+        print(info_line(folder))
     return 0
 
 
@@ -81,3 +119,20 @@ def register(verbs) -> None:
     p.add_argument("--iters", type=positive_int, default=5)
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=cmd_teacher_bench)
+
+    p = cache_verbs(verbs).add_parser("build", help="run a teacher over the dataset once and write the cache (resumable, shardable)")
+    add_config_args(p)
+    p.add_argument("out", help="cache folder")
+    p.add_argument("--teacher", required=True, help=names)
+    p.add_argument("--weights", required=True, help="teacher folder (from_pretrained / thaw teacher train)")
+    p.add_argument("--layer", help="where to read (default: the paper's layer for the teacher)")
+    p.add_argument("--clip-frames", type=int, default=1, help="frames of history for video teachers")
+    p.add_argument("--dataset", help="LeRobot dataset folder (default: data.dataset of the config)")
+    p.add_argument("--image-size", type=positive_int, help="frame size the teacher sees (default: model.image_size)")
+    p.add_argument("--dtype", default="float16", choices=("float16", "float32"))
+    p.add_argument("--batch-size", type=positive_int, default=16)
+    p.add_argument("--chunk-size", type=positive_int, default=256, help="frames per committed chunk (resume granularity)")
+    p.add_argument("--shard", default="0/1", help="I/N: build shard I of N (then `thaw cache merge`)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--force", action="store_true", help="discard an existing or unfinished build first")
+    p.set_defaults(func=cmd_cache_build)

@@ -139,20 +139,3 @@ class with_clips(Sequence):  # noqa: N801 - reads as a function at call sites
             sample["clip"] = np.stack([np.stack([ds._image(f) for f in ds.source.frames(e, k)[steps]])
                                        for k in ds.camera_keys])
         return sample
-
-
-def dataset_identity(root: str | Path) -> tuple[str, str]:
-    """(name, version) of a LeRobot dataset folder: its resolved path and its reader's fingerprint."""
-    from harness.data.lerobot_read import dataset_fingerprint
-
-    return str(Path(root).resolve()), dataset_fingerprint(root)
-
-
-def dataset_keys(dataset) -> np.ndarray:
-    """int64 [N, 2] (trajectory_id, base_index) of every sample, without decoding frames when possible."""
-    if hasattr(dataset, "_episode") and hasattr(dataset, "source"):
-        eps = dataset.source.episodes
-        traj = np.array([eps[e].index for e in dataset._episode], np.int64)
-        base = np.array([eps[e].frame_index[t] for e, t in zip(dataset._episode, dataset._frame, strict=True)], np.int64)
-        return np.stack([traj, base], 1)
-    return np.array([(int(s["trajectory_id"]), int(s["base_index"])) for s in dataset], np.int64)
