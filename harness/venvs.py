@@ -4,6 +4,7 @@ installed with --no-deps, so its client can import harness code without the harn
 
 from __future__ import annotations
 
+import shlex
 import subprocess
 from pathlib import Path
 
@@ -34,3 +35,19 @@ def commands(path: Path, python: str, installs: list[list[str]], after: list[lis
 def run(cmds: list[list[str]]) -> None:
     for cmd in cmds:
         subprocess.run(cmd, check=True)
+
+
+def add_env_args(p, default: Path) -> None:
+    """The arguments every `thaw env BENCHMARK` verb takes."""
+    p.add_argument("--path", default=str(default), help=f"virtual environment folder (default {default})")
+    p.add_argument("--python", default="python3", help="interpreter that creates it (Python 3.10/3.11)")
+    p.add_argument("--dry-run", action="store_true", help="print the commands only")
+
+
+def report(cmds: list[list[str]], dry_run: bool, client: str, path: Path) -> int:
+    """What `thaw env BENCHMARK` did (or would do), and the command line of the benchmark's client."""
+    for cmd in cmds:
+        print(("would run: " if dry_run else "ran: ") + shlex.join(cmd))
+    print(f"client: {path}/bin/python -m {client} --url ws://127.0.0.1:8000 --out <results> --checkpoint-id <id> "
+          "(it says what is missing, and where it goes, before it connects)")
+    return 0
