@@ -329,38 +329,13 @@ def load_config(
     return cfg
 
 
-# What lambda > 0 needs, by what is about to happen with the config (the one home of this rule)
-ALIGN_NEEDS = {
-    # a config, a model: the projector is sized (D_s -> D_t), so D_t must be known or readable
-    "config": ("teacher_dim or cache", lambda a: a.teacher_dim is not None or a.cache is not None),
-    "model": ("teacher_dim", lambda a: a.teacher_dim is not None),
-    # training reads the teacher's features from an offline cache
-    "train": ("cache", lambda a: a.cache is not None),
-    # a sweep builds the cache: it must know which teacher to run
-    "cache": ("teacher", lambda a: a.teacher is not None),
-}
-_ALIGN_HOW = {"teacher_dim or cache": "align.teacher_dim (D_t) or align.cache (a cache states it)",
-              "teacher_dim": "align.teacher_dim (D_t), or a cache that states it",
-              "cache": "align.cache: build one with `thaw cache build`",
-              "teacher": "align.teacher (name the teacher to cache)"}
-
-
-def check_alignment(align, stage: str) -> None:
-    """Refuse, in one line, an alignment config that lacks what `stage` needs (a baseline needs nothing)."""
-    if align.weight == 0:
-        return
-    what, ok = ALIGN_NEEDS[stage]
-    if not ok(align):
-        raise ConfigError(f"align.weight > 0 needs {_ALIGN_HOW[what]} (or set align.weight=0 for a baseline)")
-
-
 def validate(cfg: RunConfig, checked: frozenset[str] = frozenset()) -> None:
     """Declared ranges (harness.config_ranges; `checked`: sections whose object passed them already),
     then checks that single fields cannot express."""
     from harness.config_ranges import check_ranges
 
     check_ranges(cfg, checked)
-    check_alignment(cfg.align, "config")
+    cfg.align.checked("config")
     if cfg.model.head.hidden % cfg.model.head.heads:
         raise ConfigError(
             f"model.head.hidden ({cfg.model.head.hidden}) must be divisible by model.head.heads ({cfg.model.head.heads})"

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from harness.errors import ConfigError
+
 Family = Literal["qwen3_vl", "qwen3_5", "internvl"]
 
 
@@ -104,6 +106,33 @@ class AlignConfig:
     teacher_dim: int | None = None  # D_t; read from the cache when training with one
     cache: str | None = None
     projector_hidden: int = 0  # 0: auto-size to max(D_s, D_t)
+
+    def checked(self, stage: str) -> AlignConfig | None:
+        """The one home of the lambda rule: None for a baseline (weight 0 needs nothing), else this
+        config, refused in one line when it lacks what `stage` needs (ALIGN_NEEDS: a loaded config, a
+        policy being built, a training start, a sweep about to build the cache)."""
+        if self.weight == 0:
+            return None
+        what, ok = ALIGN_NEEDS[stage]
+        if not ok(self):
+            raise ConfigError(f"align.weight > 0 needs {_ALIGN_HOW[what]} (or set align.weight=0 for a baseline)")
+        return self
+
+
+# What lambda > 0 needs, by what is about to happen with the config
+ALIGN_NEEDS = {
+    # a config, a model: the projector is sized (D_s -> D_t), so D_t must be known or readable
+    "config": ("teacher_dim or cache", lambda a: a.teacher_dim is not None or a.cache is not None),
+    "model": ("teacher_dim", lambda a: a.teacher_dim is not None),
+    # training reads the teacher's features from an offline cache
+    "train": ("cache", lambda a: a.cache is not None),
+    # a sweep builds the cache: it must know which teacher to run
+    "cache": ("teacher", lambda a: a.teacher is not None),
+}
+_ALIGN_HOW = {"teacher_dim or cache": "align.teacher_dim (D_t) or align.cache (a cache states it)",
+              "teacher_dim": "align.teacher_dim (D_t), or a cache that states it",
+              "cache": "align.cache: build one with `thaw cache build`",
+              "teacher": "align.teacher (name the teacher to cache)"}
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.config import (
-    check_alignment,
     config_to_dict,
     from_dict,
     named_benchmark,
@@ -243,10 +242,11 @@ def _protocol(cfg: RunConfig) -> tuple[tuple[int, str], ...]:
 
 def _cache_key(spec: SweepSpec, cfg: RunConfig, where: str) -> CacheKey | None:
     """The teacher cache a distilled cell needs; None for a baseline or an explicit align.cache."""
-    if cfg.align.weight == 0 or cfg.align.cache is not None:
+    if cfg.align.cache is not None:
         return None
     try:
-        check_alignment(cfg.align, "cache")
+        if cfg.align.checked("cache") is None:
+            return None
     except ConfigError as exc:
         raise SpecError(f"{where}: {exc}") from None
     teacher = cfg.align.teacher

@@ -20,7 +20,7 @@ from torch import nn
 
 from harness import integrity
 from harness.batch import Batch
-from harness.config import check_alignment, config_to_dict, from_dict
+from harness.config import config_to_dict, from_dict
 from harness.config_schema import AlignConfig, ModelConfig
 from harness.errors import ConfigError, ThawError
 from harness.io import atomic_write, read_json_file
@@ -41,11 +41,10 @@ class QwenGR00T(nn.Module):
         self.backbone = backbone
         self.head = build_head(cfg.head, backbone.hidden_size)  # model.head.kind: thaw | gr00t_n15
         self.head_layer = resolve_layer(cfg.head.layer, backbone.num_layers, "model.head.layer")
-        self.align_cfg = align if align is not None and align.weight > 0 else None
+        self.align_cfg = align.checked("model") if align is not None else None
         self.projector: Projector | None = None  # a true baseline has no projector at all
         self.align_layer: int | None = None
         if self.align_cfg is not None:
-            check_alignment(self.align_cfg, "model")
             self.align_layer = resolve_layer(self.align_cfg.layer, backbone.num_layers, "align.layer")
             self.projector = Projector(backbone.hidden_size, self.align_cfg.teacher_dim,
                                        self.align_cfg.projector_hidden)

@@ -31,7 +31,7 @@ import yaml
 from tqdm import tqdm
 
 from harness.batch import collate
-from harness.config import check_alignment, config_to_dict, first_result_difference, from_dict
+from harness.config import config_to_dict, first_result_difference, from_dict
 from harness.config_schema import RunConfig
 from harness.errors import ConfigError, ThawError
 from harness.eval.fingerprint import node_name
@@ -70,9 +70,8 @@ def check_same_config(stored: dict[str, Any], current: dict[str, Any], where: Pa
 
 def _open_cache(cfg: RunConfig, dataset):
     """The teacher-feature cache for a distilled run (None for a baseline), checked against the run."""
-    if cfg.align.weight == 0:
+    if cfg.align.checked("train") is None:
         return None, cfg
-    check_alignment(cfg.align, "train")
     from harness.cache import FeatureCache
 
     cache = FeatureCache.open(cfg.align.cache)
