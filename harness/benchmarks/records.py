@@ -9,7 +9,7 @@ and the table specs read it here instead of keeping their own copies.
 
 Naming a benchmark (`data.benchmark=libero`, in a preset, a config file, an override or a sweep
 spec) brings in its `config_settings()`; anything set in that same layer or a later one wins
-(`harness.config.layer`). The defaults of `harness.config_schema` are tabletop-mini's setup.
+(`harness.config.with_benchmark`). The defaults of `harness.config_schema` are tabletop-mini's setup.
 
 Standard library only: the LIBERO and RoboCasa-GR1 clients import this inside their own
 environments, where the harness's dependencies are absent.

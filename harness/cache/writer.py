@@ -121,18 +121,24 @@ def _resolve_views(views, fingerprint: dict, n: int) -> list[str]:
     return views
 
 
+def _sorted_blocks(keys: np.ndarray, features: np.ndarray, twice: str):
+    """(packed keys in ascending order, that order's feature rows in BLOCK_ROWS blocks); a key given
+    twice is refused with `twice`, a message with a {key} field."""
+    packed = pack_keys(keys[:, 0], keys[:, 1])
+    order = np.argsort(packed, kind="stable")
+    packed = packed[order]
+    if (dup := _first_duplicate(packed)) is not None:
+        raise ThawError(twice.format(key=f"key (trajectory {dup[0]}, base index {dup[1]})"))
+    return packed, (features[order[i:i + BLOCK_ROWS]] for i in range(0, len(order), BLOCK_ROWS))
+
+
 def write_cache(path: str | Path, keys, features, fingerprint: dict, views=None, dtype: str = "float16") -> Path:
     """Write a cache from arrays: keys int [N, 2] (trajectory_id, base_index), features [N, V, D]."""
     keys = np.asarray(keys, dtype=np.int64)
     features = np.asarray(features)
     if keys.ndim != 2 or keys.shape[1] != 2 or features.ndim != 3 or features.shape[0] != keys.shape[0]:
         raise ThawError(f"write_cache needs keys [N, 2] and features [N, V, D]; got {keys.shape} and {features.shape}")
-    packed = pack_keys(keys[:, 0], keys[:, 1])
-    order = np.argsort(packed, kind="stable")
-    packed = packed[order]
-    if (dup := _first_duplicate(packed)) is not None:
-        raise ThawError(f"key (trajectory {dup[0]}, base index {dup[1]}) appears twice")
-    blocks = (features[order[i:i + BLOCK_ROWS]] for i in range(0, len(order), BLOCK_ROWS))
+    packed, blocks = _sorted_blocks(keys, features, "{key} appears twice")
     views = _resolve_views(views, fingerprint, features.shape[1])
     return _commit_folder(Path(path), packed, blocks, views, features.shape[2], dtype, dict(fingerprint))
 
@@ -273,12 +279,7 @@ class ChunkedCacheWriter:
         V, D = len(self.spec["views"]), self.spec["teacher_dim"]
         keys = np.concatenate(keys_list) if keys_list else np.zeros((0, 2), np.int64)
         feats = np.concatenate(feats_list) if feats_list else np.zeros((0, V, D), DTYPES[self.spec["dtype"]])
-        packed = pack_keys(keys[:, 0], keys[:, 1])
-        order = np.argsort(packed, kind="stable")
-        packed = packed[order]
-        if (dup := _first_duplicate(packed)) is not None:
-            raise ThawError(f"the dataset yields key (trajectory {dup[0]}, base index {dup[1]}) twice")
-        blocks = (feats[order[i:i + BLOCK_ROWS]] for i in range(0, len(order), BLOCK_ROWS))
+        packed, blocks = _sorted_blocks(keys, feats, "the dataset yields {key} twice")
         extra = {"shard": self.spec["shard"]} if self.spec["shard"] else None
         # the finished cache replaces the build folder (chunks and spec go with the old folder)
         return _commit_folder(self.folder, packed, blocks, self.spec["views"], D, self.spec["dtype"],

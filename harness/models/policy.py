@@ -120,10 +120,6 @@ class QwenGR00T(nn.Module):
         return self.head.integrate(x, state, context, inputs["attention_mask"].to(self.device), steps)
 
     # ---- persistence ------------------------------------------------------------------------
-    def deploy_state_dict(self) -> dict[str, torch.Tensor]:
-        """Weights of the deployable policy: everything but the projector."""
-        return {k: v for k, v in self.state_dict().items() if not k.startswith(PROJECTOR_PREFIX)}
-
     def save_pretrained(self, folder: str | Path, deploy: bool = False, extra: dict[str, Any] | None = None,
                         state: dict[str, torch.Tensor] | None = None) -> Path:
         """Write policy.json, model.safetensors and backbone/ (HF config + tokenizer).

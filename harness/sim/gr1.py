@@ -18,7 +18,7 @@ import numpy as np
 
 from harness.errors import ThawError
 from harness.sim.env import SeededRobosuiteEnv
-from harness.sim.tasks import TaskSpec, check_suite_views, lookup_task
+from harness.sim.tasks import TaskSpec, suite_lookups
 
 SUITE = "gr1-tabletop"
 ROBOT = "GR1ArmsOnly"
@@ -68,16 +68,7 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 
-def get_task(name: str) -> TaskSpec:
-    return lookup_task(SUITE, TASKS, name)
-
-
-def resolve_tasks(names: tuple[str, ...] | list[str] = ()) -> list[TaskSpec]:
-    return [get_task(n) for n in names] if names else list(TASKS.values())
-
-
-def check_views(views: tuple[str, ...] | list[str]) -> None:
-    check_suite_views(SUITE, VIEW_CAMERAS, views)
+get_task, resolve_tasks, check_views = suite_lookups(SUITE, TASKS, VIEW_CAMERAS)
 
 
 class GR1Env(SeededRobosuiteEnv):

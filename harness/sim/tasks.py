@@ -69,28 +69,26 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 
-def lookup_task(suite: str, tasks: dict[str, TaskSpec], name: str) -> TaskSpec:
-    """A task of `suite` by name; an unknown name lists the valid ones (shared by every suite)."""
-    if name not in tasks:
-        hint = did_you_mean(name, tasks)
-        raise ThawError(f"unknown task '{name}' in suite {suite}{hint}; valid tasks: {', '.join(tasks)}")
-    return tasks[name]
+def suite_lookups(suite: str, tasks: dict[str, TaskSpec], view_cameras: dict[str, str]):
+    """A suite module's `get_task`, `resolve_tasks` and `check_views` (the interface
+    harness.sim.registry reads), made once here for every suite."""
+
+    def get_task(name: str) -> TaskSpec:
+        if name not in tasks:
+            hint = did_you_mean(name, tasks)
+            raise ThawError(f"unknown task '{name}' in suite {suite}{hint}; valid tasks: {', '.join(tasks)}")
+        return tasks[name]
+
+    def resolve_tasks(names: tuple[str, ...] | list[str] = ()) -> list[TaskSpec]:
+        """The named tasks (all of the suite when empty), validated, in the order given."""
+        return [get_task(n) for n in names] if names else list(tasks.values())
+
+    def check_views(views: tuple[str, ...] | list[str]) -> None:
+        unknown = [v for v in views if v not in view_cameras]
+        if unknown:
+            raise ThawError(f"suite {suite} has no camera view '{unknown[0]}'; views: {', '.join(view_cameras)}")
+
+    return get_task, resolve_tasks, check_views
 
 
-def check_suite_views(suite: str, view_cameras: dict[str, str], views) -> None:
-    unknown = [v for v in views if v not in view_cameras]
-    if unknown:
-        raise ThawError(f"suite {suite} has no camera view '{unknown[0]}'; views: {', '.join(view_cameras)}")
-
-
-def get_task(name: str) -> TaskSpec:
-    return lookup_task(SUITE, TASKS, name)
-
-
-def resolve_tasks(names: tuple[str, ...] | list[str] = ()) -> list[TaskSpec]:
-    """The named tasks (all of the suite when empty), validated, in the order given."""
-    return [get_task(n) for n in names] if names else list(TASKS.values())
-
-
-def check_views(views: tuple[str, ...] | list[str]) -> None:
-    check_suite_views(SUITE, VIEW_CAMERAS, views)
+get_task, resolve_tasks, check_views = suite_lookups(SUITE, TASKS, VIEW_CAMERAS)

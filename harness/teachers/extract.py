@@ -2,7 +2,7 @@
 
 A sample source is a sequence (len + getitem) of dicts with images uint8 [V, H, W, 3],
 trajectory_id, base_index, instruction, and `clip` [V, T, H, W, 3] / `actions` when the
-teacher reads them; `harness.data.FrameDataset` (wrapped by `with_clips`) is one.
+teacher reads them; `harness.data.dataset.FrameDataset` (wrapped by `with_clips`) is one.
 Shard i of n covers a contiguous range of positions, so n jobs can build in parallel and
 `merge_caches` joins them; every chunk is committed atomically, so a killed build resumes.
 """
@@ -122,7 +122,7 @@ def _build(folder: Path, teacher: Teacher, samples, views, dataset, dataset_vers
 
 class with_clips(Sequence):  # noqa: N801 - reads as a function at call sites
     """Add `clip` [V, T, H, W, 3] (the last T frames, the first frame repeated before the episode start)
-    to the samples of a `harness.data.FrameDataset`."""
+    to the samples of a `harness.data.dataset.FrameDataset`."""
 
     def __init__(self, dataset, clip_frames: int):
         self.dataset, self.T = dataset, clip_frames

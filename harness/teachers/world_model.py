@@ -128,7 +128,7 @@ class Transitions:
 
 
 def transitions_from_dataset(ds, horizon: int, action_steps: int, stride: int = 1) -> Transitions:
-    """From a `harness.data.FrameDataset`: every `stride`-th frame, its frame t+k (clamped to the
+    """From a `harness.data.dataset.FrameDataset`: every `stride`-th frame, its frame t+k (clamped to the
     episode end) and the actions a[t : t+S] (padded with the last action)."""
     frames, future, actions, episode = [], [], [], []
     src = ds.source
