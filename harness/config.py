@@ -103,7 +103,7 @@ def named_benchmark(layer: dict[str, Any]) -> str | None:
 
 
 def with_benchmark(below: dict[str, Any], benchmark: str | None) -> dict[str, Any]:
-    """`below` with `benchmark`'s setup brought in (harness.benchmarks), when it names another one.
+    """`below` with `benchmark`'s setup brought in (harness.benchmarks.records), when it names another one.
 
     Called beneath every layer that names a benchmark, so that layer's own keys (and every later
     layer's) win over the record, and the record wins over what the layers below said.

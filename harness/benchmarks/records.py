@@ -43,7 +43,7 @@ class BenchmarkRecord:
     state_parts: tuple[str, ...] = ()
     action_parts: tuple[str, ...] = ()
     state_sin_cos: bool = False
-    # where rollouts run: None in this process (harness.sim.benchmarks), else the client module
+    # where rollouts run: None in this process (harness.sim.registry), else the client module
     # run with `python -m` in the benchmark's own environment, made by `setup`'s DEFAULT_ENV
     client: str | None = None
     setup: str | None = None

@@ -94,7 +94,7 @@ class PolicyRunner:
         self.chunk, self.action_dim, self.state_dim = cfg.head.chunk, cfg.head.action_dim, cfg.head.state_dim
         self._torch = torch
         # batch size -> [calls, CPU seconds]: what this policy's work cost in the process that ran
-        # it, beside what it costs alone (harness.eval.bench)
+        # it, beside what it costs alone (harness.eval.timing)
         self.cpu: dict[int, list] = {}
 
     def metadata(self) -> dict[str, Any]:

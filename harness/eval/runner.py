@@ -26,7 +26,7 @@ from harness.io import read_json_file
 from harness.sim.registry import BENCHMARKS as SIM_BENCHMARKS
 from harness.sim.registry import get_benchmark
 
-# Benchmarks this process can roll out itself (harness.sim.benchmarks). LIBERO and RoboCasa-GR1
+# Benchmarks this process can roll out itself (harness.sim.registry). LIBERO and RoboCasa-GR1
 # need their own Python environments: harness.eval.external serves the policy to their client.
 BENCHMARKS = tuple(SIM_BENCHMARKS)
 SLOT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,40}$")

@@ -357,7 +357,7 @@ def _vector(block: dict, key: str, n: int, where: str) -> list:
 
 def convert_statistics(run: StarVLARun, key: str, head: HeadConfig, action_bounds: str,
                        state_norm: str) -> tuple[dict, dict]:
-    """(state, action) entries of normalization.json (harness.eval.normalization) that un-normalise as
+    """(state, action) entries of normalization.json (harness.models.normalization) that un-normalise as
     StarVLA does: clip to [-1, 1], masked dims mapped onto the bounds, the others as predicted."""
     if action_bounds not in BOUNDS:
         raise ThawError(f"action bounds must be one of {', '.join(BOUNDS)}, got {action_bounds!r}")

@@ -1,6 +1,6 @@
 """The `gr1-tabletop` suite: the GR1 humanoid (arms only, Fourier hands) on robosuite 1.5.
 
-The embedded stand-in for RoboCasa-GR1 (not on PyPI; see `harness.robocasa.registry` for the
+The embedded stand-in for RoboCasa-GR1 (not on PyPI; see `harness.benchmarks.robocasa` for the
 adapter used when it is installed). Same shape as `tabletop-mini`: tasks are data, `GR1Env`
 runs one, `harness.sim.gr1_experts` demonstrates it. One ego camera on the robot's head.
 

@@ -1,7 +1,7 @@
 """The physical limit of one simulator process: what one core does per second, part by part.
 
 Benchmarks set a measured episodes/min beside the rate these parts allow (see
-`harness.eval.bench`, `harness.data.bench`): physics-only control steps/s, camera renders/s
+`harness.eval.timing`, `harness.data.timing`): physics-only control steps/s, camera renders/s
 per view and the reset's cost, measured in a spawned process holding one core's share of
 threads (harness.sim.cpu_share), i.e. what a worker of a fully subscribed machine gets.
 """
