@@ -28,8 +28,10 @@ PACKAGES = ("harness", "sweeps", "analysis", "paper_tables", "reproduce")
 TOP = (*PACKAGES, "docs", "tests", ".ci")
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
-DOTTED = re.compile(r"(?<![\w./-])((?:%s)(?:\.[A-Za-z_]\w*)+)(?::([A-Za-z_]\w*))?" % "|".join(PACKAGES))
-PATH = re.compile(r"(?<![\w./-])((?:%s)/[\w./*-]*[\w*/])(?::(\d+))?" % "|".join(re.escape(t) for t in TOP))
+_ROOTS = "|".join(PACKAGES)
+_TOPS = "|".join(re.escape(t) for t in TOP)
+DOTTED = re.compile(rf"(?<![\w./-])((?:{_ROOTS})(?:\.[A-Za-z_]\w*)+)(?::([A-Za-z_]\w*))?")
+PATH = re.compile(rf"(?<![\w./-])((?:{_TOPS})/[\w./*-]*[\w*/])(?::(\d+))?")
 CODE_SPAN = re.compile(r"`([^`\n]+)`")
 FENCE = re.compile(r"^```([^\n]*)\n(.*?)^```", re.M | re.S)
 
