@@ -14,7 +14,7 @@ import os
 import sys
 from pathlib import Path
 
-from harness import venvs as benchenv
+from harness import venvs
 from harness.benchmarks.records import get as benchmark_record
 
 DEFAULT_ENV = Path(os.environ.get("THAW_ROBOCASA_ENV", Path.home() / ".thaw" / "robocasa-gr1-env"))
@@ -26,22 +26,22 @@ def create_env(path: Path = DEFAULT_ENV, python: str = sys.executable, dry_run: 
                source: Path | None = None) -> list[list[str]]:
     """Commands that build RoboCasa-GR1's environment at `path` (run unless dry_run); returns them."""
     package = ["-e", str(Path(source).resolve())] if source else [PYPI_PACKAGE]
-    cmds = benchenv.commands(path, python, [[*package, *CLIENT_DEPS]])
+    cmds = venvs.commands(path, python, [[*package, *CLIENT_DEPS]])
     if not dry_run:
-        benchenv.run(cmds)
+        venvs.run(cmds)
     return cmds
 
 
 def cmd_env(args) -> int:
     path = Path(args.path)
     cmds = create_env(path, args.python, dry_run=args.dry_run, source=args.source)
-    return benchenv.report(cmds, args.dry_run, benchmark_record("robocasa-gr1").client, path)
+    return venvs.report(cmds, args.dry_run, benchmark_record("robocasa-gr1").client, path)
 
 
 def register_env(env_verbs) -> None:
     """`thaw env robocasa-gr1` (harness.eval.env_cli adds one verb per benchmark record naming a setup)."""
     p = env_verbs.add_parser("robocasa-gr1", help="create RoboCasa-GR1's environment (its robosuite fork) for its client")
-    benchenv.add_env_args(p, DEFAULT_ENV)
+    venvs.add_env_args(p, DEFAULT_ENV)
     p.add_argument("--source", type=Path, metavar="DIR",
                    help=f"a robocasa-gr1-tabletop-tasks checkout to install (default: PyPI's {PYPI_PACKAGE})")
     p.set_defaults(func=cmd_env)
