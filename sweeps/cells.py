@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.config import (
-    check_alignment,
     config_to_dict,
     from_dict,
     named_benchmark,
@@ -253,7 +252,7 @@ def _cache_key(spec: SweepSpec, cfg: RunConfig, where: str,
                made: dict[tuple[Any, ...], CacheKey] | None = None) -> CacheKey | None:
     """The teacher cache a distilled cell needs; None for a baseline or an explicit align.cache.
     `made`: the keys made so far in this plan, by what decides them (10^4 cells share a few caches)."""
-    if cfg.align.weight == 0 or cfg.align.cache is not None:
+    if cfg.align.cache is not None:
         return None
     if made is not None:
         t = spec.teachers.get(cfg.align.teacher)
@@ -263,7 +262,8 @@ def _cache_key(spec: SweepSpec, cfg: RunConfig, where: str,
             made[memo] = _cache_key(spec, cfg, where)
         return made[memo]
     try:
-        check_alignment(cfg.align, "cache")
+        if cfg.align.checked("cache") is None:
+            return None
     except ConfigError as exc:
         raise SpecError(f"{where}: {exc}") from None
     teacher = cfg.align.teacher

@@ -216,9 +216,9 @@ def test_the_plans_shortcuts_give_what_the_definitions_give():
     every cell's config, cell id, train id and eval id are what the plain definitions give."""
     from harness.config import config_to_dict, from_dict, validate
     from harness.config_schema import RunConfig
-    from sweeps.bench import synthetic_spec
     from sweeps.cells import _cache_key, cell_id, eval_id, train_id
     from sweeps.spec import list_specs, parse_spec
+    from sweeps.timing import synthetic_spec
 
     specs = [load_spec(name) for name in list_specs()] + [parse_spec(synthetic_spec(40), "<bench>")]
     for spec in specs:
@@ -254,7 +254,7 @@ def test_a_manifest_written_before_schema_2_is_read_and_relaunched(tmp_path, mon
 
 
 def _planned_manifest(root: Path, cells: int = 8):
-    from sweeps.bench import synthetic_spec
+    from sweeps.timing import synthetic_spec
     from sweeps.graph import build_graph, sweep_paths
     from sweeps.manifest import new_manifest
     from sweeps.profiles import load_profile

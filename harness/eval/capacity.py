@@ -4,7 +4,7 @@ Demand and supply are measured apart, as vla-eval sizes its runs. Demand: one sh
 one core) spends `env_seconds` of its core per episode (reset, physics, the renders the policy is
 shown: harness.sim.limits) and asks `queries` observations of the policy per episode, so N shards ask
 N * queries / env_seconds observations/s while they never wait. Supply: the policy answers mu(B)
-observations/s at batch B on its device (harness.eval.bench.policy_throughput, or a figure given for
+observations/s at batch B on its device (harness.eval.timing.policy_throughput, or a figure given for
 the node's GPU). A plan keeps demand at most `headroom` (0.8) of the supply at the batch the shards can
 form (one request per episode in flight), and predicts the episodes/min of the slower side.
 
@@ -133,12 +133,12 @@ def paper_protocol(name: str) -> Protocol:
     x 50 episodes each, per-suite step limits) and RoboCasa-GR1's 24 tasks x 20 episodes, each run by
     2 eval seeds x 2 GPU types."""
     if name == "libero":
-        from harness.libero.registry import EPISODES_PER_TASK, REPLAN, SUITES
+        from harness.benchmarks.libero import EPISODES_PER_TASK, REPLAN, SUITES
 
         parts = tuple(ProtocolPart(s.name, s.n_tasks * EPISODES_PER_TASK, s.max_steps) for s in SUITES.values())
         return Protocol("libero", parts, REPLAN, 4)
     if name == "robocasa-gr1":
-        from harness.robocasa.registry import EPISODES_PER_TASK, MAX_STEPS, REPLAN, TASKS
+        from harness.benchmarks.robocasa import EPISODES_PER_TASK, MAX_STEPS, REPLAN, TASKS
 
         return Protocol("robocasa-gr1", (ProtocolPart("gr1", len(TASKS) * EPISODES_PER_TASK, MAX_STEPS),), REPLAN, 4)
     raise ValueError(f"no paper protocol named {name!r} (known: libero, robocasa-gr1)")

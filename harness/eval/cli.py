@@ -120,7 +120,7 @@ def cmd_vla_eval_import(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_eval(args: argparse.Namespace) -> int:
-    from harness.eval import bench
+    from harness.eval import timing as bench
 
     cfg = load_from_args(args)
     rows = bench.episodes_per_minute(cfg, args.checkpoint, args.workers, args.render_every_step, args.slots,
@@ -146,9 +146,9 @@ def _given_rates(text: str) -> dict:
 
 
 def cmd_bench_eval_plan(args: argparse.Namespace) -> int:
-    from harness.eval import bench, capacity
+    from harness.eval import capacity, timing
     from harness.eval.protocol import protocol_runs
-    from harness.sim.benchmarks import get_benchmark
+    from harness.sim.registry import get_benchmark
     from harness.sim.cpu_share import available_cores
 
     cfg = load_from_args(args)
@@ -164,7 +164,7 @@ def cmd_bench_eval_plan(args: argparse.Namespace) -> int:
         rates, rates_from = _given_rates(args.env_rates), "given"
     else:
         tasks = [t.name for t in get_benchmark(cfg.data.benchmark).resolve_tasks(cfg.eval.tasks or cfg.data.tasks)]
-        rates = bench.scene_rates(cfg.data.benchmark, tasks, cfg.data.camera_size, cfg.model.views)
+        rates = timing.scene_rates(cfg.data.benchmark, tasks, cfg.data.camera_size, cfg.model.views)
         rates_from = f"measured here on {cfg.data.benchmark}: {', '.join(tasks)}"
     if args.gpu_obs_per_s:
         try:
@@ -177,7 +177,7 @@ def cmd_bench_eval_plan(args: argparse.Namespace) -> int:
             raise ThawError("bench eval-plan: give a checkpoint to measure the policy's supply on these CPU cores, "
                             "or --gpu-obs-per-s BATCH:OBS_PER_S,... for a GPU node")
         batches = sorted({1, 2, 4, 8, 16} | {min(cores * slots, 32)})
-        supply, supply_from, accelerator = bench.cpu_supply(args.checkpoint, batches), \
+        supply, supply_from, accelerator = timing.cpu_supply(args.checkpoint, batches), \
             f"measured here, {args.checkpoint} on one CPU thread", False
     node = capacity.Node(cores, supply, accelerator, args.reserved_cores, args.gpu_label or "")
     prediction = capacity.predict(protocol, node, rates, slots, args.max_batch, args.startup_s)
@@ -198,7 +198,7 @@ def _runner(args):
 
 
 def cmd_bench_policy(args: argparse.Namespace) -> int:
-    from harness.eval import bench
+    from harness.eval import timing as bench
 
     runner, device = _runner(args)
     print(bench.format_throughput(bench.policy_throughput(runner, args.batch, args.iters), f"{args.checkpoint} on {device}"))
@@ -206,7 +206,7 @@ def cmd_bench_policy(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_serve(args: argparse.Namespace) -> int:
-    from harness.eval import bench
+    from harness.eval import timing as bench
 
     runner, device = _runner(args)
     print(bench.format_latency(bench.serve_latency(runner, args.requests), f"{args.checkpoint} on {device}"))

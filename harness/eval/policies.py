@@ -78,7 +78,7 @@ class PolicyRunner:
     """A loaded QwenGR00T + its normalisation: batched requests in, raw-unit action chunks out."""
 
     def __init__(self, folder: str | Path, device: str = "cpu"):
-        from harness.eval.normalization import load_normalization
+        from harness.models.normalization import load_normalization
 
         self.folder = Path(folder)
         self.device = device
@@ -94,7 +94,7 @@ class PolicyRunner:
         self.chunk, self.action_dim, self.state_dim = cfg.head.chunk, cfg.head.action_dim, cfg.head.state_dim
         self._torch = torch
         # batch size -> [calls, CPU seconds]: what this policy's work cost in the process that ran
-        # it, beside what it costs alone (harness.eval.bench)
+        # it, beside what it costs alone (harness.eval.timing)
         self.cpu: dict[int, list] = {}
 
     def metadata(self) -> dict[str, Any]:
@@ -158,7 +158,7 @@ class ExpertActor:
     chunk = 1
 
     def __init__(self, task: str, env, seed: int, noise: float = 0.05):
-        from harness.sim.benchmarks import benchmark_of
+        from harness.sim.registry import benchmark_of
 
         self.expert = benchmark_of(env).make_expert(task, env, seed, noise)
 

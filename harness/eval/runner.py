@@ -23,10 +23,10 @@ from harness.eval.policies import SCRIPTED, PolicyRunner, checkpoint_id, resolve
 from harness.eval.shards import shard_run_id
 from harness.heap import no_collections, thaw
 from harness.io import read_json_file
-from harness.sim.benchmarks import BENCHMARKS as SIM_BENCHMARKS
-from harness.sim.benchmarks import get_benchmark
+from harness.sim.registry import BENCHMARKS as SIM_BENCHMARKS
+from harness.sim.registry import get_benchmark
 
-# Benchmarks this process can roll out itself (harness.sim.benchmarks). LIBERO and RoboCasa-GR1
+# Benchmarks this process can roll out itself (harness.sim.registry). LIBERO and RoboCasa-GR1
 # need their own Python environments: harness.eval.external serves the policy to their client.
 BENCHMARKS = tuple(SIM_BENCHMARKS)
 SLOT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,40}$")

@@ -357,7 +357,7 @@ def _vector(block: dict, key: str, n: int, where: str) -> list:
 
 def convert_statistics(run: StarVLARun, key: str, head: HeadConfig, action_bounds: str,
                        state_norm: str) -> tuple[dict, dict]:
-    """(state, action) entries of normalization.json (harness.eval.normalization) that un-normalise as
+    """(state, action) entries of normalization.json (harness.models.normalization) that un-normalise as
     StarVLA does: clip to [-1, 1], masked dims mapped onto the bounds, the others as predicted."""
     if action_bounds not in BOUNDS:
         raise ThawError(f"action bounds must be one of {', '.join(BOUNDS)}, got {action_bounds!r}")
@@ -420,10 +420,10 @@ def import_policy(run: StarVLARun, out: str | Path, base_vlm: str | Path | None 
 
     from harness.config import config_to_dict, load_config, validate
     from harness.config_schema import RunConfig
-    from harness.eval.normalization import write_normalization
     from harness.io import atomic_dir
     from harness.models.architectures import family
     from harness.models.backbone import DTYPES, VLBackbone
+    from harness.models.normalization import write_normalization
     from harness.models.policy import QwenGR00T
 
     base, hf_config, fam = _base_config(run, base_vlm)

@@ -1,7 +1,7 @@
 """The physical limit of one simulator process: what one core does per second, part by part.
 
 Benchmarks set a measured episodes/min beside the rate these parts allow (see
-`harness.eval.bench`, `harness.data.bench`): physics-only control steps/s, camera renders/s
+`harness.eval.timing`, `harness.data.timing`): physics-only control steps/s, camera renders/s
 per view and the reset's cost, measured in a spawned process holding one core's share of
 threads (harness.sim.cpu_share), i.e. what a worker of a fully subscribed machine gets.
 """
@@ -31,7 +31,7 @@ class SimRates:
 
 def _measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...], steps: int,
              renders: int) -> dict:
-    from harness.sim.benchmarks import get_benchmark
+    from harness.sim.registry import get_benchmark
 
     bench = get_benchmark(benchmark)
     env = bench.make_env(task, image_size=image_size, views=views)

@@ -2,7 +2,7 @@
 
 A sample source is a sequence (len + getitem) of dicts with images uint8 [V, H, W, 3],
 trajectory_id, base_index, instruction, and `clip` [V, T, H, W, 3] / `actions` when the
-teacher reads them; `harness.data.FrameDataset` (wrapped by `with_clips`) is one.
+teacher reads them; `harness.data.dataset.FrameDataset` (wrapped by `with_clips`) is one.
 Shard i of n covers a contiguous range of positions, so n jobs can build in parallel and
 `merge_caches` joins them; every chunk is committed atomically, so a killed build resumes.
 """
@@ -122,7 +122,7 @@ def _build(folder: Path, teacher: Teacher, samples, views, dataset, dataset_vers
 
 class with_clips(Sequence):  # noqa: N801 - reads as a function at call sites
     """Add `clip` [V, T, H, W, 3] (the last T frames, the first frame repeated before the episode start)
-    to the samples of a `harness.data.FrameDataset`."""
+    to the samples of a `harness.data.dataset.FrameDataset`."""
 
     def __init__(self, dataset, clip_frames: int):
         self.dataset, self.T = dataset, clip_frames
@@ -139,20 +139,3 @@ class with_clips(Sequence):  # noqa: N801 - reads as a function at call sites
             sample["clip"] = np.stack([np.stack([ds._image(f) for f in ds.source.frames(e, k)[steps]])
                                        for k in ds.camera_keys])
         return sample
-
-
-def dataset_identity(root: str | Path) -> tuple[str, str]:
-    """(name, version) of a LeRobot dataset folder: its resolved path and its reader's fingerprint."""
-    from harness.data.lerobot_read import dataset_fingerprint
-
-    return str(Path(root).resolve()), dataset_fingerprint(root)
-
-
-def dataset_keys(dataset) -> np.ndarray:
-    """int64 [N, 2] (trajectory_id, base_index) of every sample, without decoding frames when possible."""
-    if hasattr(dataset, "_episode") and hasattr(dataset, "source"):
-        eps = dataset.source.episodes
-        traj = np.array([eps[e].index for e in dataset._episode], np.int64)
-        base = np.array([eps[e].frame_index[t] for e, t in zip(dataset._episode, dataset._frame, strict=True)], np.int64)
-        return np.stack([traj, base], 1)
-    return np.array([(int(s["trajectory_id"]), int(s["base_index"])) for s in dataset], np.int64)

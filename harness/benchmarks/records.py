@@ -9,7 +9,7 @@ and the table specs read it here instead of keeping their own copies.
 
 Naming a benchmark (`data.benchmark=libero`, in a preset, a config file, an override or a sweep
 spec) brings in its `config_settings()`; anything set in that same layer or a later one wins
-(`harness.config.layer`). The defaults of `harness.config_schema` are tabletop-mini's setup.
+(`harness.config.with_benchmark`). The defaults of `harness.config_schema` are tabletop-mini's setup.
 
 Standard library only: the LIBERO and RoboCasa-GR1 clients import this inside their own
 environments, where the harness's dependencies are absent.
@@ -20,9 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from harness.benchmarks import libero, robocasa
 from harness.errors import ThawError, did_you_mean
-from harness.libero import registry as libero
-from harness.robocasa import registry as robocasa
 
 
 @dataclass(frozen=True)
@@ -44,7 +43,7 @@ class BenchmarkRecord:
     state_parts: tuple[str, ...] = ()
     action_parts: tuple[str, ...] = ()
     state_sin_cos: bool = False
-    # where rollouts run: None in this process (harness.sim.benchmarks), else the client module
+    # where rollouts run: None in this process (harness.sim.registry), else the client module
     # run with `python -m` in the benchmark's own environment, made by `setup`'s DEFAULT_ENV
     client: str | None = None
     setup: str | None = None
