@@ -4,8 +4,10 @@ coverage when a difference exists, its stopping reasons, and its saving against 
 import numpy as np
 import pytest
 
-from analysis.sequential import BettingCS, benchmark, fixed_pairs, run_rounds
+from analysis import sequential as analysis_sequential
+from analysis.sequential import benchmark, fixed_pairs
 from harness.errors import ThawError
+from harness.eval.sequential import BettingCS, run_rounds, stop_reason
 
 
 def _rounds(d, size):
@@ -26,7 +28,7 @@ def test_peeking_after_every_round_keeps_false_resolutions_under_alpha():
         hit = False
         for chunk in _rounds(d, 10):
             seq = cs.update(chunk)
-            if seq.low > 0 or seq.high < 0:
+            if stop_reason(seq) == "excludes 0":  # the rule `thaw eval --compare` stops on
                 hit = True
                 break
         false += hit
@@ -39,6 +41,10 @@ def test_peeking_after_every_round_keeps_false_resolutions_under_alpha():
           f"{false / sims:.3f}, fixed-n interval {naive / sims:.3f}")
     assert false / sims <= 0.05
     assert naive / sims > 0.15
+
+
+def test_analysis_reads_the_harness_sequence_not_a_copy():
+    assert analysis_sequential.BettingCS is BettingCS and analysis_sequential.run_rounds is run_rounds
 
 
 def test_grid_and_three_point_grid_agree_on_excluding_zero():
