@@ -111,3 +111,94 @@ def test_tables_and_variance_cli_say_how_many_errors(tmp_path, capsys):
     assert "8 errors" in out and "ended in an error (env_error 8)" in out
     assert main(["variance", "--results", str(tmp_path), "--checkpoint", "ckpt-b", "--errors-as-failures"]) == 0
     assert "count as failures" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def policy_dir(tmp_path_factory):
+    from eval_fixtures import save_tiny_policy
+
+    folder = tmp_path_factory.mktemp("policy")
+    save_tiny_policy(folder)
+    return str(folder)
+
+
+def _failing_on(calls_to_fail, monkeypatch):
+    """PolicyRunner.infer raising on the given call numbers (1-based): a policy failing mid-run."""
+    from harness.eval.policies import PolicyRunner
+
+    real, calls = PolicyRunner.infer, []
+
+    def infer(self, requests):
+        calls.append(len(requests))
+        if len(calls) in calls_to_fail:
+            raise RuntimeError(f"CUDA error on call {len(calls)}")
+        return real(self, requests)
+
+    monkeypatch.setattr(PolicyRunner, "infer", infer)
+    return calls
+
+
+def test_a_failed_policy_call_ends_its_episode_as_a_policy_error_and_the_run_goes_on(policy_dir, tmp_path,
+                                                                                    monkeypatch):
+    from eval_fixtures import eval_cfg, strip_time
+
+    from harness.eval import evaluate
+
+    cfg = eval_cfg(tasks=("lift",), episodes_per_task=3, max_steps=6, replan_every=4)  # 2 calls an episode
+    clean_id = evaluate(cfg, policy_dir, 0, "local", tmp_path / "clean")
+    clean = store.read_episodes(tmp_path / "clean" / clean_id)
+    _failing_on({2}, monkeypatch)  # episode 0's second call
+    run_id = evaluate(cfg, policy_dir, 0, "local", tmp_path / "err")
+    assert store.read_eval(tmp_path / "err" / run_id).complete
+    rows = store.read_episodes(tmp_path / "err" / run_id)
+    assert [r["end_reason"] for r in rows] == ["policy_error"] + [r["end_reason"] for r in clean[1:]]
+    assert rows[0]["steps"] == 4 and not rows[0]["success"] and "CUDA error on call 2" in rows[0]["end_detail"]
+    assert strip_time(rows[1:]) == strip_time(clean[1:])  # the next episodes are the clean run's
+    res = load_results(tmp_path / "err")
+    assert len(res.errors) == 1 and "(policy_error 1)" in res.notes[0]
+
+
+def test_a_policy_that_keeps_failing_stops_the_run_with_its_episodes_kept(policy_dir, tmp_path, monkeypatch):
+    from eval_fixtures import eval_cfg
+
+    from harness.eval import evaluate
+    from harness.eval.failures import LIMIT
+
+    cfg = eval_cfg(tasks=("lift",), episodes_per_task=6, max_steps=6, replan_every=4)
+    _failing_on(set(range(3, 100)), monkeypatch)  # episode 0 runs, then every call fails
+    with pytest.raises(RuntimeError, match=f"CUDA error on call {2 + LIMIT}"):
+        evaluate(cfg, policy_dir, 0, "local", tmp_path)
+    (folder,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    assert not store.read_eval(folder).complete  # a re-run resumes it
+    rows = store.read_episodes(folder)
+    assert [r["end_reason"] for r in rows][1:] == ["policy_error"] * (LIMIT - 1)
+
+
+def test_env_workers_end_a_failed_batchs_episodes_as_policy_errors_and_go_on(policy_dir):
+    from harness.eval.executor import EpisodeSpec
+    from harness.eval.policies import PolicyRunner
+    from harness.eval.workers import EnvWorkerPool
+
+    runner = PolicyRunner(policy_dir, "cpu")
+    spec = EpisodeSpec(kind="model", benchmark="tabletop-mini", eval_seed=0, replan_every=2, max_steps=4,
+                       perturbation="none", image_size=runner.image_size, views=runner.views,
+                       chunk=runner.chunk, action_dim=runner.action_dim)
+    calls, failed, rows = [], [], {}
+
+    def infer(requests):
+        calls.append(len(requests))
+        if len(calls) == 2:
+            failed.append(len(requests))
+            raise ValueError("server-side hiccup")
+        return runner.infer(requests)
+
+    pool = EnvWorkerPool(spec, 2, [["lift", "lift"]] * 2, slots=2)
+    try:
+        pool.run([("lift", e) for e in range(6)], infer, lambda item, row, frames: rows.update({item: row}),
+                 max_batch=4)
+    finally:
+        pool.close()
+    assert len(rows) == 6
+    errors = [r for r in rows.values() if r["end_reason"] == "policy_error"]
+    assert len(errors) == failed[0] and all("server-side hiccup" in r["end_detail"] for r in errors)
+    assert all(r["end_reason"] in store.OUTCOME_REASONS for r in rows.values() if r not in errors)

@@ -21,6 +21,7 @@ from harness.config import config_to_dict, load_config
 from harness.errors import ThawError
 from harness.eval import EvalJob, evaluate, protocol_runs
 from harness.eval.episodes import episode_list, shard_items
+from harness.eval.failures import LIMIT
 from harness.eval.shards import merge_shards
 from harness.sim import cpu_share
 
@@ -235,9 +236,10 @@ def test_workers_without_a_spare_core_gather_their_requests_into_batches(policy_
 
 
 def test_a_failing_policy_ends_every_worker_with_its_reason(policy_dir):
-    """The policy raising in the middle of a run answers every waiting episode with the failure:
-    each worker, two episodes in flight, ends instead of waiting forever, and the error reaches
-    the caller."""
+    """The policy raising in the middle of a run, and on every call after: the failed batches'
+    episodes end as policy errors until LIMIT calls in a row failed; then every waiting episode is
+    answered with the failure, each worker (two episodes in flight) ends instead of waiting
+    forever, and the error reaches the caller."""
     from harness.eval.executor import EpisodeSpec
     from harness.eval.policies import PolicyRunner
     from harness.eval.workers import EnvWorkerPool
@@ -256,8 +258,11 @@ def test_a_failing_policy_ends_every_worker_with_its_reason(policy_dir):
 
     pool = EnvWorkerPool(spec, 2, [["lift", "lift"]] * 2, slots=2)
     try:
+        rows = []
         with pytest.raises(ValueError, match="weights went NaN"):
-            pool.run([("lift", e) for e in range(8)], infer, lambda *a: None, max_batch=4)
+            pool.run([("lift", e) for e in range(8)], infer, lambda item, row, frames: rows.append(row), max_batch=4)
+        assert len(calls) == 3 + LIMIT  # three answered, then LIMIT failed in a row
+        assert any(r["end_reason"] == "policy_error" for r in rows)
         for p in pool.procs:  # each worker was told, and exits on its own
             p.join(timeout=30)
         assert [p.exitcode for p in pool.procs] == [0, 0]

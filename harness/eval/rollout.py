@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 
+from harness.eval.failures import PolicyFailure
+
 
 def episode_steps(env, seed: int, replan_every: int, video_view: str | None = None,
                   render_every_step: bool = False):
@@ -24,7 +26,8 @@ def episode_steps(env, seed: int, replan_every: int, video_view: str | None = No
     chunk (K x action_dim), and returns ({"success", "steps", "return", "wall_s", "queries",
     "actions_sha", "end_reason"[, "end_detail"]}, frames of `video_view` if asked). The end reason
     is one of harness.results.END_REASONS: a simulator exception or a non-finite action ends the
-    episode as an error, recorded as such, instead of failing the run or passing for a failure. The actor stays outside, so an env worker
+    episode as an error, recorded as such, instead of failing the run or passing for a failure; so does
+    a PolicyFailure sent in place of a chunk (harness.eval.failures). The actor stays outside, so an env worker
     can keep several episodes in flight, stepping one while another's chunk is being computed.
     `wall_s` runs from the reset to the last step: waiting for chunks included, and in such a
     worker the other episodes' steps too."""
@@ -38,7 +41,11 @@ def episode_steps(env, seed: int, replan_every: int, video_view: str | None = No
     steps, total, success, queries, reason, detail = 0, 0.0, False, 0, None, None
     while reason is None:
         if not queue:
-            chunk = np.asarray((yield obs), dtype=np.float64)
+            answer = yield obs
+            if isinstance(answer, PolicyFailure):  # the policy call failed: an error, not a task failure
+                reason, detail = answer.reason, answer.detail
+                break
+            chunk = np.asarray(answer, dtype=np.float64)
             if chunk.ndim != 2 or chunk.shape[1] != env.action_dim:
                 raise ValueError(f"actor returned actions of shape {chunk.shape}, expected [K, {env.action_dim}]")
             queries += 1

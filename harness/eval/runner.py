@@ -17,6 +17,7 @@ from harness.errors import ThawError
 from harness.eval import external, records
 from harness.eval.episodes import episode_list, shard_items
 from harness.eval.executor import EpisodeExecutor, EpisodeSpec
+from harness.eval.failures import FailureStreak
 from harness.eval.fingerprint import device_fingerprint
 from harness.eval.perturb import check_perturbation
 from harness.eval.policies import SCRIPTED, PolicyRunner, checkpoint_id, resolve_checkpoint
@@ -200,7 +201,7 @@ def _run_episodes(cfg, exec_spec, out_dir, folder, run_id, items, done, runner, 
     try:
         if pool is None:
             executor = EpisodeExecutor(exec_spec)
-            ask = (lambda request: runner.infer([request])[0]) if runner else None
+            ask = _failing_softly(runner) if runner else None
             try:
                 for item in todo:
                     on_episode(item, *executor.run(item[0], item[1], ask))
@@ -217,6 +218,22 @@ def _run_episodes(cfg, exec_spec, out_dir, folder, run_id, items, done, runner, 
             stats["policy_cpu"] = {b: list(c) for b, c in runner.cpu.items()}
         if bar is not None:
             bar.close()
+
+
+def _failing_softly(runner: PolicyRunner):
+    """runner.infer for one request, a failed call answered with a PolicyFailure (its episode ends as
+    a policy error and the run goes on) until the policy has failed LIMIT times in a row."""
+    streak = FailureStreak()
+
+    def ask(request):
+        try:
+            chunk = runner.infer([request])[0]
+        except Exception as exc:  # noqa: BLE001 - recorded as the episode's end reason
+            return streak.failed(exc, "policy_error")
+        streak.ok()
+        return chunk
+
+    return ask
 
 
 def _evaluate_external(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, out_dir: Path,

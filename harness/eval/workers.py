@@ -47,6 +47,7 @@ from multiprocessing.connection import Connection, wait
 
 from harness.errors import ThawError
 from harness.eval.executor import EpisodeExecutor, EpisodeSpec
+from harness.eval.failures import FailureStreak
 from harness.sim import cpu_share
 from harness.sim.affinity import TaskAffinity
 
@@ -124,6 +125,7 @@ class EnvWorkerPool:
             raise ValueError("EnvWorkerPool needs workers >= 1 and slots >= 1")
         ctx = mp.get_context("spawn")  # fork would copy torch threads and GL state into children
         self.workers, self.spec = workers, spec
+        self.streak = FailureStreak()  # failed policy batches in a row
         self.slots = slots if spec.kind == "model" else 1  # scripted episodes never wait on anything
         self.result_q = ctx.Queue()
         pipes = [ctx.Pipe() for _ in range(workers)]  # (this end, the worker's end), one per worker
@@ -281,15 +283,20 @@ class EnvWorkerPool:
             raise ThawError("a worker asked for actions but this evaluation has no policy to answer")
         try:
             answers = infer([r for _, r in batch])
+            self.streak.ok()
         except Exception as exc:
-            # every worker is told, not only those in this batch: a worker stepping another episode,
-            # or whose request waits behind this batch, would otherwise wait for an answer forever
-            for conn in self.policy_conns.values():
-                try:
-                    conn.send(("fail", None, f"policy failed: {type(exc).__name__}: {exc}"))
-                except OSError:  # a worker that is gone already
-                    pass
-            raise
+            try:  # a transient failure: the batch's episodes end as policy errors, the others go on
+                answers = [self.streak.failed(exc, "policy_error", "policy batch")] * len(batch)
+            except Exception:
+                # the policy failed LIMIT times in a row: the run stops. Every worker is told, not
+                # only those in this batch: a worker stepping another episode, or whose request
+                # waits behind this batch, would otherwise wait for an answer forever
+                for conn in self.policy_conns.values():
+                    try:
+                        conn.send(("fail", None, f"policy failed: {type(exc).__name__}: {exc}"))
+                    except OSError:  # a worker that is gone already
+                        pass
+                raise
         for ((wid, slot), _), answer in zip(batch, answers, strict=True):
             try:
                 self.policy_conns[wid].send(("act", slot, answer))
