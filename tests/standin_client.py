@@ -9,7 +9,9 @@ Each episode runs `--steps` control steps from a start fixed by (task, episode);
 rendered-looking images and the state, and its actions move the point. An episode succeeds when
 the point ends closer to the origin than it started, so outcomes depend on every action served.
 With THAW_STANDIN_DIE_AFTER=N the client SIGKILLs itself after finishing N episodes: a shard
-killed mid-run, for the resume tests.
+killed mid-run, for the resume tests. With THAW_STANDIN_BAD_EPISODES=2,5 episodes 2 and 5 of each task
+send an observation the server refuses (an error reply); with THAW_STANDIN_STEP_S=S each control
+step takes S seconds more (time for a test to kill the server mid-run).
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ from pathlib import Path
 import numpy as np
 
 from harness.eval import bench_client, records
-from harness.eval.client import PolicyClient
 from harness.eval.episodes import stable_seed
 from harness.eval.shards import shard_run_id
 from harness.libero import registry
@@ -34,6 +35,8 @@ from harness.libero.client import episode_plan, eval_spec
 
 def run_episode(policy, task: str, episode: int, steps: int, replan: int, noise_seed: int, meta: dict) -> dict:
     t0 = time.perf_counter()
+    step_s = float(os.environ.get("THAW_STANDIN_STEP_S", "0"))
+    bad = {int(e) for e in os.environ.get("THAW_STANDIN_BAD_EPISODES", "").split(",") if e}
     rng = np.random.default_rng(stable_seed("standin-scene", task, episode))
     size, views = int(meta["image_size"]), list(meta["views"])
     point = rng.uniform(-1, 1, registry.STATE_DIM).astype(np.float32)
@@ -44,11 +47,17 @@ def run_episode(policy, task: str, episode: int, steps: int, replan: int, noise_
             shade = np.uint8(int(128 + 100 * np.tanh(point[0])))
             images = {v: np.full((size, size, 3), shade, np.uint8) for v in views}
             images[views[0]][step % size] = rng.integers(0, 256, (size, 3), dtype=np.uint8)
-            out = policy.infer({"images": images, "state": point, "instruction": task.replace("_", " ")},
-                               noise_seed=noise_seed + calls)
+            # a state of the wrong width: the server refuses it with an error reply, mid-run
+            state = point[:-1] if episode in bad else point
+            try:
+                out = policy.infer({"images": images, "state": state, "instruction": task.replace("_", " ")},
+                                   noise_seed=noise_seed + calls)
+            except bench_client.EpisodeError as error:  # no outcome: the server failed, not the task
+                return bench_client.failed_row(error, step, calls, time.perf_counter() - t0, digest)
             queue, calls = list(out["actions"][:replan]), calls + 1
         action = np.ascontiguousarray(queue.pop(0), dtype=np.float64)
         digest.update(action.tobytes())
+        time.sleep(step_s)
         point[:registry.ACTION_DIM] -= 0.05 * action.astype(np.float32) * np.sign(point[:registry.ACTION_DIM])
     return {"success": bool(np.linalg.norm(point) < start), "steps": steps, "return": None,
             "wall_s": time.perf_counter() - t0, "queries": calls, "actions_sha": digest.hexdigest()[:16]}
@@ -64,7 +73,7 @@ def evaluate(args: argparse.Namespace) -> str:
     if bench_client.is_complete(args, run_id):
         return run_id
     die_after = int(os.environ.get("THAW_STANDIN_DIE_AFTER", "0"))
-    with PolicyClient(args.url) as policy:
+    with bench_client.ServedPolicy(args.url, args.timeout, args.reconnect_s) as policy:
         record, done = bench_client.open_run(args, run_id, registry.BENCHMARK, "standin_client", policy.metadata, spec)
         finished = 0
         for suite, t, name, e in plan:

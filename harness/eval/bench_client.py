@@ -20,6 +20,114 @@ from harness.errors import ThawError
 from harness.eval.fingerprint import node_name
 
 
+class EpisodeError(Exception):
+    """The episode's policy call failed; its row ends with this end reason and detail."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(detail)
+        self.reason, self.detail = reason, detail
+
+
+def _link_errors() -> tuple[type[BaseException], ...]:
+    """What a lost or silent server raises in the client: refused or reset sockets, a closed
+    websocket, a handshake cut short, no reply in time."""
+    from websockets.exceptions import ConnectionClosed, InvalidHandshake
+
+    return (ConnectionClosed, InvalidHandshake, OSError, TimeoutError)
+
+
+def _identity(meta: dict) -> dict:
+    """What must be the same after a reconnect for the actions to be this run's: the policy and the
+    hardware and kernels computing it (not, say, the SLURM job a requeued server now runs in)."""
+    device = meta.get("device") or {}
+    return {**{k: v for k, v in meta.items() if k != "device"},
+            "device": {k: device.get(k) for k in ("gpu", "torch", "cuda", "torch_device", "cpu_capability")}}
+
+
+class ServedPolicy:
+    """`thaw serve`'s policy as the benchmark clients call it (harness.eval.failures): a call the
+    server answers with an error, a lost connection or a reply later than `timeout` raises
+    EpisodeError("server_error") for that episode and the evaluation goes on; after a lost link or
+    a timeout (whose late reply must not be read as the next answer) the next call connects again,
+    trying for up to `reconnect_s` seconds. A server that stays gone, or LIMIT failed calls in a
+    row, stop the run with one line; its finished episodes are kept for a re-run to resume."""
+
+    def __init__(self, url: str, timeout: float = 60.0, reconnect_s: float = 30.0):
+        from harness.eval.failures import FailureStreak
+
+        self.url, self.timeout, self.reconnect_s = url, timeout, reconnect_s
+        self.client, self.metadata = None, None
+        self._connect()
+        self.metadata = self.client.metadata
+        self.streak = FailureStreak()
+
+    def _connect(self) -> None:
+        import time
+
+        from harness.eval.client import PolicyClient
+
+        deadline = time.monotonic() + self.reconnect_s
+        while True:
+            try:
+                self.client = PolicyClient(self.url, timeout=self.timeout)
+                break
+            except _link_errors() as exc:
+                if time.monotonic() > deadline:
+                    what = "is gone" if self.metadata is not None else "does not answer"
+                    raise ThawError(f"policy server {self.url} {what} ({exc}) and did not come up within "
+                                    f"{self.reconnect_s:g} s; start it (thaw serve) and re-run the same command "
+                                    "to resume") from None
+                time.sleep(0.5)
+        if self.metadata is not None and _identity(self.client.metadata) != _identity(self.metadata):  # another policy answers now: its actions are not this run's
+            self.close()
+            raise ThawError(f"policy server {self.url} came back serving another policy (its handshake differs); "
+                            "re-run against the policy this evaluation started with")
+
+    def infer(self, obs: dict, noise_seed: int | None = None) -> dict:
+        from harness.eval.client import PolicyServerError
+        from harness.eval.failures import describe
+
+        if self.client is None:
+            self._connect()
+        try:
+            out = self.client.infer(obs, noise_seed=noise_seed)
+        except PolicyServerError as exc:
+            reason = f"server replied with an error: {exc}"[:300]
+        except _link_errors() as exc:
+            reason = ("no reply within the timeout" if isinstance(exc, TimeoutError) else "server lost") + \
+                f": {describe(exc)}"
+            self.close()
+        else:
+            self.streak.ok()
+            return out
+        try:
+            self.streak.failed(ThawError(reason), "server_error")
+        except ThawError as exc:
+            raise ThawError(f"policy server {self.url}: {self.streak.limit} calls in a row failed, the last: "
+                            f"{exc}; re-run the same command to resume") from None
+        raise EpisodeError("server_error", reason)
+
+    def close(self) -> None:
+        if self.client is not None:
+            try:
+                self.client.close()
+            except Exception:  # noqa: BLE001 - a link that is already gone
+                pass
+            self.client = None
+
+    def __enter__(self) -> ServedPolicy:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def failed_row(error: EpisodeError, steps: int, calls: int, wall_s: float, digest) -> dict:
+    """The episode row of an episode whose policy call failed: no outcome, its end reason."""
+    return {"success": False, "steps": steps, "return": None, "wall_s": wall_s, "queries": calls,
+            "actions_sha": digest.hexdigest()[:16], "end_reason": error.reason, "end_detail": error.detail}
+
+
 def _tag(text: str) -> tuple[str, object]:
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"--tag {text!r}: expected KEY=VALUE")
@@ -43,6 +151,10 @@ def add_arguments(p: argparse.ArgumentParser, episodes: int, replan: int) -> Non
     p.add_argument("--run-id", help="results folder name (default: derived from the arguments, so a re-run resumes)")
     p.add_argument("--tag", action="append", default=[], type=_tag,
                    help="KEY=VALUE recorded with the run (repeatable; VALUE is read as JSON when it parses)")
+    p.add_argument("--timeout", type=float, default=60.0,
+                   help="seconds to wait for each reply; a later one ends its episode as a server error (default 60)")
+    p.add_argument("--reconnect-s", type=float, default=30.0,
+                   help="after a lost server, seconds to keep trying to connect again (default 30)")
     p.add_argument("--shard", default="0/1", metavar="K/N",
                    help="run slice K of N of the (task, episode) list (harness.eval.shards; default 0/1: all)")
 

@@ -62,7 +62,10 @@ def run_episode(env, policy, init_state, instruction: str, max_steps: int, views
     digest = hashlib.sha256()  # of every executed action, as in-process rollouts record it
     while steps < max_steps and not success:
         if not queue:
-            out = policy.infer(observation(obs, instruction, views), noise_seed=noise_seed + calls)
+            try:
+                out = policy.infer(observation(obs, instruction, views), noise_seed=noise_seed + calls)
+            except bench_client.EpisodeError as error:  # no outcome: the server failed, not the task
+                return bench_client.failed_row(error, steps, calls, time.perf_counter() - t0, digest)
             queue, calls = list(out["actions"][:replan]), calls + 1
         action = np.ascontiguousarray(queue.pop(0), dtype=np.float64)
         digest.update(action.tobytes())
@@ -124,9 +127,7 @@ def evaluate(args: argparse.Namespace) -> str:
     from libero.libero import benchmark, get_libero_path
     from libero.libero.envs import OffScreenRenderEnv
 
-    from harness.eval.client import PolicyClient
-
-    with PolicyClient(args.url) as policy:
+    with bench_client.ServedPolicy(args.url, args.timeout, args.reconnect_s) as policy:
         meta = policy.metadata
         views = tuple(v for v in meta.get("views", registry.VIEWS) if v in registry.VIEW_KEYS) or registry.VIEWS
         size = args.image_size or int(meta.get("image_size", 256))  # render at what the policy takes

@@ -100,7 +100,10 @@ def run_episode(env, policy, scene_seed: int, max_steps: int, replan: int, noise
     digest = hashlib.sha256()  # of every executed action, as in-process rollouts record it
     while steps < max_steps and not success:
         if not queue:
-            out = policy.infer(observation(obs, video_key), noise_seed=noise_seed + calls)
+            try:
+                out = policy.infer(observation(obs, video_key), noise_seed=noise_seed + calls)
+            except bench_client.EpisodeError as error:  # no outcome: the server failed, not the task
+                return bench_client.failed_row(error, steps, calls, time.perf_counter() - t0, digest)
             queue, calls = list(out["actions"][:replan]), calls + 1
         action = np.ascontiguousarray(queue.pop(0), dtype=np.float64)
         digest.update(action.tobytes())
@@ -109,8 +112,9 @@ def run_episode(env, policy, scene_seed: int, max_steps: int, replan: int, noise
         success = bool(info.get("success", False))
         if terminated or truncated:
             break
+    reason = "success" if success else ("failure" if terminated else "step_limit")
     return {"success": success, "steps": steps, "return": None, "wall_s": time.perf_counter() - t0,
-            "queries": calls, "actions_sha": digest.hexdigest()[:16]}
+            "queries": calls, "actions_sha": digest.hexdigest()[:16], "end_reason": reason}
 
 
 def eval_spec(args: argparse.Namespace, tasks: list[str]) -> dict:
@@ -139,9 +143,7 @@ def evaluate(args: argparse.Namespace) -> str:
     if problem:
         raise ThawError(problem)
 
-    from harness.eval.client import PolicyClient
-
-    with PolicyClient(args.url) as policy:
+    with bench_client.ServedPolicy(args.url, args.timeout, args.reconnect_s) as policy:
         record, done = bench_client.open_run(args, run_id, registry.BENCHMARK, "harness.robocasa.client",
                                              policy.metadata, spec, package=package)
         for task in tasks:
