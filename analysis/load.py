@@ -130,7 +130,33 @@ def load_results(root: str | Path, include_incomplete: bool = False, collapse: b
         runs, episodes, note = collapse_replicates(res.runs, res.episodes)
         if note:
             res = Results(root=root, runs=runs, episodes=episodes, trials=res.trials, notes=(note,), errors=res.errors)
-    return split_errors(res, errors_as_failures)
+    return split_errors(sequential_notes(res), errors_as_failures)
+
+
+def sequential_notes(res: Results) -> Results:
+    """A note per sequential comparison (`thaw eval --compare`) whose arms are among the runs: the
+    method, where and why it stopped, and its sequence. A fixed-n interval over episodes that a
+    stopping rule chose is not anytime-valid, so the outputs say which interval to read."""
+    runs = res.runs
+    if "tag.sequential.method" not in runs.columns:
+        return res
+    notes = []
+    arms = runs[runs["tag.sequential.method"].notna()]
+    for (a, b), group in arms.groupby(["tag.sequential.a", "tag.sequential.b"], sort=True):
+        row = group.iloc[0]
+        if "tag.sequential.stopped.reason" not in group.columns or pd.isna(row.get("tag.sequential.stopped.reason")):
+            continue
+        level = f"{100 * (1 - float(row['tag.sequential.alpha'])):g}%"
+        notes.append(
+            f"{b} vs {a} was evaluated sequentially ({row['tag.sequential.method']}, {level}): it stopped at round "
+            f"{int(row['tag.sequential.stopped.round'])} ({row['tag.sequential.stopped.reason']}) after "
+            f"{int(row['tag.sequential.stopped.pairs'])} matched pairs, B - A "
+            f"{float(row['tag.sequential.stopped.mean']):+.1f} points, confidence sequence "
+            f"[{float(row['tag.sequential.stopped.low']):+.1f}, {float(row['tag.sequential.stopped.high']):+.1f}]; "
+            "a fixed-n interval over these runs ignores the stopping rule: read the sequence")
+    if not notes:
+        return res
+    return Results(res.root, res.runs, res.episodes, res.trials, (*res.notes, *notes), res.errors)
 
 
 def split_errors(res: Results, errors_as_failures: bool = False) -> Results:

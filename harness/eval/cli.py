@@ -39,6 +39,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from harness.eval.protocol import protocol_runs
     from harness.eval.runner import evaluate
 
+    if args.compare:
+        return _cmd_compare(args)
+    if args.checkpoint is None:
+        raise ThawError("thaw eval needs a CHECKPOINT (or --compare A B for a sequential comparison of two)")
+    sequential_only = [flag for flag, value in (("--width", args.width), ("--max-episodes", args.max_episodes),
+                                                ("--round", args.round), ("--alpha", args.alpha)) if value is not None]
+    if sequential_only:
+        raise ThawError(f"{sequential_only[0]} applies to a sequential comparison: thaw eval --compare A B "
+                        f"{sequential_only[0]} ...")
     cfg = _eval_config(args)
     out_dir = Path(args.out or Path(cfg.out_dir) / "eval")
     if args.merge:
@@ -55,15 +64,41 @@ def cmd_eval(args: argparse.Namespace) -> int:
         runs = protocol_runs(cfg)
     else:
         runs = [(args.seed if args.seed is not None else cfg.eval.seeds[0], args.slot or cfg.eval.device_slots[0])]
-    bad = [t for t in args.tag if "=" not in t or not t.split("=", 1)[0]]
-    if bad:
-        raise ThawError(f"--tag {bad[0]!r}: expected KEY=VALUE, e.g. --tag robot=franka")
-    tags = dict(t.split("=", 1) for t in args.tag)
+    tags = _tags(args)
     for seed, slot in runs:
         t0 = time.perf_counter()
         run_id = evaluate(cfg, args.checkpoint, seed, slot, out_dir, tags=tags, progress=not args.quiet)
         print(_summary(out_dir, run_id, time.perf_counter() - t0))
     return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from harness.eval.compare import Design, compare, plan, summary
+
+    if args.checkpoint is not None and "=" in args.checkpoint:  # argparse hands the first override to CHECKPOINT
+        args = argparse.Namespace(**{**vars(args), "checkpoint": None, "overrides": [args.checkpoint, *args.overrides]})
+    if args.checkpoint is not None:
+        raise ThawError(f"give either a CHECKPOINT or --compare A B, not both (got {args.checkpoint!r} too)")
+    if args.protocol or args.merge:
+        raise ThawError("--compare evaluates one eval seed and device slot in rounds: drop --protocol/--merge "
+                        "(use --seed and --slot)")
+    a, b = args.compare
+    cfg = _eval_config(argparse.Namespace(**{**vars(args), "checkpoint": a}))  # A's run config, as thaw eval A
+    out_dir = Path(args.out or Path(cfg.out_dir) / "eval")
+    design = Design(alpha=0.05 if args.alpha is None else args.alpha, width=args.width,
+                    max_episodes=args.max_episodes, round_episodes=args.round,
+                    errors_as_failures=args.errors_as_failures)
+    seed, slot = args.seed if args.seed is not None else cfg.eval.seeds[0], args.slot or cfg.eval.device_slots[0]
+    record = compare(cfg, a, b, seed, slot, out_dir, design, tags=_tags(args), progress=not args.quiet)
+    print(summary(record, out_dir / plan(cfg, a, b, seed, slot, design)["name"]))
+    return 0
+
+
+def _tags(args: argparse.Namespace) -> dict[str, str]:
+    bad = [t for t in args.tag if "=" not in t or not t.split("=", 1)[0]]
+    if bad:
+        raise ThawError(f"--tag {bad[0]!r}: expected KEY=VALUE, e.g. --tag robot=franka")
+    return dict(t.split("=", 1) for t in args.tag)
 
 
 def port_number(text: str) -> int:
@@ -163,7 +198,8 @@ def cmd_bench_serve(args: argparse.Namespace) -> int:
 def register(verbs) -> None:
     bench = bench_verbs(verbs)
     p = verbs.add_parser("eval", help="roll a checkpoint out on the benchmark; one record per run, one row per episode")
-    p.add_argument("checkpoint", help="policy folder, training run folder, or scripted:expert / scripted:random")
+    p.add_argument("checkpoint", nargs="?", default=None,
+                   help="policy folder, training run folder, or scripted:expert / scripted:random")
     add_config_args(p, preset_default=None)  # None: the checkpoint's run config.yaml, else tiny
     p.add_argument("--out", default=None, help="results store (default OUT_DIR/eval)")
     p.add_argument("--seed", type=int, default=None, help="eval seed (default: the first of eval.seeds)")
@@ -172,6 +208,19 @@ def register(verbs) -> None:
     p.add_argument("--merge", action="store_true", help="merge the eval.shards shard runs of this evaluation")
     p.add_argument("--tag", action="append", default=[], metavar="KEY=VALUE", help="label stored in run.json")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    g = p.add_argument_group("sequential comparison", "two policies on matched episodes, in rounds, until an "
+                                                      "anytime-valid confidence sequence answers")
+    g.add_argument("--compare", nargs=2, metavar=("A", "B"), default=None,
+                   help="evaluate A and B on the same scenes and noise seeds round by round; stop when the "
+                        "confidence sequence for B - A excludes 0, is narrower than --width, or at --max-episodes")
+    g.add_argument("--width", type=float, default=None, help="stop once the sequence is at most this many points wide")
+    g.add_argument("--max-episodes", type=positive_int, default=None,
+                   help="cap: matched episodes per policy (default: eval.episodes_per_task x tasks)")
+    g.add_argument("--round", type=positive_int, default=None,
+                   help="episodes per task each round (default: about 20 matched episodes a round)")
+    g.add_argument("--alpha", type=float, default=None, help="error rate of the sequence (default 0.05)")
+    g.add_argument("--errors-as-failures", action="store_true",
+                   help="count episodes that ended in an error as failures (default: their pairs leave the sequence)")
     p.set_defaults(func=cmd_eval)
 
     p = verbs.add_parser("serve", help="serve a policy over websocket + msgpack (handshake, timing, /healthz)")

@@ -96,6 +96,12 @@ def abandon(out_dir: Path, run_id: str) -> None:
     release_claim(folder)
 
 
+def pause(out_dir: Path, run_id: str) -> None:
+    """Leave the run open (complete=false) for a later call to go on with: a sequential
+    comparison's arm between rounds."""
+    release_claim(results.run_dir(out_dir, run_id))
+
+
 def append(out_dir: Path, run_id: str, row: dict[str, Any]) -> None:
     results.append_episodes(out_dir, run_id, [row])
 

@@ -96,17 +96,28 @@ def base_run_id(spec: dict[str, Any], device_slot: str) -> str:
     return records.run_id(spec, device_slot, "" if spec["perturbation"] == "none" else spec["perturbation"])
 
 
-def evaluation_base_id(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str) -> str:
-    """The run id an unsharded evaluation of `cfg` has: the base its shards merge into."""
+def evaluation_base_id(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str,
+                       sequential: dict[str, Any] | None = None) -> str:
+    """The run id an unsharded evaluation of `cfg` has: the base its shards merge into (`sequential`:
+    that of an arm of a sequential comparison, as `evaluate` takes it)."""
     tasks = list(cfg.eval.tasks) if external.is_external(cfg.data.benchmark) else _check_benchmark(cfg)
-    return base_run_id(eval_spec(cfg, _policy_meta(checkpoint), tasks, eval_seed), device_slot)
+    spec = eval_spec(cfg, _policy_meta(checkpoint), tasks, eval_seed)
+    if sequential is not None:
+        spec["sequential"] = sequential
+    return base_run_id(spec, device_slot)
 
 
 def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, out_dir: str | Path,
              tags: dict[str, Any] | None = None, progress: bool = False, stats: dict | None = None,
-             render_every_step: bool = False) -> str:
+             render_every_step: bool = False, sequential: dict[str, Any] | None = None,
+             upto: int | None = None) -> str:
     """`render_every_step` draws the cameras at every step, not only where the policy observes: the
-    same episodes at the cost they had before rendering on demand (benchmarks compare the two)."""
+    same episodes at the cost they had before rendering on demand (benchmarks compare the two).
+
+    `sequential` (an arm of `thaw eval --compare`, harness.eval.compare): the comparison this
+    evaluation belongs to, part of its spec (so of its run id: never the folder of a fixed-size
+    evaluation) and of its tags. `upto`: run only episodes 0 .. upto-1 of each task now and leave
+    the record open for the next round; the comparison closes it where it stops."""
     e = cfg.eval
     if not SLOT.match(device_slot):
         raise ThawError(f"device slot {device_slot!r} must be letters, digits, '.', '_' or '-'")
@@ -120,12 +131,17 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
     meta = _policy_meta(checkpoint)
     _check_interface(meta, cfg.data.benchmark)
     spec = eval_spec(cfg, meta, tasks, eval_seed)
+    if sequential is not None:
+        spec["sequential"] = sequential
     items = shard_items(episode_list(tasks, e.episodes_per_task), e.shard, e.shards)
     run_id = shard_run_id(base_run_id(spec, device_slot), e.shard, e.shards)
     out_dir = Path(out_dir)
     folder = results.run_dir(out_dir, run_id)
     if records.is_complete(folder):
         return run_id
+    final = upto is None or upto >= e.episodes_per_task
+    if not final:
+        items = [item for item in items if item[1] < upto]
 
     exec_spec = _episode_spec(cfg, meta, eval_seed, render_every_step)
     # env workers start first: they build their envs (seconds each) while this process imports
@@ -138,7 +154,7 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
             # the policy loads before the record exists: a checkpoint that cannot be read leaves no folder
             runner = PolicyRunner(meta["folder"], device) if meta["kind"] == "model" else None
         run = results.RunRecord(run_id=run_id, kind="eval", config=external.recorded_config(cfg, meta),
-                                tags=dict(tags or {}),
+                                tags={**(tags or {}), **({"sequential": sequential} if sequential else {})},
                                 checkpoint={"id": meta["id"], "path": meta["path"], "step": meta.get("step"),
                                             "source": meta.get("source", "scripted")})
         record = results.EvalRecord(run_id=run_id, checkpoint_id=meta["id"], benchmark=cfg.data.benchmark,
@@ -155,7 +171,10 @@ def evaluate(cfg: RunConfig, checkpoint: str, eval_seed: int, device_slot: str, 
         thaw()
         if pool is not None:
             pool.close()
-    records.finish(out_dir, record, items)
+    if final:
+        records.finish(out_dir, record, items)
+    else:  # the next round reopens it
+        records.pause(out_dir, run_id)
     return run_id
 
 
