@@ -28,6 +28,23 @@ def cmd_variance(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_sequential(args: argparse.Namespace) -> int:
+    from analysis.sequential import benchmark
+
+    print(f"sequential comparison (rounds of {args.round} matched pairs, cap {args.cap}) vs a fixed-size design, "
+          f"{args.sims} simulated comparisons per row (counts, not timings)")
+    print("| true difference | sequential: mean pairs used | resolved by the cap | fixed design of that power |")
+    print("|---|---|---|---|")
+    sized = None
+    for delta in args.delta:
+        row = benchmark(delta=delta / 100, round_pairs=args.round, cap=args.cap, sims=args.sims, seed=args.seed)
+        sized = sized or row["fixed_pairs"]  # the fixed design is sized for the first (smallest) difference
+        fixed = (f"{row['fixed_pairs']} pairs" if sized == row["fixed_pairs"] else
+                 f"{sized} pairs (sized for {args.delta[0]:g} points)")
+        print(f"| {100 * row['delta']:.0f} points | {row['mean_pairs']:.0f} | {100 * row['power']:.0f}% | {fixed} |")
+    return 0
+
+
 def cmd_trials_add(args: argparse.Namespace) -> int:
     from analysis.trials import add_trials
 
@@ -147,6 +164,18 @@ def register(verbs) -> None:
                    help="count episodes that ended in an error (simulator, policy, server) as failures "
                         "instead of leaving them out of success rates")
     p.set_defaults(func=cmd_variance)
+
+    from harness.cli.args import bench_verbs, positive_int
+
+    p = bench_verbs(verbs).add_parser("sequential", help="matched pairs a sequential comparison uses at a true "
+                                                         "difference, against the fixed-size design of equal power")
+    p.add_argument("--delta", type=positive_float, nargs="+", default=[10.0, 20.0],
+                   help="true differences in points; the fixed design is sized for the first (default 10 20)")
+    p.add_argument("--sims", type=positive_int, default=300, help="simulated comparisons per difference (default 300)")
+    p.add_argument("--round", type=positive_int, default=20, help="matched pairs per round (default 20)")
+    p.add_argument("--cap", type=positive_int, default=900, help="matched pairs at most (default 900)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_bench_sequential)
 
     trials = verbs.add_parser("trials", help="record and summarize real-robot trials (Table III)")
     tv = trials.add_subparsers(dest="trials_verb", required=True, metavar="ACTION")

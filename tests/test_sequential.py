@@ -103,3 +103,12 @@ def test_benchmark_sequential_against_fixed_design():
     print(f"true difference 20 points: sequential used {at20['mean_pairs']:.0f} matched pairs on average "
           f"(resolved {100 * at20['power']:.0f}%); the fixed design sized for 10 points still spends {fixed}")
     assert 0.7 < at10["power"] and at20["power"] > 0.99 and at20["mean_pairs"] < 0.6 * fixed
+
+
+def test_bench_sequential_prints_the_design_table(capsys):
+    from harness.cli import main
+
+    assert main(["bench", "sequential", "--sims", "4", "--cap", "200", "--delta", "30", "40"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[1].startswith("| true difference | sequential: mean pairs used")
+    assert out[3].startswith("| 30 points |") and "sized for 30 points" in out[4]
