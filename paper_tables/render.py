@@ -12,7 +12,7 @@ import csv
 import io
 import math
 
-from paper_tables.fill import Filled, FilledTable
+from paper_tables.fill import MARK, Filled, FilledTable
 
 
 def _num(x: float) -> str:
@@ -41,6 +41,8 @@ def _cell_tex(cell: Filled, best: float | None) -> str:
     out = rf"\textbf{{{num}}}" if _is_best(cell, best) else num
     if cell.std is not None:
         out += rf"\std{{{_num(cell.std)}}}"
+    if cell.significant:
+        out += rf"$^{{{MARK}}}$"
     if cell.short:
         out += rf"\textsuperscript{{n={cell.n}/{cell.required}}}"
     return out
@@ -57,6 +59,8 @@ def _cell_text(cell: Filled, best: float | None, bold: str = "**") -> str:
     out = f"{bold}{num}{bold}" if _is_best(cell, best) else num
     if cell.std is not None:
         out += f" ± {_num(cell.std)}"
+    if cell.significant:
+        out += MARK
     if cell.kind == "trials":
         out += f" ({cell.k}/{cell.n}, 95% CI {_num(cell.ci[0])}-{_num(cell.ci[1])})"
     elif cell.kind == "measured":
@@ -91,7 +95,14 @@ def latex(ft: FilledTable) -> str:
         body = [_cell_tex(c, b) for c, b in zip(cells, best, strict=True)]
         lines.append(" & ".join([_name_tex(row), *body]) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}"]
+    if ft.footnotes:  # below the tabular, inside the float: the marks and counts travel with the table
+        lines.append(r"\par\smallskip{\footnotesize " + " ".join(_tex_text(n) for n in ft.footnotes) + "}")
     return "\n".join(lines) + "\n"
+
+
+def _tex_text(text: str) -> str:
+    text = text.replace("%", r"\%").replace("&", r"\&").replace("_", r"\_")
+    return text.replace(f"{MARK}:", f"$^{{{MARK}}}$:", 1)
 
 
 def _plain(tex: str) -> str:
@@ -114,11 +125,14 @@ def markdown(ft: FilledTable) -> str:
         lines.append("| " + " | ".join([name, *(_cell_text(c, b) for c, b in zip(cells, best, strict=True))]) + " |")
     if spec.note:
         lines += ["", spec.note]
+    if ft.footnotes:
+        lines += ["", *(f"{n}  " for n in ft.footnotes)]
     return "\n".join(lines) + "\n"
 
 
 CSV_FIELDS = ["table", "row", "cite", "column", "kind", "value", "std", "ddof", "n", "required", "k",
-              "ci_low", "ci_high", "paper", "paper_std", "text"]
+              "ci_low", "ci_high", "paper", "paper_std", "text", "episodes", "scenes", "against", "vs_diff",
+              "vs_low", "vs_high", "vs_seeds", "significant"]
 
 
 def csv_rows(ft: FilledTable) -> list[dict]:
@@ -133,6 +147,11 @@ def csv_rows(ft: FilledTable) -> list[dict]:
                 "ci_low": c.ci[0] if c.ci else None, "ci_high": c.ci[1] if c.ci else None,
                 "paper": c.paper[0] if c.paper else None, "paper_std": c.paper[1] if c.paper else None,
                 "text": c.text,
+                "episodes": c.episodes if c.kind == "measured" else None,
+                "scenes": c.scenes if c.kind == "measured" else None, "against": c.against,
+                "vs_diff": c.vs.diff if c.vs else None, "vs_low": c.vs.low if c.vs else None,
+                "vs_high": c.vs.high if c.vs else None, "vs_seeds": c.vs.seeds if c.vs else None,
+                "significant": c.significant if c.against is not None else None,
             })
     return out
 

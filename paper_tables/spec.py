@@ -41,11 +41,15 @@ class Measured:
     metric: a suite name (a LIBERO column) or "avg" (the benchmark's average).
     filters: added to the row's filters (`analysis.filters` syntax).
     paper: the paper's reported (mean, std) for this cell, shown beside ours.
+    against: the baseline cell of the same row (Table II's with vs without); `Row.against` names a
+    baseline row instead. A cell compared with a baseline is marked where the method interval of
+    the difference excludes 0 (paper_tables.fill).
     """
 
     metric: str
     filters: tuple[str, ...] = ()
     paper: tuple[float, float | None] | None = None
+    against: int | None = None  # index in the row's cells of the baseline cell it is compared with
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,7 @@ class Row:
     filters: tuple[str, ...] = ()  # apply to every Measured cell of the row
     rule_before: bool = False  # \midrule above this row
     group: str | None = None  # an italic group heading above this row (after the rule), LaTeX
+    against: str | None = None  # the row (by name) its measured cells are compared with, column by column
 
     @property
     def ours(self) -> bool:
@@ -92,7 +97,15 @@ class TableSpec:
     note: str = ""
 
     def __post_init__(self) -> None:
+        names = {row.name for row in self.rows}
         for row in self.rows:
             if len(row.cells) != len(self.columns) - 1:
                 raise ValueError(f"table {self.id} row {row.name!r}: {len(row.cells)} cells for "
                                  f"{len(self.columns) - 1} columns")
+            if row.against is not None and row.against not in names:
+                raise ValueError(f"table {self.id} row {row.name!r}: compared with unknown row {row.against!r}")
+            for cell in row.cells:
+                if isinstance(cell, Measured) and cell.against is not None and not (
+                        0 <= cell.against < len(row.cells) and isinstance(row.cells[cell.against], Measured)):
+                    raise ValueError(f"table {self.id} row {row.name!r}: a cell's baseline must be a measured "
+                                     "cell of the row")

@@ -32,7 +32,7 @@ ROWS = (
         filters=("checkpoint.source!=released", "model.backbone.family=qwen3_5", "align.weight=0")),
     Row("Ours", r"\textbf{Ours}", (Text("0.8B"), Measured("avg", paper=(50.5, 2.3))),
         filters=("checkpoint.source!=released", "model.backbone.family=qwen3_5", "align.weight>0",
-                 "align.teacher=cosmos3-nano")),
+                 "align.teacher=cosmos3-nano"), against="QwenGR00T, no distillation"),
 )
 
 GR1 = TableSpec(

@@ -50,7 +50,7 @@ ROWS = (
         cite="starvla2026", filters=("align.weight=0",), rule_before=True, group="Ours"),
     Row("Ours", r"\textbf{Ours}",
         measured((99.3, 0.6), (99.2, 0.7), (99.4, 0.5), (93.8, 1.1), (97.9, 0.5)),
-        filters=("align.weight>0", "align.teacher=cosmos3-nano")),
+        filters=("align.weight>0", "align.teacher=cosmos3-nano"), against="QwenGR00T, no distillation"),
 )
 
 LIBERO = TableSpec(

@@ -12,7 +12,8 @@ COLUMNS = (
 
 def row(name, family, params, without, with_):
     return Row(name, name, (Text(params), Measured("avg", ("align.weight=0",), paper=(without, None)),
-                            Measured("avg", ("align.weight>0",), paper=(with_, None))),
+                            Measured("avg", ("align.weight>0",), paper=(with_, None),
+                                                                     against=1)),
                filters=(f"model.backbone.family={family}",))
 
 
