@@ -254,11 +254,11 @@ def test_a_manifest_written_before_schema_2_is_read_and_relaunched(tmp_path, mon
 
 
 def _planned_manifest(root: Path, cells: int = 8):
-    from sweeps.timing import synthetic_spec
     from sweeps.graph import build_graph, sweep_paths
     from sweeps.manifest import new_manifest
     from sweeps.profiles import load_profile
     from sweeps.spec import parse_spec
+    from sweeps.timing import synthetic_spec
 
     spec = parse_spec(synthetic_spec(cells), "<bench>")
     planned = plan_cells(spec)
