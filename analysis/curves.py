@@ -31,17 +31,37 @@ def load_metrics(run_dir: str | Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def plot_curves(run_dirs: list[str | Path], stem: str | Path) -> list[Path]:
-    """One panel per loss, one line per run (labelled by folder name)."""
-    frames = {Path(d).name: load_metrics(d) for d in run_dirs}
-    present = [k for k in LOSSES if any(k in f for f in frames.values())]
+def run_names(run_dirs: list[str | Path]) -> list[str]:
+    """The shortest trailing part of each folder's path that tells it from the others: sweep runs
+    all end in ".../<cell>/train", so the last name alone would call every one of them "train"."""
+    parts = [Path(d).resolve().parts for d in run_dirs]
+    for k in range(1, max((len(p) for p in parts), default=1) + 1):
+        names = ["/".join(p[-k:]) for p in parts]
+        if len(set(names)) == len(names):
+            return names
+    return names  # the same folder given twice
+
+
+def plot_curves(run_dirs: list[str | Path], stem: str | Path, labels: list[str] | None = None) -> list[Path]:
+    """One panel per loss, one line per run: keyed by the run's full folder (two runs never merge),
+    labelled by `labels` (e.g. arm and training seed) or else by the shortest distinguishing path."""
+    return save(curves_figure(run_dirs, labels), stem)
+
+
+def curves_figure(run_dirs: list[str | Path], labels: list[str] | None = None):
+    """The figure plot_curves saves."""
+    if labels is not None and len(labels) != len(run_dirs):
+        raise ThawError(f"plot_curves: {len(labels)} labels for {len(run_dirs)} runs")
+    names = labels if labels is not None else run_names(run_dirs)
+    frames = [(name, load_metrics(d)) for name, d in zip(names, run_dirs, strict=True)]
+    present = [k for k in LOSSES if any(k in f for _, f in frames)]
     fig, axes = plt.subplots(1, len(present), figsize=(5 * len(present), 3.5), squeeze=False)
     for ax, key in zip(axes[0], present, strict=True):
-        for name, df in frames.items():
+        for name, df in frames:
             if key in df:
                 ax.plot(df["step"], df[key], label=name)
         ax.set_xlabel("step")
         ax.set_ylabel(key.replace("_", " "))
         ax.set_yscale("log")
         ax.legend(fontsize=7)
-    return save(fig, stem)
+    return fig

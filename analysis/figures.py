@@ -52,13 +52,20 @@ def per_task_bars(episodes: pd.DataFrame, stem, title: str = "Per-task success")
     return save(fig, stem)
 
 
-def seed_device_spread(scores: pd.DataFrame, stem, metric: str = "avg") -> list[Path]:
-    """Each checkpoint's protocol runs: one marker per (eval seed, device slot)."""
+def seed_device_spread(scores: pd.DataFrame, stem, metric: str = "avg", labels: dict[str, str] | None = None
+                       ) -> list[Path]:
+    """Each checkpoint's protocol runs: one marker per (eval seed, device slot). `labels`: checkpoint id
+    -> what to call it on the axis (e.g. its arm and training seed); unlisted ones keep their id."""
+    return save(spread_figure(scores, metric, labels), stem)
+
+
+def spread_figure(scores: pd.DataFrame, metric: str = "avg", labels: dict[str, str] | None = None):
+    """The figure seed_device_spread saves."""
     fig, ax = plt.subplots(figsize=(5, 3))
     if scores.empty:
         _empty(ax, "eval runs")
     else:
-        ckpts = sorted(scores["checkpoint_id"].astype(str).unique())
+        ckpts = sorted(scores["checkpoint_id"].astype(str).unique(), key=lambda ck: (labels or {}).get(ck, ck))
         slots = sorted(scores["device_slot"].astype(str).unique())
         markers, colours = "osD^v<>", plt.rcParams["axes.prop_cycle"].by_key()["color"]
         for i, ck in enumerate(ckpts):
@@ -70,11 +77,12 @@ def seed_device_spread(scores: pd.DataFrame, stem, metric: str = "avg") -> list[
                 for seed, v in zip(s["eval_seed"], s[metric], strict=True):
                     ax.annotate(str(seed), (i + 0.08 * (j - (len(slots) - 1) / 2), v), fontsize=5,
                                 xytext=(3, 0), textcoords="offset points")
-        ax.set_xticks(range(len(ckpts)), ckpts, rotation=30, ha="right", fontsize=6)
+        names = [(labels or {}).get(ck, ck) for ck in ckpts]
+        ax.set_xticks(range(len(ckpts)), names, rotation=30, ha="right", fontsize=6)
         ax.legend(title="device slot (label: seed)", fontsize=6, title_fontsize=6)
     ax.set_ylabel("success (%)")
     ax.set_title("Seed x device spread of each checkpoint", fontsize=9)
-    return save(fig, stem)
+    return fig
 
 
 def success_vs(scores: pd.DataFrame, key: str, stem, label: str | None = None, order=None) -> list[Path]:

@@ -57,6 +57,9 @@ class BenchmarkRecord:
     def config_settings(self) -> dict[str, Any]:
         """The dotted config keys naming this benchmark sets (lists, as YAML would give them)."""
         return {
+            # task names are the benchmark's own: a list naming another benchmark's tasks is dropped
+            "data.tasks": [],
+            "eval.tasks": [],
             "data.camera_keys": list(self.camera_keys),
             "data.state_parts": list(self.state_parts),
             "data.action_parts": list(self.action_parts),

@@ -29,7 +29,10 @@ DEFAULT_BENCHMARK = "tabletop-mini"  # config_schema's defaults are its setup
 RESULT_NEUTRAL = ("name", "description", "out_dir", "track.", "align.cache", "train.device", "data.num_workers",
                   "train.strategy",  # DDP and FSDP compute the same steps, into the same checkpoints
                   "eval.device", "eval.client_python", "eval.workers", "eval.max_batch", "eval.max_wait_ms",
-                  "eval.env_slots")
+                  "eval.env_slots",
+                  # what a reproduction runs around a run (its seeds, the teachers' corpus): a student's
+                  # teacher is pinned by its cache's fingerprint, not by these
+                  "reproduce")
 
 __all__ = [
     "RunConfig",

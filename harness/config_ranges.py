@@ -107,13 +107,20 @@ RANGES: dict[str, Range] = {
     "eval.max_wait_ms": _r(0, 60_000),
     "eval.env_slots": _r(1, 64),
     "eval.video_episodes": _r(0, 10**6),
+    # reproduce
+    "reproduce.train_seeds": _r(0, SEED_MAX),
+    "reproduce.corpus_episodes_per_task": _r(1, BIG),
+    "reproduce.corpus_max_steps": _r(1, BIG),
+    "reproduce.corpus_seed": _r(0, SEED_MAX),
+    "reproduce.teacher_steps": _r(1, BIG),
+    "reproduce.teacher_horizon": _r(1, 10**6, note="frames ahead; the control teacher has none"),
 }
 
 # Sequences that must name at least one item (an empty list would silently run nothing)
-NON_EMPTY = ("model.views", "eval.seeds", "eval.device_slots")
+NON_EMPTY = ("model.views", "eval.seeds", "eval.device_slots", "reproduce.train_seeds")
 # Sequences whose items must differ (a view twice would feed one camera as two; a seed twice would
 # count one evaluation as two replicates)
-UNIQUE = ("model.views", "eval.seeds")
+UNIQUE = ("model.views", "eval.seeds", "reproduce.train_seeds")
 
 
 def _numeric(tp: Any) -> bool:

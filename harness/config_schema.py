@@ -206,6 +206,25 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class ReproduceConfig:
+    """What `thaw reproduce` runs around the student of this config: the training seeds of each arm,
+    the teachers' play corpus and the teachers' own training. None of it changes what one run
+    computes (a student's teacher is pinned by its cache's fingerprint), so a run's identity leaves
+    this section out (harness.config.RESULT_NEUTRAL); the student's own sizes are train.*, data.*
+    (its demonstrations) and eval.* (the protocol)."""
+
+    train_seeds: tuple[int, ...] = (0, 1)  # one student per arm and seed, paired across arms
+    corpus_episodes_per_task: int = 6  # play episodes of every task of the suite
+    # step cap of a play episode: it must reach the later phases of the longest demonstrations
+    # (stack and can-to-bin run about 100-210 steps), or the teachers never see them
+    corpus_max_steps: int = 240
+    corpus_seed: int = 1  # not data.seed: none of the corpus' initial states is a demonstration's
+    teacher_steps: int = 300
+    teacher_horizon: int = 4  # k: the world model predicts the frame k steps ahead (and the probe's target)
+    perturbation: str | None = None  # a perturbed re-evaluation of every checkpoint (harness.eval.perturb)
+
+
+@dataclass(frozen=True)
 class RunConfig:
     name: str = "run"
     description: str = ""
@@ -216,3 +235,4 @@ class RunConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     track: TrackConfig = field(default_factory=TrackConfig)
+    reproduce: ReproduceConfig = field(default_factory=ReproduceConfig)

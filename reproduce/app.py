@@ -48,49 +48,32 @@ VARIANTS = {  # label -> (align.weight, teacher); the report compares each to th
 
 
 @dataclasses.dataclass(frozen=True)
-class Budget:
-    """How much of everything a reproduce preset runs."""
+class Preset:
+    """A reproduce preset: the config preset that holds every size it runs (so `thaw config --preset
+    NAME` shows the whole reproduction), and what it is for."""
 
-    tasks: tuple[str, ...]
-    demos_per_task: int  # the student's demonstrations of each evaluated task
-    corpus_per_task: int  # the teachers' play episodes of each task
-    corpus_max_steps: int  # step cap of a play episode
-    demo_workers: int
-    teacher_steps: int
-    student_steps: int
-    student_lr: float
-    train_seeds: tuple[int, ...]
-    eval_seeds: tuple[int, ...]
-    device_slots: tuple[str, ...]
-    episodes_per_task: int
-    max_steps: int | None
-    perturbation: str | None = "camera"  # None: no perturbed stage
-    description: str = ""
-
-# The corpus is generated with its own seed, so its initial states are not the demonstrations'
-# (nor the evaluation's, whose episodes are seeded by the eval seed).
-CORPUS_SEED = 1
+    config: str
+    description: str
+    target: bool = False  # the report checks the CI's width against HALF_WIDTH_TARGET
 
 
-BUDGETS = {
+PRESETS = {
     # Sizes chosen by measurement on 2 cores (docs/miniature.md says why); the
     # paired CI's width, not the outcome, is what they were chosen for.
-    "tiny": Budget(tasks=("lift", "stack", "can-to-bin"), demos_per_task=8, corpus_per_task=6, corpus_max_steps=60,
-                   demo_workers=2, teacher_steps=300, student_steps=900, student_lr=1e-3, train_seeds=(0, 1),
-                   eval_seeds=(0, 1), device_slots=("local-a",), episodes_per_task=4, max_steps=None,
-                   perturbation=None, description="the default: about 18 minutes on 2 CPU cores"),
-    "quick": Budget(tasks=("lift",), demos_per_task=3, corpus_per_task=2, corpus_max_steps=30, demo_workers=2,
-                    teacher_steps=20, student_steps=8, student_lr=3e-4, train_seeds=(0,), eval_seeds=(0, 1),
-                    device_slots=("local-a",), episodes_per_task=1, max_steps=12,
-                    description="a smoke run of every stage, a few minutes (the test suite runs it)"),
+    "tiny": Preset("tiny", "the default: the miniature of the paper's comparison", target=True),
+    "quick": Preset("tiny-quick", "a smoke run of every stage, a few minutes (the test suite runs it)"),
 }
 
 
 class Reproduction:
     def __init__(self, budget_name: str, out: str | Path):
-        if budget_name not in BUDGETS:
-            raise ThawError(f"unknown reproduce preset '{budget_name}'; choose one of {', '.join(BUDGETS)}")
-        self.name, self.b = budget_name, BUDGETS[budget_name]
+        from harness.config import load_config
+
+        if budget_name not in PRESETS:
+            raise ThawError(f"unknown reproduce preset '{budget_name}'; choose one of {', '.join(PRESETS)}")
+        self.name, self.preset = budget_name, PRESETS[budget_name]
+        self.cfg = load_config(self.preset.config)
+        self.r = self.cfg.reproduce
         self.progress = True  # the stages' own bars (run() sets it)
         self.out = Path(out).resolve()
         self.data = self.out / "data" / "tabletop-mini"
@@ -103,52 +86,68 @@ class Reproduction:
         self.state_file = self.out / "stages.json"
 
     # ---- stages -------------------------------------------------------------------------------
+    @property
+    def tasks(self) -> tuple[str, ...]:
+        """The evaluated tasks (eval.tasks, else data.tasks, else the suite's), which the demos cover."""
+        from harness.sim.benchmarks import get_benchmark
+
+        names = self.cfg.eval.tasks or self.cfg.data.tasks
+        return tuple(t.name for t in get_benchmark(self.cfg.data.benchmark).resolve_tasks(names))
+
     def demos(self) -> None:
-        from harness.config import load_config
         from harness.data.generate import GenerateSpec, generate
 
-        spec = GenerateSpec.from_config(load_config("tiny"), self.b.tasks, self.b.demos_per_task, None)
-        generate(self.data, spec, workers=self.b.demo_workers, progress=self.progress)
+        spec = GenerateSpec.from_config(self.cfg, self.tasks, None, None)
+        generate(self.data, spec, workers=self.cfg.data.workers, progress=self.progress)
 
     def corpus_stage(self) -> None:
-        from harness.config import load_config
         from harness.data.generate import GenerateSpec, generate
 
-        spec = GenerateSpec.from_config(load_config("tiny"), None, self.b.corpus_per_task, CORPUS_SEED, kind="play",
-                                        max_steps=self.b.corpus_max_steps)  # every task of the suite
-        generate(self.corpus, spec, workers=self.b.demo_workers, progress=self.progress)
+        # every task of the suite, from the corpus' own seed
+        spec = GenerateSpec.from_config(self.cfg, self._suite(), self.r.corpus_episodes_per_task, self.r.corpus_seed,
+                                        kind="play", max_steps=self.r.corpus_max_steps)
+        generate(self.corpus, spec, workers=self.cfg.data.workers, progress=self.progress)
+
+    def _suite(self) -> tuple[str, ...]:
+        from harness.sim.benchmarks import get_benchmark
+
+        return tuple(t.name for t in get_benchmark(self.cfg.data.benchmark).resolve_tasks(()))
 
     def teachers_stage(self) -> None:
-        from harness.config import load_config
         from harness.data.dataset import dataset_from_config
         from harness.teachers.world_model import train_teacher
 
-        cfg = load_config("tiny", overrides=[f"data.dataset={self.corpus}"])
+        cfg = dataclasses.replace(self.cfg, data=dataclasses.replace(self.cfg.data, dataset=str(self.corpus)))
         for name, folder in self.teachers.items():
             if (folder / "config.json").is_file() or (folder / "model.safetensors").is_file():
                 continue  # trained by an earlier, interrupted run
             kind = "world" if name == "thaw-wm" else "control"
-            train_teacher(cfg, dataset_from_config(cfg), folder, kind=kind, steps=self.b.teacher_steps,
-                          progress=self.progress)
+            train_teacher(cfg, dataset_from_config(cfg), folder, kind=kind, horizon=self.r.teacher_horizon,
+                          steps=self.r.teacher_steps, progress=self.progress)
+
+    def teacher_dim(self) -> int:
+        """D_t of the trained teachers (both the same size by construction)."""
+        saved = json.loads((self.teachers["thaw-wm"] / "teacher.json").read_text())["config"]
+        from harness.teachers.world_model import WorldModelConfig
+
+        return WorldModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}).dim
 
     def spec(self) -> dict[str, Any]:
-        b = self.b
+        # every size comes from the preset; what is set here is where things are (the datasets, the
+        # teachers), D_t (a fact of the trained teachers) and that nothing is mirrored to wandb
         return {
             "name": self.sweep_name,
             "description": f"thaw reproduce --preset {self.name}: baseline vs world-model vs control teacher",
             "study": "reproduce",
-            "base": "tiny",
-            "set": {"data.benchmark": "tabletop-mini", "data.dataset": str(self.data), "train.steps": b.student_steps,
-                    "train.lr": b.student_lr,
-                    "train.checkpoint_every": max(b.student_steps // 2, 1), "align.teacher_dim": 64,
-                    "eval.episodes_per_task": b.episodes_per_task, "eval.max_steps": b.max_steps,
-                    "eval.tasks": list(b.tasks), "track.wandb": "disabled"},
+            "base": self.preset.config,
+            "set": {"data.dataset": str(self.data), "eval.tasks": list(self.tasks),
+                    "align.teacher_dim": self.teacher_dim(), "track.wandb": "disabled"},
             "axes": {
                 "variant": {"align.weight": [w for w, _ in VARIANTS.values()],
                             "align.teacher": [t for _, t in VARIANTS.values()], "labels": list(VARIANTS)},
-                "train.seed": list(b.train_seeds),
+                "train.seed": list(self.r.train_seeds),
             },
-            "protocol": {"seeds": list(b.eval_seeds), "device_slots": list(b.device_slots)},
+            "protocol": {"seeds": list(self.cfg.eval.seeds), "device_slots": list(self.cfg.eval.device_slots)},
             "teachers": {name: {"weights": str(folder)} for name, folder in self.teachers.items()},
         }
 
@@ -194,17 +193,29 @@ class Reproduction:
     def perturbed(self) -> None:
         from harness.eval import EvalJob
 
-        if self.b.perturbation is None:
+        perturbation = self.r.perturbation
+        if perturbation is None:
             return
-        seed, slot = self.b.eval_seeds[0], self.b.device_slots[0]
+        seed, slot = self.cfg.eval.seeds[0], self.cfg.eval.device_slots[0]
         for config, run_dir in self.trained_runs():
             cfg = json.loads(json.dumps(config))
-            cfg["eval"]["perturbation"] = self.b.perturbation
-            tags = {"study": "reproduce", "perturbation": self.b.perturbation}
+            cfg["eval"]["perturbation"] = perturbation
+            tags = {"study": "reproduce", "perturbation": perturbation}
             EvalJob(cfg, str(run_dir), seed, slot, str(self.results), tags)()
+
+    def arm_labels(self, configs: list[dict[str, Any]]) -> list[str]:
+        """"baseline, seed 0" for each run config: the arm (VARIANTS) and the training seed."""
+        by_setting = {(w, t): label for label, (w, t) in VARIANTS.items()}
+        out = []
+        for c in configs:
+            arm = by_setting.get((float(c["align"]["weight"]), c["align"]["teacher"] if c["align"]["weight"] else None),
+                                 f"align.weight={c['align']['weight']:g}")
+            out.append(f"{arm}, seed {int(c['train']['seed'])}")
+        return out
 
     def analysis(self) -> None:
         from analysis.curves import plot_curves
+        from analysis.figures import seed_device_spread
         from analysis.load import load_results
         from analysis.report import Group, recipe_report
         from paper_tables.cli import FORMATS, write_tables
@@ -212,49 +223,78 @@ class Reproduction:
         from paper_tables.specs import TABLES
         from reproduce.conclusion import HALF_WIDTH_TARGET, conclusions
 
+        started = time.perf_counter()
         reports = self.out / "report"
         figures = reports / "figures"
         res = load_results(self.results)
         write_tables(res, reports / "tables", list(TABLES.values()), list(FORMATS))
         write_figures(res, figures)
-        runs = [str(d) for _, d in sorted(self.trained_runs(), key=lambda x: str(x[1]))]
-        plot_curves(runs, figures / "training_curves")
+        trained = sorted(self.trained_runs(), key=lambda x: str(x[1]))
+        # every student by its full folder, labelled by arm and training seed (their folders all end in "train")
+        plot_curves([str(d) for _, d in trained], figures / "training_curves",
+                    labels=self.arm_labels([c for c, _ in trained]))
+        spread = self._spread_frame(res)
+        if not spread.empty:  # the paper's figure, but each checkpoint named by its arm and training seed
+            seed_device_spread(spread, figures / "seed_device_spread", labels=self._checkpoint_labels(res))
         state = self.state()
-        skipped = {"perturbed"} if self.b.perturbation is None else set()  # the note says it was not run
+        r = self.r
+        skipped = {"perturbed"} if r.perturbation is None else set()  # the note says it was not run
         times = [(k, state[k]["seconds"]) for k in STAGES if "seconds" in state.get(k, {}) and k not in skipped]
-        atomic_write_json(reports / "stage_times.json", times)
+
         def filters(w: float, t: str | None, perturbation: str) -> tuple[str, ...]:
             return (f"align.weight={w:g}", f"eval.perturbation={perturbation}", *([f"align.teacher={t}"] if t else ()))
 
-        b = self.b
+        cfg, tasks = self.cfg, self.tasks
         groups = [Group(label, filters(w, t, "none")) for label, (w, t) in VARIANTS.items()]
         compare = [(label, "baseline") for label in list(VARIANTS)[1:]] + [("distilled-wm", "distilled-control")]
-        if b.perturbation:
-            groups += [Group(f"{label} ({b.perturbation})", filters(w, t, b.perturbation))
+        if r.perturbation:
+            groups += [Group(f"{label} ({r.perturbation})", filters(w, t, r.perturbation))
                        for label, (w, t) in VARIANTS.items()]
-            compare += [(f"{label} ({b.perturbation})", f"baseline ({b.perturbation})") for label in list(VARIANTS)[1:]]
+            compare += [(f"{label} ({r.perturbation})", f"baseline ({r.perturbation})") for label in list(VARIANTS)[1:]]
         corpus = self._corpus_info()
-        perturbed = (f", and once under the '{b.perturbation}' perturbation" if b.perturbation else
+        perturbed = (f", and once under the '{r.perturbation}' perturbation" if r.perturbation else
                      "; no perturbed evaluation in this preset")
-        note = (f"thaw reproduce --preset {self.name}: {len(b.tasks)} task(s) ({', '.join(b.tasks)}); the student "
-                f"trains on {b.demos_per_task} scripted demonstrations per task, {b.student_steps} steps at lr {b.student_lr:g} x "
-                f"{len(b.train_seeds)} training seed(s); the teachers train {b.teacher_steps} steps on a play corpus "
-                f"of {self._corpus_summary(corpus)} the student never sees; evaluated with {b.episodes_per_task} episode(s) "
-                f"per task under {len(b.eval_seeds)} eval seed(s) x {len(b.device_slots)} device slot(s){perturbed}.")
-        if len(b.device_slots) == 1:
+        slots = cfg.eval.device_slots
+        note = (f"thaw reproduce --preset {self.name} (every size below is `thaw config --preset {self.preset.config}`): "
+                f"{len(tasks)} task(s) ({', '.join(tasks)}); the student trains on {cfg.data.episodes_per_task} "
+                f"scripted demonstrations per task, {cfg.train.steps} steps at lr {cfg.train.lr:g} x "
+                f"{len(r.train_seeds)} training seed(s); the teachers train {r.teacher_steps} steps on a play corpus "
+                f"of {self._corpus_summary(corpus)} the student never sees; evaluated with {cfg.eval.episodes_per_task} "
+                f"episode(s) per task under {len(cfg.eval.seeds)} eval seed(s) x {len(slots)} device slot(s){perturbed}.")
+        if len(slots) == 1:
             note += (" One device slot: slots on one machine would be one replicate (same hardware, same episodes), "
                      "so the device factor is not measured here; it needs two kinds of hardware (the slurm "
                      "profile's slots).")
-        res = load_results(self.results)
         summary = conclusions(res, {g.label: g for g in groups}, self._lacks(corpus),
-                              target=HALF_WIDTH_TARGET if self.name == "tiny" else None)
-        shown = [(figures / "training_curves.png", "training losses of every student")]
-        spread = figures / "seed_device_spread.png"
-        if spread.is_file():
-            shown.append((spread, "success of every protocol run, by eval seed and device slot"))
+                              target=HALF_WIDTH_TARGET if self.preset.target else None)
+        shown = [(figures / "training_curves.png", "training losses of every student, by arm and training seed")]
+        if (figures / "seed_device_spread.png").is_file():
+            shown.append((figures / "seed_device_spread.png",
+                          "success of every protocol run, by checkpoint (arm, training seed), eval seed and device slot"))
+        teacher = [self._teacher_summary()]
+        probe = self._probe_summary()
+        if probe:
+            teacher.append(probe)
+        # this stage's own time so far, so the table's total is every stage's: all that is left after
+        # this point is writing the files
+        times.append(("analysis", (state.get("analysis") or {}).get("seconds", 0.0) + time.perf_counter() - started))
+        atomic_write_json(reports / "stage_times.json", times)
         rep = recipe_report(res, groups, f"THAW reproduction ({self.name})", stage_times=[tuple(t) for t in times],
-                            figures=shown, notes=[note, self._teacher_summary()], compare=compare, summary=summary)
+                            figures=shown, notes=[note, *teacher], compare=compare, summary=summary)
         rep.write(reports)
+
+    def _spread_frame(self, res) -> Any:
+        from paper_tables.fill import scores_for
+
+        flat = scores_for(res).reset_index()
+        return flat.dropna(subset=["avg"]) if "avg" in flat else flat
+
+    def _checkpoint_labels(self, res) -> dict[str, str]:
+        """checkpoint id -> "arm, seed s" (and the perturbation, where one was evaluated)."""
+        evals = res.evals.drop_duplicates("checkpoint_id")
+        configs = [{"align": {"weight": row["align.weight"], "teacher": row["align.teacher"]},
+                    "train": {"seed": row["train.seed"]}} for _, row in evals.iterrows()]
+        return dict(zip(evals["checkpoint_id"].astype(str), self.arm_labels(configs), strict=True))
 
     def _corpus_info(self) -> dict[str, Any]:
         return json.loads((self.corpus / "meta" / "info.json").read_text())
@@ -270,6 +310,47 @@ class Reproduction:
                 f"with MSE {wm['heldout_future_mse']:.5f}, against {wm['heldout_copy_present']:.5f} for copying the "
                 f"present frame ({wm['heldout_future_mse'] / wm['heldout_copy_present']:.2f}x); the control teacher "
                 f"reconstructs the present frame (held-out MSE {control['heldout_loss']:.5f}) and never sees a future one.")
+
+    def probe(self) -> dict[str, Any] | None:
+        """Held-out R^2 of a linear probe of the moved object's position `teacher_horizon` steps ahead, from
+        each teacher's features and from the baseline student's own (harness.teachers.probe), on the
+        corpus frames the teachers held out; None where the corpus records no object positions."""
+        from harness.data.dataset import dataset_from_config
+        from harness.eval.policies import resolve_checkpoint
+        from harness.models.policy import QwenGR00T
+        from harness.teachers import probe as p
+        from harness.teachers.world_model import load_world_model, split_episodes
+
+        cfg = dataclasses.replace(self.cfg, data=dataclasses.replace(self.cfg.data, dataset=str(self.corpus)))
+        ds = dataset_from_config(cfg)
+        if any(ep.env_state is None for ep in ds.source.episodes):
+            return None
+        # every frame up to a few thousand, so the student's forward passes stay a small part of the analysis
+        stride = max(1, ds.source.num_frames // 2000)
+        data = p.probe_data(ds, self.r.teacher_horizon, stride)
+        train, held = split_episodes(data.episode, 0.2)  # the teachers' own held-out episodes
+        baselines = sorted((c["train"]["seed"], d) for c, d in self.trained_runs() if not c["align"]["weight"])
+        student = QwenGR00T.from_pretrained(resolve_checkpoint(str(baselines[0][1])))
+        features = {"world-model teacher": p.teacher_features(load_world_model(self.teachers["thaw-wm"]), ds, data),
+                    "control teacher": p.teacher_features(load_world_model(self.teachers["thaw-control"]), ds, data),
+                    f"baseline student (seed {baselines[0][0]})": p.student_features(student, ds, data)}
+        scores = p.probe_scores(features, data, train, held)
+        dims = {name: int(f.shape[1]) for name, f in features.items()}
+        return {"horizon": self.r.teacher_horizon, "heldout_frames": int(len(held)), "train_frames": int(len(train)),
+                "stride": stride, "r2": scores, "feature_dims": dims}
+
+    def _probe_summary(self) -> str | None:
+        result = self.probe()
+        if result is None:
+            return ("The corpus records no object positions, so the probe of the teachers' features did not run "
+                    "(regenerate the corpus: `thaw reproduce --fresh`).")
+        atomic_write_json(self.out / "report" / "probe.json", result)
+        r2 = result["r2"]
+        shown = "; ".join(f"{name} {v:.3f}" for name, v in r2.items())
+        return (f"A linear probe (ridge regression) of the moved object's world position {result['horizon']} steps "
+                f"ahead, fitted on {result['train_frames']} corpus frames and scored on {result['heldout_frames']} "
+                f"held-out ones (the teachers' held-out episodes), held-out R^2 from each set of frame features: "
+                f"{shown}. Features beat copying the present position only by knowing where the object goes.")
 
     def _lacks(self, info: dict[str, Any]) -> str:
         from harness.teachers.world_model import load_world_model
@@ -328,7 +409,7 @@ class Reproduction:
         progress = self.progress
         stages = [("demos", self.demos), ("corpus", self.corpus_stage), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
                   ("perturbed", self.perturbed), ("analysis", self.analysis)]
-        log(f"thaw reproduce --preset {self.name} -> {self.out} ({self.b.description})")
+        log(f"thaw reproduce --preset {self.name} -> {self.out} ({self.preset.description})")
         bar = tqdm(total=len(stages), desc="reproduce", unit="stage", disable=not progress, dynamic_ncols=True)
         for i, (name, fn) in enumerate(stages, 1):
             state = self.state()

@@ -15,11 +15,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def register(verbs) -> None:
-    from reproduce.app import BUDGETS
+    from reproduce.app import PRESETS
 
     p = verbs.add_parser("reproduce", help="the whole recipe end to end on this machine (resumable)")
-    p.add_argument("--preset", default="tiny", choices=list(BUDGETS),
-                   help="; ".join(f"{k}: {v.description}" for k, v in BUDGETS.items()))
+    p.add_argument("--preset", default="tiny", choices=list(PRESETS),
+                   help="; ".join(f"{k}: {v.description}" for k, v in PRESETS.items()))
     p.add_argument("--quick", action="store_true", help="same as --preset quick")
     p.add_argument("--out", help="output folder (default runs/reproduce-PRESET)")
     p.add_argument("--fresh", action="store_true", help="delete the output folder and start over")

@@ -16,10 +16,17 @@ HALF_WIDTH_TARGET = 8.0  # points: the default preset's evaluation is sized for 
 
 
 def _interval(c: dict) -> str:
-    kind = f"method CI over {c['seeds']} training seeds" if c.get("seeds", 1) > 1 else "paired CI"
-    return (f"{c['diff']:+.1f} points, 95% {kind} [{c['low']:+.1f}, {c['high']:+.1f}] (half-width "
-            f"{c['half_width']:.1f}) over {c['episodes']} matched episodes ({c['scenes']} distinct scenes) on "
-            f"{c['tasks']} task(s)")
+    """The headline interval: over training seeds (the method) where there are two or more, with the
+    episode-only interval beside it as what it is, a statement about these checkpoints."""
+    where = (f"over {c['episodes']} matched episodes ({c['scenes']} distinct scenes) on {c['tasks']} task(s)")
+    if c.get("seeds", 1) > 1:
+        low, high = c["checkpoints"]
+        return (f"{c['diff']:+.1f} points, 95% method CI [{c['low']:+.1f}, {c['high']:+.1f}] (half-width "
+                f"{c['half_width']:.1f}; {c['seeds']} training seeds resampled, then matched episodes within them) "
+                f"{where}; these checkpoints: 95% paired CI [{low:+.1f}, {high:+.1f}] (episodes only, nothing "
+                "about retraining)")
+    return (f"{c['diff']:+.1f} points, 95% paired CI [{c['low']:+.1f}, {c['high']:+.1f}] (half-width "
+            f"{c['half_width']:.1f}; these checkpoints: one training seed, so nothing about retraining) {where}")
 
 
 def _verdict(c: dict, gain: str, loss: str) -> str:
@@ -39,6 +46,22 @@ def floors(res: Results, groups: list[Group]) -> list[str]:
     rates = outcomes.groupby("task", sort=False)["success"].mean()
     return [f"{task} ({'every' if rate == 1 else 'no'} episode succeeded)" for task, rate in rates.items()
             if rate in (0.0, 1.0)]
+
+
+def width_verdict(half_width: float, target: float, tasks: int, flat: list[str]) -> str:
+    """Whether a width target is met, said as "met" only when every task that makes the task-averaged
+    interval varied: a task where every arm is at 0% (or 100%) adds a zero to the average, so it
+    narrows the interval by construction, not by evidence."""
+    informative = tasks - len(flat)
+    if informative <= 0:
+        return "not met in any useful sense: no task varied"
+    if flat:
+        alone = half_width * tasks / informative  # the average over the varying tasks only
+        return (f"not met as sized: {len(flat)} of {tasks} task(s) had every arm at the same outcome in every "
+                f"episode ({', '.join(flat)}), so they carry no information and narrow the averaged interval by "
+                f"construction; over the {informative} task(s) that varied it is about {alone:.1f}, "
+                + ("within" if alone <= target else "beyond") + " the target")
+    return "met" if half_width <= target else "not met"
 
 
 def conclusions(res: Results, groups: dict[str, Group], lacks: str, target: float | None = HALF_WIDTH_TARGET
@@ -70,9 +93,7 @@ def conclusions(res: Results, groups: dict[str, Group], lacks: str, target: floa
     lines.append(f"Power: with {main['episodes']} matched episodes a two-proportion test at 80% power resolves "
                  f"{power}.")
     if target is not None:
-        met = ("met" if main["half_width"] <= target else "not met") if informative else \
-            "not met in any useful sense: no task varied"
         lines.append(f"The evaluation was sized for a half-width of at most {target:g} points; this run's is "
-                     f"{main['half_width']:.1f} ({met}).")
+                     f"{main['half_width']:.1f} ({width_verdict(main['half_width'], target, main['tasks'], flat)}).")
     lines.append(f"What the miniature lacks relative to the paper: {lacks}")
     return lines

@@ -34,6 +34,17 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     assert report.count("paired bootstrap CI") == 5  # each arm vs baseline (plain and perturbed), wm vs control
     assert "## What this run resolved" in report and "distilled-wm − distilled-control" in report
     assert "play corpus of 6 episodes" in report  # the teachers' own data: 2 per task of the suite
+    # the stage table's total is every stage's, the analysis included
+    times = dict(re.findall(r"^\| (\w+) \| ([\d.]+) \|$", report, re.M))
+    assert "analysis" in times and float(times["total"]) == pytest.approx(
+        sum(float(v) for k, v in times.items() if k != "total"), abs=0.15)
+    # how far ahead the world model predicts, against copying the present, and the probe of its features
+    assert re.search(r"predicts the frame 4 steps ahead with MSE [\d.]+, against [\d.]+ for copying the present "
+                     r"frame \([\d.]+x\)", report)
+    probe = json.loads((out / "report" / "probe.json").read_text())
+    assert set(probe["r2"]) == {"world-model teacher", "control teacher", "baseline student (seed 0)",
+                                "copy the present position"}
+    assert "A linear probe (ridge regression) of the moved object's world position 4 steps ahead" in report
     html = (out / "report" / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 1
     curves = out / "report" / "figures" / "training_curves.png"

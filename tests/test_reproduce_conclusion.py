@@ -2,6 +2,7 @@
 the control comparison is stated, floor tasks are named, and the CI width is checked against its target."""
 
 import random
+import re
 
 from results_fixtures import write_eval_run
 
@@ -46,5 +47,29 @@ def test_no_difference_is_said_plainly_with_what_it_rules_out(tmp_path):
     text = "\n".join(conclusions(res, GROUPS, "x", target=8.0))
     assert text.count("not resolved: the interval includes 0") == 2
     assert "it rules out a gain above" in text and "same outcome" not in text
-    half = float(text.split("(half-width ")[1].split(")")[0])
+    half = float(re.search(r"\(half-width (\d+\.\d)", text).group(1))
     assert f"this run's is {half:.1f} ({'met' if half <= 8 else 'not met'})" in text
+
+
+def test_the_headline_interval_is_over_training_seeds_with_the_checkpoints_one_beside_it(tmp_path):
+    res = _store(tmp_path, {"baseline": [20, 10, 5], "distilled-wm": [24, 9, 5], "distilled-control": [20, 10, 6]})
+    first = conclusions(res, GROUPS, "x", target=8.0)[0]
+    assert "95% method CI [" in first and "2 training seeds resampled" in first
+    assert "these checkpoints: 95% paired CI [" in first
+    method = re.search(r"method CI \[([-+.\d]+), ([-+.\d]+)\]", first).groups()
+    ck = re.search(r"these checkpoints: 95% paired CI \[([-+.\d]+), ([-+.\d]+)\]", first).groups()
+    # the method interval adds the training seeds' variation: never narrower than the episode-only one
+    assert float(method[1]) - float(method[0]) >= float(ck[1]) - float(ck[0])
+
+
+def test_a_width_is_not_met_when_tasks_at_the_floor_make_it_narrow(tmp_path):
+    # every arm at 0% on two of three tasks: the averaged interval is narrow because of them
+    res = _store(tmp_path, {"baseline": [20, 0, 0], "distilled-wm": [21, 0, 0], "distilled-control": [20, 0, 0]})
+    text = "\n".join(conclusions(res, GROUPS, "x", target=50.0))
+    assert "(met)" not in text
+    assert "not met as sized: 2 of 3 task(s) had every arm at the same outcome" in text
+    assert "over the 1 task(s) that varied it is about" in text
+    # every task varying: the same target is met
+    res = _store(tmp_path / "all", {"baseline": [20, 10, 5], "distilled-wm": [21, 9, 5],
+                                    "distilled-control": [20, 10, 6]})
+    assert "(met)" in "\n".join(conclusions(res, GROUPS, "x", target=50.0))

@@ -69,7 +69,7 @@ def test_cell_ids_are_stable_hashes_of_the_resolved_config(tmp_path):
     b = plan_cells(load_spec(tmp_path / "other.yaml"))
     assert {c.id for c in a} == {c.id for c in b}
     # a change that alters the result changes the id
-    spec["set"]["train.lr"] = 1e-3
+    spec["set"]["train.lr"] = 2e-3  # the preset's own is 1e-3
     (tmp_path / "lr.yaml").write_text(yaml.safe_dump(spec))
     assert not {c.id for c in a} & {c.id for c in plan_cells(load_spec(tmp_path / "lr.yaml"))}
     assert all(c.config["track"]["group"] == c.id for c in a)
@@ -84,7 +84,7 @@ def test_zip_include_exclude(tmp_path):
         "exclude": [{"train.seed": 2, "train.steps": 20}], "include": [{"train.steps": 99}]}))
     cells = plan_cells(load_spec(p))
     got = {(c.get("train.lr"), c.get("train.seed"), c.get("train.steps")) for c in cells}
-    assert got == {(1e-4, 1, 10), (1e-4, 1, 20), (3e-4, 2, 10), (3e-4, 0, 99)}
+    assert got == {(1e-4, 1, 10), (1e-4, 1, 20), (3e-4, 2, 10), (1e-3, 0, 99)}  # include: the preset's lr
     assert "pair=slow,steps=10" in {c.name for c in cells}
 
 

@@ -139,7 +139,7 @@ def test_resume_with_changed_config_is_refused(tmp_path):
     (tmp_path / "config.yaml").parent.mkdir(exist_ok=True)
     train(cfg, tmp_path, data, progress=False)
     (tmp_path / "done.json").unlink()
-    with pytest.raises(ConfigError, match=r"cannot be resumed with train.lr=0.0003, but this run asks for train.lr=0.5"):
+    with pytest.raises(ConfigError, match=r"cannot be resumed with train.lr=0.001, but this run asks for train.lr=0.5"):
         train(tiny_cfg("train.steps=4", "train.checkpoint_every=2", "train.lr=0.5"), tmp_path, data, progress=False)
 
 

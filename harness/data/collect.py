@@ -24,15 +24,20 @@ def episode_seed(base_seed: int, task: str, index: int, attempt: int = 0) -> int
     return int(seq.generate_state(1, dtype=np.uint32)[0])
 
 
-def rollout(env: TabletopEnv, seed: int, noise: float, record: bool = True) -> tuple[bool, Episode | None, int]:
-    """One expert episode from `env.reset(seed)`; returns (success, episode or None, steps)."""
+def rollout(env: TabletopEnv, seed: int, noise: float, record: bool = True, objects: bool = False
+            ) -> tuple[bool, Episode | None, int]:
+    """One expert episode from `env.reset(seed)`; returns (success, episode or None, steps).
+    `objects`: also record the moved object's position at every frame (where the task names one)."""
     obs, _ = env.reset(seed)
     expert = benchmark_of(env).make_expert(env.spec.name, env, seed, noise)
-    states, actions, frames = [], [], {v: [] for v in env.views}
+    states, actions, frames, positions = [], [], {v: [] for v in env.views}, []
+    objects = objects and getattr(env, "object_position", lambda: None)() is not None
     success = False
     while True:
         action = expert.act(env.raw_obs).astype(np.float32)
         if record:
+            if objects:
+                positions.append(env.object_position())
             states.append(obs["state"])
             actions.append(action)
             for v in env.views:
@@ -44,7 +49,8 @@ def rollout(env: TabletopEnv, seed: int, noise: float, record: bool = True) -> t
     if not record:
         return success, None, env.t
     ep = Episode(obs["instruction"], np.stack(states), np.stack(actions), {v: np.stack(f) for v, f in frames.items()},
-                 {"task": env.spec.name, "seed": seed, "success": success})
+                 {"task": env.spec.name, "seed": seed, "success": success},
+                 np.stack(positions) if objects else None)
     return success, ep, env.t
 
 
@@ -64,6 +70,6 @@ def collect_play(env: TabletopEnv, base_seed: int, index: int) -> Episode:
     outcome, until success or the env's step limit. Deterministic in its arguments."""
     seed = episode_seed(base_seed, env.spec.name, index)
     noise = PLAY_NOISE[index % len(PLAY_NOISE)]
-    _, ep, _ = rollout(env, seed, noise)
+    _, ep, _ = rollout(env, seed, noise, objects=True)
     ep.meta.update(index=index, attempt=0, noise=noise)
     return ep

@@ -20,12 +20,17 @@ class Episode:
     action: np.ndarray  # float32 [T, A]
     images: dict[str, np.ndarray]  # camera name -> uint8 [T, H, W, 3]
     meta: dict = field(default_factory=dict)  # task name, seed, success, ...
+    # float32 [T, 3]: the moved object's world position at each frame (play corpora record it;
+    # LeRobot's "observation.environment_state"), None where not recorded
+    env_state: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.action)
 
     def save(self, path: str | Path) -> Path:
         arrays = {"state": self.state, "action": self.action}
+        if self.env_state is not None:
+            arrays["env_state"] = self.env_state
         arrays.update({f"image/{k}": v for k, v in self.images.items()})
         header = json.dumps({"instruction": self.instruction, "meta": self.meta})
 
@@ -40,4 +45,5 @@ class Episode:
         with np.load(path, allow_pickle=False) as z:
             header = json.loads(str(z["header"]))
             images = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith("image/")}
-            return cls(header["instruction"], z["state"], z["action"], images, header["meta"])
+            env_state = z["env_state"] if "env_state" in z.files else None
+            return cls(header["instruction"], z["state"], z["action"], images, header["meta"], env_state)

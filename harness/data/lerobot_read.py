@@ -28,6 +28,7 @@ from harness.data.video import read_video
 from harness.errors import ThawError
 
 IMAGE_PREFIX = "observation.images."
+ENV_STATE_KEY = "observation.environment_state"  # LeRobot's name for privileged simulator state
 TASK_ANNOTATION = "annotation.human.action.task_description"  # GR00T/StarVLA GR1 datasets
 
 
@@ -63,6 +64,7 @@ class EpisodeRecord:
     frame_index: np.ndarray  # int64 [T]: the sample's base_index
     instructions: list[str]  # per frame (usually one value)
     row: dict  # its meta/episodes row (v3) or episodes.jsonl line (v2)
+    env_state: np.ndarray | None = None  # float32 [T, E]: observation.environment_state, where recorded
 
 
 def _read_json(path: Path) -> dict:
@@ -203,6 +205,7 @@ class LeRobotDataset:
             frame_index=table.column("frame_index").to_numpy().astype(np.int64),
             instructions=[self.tasks[int(i)] for i in task_ids],
             row=row,
+            env_state=_vectors(table, ENV_STATE_KEY) if ENV_STATE_KEY in self.features else None,
         )
 
     def _state(self, raw: np.ndarray) -> np.ndarray:

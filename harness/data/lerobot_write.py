@@ -26,6 +26,7 @@ from PIL import Image
 
 from harness.data import lerobot_stats
 from harness.data.episode import Episode
+from harness.data.lerobot_read import ENV_STATE_KEY
 from harness.data.stats import compute_stats
 from harness.data.video import CODECS, VideoWriter
 from harness.io import atomic_write_json as write_json
@@ -34,6 +35,7 @@ CHUNKS_SIZE = 1000  # files per chunk folder, as LeRobot
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 IMAGE_KEY = "observation.images.{}"
+ENV_STATE_NAMES = ("object_x", "object_y", "object_z")  # the moved object's world position
 
 
 def _png(frame: np.ndarray) -> bytes:
@@ -101,6 +103,7 @@ def write_lerobot_v3(root: str | Path, episodes: Iterable[Episode], fps: int, ro
     cams: list[str] = []
     shapes: dict[str, tuple[int, ...]] = {}
     total = 0
+    with_env = False  # the first episode decides: every episode records object positions, or none
     for ep_index, ep in enumerate(episodes):
         if not cams:
             cams = list(ep.images)
@@ -119,6 +122,13 @@ def write_lerobot_v3(root: str | Path, episodes: Iterable[Episode], fps: int, ro
             "index": pa.array(np.arange(total, total + T, dtype=np.int64)),
             "task_index": pa.array(np.full(T, task_index, dtype=np.int64)),
         }
+        if ep_index == 0:
+            with_env = ep.env_state is not None
+        if (ep.env_state is not None) != with_env:
+            raise ValueError(f"episode {ep_index} {'lacks' if with_env else 'has'} the object positions the first "
+                             "episode has (or lacks): a dataset's episodes share their features")
+        if with_env:
+            columns[ENV_STATE_KEY] = _vector(ep.env_state)
         for cam in cams:
             key = IMAGE_KEY.format(cam)
             frames = ep.images[cam]
@@ -143,6 +153,7 @@ def write_lerobot_v3(root: str | Path, episodes: Iterable[Episode], fps: int, ro
         row["meta/episodes/chunk_index"], row["meta/episodes/file_index"] = 0, 0
         stats = lerobot_stats.episode_stats(
             {"observation.state": ep.state, "action": ep.action,
+             **({ENV_STATE_KEY: ep.env_state} if with_env else {}),
              **{k: columns[k].to_numpy() for k in lerobot_stats.SCALAR_FEATURES}},
             {IMAGE_KEY.format(cam): ep.images[cam] for cam in cams})
         row.update(lerobot_stats.episode_columns(stats))
@@ -184,6 +195,8 @@ def write_lerobot_v3(root: str | Path, episodes: Iterable[Episode], fps: int, ro
         features[IMAGE_KEY.format(cam)] = feat
     features["observation.state"] = {"dtype": "float32", "shape": [S], "names": list(state_names or range(S))}
     features["action"] = {"dtype": "float32", "shape": [A], "names": list(action_names or range(A))}
+    if with_env:
+        features[ENV_STATE_KEY] = {"dtype": "float32", "shape": [len(ENV_STATE_NAMES)], "names": list(ENV_STATE_NAMES)}
     for key, dtype in (("timestamp", "float32"), ("frame_index", "int64"), ("episode_index", "int64"),
                        ("index", "int64"), ("task_index", "int64")):
         features[key] = {"dtype": dtype, "shape": [1], "names": None}

@@ -1,4 +1,7 @@
-description: "Tiny Qwen3-VL-architecture student (random init, ~1M params) with two 64x64 views; trains on CPU in minutes"
+description: "Tiny Qwen3-VL-architecture student (random init, ~1M params) with two 64x64 views; the miniature `thaw reproduce` runs (docs/miniature.md)"
+# Every size `thaw reproduce` runs is here, so `thaw config --preset tiny` shows the whole miniature:
+# the student (model, train), its demonstrations (data), the evaluation protocol (eval) and what is
+# run around the students (reproduce: training seeds, the teachers' play corpus and training).
 model:
   backbone: {family: qwen3_vl, arch: tiny}
   head: {hidden: 64, layers: 2, heads: 4, chunk: 8, action_dim: 7, state_dim: 9, flow_steps: 4}
@@ -8,8 +11,25 @@ align:
   weight: 0.5
   layer: final
   teacher_dim: 32
+data:
+  tasks: [lift, stack, can-to-bin]
+  episodes_per_task: 8  # the student's scripted demonstrations of each task
+  workers: 2
 train:
-  steps: 200
+  steps: 900
   batch_size: 8
   per_device_batch: 8
-  lr: 3.0e-4
+  lr: 1.0e-3
+  checkpoint_every: 450
+eval:
+  seeds: [0, 1]
+  device_slots: [local-a]  # two slots on one machine are one replicate (analysis.replicates)
+  episodes_per_task: 4
+reproduce:
+  train_seeds: [0, 1]
+  corpus_episodes_per_task: 6
+  corpus_max_steps: 240
+  corpus_seed: 1
+  teacher_steps: 300
+  teacher_horizon: 4
+  perturbation: null

@@ -135,6 +135,12 @@ class SeededRobosuiteEnv:
     def close(self) -> None:
         self.robosuite.close()
 
+    def object_position(self) -> np.ndarray | None:
+        """World position (3) of the object the task moves, which a policy never observes; None
+        where the task names none."""
+        key = self.spec.moved_object
+        return np.asarray(self.raw_obs[key], dtype=np.float32).copy() if key else None
+
     def _obs(self, render: bool) -> dict:
         obs = {"state": self._state().astype(np.float32), "instruction": self.instruction}
         if render:

@@ -31,6 +31,9 @@ class TaskSpec:
     instructions: tuple[str, ...]  # several phrasings; a seeded reset picks one
     max_steps: int  # step limit at CONTROL_HZ; about twice the expert's mean length
     env_kwargs: dict = field(default_factory=dict)
+    # the robosuite observation key of the position of the object the task moves ("" = none named):
+    # a play corpus records it, so a probe can ask what a teacher's features know of where it goes
+    moved_object: str = ""
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -42,6 +45,7 @@ TASKS: dict[str, TaskSpec] = {
             1,
             ("pick up the red cube", "lift the red block off the table", "grab the cube and raise it"),
             max_steps=120,
+            moved_object="cube_pos",
         ),
         TaskSpec(
             "stack",
@@ -53,6 +57,7 @@ TASKS: dict[str, TaskSpec] = {
                 "place the red cube onto the green one",
             ),
             max_steps=240,
+            moved_object="cubeA_pos",  # the red cube, carried onto the green one
         ),
         TaskSpec(
             "can-to-bin",
@@ -64,6 +69,7 @@ TASKS: dict[str, TaskSpec] = {
                 "pick up the can and drop it in the right bin",
             ),
             max_steps=360,
+            moved_object="Can_pos",
         ),
     )
 }

@@ -1,0 +1,56 @@
+"""The linear probe: R^2 near 1 when the features carry the future position, near 0 when they do not,
+and a play corpus that records the moved object's position, read back as LeRobot's environment state."""
+
+import numpy as np
+import pytest
+
+from harness.teachers.probe import ProbeData, probe_scores, r2, ridge_fit
+
+
+def _data(n=400, seed=0):
+    rng = np.random.default_rng(seed)
+    now = rng.normal(size=(n, 3))
+    future = now + rng.normal(size=(n, 3))  # the change is not in the present position
+    return ProbeData([(0, i) for i in range(n)], now, future, np.repeat(np.arange(20), n // 20))
+
+
+def test_features_that_know_the_future_beat_copying_the_present():
+    data = _data()
+    train, held = np.arange(320), np.arange(320, 400)
+    rng = np.random.default_rng(1)
+    knows = np.concatenate([data.future + 0.05 * rng.normal(size=data.future.shape), rng.normal(size=(400, 20))], 1)
+    blind = rng.normal(size=(400, 23))
+    scores = probe_scores({"knows": knows, "blind": blind}, data, train, held)
+    assert scores["knows"] > 0.95
+    assert scores["blind"] < 0.1
+    # future = now + a change as large as the spread of now: copying the present explains about half
+    assert 0.3 < scores["copy the present position"] < 0.7
+
+
+def test_ridge_recovers_a_linear_map_and_r2_scores_it():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(500, 5))
+    y = x @ rng.normal(size=(5, 3)) + 2.0
+    assert r2(y, ridge_fit(x, y, lam=1e-6)(x)) == pytest.approx(1.0, abs=1e-6)
+    assert r2(y, np.broadcast_to(y.mean(0), y.shape)) == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.sim
+def test_a_play_corpus_records_the_moved_objects_position(tmp_path):
+    pytest.importorskip("robosuite")
+    from harness.config import load_config
+    from harness.data.dataset import dataset_from_config
+    from harness.data.generate import GenerateSpec, generate
+
+    cfg = load_config("tiny-quick", overrides=[f"data.dataset={tmp_path / 'play'}"])
+    spec = GenerateSpec.from_config(cfg, ("lift",), 1, 1, kind="play", max_steps=20)
+    generate(tmp_path / "play", spec, progress=False)
+    ds = dataset_from_config(cfg)
+    ep = ds.source.episodes[0]
+    assert ep.env_state is not None and ep.env_state.shape == (ep.length, 3)
+    assert 0.7 < float(ep.env_state[0, 2]) < 1.0  # the cube rests on the table (about 0.82 m up)
+    demos = GenerateSpec.from_config(cfg, ("lift",), 1, 0, max_steps=120)
+    generate(tmp_path / "demo", demos, progress=False)
+    from harness.data.lerobot_read import LeRobotDataset
+
+    assert LeRobotDataset(tmp_path / "demo").episodes[0].env_state is None  # demonstrations stay as they were
