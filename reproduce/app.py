@@ -337,7 +337,7 @@ class Reproduction:
         scores = p.probe_scores(features, data, train, held)
         dims = {name: int(f.shape[1]) for name, f in features.items()}
         return {"horizon": self.r.teacher_horizon, "heldout_frames": int(len(held)), "train_frames": int(len(train)),
-                "stride": stride, "r2": scores, "feature_dims": dims}
+                "stride": stride, "scores": scores, "feature_dims": dims}
 
     def _probe_summary(self) -> str | None:
         result = self.probe()
@@ -345,12 +345,16 @@ class Reproduction:
             return ("The corpus records no object positions, so the probe of the teachers' features did not run "
                     "(regenerate the corpus: `thaw reproduce --fresh`).")
         atomic_write_json(self.out / "report" / "probe.json", result)
-        r2 = result["r2"]
-        shown = "; ".join(f"{name} {v:.3f}" for name, v in r2.items())
+        def said(v: dict) -> str:
+            return f"{v['rmse_mm']:.1f} mm" + (f" (R^2 {v['r2']:.2f})" if v["r2"] is not None else "")
+
+        shown = "; ".join(f"{name} {said(v)}" for name, v in result["scores"].items())
+        still = any(v["r2"] is None for v in result["scores"].values())
         return (f"A linear probe (ridge regression) of the moved object's world position {result['horizon']} steps "
                 f"ahead, fitted on {result['train_frames']} corpus frames and scored on {result['heldout_frames']} "
-                f"held-out ones (the teachers' held-out episodes), held-out R^2 from each set of frame features: "
-                f"{shown}. Features beat copying the present position only by knowing where the object goes.")
+                f"held-out ones (the teachers' held-out episodes): held-out RMSE from each set of frame features, "
+                f"{shown}. Features beat copying the present position only by knowing where the object goes."
+                + (" (R^2 is left out where the held-out object barely moved.)" if still else ""))
 
     def _lacks(self, info: dict[str, Any]) -> str:
         from harness.teachers.world_model import load_world_model
@@ -361,6 +365,22 @@ class Reproduction:
                 "same scenes, not a video world model pretrained on large-scale video; the student is a ~1M-parameter "
                 "randomly initialised backbone, not a pretrained VLM; and both train for minutes on a CPU. A null "
                 "result here says the mechanism does not show at this scale, not that it fails at the paper's.")
+
+    def estimate(self, todo: list[str], log) -> dict[str, float]:
+        """Seconds each of `todo`'s stages should take here, from unit costs measured on this machine now
+        (reproduce.estimate); announced, and kept in estimate.json beside the stages' measured times."""
+        from reproduce.estimate import calibrate, stage_seconds
+        from sweeps.profiles import load_profile
+
+        costs = calibrate(self.cfg, self.tasks[0])
+        stages = stage_seconds(self.cfg, costs, self.tasks, self._suite(), load_profile("local").max_parallel)
+        stages = {k: v for k, v in stages.items() if k in todo}
+        atomic_write_json(self.out / "estimate.json", {"unit_costs": costs.as_json(), "stages": stages})
+        log(f"estimated on this machine: about {sum(stages.values()) / 60:.1f} min for {', '.join(todo)} (measured "
+            f"here now: {costs.physics_step * 1e3:.1f} ms a simulator step + {costs.render * 1e3:.1f} ms to draw its "
+            f"views, {costs.student_step * 1e3:.0f} ms a student training step, on {costs.cores} core(s); evaluation "
+            "counted as if every episode ran to its step limit, so an upper bound there)")
+        return stages
 
     # ---- bookkeeping ----------------------------------------------------------------------------
     def state(self) -> dict[str, dict[str, Any]]:
@@ -410,7 +430,10 @@ class Reproduction:
         stages = [("demos", self.demos), ("corpus", self.corpus_stage), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
                   ("perturbed", self.perturbed), ("analysis", self.analysis)]
         log(f"thaw reproduce --preset {self.name} -> {self.out} ({self.preset.description})")
+        todo = [name for name, _ in stages if not self.state().get(name, {}).get("done")]
+        estimate = self.estimate(todo, log) if todo else {}
         bar = tqdm(total=len(stages), desc="reproduce", unit="stage", disable=not progress, dynamic_ncols=True)
+        took, expected = 0.0, 0.0  # this invocation's stages: measured, and as estimated
         for i, (name, fn) in enumerate(stages, 1):
             state = self.state()
             if state.get(name, {}).get("done"):
@@ -423,7 +446,11 @@ class Reproduction:
             state = self.state()
             state[name] = {"done": True, "seconds": seconds}
             atomic_write_json(self.state_file, state)
-            log(f"[{i}/{len(stages)}] {name}: done in {seconds:.1f} s")
+            took, expected = took + seconds, expected + estimate.get(name, 0.0)
+            left = sum(estimate.get(n, 0.0) for n, _ in stages[i:] if n in todo)
+            # the rest, rescaled by how the stages so far compared with their estimates
+            rest = f"; about {left * took / expected / 60:.1f} min left" if left and expected > 0 else ""
+            log(f"[{i}/{len(stages)}] {name}: done in {seconds:.1f} s{rest}")
             bar.update(1)
         bar.close()
         if publish is not None:

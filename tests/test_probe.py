@@ -20,18 +20,27 @@ def test_features_that_know_the_future_beat_copying_the_present():
     rng = np.random.default_rng(1)
     knows = np.concatenate([data.future + 0.05 * rng.normal(size=data.future.shape), rng.normal(size=(400, 20))], 1)
     blind = rng.normal(size=(400, 23))
-    scores = probe_scores({"knows": knows, "blind": blind}, data, train, held)
-    assert scores["knows"] > 0.95
-    assert scores["blind"] < 0.1
+    got = probe_scores({"knows": knows, "blind": blind}, data, train, held)
+    assert got["knows"]["r2"] > 0.95
+    assert got["blind"]["r2"] < 0.1
     # future = now + a change as large as the spread of now: copying the present explains about half
-    assert 0.3 < scores["copy the present position"] < 0.7
+    assert 0.3 < got["copy the present position"]["r2"] < 0.7
+    assert got["knows"]["rmse_mm"] < got["copy the present position"]["rmse_mm"] < got["blind"]["rmse_mm"]
+
+
+def test_r2_is_left_undefined_where_the_held_out_object_stays_still():
+    from harness.teachers.probe import scores
+
+    still = np.full((30, 3), 0.5) + 1e-6 * np.arange(30)[:, None]
+    got = scores(still, still + 0.01)
+    assert got["r2"] is None and got["rmse_mm"] == pytest.approx(10 * np.sqrt(3), rel=1e-6)
 
 
 def test_ridge_recovers_a_linear_map_and_r2_scores_it():
     rng = np.random.default_rng(0)
     x = rng.normal(size=(500, 5))
     y = x @ rng.normal(size=(5, 3)) + 2.0
-    assert r2(y, ridge_fit(x, y, lam=1e-6)(x)) == pytest.approx(1.0, abs=1e-6)
+    assert r2(y, ridge_fit(x, y, alpha=1e-9)(x)) == pytest.approx(1.0, abs=1e-6)
     assert r2(y, np.broadcast_to(y.mean(0), y.shape)) == pytest.approx(0.0, abs=1e-12)
 
 
@@ -54,3 +63,13 @@ def test_a_play_corpus_records_the_moved_objects_position(tmp_path):
     from harness.data.lerobot_read import LeRobotDataset
 
     assert LeRobotDataset(tmp_path / "demo").episodes[0].env_state is None  # demonstrations stay as they were
+
+
+def test_held_out_episodes_are_spread_over_a_task_ordered_corpus():
+    from harness.teachers.world_model import split_episodes
+
+    episode = np.repeat(np.arange(18), 5)  # 3 tasks x 6 episodes, written task by task
+    train, held = split_episodes(episode, 0.2)
+    held_ids = sorted(set(episode[held].tolist()))
+    assert len(held_ids) == 4 and {i // 6 for i in held_ids} == {0, 1, 2}  # every task, not only the last
+    assert not set(episode[train].tolist()) & set(held_ids)

@@ -16,7 +16,13 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     out = tmp_path / "repro"
     tqdm_env = os.environ.get("TQDM_DISABLE")
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
-    assert "%|" not in capsys.readouterr().err  # no stage drew a progress bar
+    first = capsys.readouterr()
+    assert "%|" not in first.err  # no stage drew a progress bar
+    # the duration announced comes from costs measured on this machine, and is kept beside the stages' times
+    assert re.search(r"estimated on this machine: about [\d.]+ min for demos, corpus", first.out)
+    estimate = json.loads((out / "estimate.json").read_text())
+    assert set(estimate["stages"]) == {"demos", "corpus", "teachers", "sweep", "perturbed", "analysis"}
+    assert all(v > 0 for v in estimate["unit_costs"].values())
     assert os.environ.get("TQDM_DISABLE") == tqdm_env  # and the switch is this run's only
     stages = json.loads((out / "stages.json").read_text())
     assert set(stages) == {"demos", "corpus", "teachers", "sweep", "perturbed", "analysis"}
@@ -42,7 +48,7 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     assert re.search(r"predicts the frame 4 steps ahead with MSE [\d.]+, against [\d.]+ for copying the present "
                      r"frame \([\d.]+x\)", report)
     probe = json.loads((out / "report" / "probe.json").read_text())
-    assert set(probe["r2"]) == {"world-model teacher", "control teacher", "baseline student (seed 0)",
+    assert set(probe["scores"]) == {"world-model teacher", "control teacher", "baseline student (seed 0)",
                                 "copy the present position"}
     assert "A linear probe (ridge regression) of the moved object's world position 4 steps ahead" in report
     html = (out / "report" / "report.html").read_text()

@@ -18,7 +18,10 @@ import torch
 
 from harness.errors import ThawError
 
-RIDGE = 1.0  # on standardised features: a light pull toward zero, so 100+ features fit a few thousand frames
+# ridge penalties per frame on standardised features, the probe's one choice, made by cross-validation
+# over the training episodes (never the held-out ones)
+ALPHAS = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
+FOLDS = 3
 
 
 @dataclass
@@ -50,14 +53,15 @@ def probe_data(ds, horizon: int, stride: int = 1) -> ProbeData:
     return ProbeData(frames, np.stack(now), np.stack(future), np.asarray(episode))
 
 
-def ridge_fit(x: np.ndarray, y: np.ndarray, lam: float = RIDGE):
-    """A ridge map on standardised features (constant ones dropped); returns predict(x) -> y."""
+def ridge_fit(x: np.ndarray, y: np.ndarray, alpha: float = 1e-2):
+    """A ridge map on standardised features (constant ones dropped), penalty alpha per frame; returns
+    predict(x) -> y."""
     x = x.astype(np.float64)
     mu, sd = x.mean(0), x.std(0)
-    keep = sd > 1e-8
+    keep = sd > 1e-6 * max(float(sd.max(initial=0.0)), 1e-12)
     z = (x[:, keep] - mu[keep]) / sd[keep]
     y_mu = y.mean(0)
-    w = np.linalg.solve(z.T @ z + lam * np.eye(z.shape[1]), z.T @ (y - y_mu))
+    w = np.linalg.solve(z.T @ z + alpha * len(z) * np.eye(z.shape[1]), z.T @ (y - y_mu))
 
     def predict(x_new: np.ndarray) -> np.ndarray:
         return ((x_new.astype(np.float64)[:, keep] - mu[keep]) / sd[keep]) @ w + y_mu
@@ -66,17 +70,47 @@ def ridge_fit(x: np.ndarray, y: np.ndarray, lam: float = RIDGE):
 
 
 def r2(y: np.ndarray, pred: np.ndarray) -> float:
-    """Coefficient of determination, averaged over the output dimensions (1 is perfect, 0 the mean)."""
-    ss_res = ((y - pred) ** 2).sum(0)
-    ss_tot = ((y - y.mean(0)) ** 2).sum(0)
-    return float(np.mean(1 - ss_res / np.maximum(ss_tot, 1e-12)))
+    """Coefficient of determination over all output dimensions together (1 is perfect, 0 predicting the
+    mean): a height that barely varies does not dominate, as it would in a per-dimension average."""
+    ss_res = float(((y - pred) ** 2).sum())
+    ss_tot = float(((y - y.mean(0)) ** 2).sum())
+    return 1.0 - ss_res / max(ss_tot, 1e-12)
+
+
+def choose_alpha(x: np.ndarray, y: np.ndarray, groups: np.ndarray) -> float:
+    """The penalty of ALPHAS with the best R^2 over folds of whole episodes (`groups`) of the training set."""
+    ids = np.unique(groups)
+    if len(ids) < 2:
+        return ALPHAS[len(ALPHAS) // 2]
+    fold = {e: i % min(FOLDS, len(ids)) for i, e in enumerate(ids)}
+    of = np.array([fold[g] for g in groups])
+
+    def score(alpha: float) -> float:
+        return float(np.mean([r2(y[of == k], ridge_fit(x[of != k], y[of != k], alpha)(x[of == k]))
+                              for k in np.unique(of)]))
+
+    return max(ALPHAS, key=score)
+
+
+MIN_SPREAD = 1e-3  # m: held-out positions that vary less than this leave R^2 undefined (0/0)
+
+
+def scores(y: np.ndarray, pred: np.ndarray) -> dict[str, float | None]:
+    """Held-out error of predicted positions: RMSE (mm, over the 3 coordinates) and R^2, the latter None
+    where the held-out positions barely vary (a still object: R^2 divides by almost nothing)."""
+    rmse = float(np.sqrt(((y - pred) ** 2).sum(1).mean())) * 1e3
+    spread = float(np.sqrt(((y - y.mean(0)) ** 2).sum(1).mean()))
+    return {"rmse_mm": rmse, "r2": r2(y, pred) if spread >= MIN_SPREAD else None}
 
 
 def probe_scores(features: dict[str, np.ndarray], data: ProbeData, train: np.ndarray, held: np.ndarray
-                 ) -> dict[str, float]:
-    """Held-out R^2 of the future position from each feature set, and of copying the present position."""
-    out = {name: r2(data.future[held], ridge_fit(f[train], data.future[train])(f[held])) for name, f in features.items()}
-    out["copy the present position"] = r2(data.future[held], data.now[held])
+                 ) -> dict[str, dict[str, float | None]]:
+    """Held-out error of the future position from each feature set, and of copying the present position."""
+    out = {}
+    for name, f in features.items():
+        alpha = choose_alpha(f[train], data.future[train], data.episode[train])
+        out[name] = scores(data.future[held], ridge_fit(f[train], data.future[train], alpha)(f[held]))
+    out["copy the present position"] = scores(data.future[held], data.now[held])
     return out
 
 

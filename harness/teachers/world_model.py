@@ -148,9 +148,12 @@ def transitions_from_dataset(ds, horizon: int, action_steps: int, stride: int = 
 
 
 def split_episodes(episode: np.ndarray, holdout: float) -> tuple[np.ndarray, np.ndarray]:
+    """(train, held-out) frame indices, whole episodes held out, spread evenly over the episode ids: a
+    corpus is written task by task, so the last ids alone would hold out one task only."""
     ids = np.unique(episode)
     n_hold = max(1, int(round(len(ids) * holdout))) if len(ids) > 1 else 0
-    held = set(ids[len(ids) - n_hold:].tolist())
+    picks = np.floor((np.arange(n_hold) + 0.5) * len(ids) / max(n_hold, 1)).astype(int)
+    held = set(ids[picks].tolist()) if n_hold else set()
     mask = np.array([e in held for e in episode])
     return np.flatnonzero(~mask), np.flatnonzero(mask)
 
