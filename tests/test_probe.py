@@ -73,3 +73,19 @@ def test_held_out_episodes_are_spread_over_a_task_ordered_corpus():
     held_ids = sorted(set(episode[held].tolist()))
     assert len(held_ids) == 4 and {i // 6 for i in held_ids} == {0, 1, 2}  # every task, not only the last
     assert not set(episode[train].tolist()) & set(held_ids)
+
+
+@pytest.mark.sim
+def test_a_corpus_cap_above_a_tasks_limit_keeps_the_limit(tmp_path):
+    pytest.importorskip("robosuite")
+    from harness.config import load_config
+    from harness.data.generate import GenerateSpec, generate
+    from harness.data.lerobot_read import LeRobotDataset
+
+    # the cap is set for the longest tasks; lift's own limit is 120 steps, and a near-random
+    # rollout (the third play episode's noise) runs to it
+    cfg = load_config("tiny-quick")
+    generate(tmp_path / "play", GenerateSpec.from_config(cfg, ("lift",), 3, 1, kind="play", max_steps=400),
+             progress=False)
+    lengths = [e.length for e in LeRobotDataset(tmp_path / "play").episodes]
+    assert max(lengths) <= 120 and len(lengths) == 3

@@ -3,7 +3,7 @@
 import yaml
 
 from harness.cli import main
-from harness.config import load_config, result_keys, config_to_dict
+from harness.config import config_to_dict, load_config, result_keys
 from harness.teachers.world_model import FrameModel, WorldModelConfig, save_world_model
 from reproduce.app import PRESETS, Reproduction
 

@@ -107,8 +107,9 @@ def _run_job(job: tuple[dict, str, int, str]) -> tuple[str, int, int]:
     if env is None:
         _close_envs()
         bench = get_benchmark(spec.benchmark)
-        env = _ENVS[key] = bench.make_env(task, image_size=spec.camera_size, views=spec.views,
-                                          max_steps=spec.max_steps)
+        # a cap caps: one above a task's own step limit (a corpus cap set for the longest tasks) keeps that limit
+        cap = bench.step_limits((task,), spec.max_steps)[task]
+        env = _ENVS[key] = bench.make_env(task, image_size=spec.camera_size, views=spec.views, max_steps=cap)
     ep = collect_play(env, spec.seed, index) if spec.kind == "play" else collect_demo(env, spec.seed, index, spec.noise)
     ep.save(staged_path(Path(staging), task, index))
     return task, index, len(ep)
