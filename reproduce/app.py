@@ -393,7 +393,7 @@ class Reproduction:
         src = self.out / "report"
         figures = [src / "figures" / f"{n}.png" for n in ("training_curves", "seed_device_spread")]
         files = [*src.glob("report.*"), src / "stage_times.json", *(f for f in figures if f.is_file()),
-                 *(src / "tables").glob("*.md")]
+                 *(f for f in (src / "probe.json",) if f.is_file()), *(src / "tables").glob("*.md")]
         with atomic_dir(folder) as tmp:
             for f in files:
                 dest = tmp / f.relative_to(src)
