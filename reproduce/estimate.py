@@ -101,11 +101,11 @@ def calibrate(cfg, task: str) -> UnitCosts:
     # the rest of that process's time: starting it, importing the simulator and building the env, which
     # every generation worker and evaluation job pays once per task
     build = max(time.perf_counter() - t0 - 2 * rates.reset_s - 40 / rates.physics_steps_per_s - 10 * render, 0.0)
+    teacher = _teacher_cost(cfg)  # the teachers train here, in this process, with its threads
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # what a sweep job gets (one core each)
     try:
         student_step, chunk = _student_costs(cfg)
-        teacher = _teacher_cost(cfg)
     finally:
         torch.set_num_threads(threads)
     return UnitCosts(physics_step=1 / rates.physics_steps_per_s, render=render, reset=rates.reset_s, env_build=build, student_step=student_step, student_chunk=chunk,
