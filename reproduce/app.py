@@ -290,7 +290,7 @@ class Reproduction:
         return flat.dropna(subset=["avg"]) if "avg" in flat else flat
 
     def _checkpoint_labels(self, res) -> dict[str, str]:
-        """checkpoint id -> "arm, seed s" (and the perturbation, where one was evaluated)."""
+        """checkpoint id -> "arm, seed s": a checkpoint is one arm's student of one training seed."""
         evals = res.evals.drop_duplicates("checkpoint_id")
         configs = [{"align": {"weight": row["align.weight"], "teacher": row["align.teacher"]},
                     "train": {"seed": row["train.seed"]}} for _, row in evals.iterrows()]
