@@ -55,6 +55,7 @@ class Preset:
     config: str
     description: str
     target: bool = False  # the report checks the CI's width against HALF_WIDTH_TARGET
+    workers: int = 2  # simulator processes generating the data: how it runs, never what it makes
 
 
 PRESETS = {
@@ -98,7 +99,7 @@ class Reproduction:
         from harness.data.generate import GenerateSpec, generate
 
         spec = GenerateSpec.from_config(self.cfg, self.tasks, None, None)
-        generate(self.data, spec, workers=self.cfg.data.workers, progress=self.progress)
+        generate(self.data, spec, workers=self.preset.workers, progress=self.progress)
 
     def corpus_stage(self) -> None:
         from harness.data.generate import GenerateSpec, generate
@@ -106,7 +107,7 @@ class Reproduction:
         # every task of the suite, from the corpus' own seed
         spec = GenerateSpec.from_config(self.cfg, self._suite(), self.r.corpus_episodes_per_task, self.r.corpus_seed,
                                         kind="play", max_steps=self.r.corpus_max_steps)
-        generate(self.corpus, spec, workers=self.cfg.data.workers, progress=self.progress)
+        generate(self.corpus, spec, workers=self.preset.workers, progress=self.progress)
 
     def _suite(self) -> tuple[str, ...]:
         from harness.sim.benchmarks import get_benchmark
@@ -373,7 +374,8 @@ class Reproduction:
         from sweeps.profiles import load_profile
 
         costs = calibrate(self.cfg, self.tasks[0])
-        stages = stage_seconds(self.cfg, costs, self.tasks, self._suite(), load_profile("local").max_parallel)
+        stages = stage_seconds(self.cfg, costs, self.tasks, self._suite(), load_profile("local").max_parallel,
+                               arms=len(VARIANTS), workers=self.preset.workers)
         stages = {k: v for k, v in stages.items() if k in todo}
         atomic_write_json(self.out / "estimate.json", {"unit_costs": costs.as_json(), "stages": stages})
         log(f"estimated on this machine: about {sum(stages.values()) / 60:.1f} min for {', '.join(todo)} (measured "

@@ -17,8 +17,6 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-ARMS = 3  # baseline, distilled-wm, distilled-control
-
 
 @dataclass(frozen=True)
 class UnitCosts:
@@ -112,15 +110,17 @@ def calibrate(cfg, task: str) -> UnitCosts:
                      teacher_step=teacher, cores=cpu_share.available_cores())
 
 
-def stage_seconds(cfg, costs: UnitCosts, tasks: tuple[str, ...], suite: tuple[str, ...], parallel: int
-                  ) -> dict[str, float]:
+def stage_seconds(cfg, costs: UnitCosts, tasks: tuple[str, ...], suite: tuple[str, ...], parallel: int,
+                  arms: int = 3, workers: int = 2) -> dict[str, float]:
     """Estimated seconds of each stage; `tasks`: the evaluated tasks (the demonstrations'), `suite`:
-    the corpus' tasks, `parallel`: sweep jobs at once (the local profile's max_parallel)."""
+    the corpus' tasks, `parallel`: sweep jobs at once (the local profile's max_parallel), `arms`: the
+    students of each training seed (baseline, distilled-wm, distilled-control), `workers`: the
+    simulator processes generating the data."""
     from harness.sim.benchmarks import get_benchmark
 
     bench, r, c = get_benchmark(cfg.data.benchmark), cfg.reproduce, costs
     limits = bench.step_limits(tasks + tuple(t for t in suite if t not in tasks))
-    workers = max(1, min(cfg.data.workers, c.cores))
+    workers = max(1, min(workers, c.cores))
     rendered = c.physics_step + c.render  # a step that records its frames
 
     def generation(names, episodes, steps_of) -> float:
@@ -131,7 +131,7 @@ def stage_seconds(cfg, costs: UnitCosts, tasks: tuple[str, ...], suite: tuple[st
     corpus = generation(suite, r.corpus_episodes_per_task, lambda t: min(limits[t], r.corpus_max_steps))
     teachers = 2 * r.teacher_steps * c.teacher_step
     jobs = max(1, min(parallel, c.cores))
-    students = ARMS * len(r.train_seeds)
+    students = arms * len(r.train_seeds)
 
     def evaluation(runs: int) -> float:
         per_episode = 0.0

@@ -39,7 +39,7 @@ def _episodes(out, run_id):
 
 
 def test_protocol_runs_cross_seeds_and_slots():
-    cfg = load_config("tiny")
+    cfg = load_config("tiny", overrides=["eval.device_slots=[local-a,local-b]"])  # tiny itself runs one slot
     assert protocol_runs(cfg) == [(0, "local-a"), (0, "local-b"), (1, "local-a"), (1, "local-b")]
     with pytest.raises(ThawError, match="repeated"):
         protocol_runs(eval_cfg(seeds=(0, 0)))
@@ -105,7 +105,7 @@ def test_killed_evaluation_resumes_without_duplicates(policy_dir, tmp_path):
 
 
 def test_protocol_expands_to_four_tagged_records(tmp_path):
-    cfg = eval_cfg(tasks=("lift",), episodes_per_task=1, max_steps=5)
+    cfg = eval_cfg(tasks=("lift",), episodes_per_task=1, max_steps=5, device_slots=("local-a", "local-b"))
     ids = [EvalJob(config_to_dict(cfg), "scripted:random", seed, slot, str(tmp_path), tags={"study": "main"})()
            for seed, slot in protocol_runs(cfg)]
     assert len(set(ids)) == 4

@@ -42,8 +42,9 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     assert "play corpus of 6 episodes" in report  # the teachers' own data: 2 per task of the suite
     # the stage table's total is every stage's, the analysis included
     times = dict(re.findall(r"^\| (\w+) \| ([\d.]+) \|$", report, re.M))
+    # (each shown to 0.1 s, the total too: they agree within half a tenth per figure)
     assert "analysis" in times and float(times["total"]) == pytest.approx(
-        sum(float(v) for k, v in times.items() if k != "total"), abs=0.15)
+        sum(float(v) for k, v in times.items() if k != "total"), abs=0.05 * len(times) + 1e-9)
     # how far ahead the world model predicts, against copying the present, and the probe of its features
     assert re.search(r"predicts the frame 4 steps ahead with MSE [\d.]+, against [\d.]+ for copying the present "
                      r"frame \([\d.]+x\)", report)

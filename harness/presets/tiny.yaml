@@ -14,7 +14,6 @@ align:
 data:
   tasks: [lift, stack, can-to-bin]
   episodes_per_task: 8  # the student's scripted demonstrations of each task
-  workers: 2
 train:
   steps: 900
   batch_size: 8
