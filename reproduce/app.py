@@ -90,7 +90,7 @@ class Reproduction:
     @property
     def tasks(self) -> tuple[str, ...]:
         """The evaluated tasks (eval.tasks, else data.tasks, else the suite's), which the demos cover."""
-        from harness.sim.benchmarks import get_benchmark
+        from harness.sim.registry import get_benchmark
 
         names = self.cfg.eval.tasks or self.cfg.data.tasks
         return tuple(t.name for t in get_benchmark(self.cfg.data.benchmark).resolve_tasks(names))
@@ -110,7 +110,7 @@ class Reproduction:
         generate(self.corpus, spec, workers=self.preset.workers, progress=self.progress)
 
     def _suite(self) -> tuple[str, ...]:
-        from harness.sim.benchmarks import get_benchmark
+        from harness.sim.registry import get_benchmark
 
         return tuple(t.name for t in get_benchmark(self.cfg.data.benchmark).resolve_tasks(()))
 
@@ -216,8 +216,8 @@ class Reproduction:
 
     def analysis(self) -> None:
         from analysis.curves import plot_curves
-        from analysis.figures import seed_device_spread
         from analysis.load import load_results
+        from analysis.plots import seed_device_spread
         from analysis.report import Group, recipe_report
         from paper_tables.cli import FORMATS, write_tables
         from paper_tables.figures import write_figures

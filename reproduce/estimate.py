@@ -116,7 +116,7 @@ def stage_seconds(cfg, costs: UnitCosts, tasks: tuple[str, ...], suite: tuple[st
     the corpus' tasks, `parallel`: sweep jobs at once (the local profile's max_parallel), `arms`: the
     students of each training seed (baseline, distilled-wm, distilled-control), `workers`: the
     simulator processes generating the data."""
-    from harness.sim.benchmarks import get_benchmark
+    from harness.sim.registry import get_benchmark
 
     bench, r, c = get_benchmark(cfg.data.benchmark), cfg.reproduce, costs
     limits = bench.step_limits(tasks + tuple(t for t in suite if t not in tasks))

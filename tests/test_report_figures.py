@@ -5,7 +5,7 @@ import json
 import pandas as pd
 
 from analysis.curves import curves_figure, run_names
-from analysis.figures import plt, spread_figure
+from analysis.plots import plt, spread_figure
 
 
 def _run(folder, losses):

@@ -28,9 +28,9 @@ from harness import results
 from harness.config_schema import RunConfig
 from harness.errors import ThawError
 from harness.eval import external, records
-from harness.sequential import METHOD, BettingCS, Sequence, stop_reason
 from harness.io import atomic_write_json, read_json_file
 from harness.locks import acquire_claim
+from harness.sequential import METHOD, BettingCS, Sequence, stop_reason
 
 ROUND_PAIRS = 20  # the default round: about this many matched episodes, at least one per task
 

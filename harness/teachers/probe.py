@@ -36,7 +36,7 @@ class ProbeData:
 
 
 def probe_data(ds, horizon: int, stride: int = 1) -> ProbeData:
-    """From a `harness.data.FrameDataset` over a corpus that records object positions."""
+    """From a `harness.data.dataset.FrameDataset` over a corpus that records object positions."""
     frames, now, future, episode = [], [], [], []
     for e, ep in enumerate(ds.source.episodes):
         if ep.env_state is None:
