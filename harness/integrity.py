@@ -92,10 +92,12 @@ def record(root: str | Path, paths: Iterable[str | Path], source: str = "thaw", 
     root = Path(root)
     old = read_manifest(root) or {}
     files = dict(old.get("files", {}))
+    base = root.absolute()
     for p in paths:
-        p = Path(p)
-        full = p if p.is_absolute() else root / p
-        rel = full.relative_to(root).as_posix()
+        # a relative path is relative to the working directory, as everywhere else (`root / name` from a
+        # caller whose root is itself relative must not become root/root/name)
+        full = Path(p).absolute()
+        rel = full.relative_to(base).as_posix()
         if rel == MANIFEST:
             continue
         files[rel] = _entry(full)

@@ -51,3 +51,14 @@ def test_the_benchmark_prints_its_figures(tmp_path):
     assert lines[0].startswith("sha256: ") and any("verification adds" in line for line in lines)
     assert any(line.startswith("at paper size, RoboCasa-GR1") for line in lines)
     assert not list(tmp_path.iterdir())  # its files are removed
+
+
+def test_a_relative_root_records_its_files_once(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    root = tmp_path.relative_to(tmp_path) / "ds"
+    (root / "data").mkdir(parents=True)
+    (root / "data" / "f.bin").write_bytes(b"z" * 64)
+    integrity.record_tree(root)  # as `thaw data generate --out ds` records its dataset
+    integrity.record(root, [root / "data" / "f.bin"])
+    assert set(integrity.read_manifest(root)["files"]) == {"data/f.bin"}
+    integrity.verify(root / "data" / "f.bin", root)
