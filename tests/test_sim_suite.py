@@ -1,7 +1,9 @@
 """The tabletop-mini suite on real robosuite: each task steps, seeds reproduce, generation
 round-trips and resumes. Kept short for the default run; the 50-episode checks are `slow`."""
 
+import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -266,3 +268,47 @@ def test_robosuite_import_notices_are_quiet_and_its_other_warnings_are_not():
     assert out.returncode == 0, out.stderr[-2000:]
     assert "macro file" not in out.stderr and "robosuite_models" not in out.stderr
     assert "a real problem" in out.stderr
+
+
+def _files(root):
+    # a writer's lock (an empty hidden sibling) is no artefact: a refused command may leave one
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in root.rglob("*")
+            if p.is_file() and not p.name.endswith(".lock")} | {str(p.relative_to(root)) + "/": 0 for p in root.rglob("*")
+                                                                     if p.is_dir()}
+
+
+def test_a_damaged_staged_demo_is_one_line_and_a_rerun_records_it_again(tmp_path, monkeypatch, capsys):
+    """A staged .npz cut short or with one byte changed: packing it is refused in one line naming it
+    (the tree untouched), and the same command run again records that demonstration anew."""
+    import harness.data.generate as gen
+    from harness.cli import main
+    from harness.config import load_config
+
+    argv = ["data", "generate", "--out", str(tmp_path / "ds"), "--tasks", "lift", "--episodes", "1", "--seed", "7",
+            "data.camera_size=32"]
+    spec = GenerateSpec.from_config(load_config("tiny", overrides=["data.camera_size=32"]), tasks=["lift"],
+                                    episodes=1, seed=7)
+    env = TabletopEnv("lift", image_size=32)
+    demo = collect_demo(env, spec.seed, 0, spec.noise)
+    env.close()
+    staged = staged_path(tmp_path / ".ds.staging", "lift", 0)
+    demo.save(staged)
+    (staged.parent.parent / gen.MANIFEST).write_text(json.dumps(spec.as_json()))  # as a killed run leaves it
+    whole = staged.read_bytes()
+    # what the start's check would catch, damaged after it (while the run collects the others)
+    monkeypatch.setattr(gen, "_drop_damaged", lambda staging, spec: None)
+    for damaged in (whole[: len(whole) // 2], whole[:len(whole) // 2] + bytes([whole[len(whole) // 2] ^ 1])
+                    + whole[len(whole) // 2 + 1:]):
+        staged.write_bytes(damaged)
+        before = _files(tmp_path)
+        capsys.readouterr()
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and re.search(r"staged demonstration '.*000000\.npz' is damaged.*re-run", err[0]), err
+        assert _files(tmp_path) == before and not (tmp_path / "ds").exists()
+    monkeypatch.undo()
+    assert main(argv) == 0
+    assert "000000.npz' is damaged" in capsys.readouterr().err  # said, then recorded again
+    ds = LeRobotDataset(tmp_path / "ds")
+    np.testing.assert_array_equal(ds.episodes[0].action, demo.action)
+    assert not (tmp_path / ".ds.staging").exists()

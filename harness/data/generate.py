@@ -155,8 +155,10 @@ def _generate_into(out: Path, spec: GenerateSpec, workers: int, progress: bool, 
     manifest = staging / MANIFEST
     if manifest.is_file() and read_json_file(manifest, "generation settings") != spec.as_json():
         raise ThawError(f"'{staging}' holds a killed run with other settings; rerun with those or delete the folder")
-    write_json(manifest, spec.as_json())
+    if not manifest.is_file():
+        write_json(manifest, spec.as_json())
 
+    _drop_damaged(staging, spec)
     todo = [(t, i) for t in spec.tasks for i in range(spec.episodes_per_task)
             if not staged_path(staging, t, i).is_file()]
     # each task's jobs together, longest tasks first (step limit as the measure): one process then
@@ -189,14 +191,40 @@ def _generate_into(out: Path, spec: GenerateSpec, workers: int, progress: bool, 
             "demos_per_min": 60 * len(jobs) / seconds if jobs and seconds > 0 else None, "already_complete": False}
 
 
+def _staged_damage(path: Path) -> str | None:
+    """Why a staged demonstration cannot be read (a cut file, a changed byte: every member's CRC is
+    checked), or None when it is whole."""
+    import zipfile
+    import zlib
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+        return None if bad is None else f"member {bad} fails its CRC"
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        return str(exc).splitlines()[0][:120] if str(exc).strip() else type(exc).__name__
+
+
+def _drop_damaged(staging: Path, spec: GenerateSpec) -> None:
+    """A resumed run records a damaged staged demonstration again instead of packing it: staged
+    files are the run's own scratch, and each depends only on (seed, task, index)."""
+    import sys
+
+    for path in (staged_path(staging, t, i) for t in spec.tasks for i in range(spec.episodes_per_task)):
+        if path.is_file() and (why := _staged_damage(path)) is not None:
+            print(f"thaw: staged demonstration '{path}' is damaged ({why}); recording it again", file=sys.stderr)
+            path.unlink()
+
+
 def _load_staged(path: Path) -> Episode:
     import zipfile
+    import zlib
 
     try:
         return Episode.load(path)
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
-        raise ThawError(f"staged demonstration '{path}' is damaged ({type(exc).__name__}); delete that file and "
-                        "re-run: it is recorded again, the others are kept") from None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise ThawError(f"staged demonstration '{path}' is damaged ({type(exc).__name__}); re-run the same "
+                        "command: that demonstration is recorded again, the others are kept") from None
 
 
 def _finalize(out: Path, spec: GenerateSpec, staging: Path, building: Path) -> None:
