@@ -137,6 +137,27 @@ def _eval_missing_lines(d, world):
     path.write_text("".join(path.read_text().splitlines(keepends=True)[:4]))
 
 
+def _eval_spec_broken(complete: bool):
+    """The folder `thaw eval {policy} --out {dir}/out` resumes (or finds finished), its eval_spec.json cut
+    mid-way: the record is refused in one line, never resumed or reported against a guessed spec."""
+    def prepare(d, world):
+        from harness import results
+        from harness.config import load_config
+        from harness.eval.runner import evaluation_base_id
+
+        shutil.copytree(world / "policy", d / "policy")
+        cfg = load_config("tiny")
+        run_id = evaluation_base_id(cfg, str(d / "policy"), cfg.eval.seeds[0], cfg.eval.device_slots[0])
+        out = d / "out"
+        rows = [{"task": "lift", "suite": "tabletop-mini", "episode": 0, "seed": 0, "success": True, "steps": 3,
+                 "return": None, "wall_s": 0.1}]
+        results.write_run(out, results.RunRecord(run_id, "eval", config={}, tags={}))
+        results.write_eval(out, results.EvalRecord(run_id, "ckpt-x", "tabletop-mini", 0, "local-a",
+                                                   complete=complete), rows)
+        (out / run_id / "eval_spec.json").write_text('{"tasks": ["lift", ')
+    return prepare
+
+
 def _write(rel, content: bytes | str, then=None):
     def prepare(d, world):
         if then is not None:
@@ -242,6 +263,8 @@ ROWS = [
     Row("export-onto-itself", ["export", P, P], r"export would overwrite its source", _copy("policy")),
     Row("export-onto-another-artefact", ["export", P, f"{T}/run"], r"export target .*run' already holds other files",
         lambda d, w: (_copy("policy")(d, w), _copy("run")(d, w))),
+    Row("eval-spec-broken-finished", EVAL, r"eval_spec\.json' is not valid JSON", _eval_spec_broken(True)),
+    Row("eval-spec-broken-resumed", EVAL, r"eval_spec\.json' is not valid JSON", _eval_spec_broken(False)),
     Row("policy-json-corrupt", EVAL, r"policy\.json' is not valid JSON", _damage("policy", "policy.json", "truncate")),
     Row("resume-optimizer-garbage", RESUME, r"optimizer state .*optimizer\.pt",
         _damage("run", "checkpoints/*/optimizer.pt", "garbage")),
