@@ -51,6 +51,11 @@ def world(tmp_path_factory):
     assert main(["train", "--preset", "tiny", "--run-dir", str(root / "run"), f"data.dataset={root / 'dataset'}",
                  "train.steps=2", "train.checkpoint_every=1", "train.per_device_batch=2", "train.batch_size=2",
                  "track.wandb=disabled", "align.weight=0"]) == 0
+    # teacher folders as `thaw teacher train` and `thaw teacher init` write them (with their digests)
+    assert main(["teacher", "train", "--out", str(root / "wm"), "--dataset", str(root / "dataset"), "--steps", "1",
+                 "--horizon", "2", "--batch-size", "4", "model.image_size=16"]) == 0
+    for name, folder in (("cosmos3-nano", "tc"), ("vjepa2-ac", "tv"), ("fast-wam", "tf")):
+        assert main(["teacher", "init", name, str(root / folder), "--image-size", "32"]) == 0
     return root
 
 
@@ -282,6 +287,20 @@ ROWS = [
         _rewritten("run", "checkpoints/step_00000002/trainer.json", _forged_step)),
     Row("resume-done-json-broken", RESUME, r"done\.json' is not valid JSON", _write("run/done.json", "{\"steps\": 2", _copy("run"))),
     Row("resume-config-yaml-not-utf8", RESUME, r"config\.yaml' is not UTF-8", _damage("run", "config.yaml", "not-utf8")),
+    # --- damaged teachers: every reader of a teacher folder checks it first ---
+    *[Row(f"cache-teacher-{name}-{how}", ["cache", "build", f"{T}/c", "--teacher", name, "--weights", f"{T}/{folder}",
+                                          "--dataset", D, *extra], rf"teacher file .*{re.escape(rel)}' " + CHANGED,
+          lambda d, w, folder=folder, rel=rel, how=how: (_copy("dataset")(d, w), _damage(folder, rel, how)(d, w)))
+      for name, folder, rel, how, extra in (
+          ("thaw-wm", "wm", "model.safetensors", "flip", ["model.image_size=16"]),
+          ("thaw-wm", "wm", "teacher.json", "truncate", ["model.image_size=16"]),
+          ("cosmos3-nano", "tc", "model.safetensors", "flip", []),
+          ("cosmos3-nano", "tc", "config.json", "garbage", []),
+          ("vjepa2-ac", "tv", "vjepa2-ac.pt", "flip", []),
+          ("fast-wam", "tf", "transformer/diffusion_pytorch_model.safetensors", "flip", []),
+          ("fast-wam", "tf", "vae/diffusion_pytorch_model.safetensors", "delete", []))],
+    Row("teacher-bench-weights-flipped", ["teacher", "bench", "cosmos3-nano", f"{T}/tc", "--image-size", "32"],
+        r"teacher file .*tc/model\.safetensors' does not match the digest", _damage("tc", "model.safetensors", "flip")),
     # --- damaged datasets ---
     Row("dataset-parquet-missing", ["data", "info", D], r"dataset file .*\.parquet",
         _damage("dataset", "data/*/*.parquet", "delete")),

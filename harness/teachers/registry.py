@@ -27,6 +27,11 @@ def load_teacher(name: str, weights: str | Path, views, layer=None, clip_frames:
     if weights is None or not Path(weights).expanduser().is_dir():
         raise ThawError(f"teacher weights folder '{weights}' does not exist")
     layer = TEACHERS[name][1] if layer is None else layer
+    from harness import integrity
+
+    # a folder the harness wrote (thaw teacher train / init, a sweep's tiny teachers) lists its files'
+    # digests: each is checked before a weight is read. A published checkpoint carries none and is read as is.
+    integrity.verify_tree(Path(weights).expanduser(), "teacher file")
     if name == "cosmos3-nano":
         from harness.teachers.qwen_vl import QwenVLReasonerTeacher
 

@@ -18,6 +18,17 @@ def save_tiny_teacher(name: str, out: str | Path, image_size: int = 64, seed: in
     (None: the published 7, its action width)."""
     out = Path(out)
     torch.manual_seed(seed)
+    folder = _save(name, out, image_size, seed, dim, text_encoder, state_dim)
+    from harness import integrity
+
+    # every file the folder holds, as `thaw teacher train` records its own: a reader (cache build, a
+    # sweep's cache stage) refuses one changed afterwards
+    integrity.record_tree(folder)
+    return folder
+
+
+def _save(name: str, out: Path, image_size: int, seed: int, dim: int | None, text_encoder: bool,
+          state_dim: int | None) -> Path:
     if name == "cosmos3-nano":
         from harness.models.backbone import save_random_backbone
 

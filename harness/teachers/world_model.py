@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from harness import integrity
 from harness.errors import ThawError
 from harness.io import load_safetensors, read_json_file
 from harness.teachers.base import Teacher, TeacherInfo, as_tensor, weights_digest
@@ -220,6 +221,7 @@ def save_world_model(model: FrameModel, folder: str | Path, metrics: dict | None
     save_file(model.state_dict(), str(tmp))
     tmp.replace(folder / WEIGHTS_FILE)
     atomic_write_json(folder / CONFIG_FILE, {"config": asdict(model.cfg), "kind": model.cfg.kind, "metrics": metrics or {}})
+    integrity.record(folder, [folder / WEIGHTS_FILE, folder / CONFIG_FILE])
     return folder
 
 
@@ -253,6 +255,7 @@ def load_world_model(folder: str | Path) -> FrameModel:
     folder = Path(folder).expanduser()
     if not (folder / CONFIG_FILE).is_file():
         raise ThawError(f"'{folder}' is not a harness world-model folder (no {CONFIG_FILE}; train one with `thaw teacher train`)")
+    integrity.verify_tree(folder, "teacher file")
     raw = read_json_file(folder / CONFIG_FILE, "world-model config")["config"]
     cfg = WorldModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
     model = FrameModel(cfg)
