@@ -294,12 +294,12 @@ ROWS = [
       for name, folder, rel, how, extra in (
           ("thaw-wm", "wm", "model.safetensors", "flip", ["model.image_size=16"]),
           ("thaw-wm", "wm", "teacher.json", "truncate", ["model.image_size=16"]),
-          ("cosmos3-nano", "tc", "model.safetensors", "flip", []),
-          ("cosmos3-nano", "tc", "config.json", "garbage", []),
+          ("cosmos3-nano", "tc", "model.safetensors", "flip", ["--layer", "2"]),
+          ("cosmos3-nano", "tc", "config.json", "garbage", ["--layer", "2"]),
           ("vjepa2-ac", "tv", "vjepa2-ac.pt", "flip", []),
-          ("fast-wam", "tf", "transformer/diffusion_pytorch_model.safetensors", "flip", []),
-          ("fast-wam", "tf", "vae/diffusion_pytorch_model.safetensors", "delete", []))],
-    Row("teacher-bench-weights-flipped", ["teacher", "bench", "cosmos3-nano", f"{T}/tc", "--image-size", "32"],
+          ("fast-wam", "tf", "transformer/diffusion_pytorch_model.safetensors", "flip", ["--layer", "2"]),
+          ("fast-wam", "tf", "vae/diffusion_pytorch_model.safetensors", "delete", ["--layer", "2"]))],
+    Row("teacher-bench-weights-flipped", ["teacher", "bench", "cosmos3-nano", f"{T}/tc", "--image-size", "32", "--layer", "2"],
         r"teacher file .*tc/model\.safetensors' does not match the digest", _damage("tc", "model.safetensors", "flip")),
     # --- damaged datasets ---
     Row("dataset-parquet-missing", ["data", "info", D], r"dataset file .*\.parquet",
@@ -335,6 +335,25 @@ ROWS = [
     Row("cache-layer-not-the-teachers", ["cache", "build", f"{T}/c", "--teacher", "thaw-wm", "--weights", f"{T}/wm",
                                          "--layer", "999", "--dataset", D], r"one readable layer, 'latent'; --layer 999",
         lambda d, w: (_copy("dataset")(d, w), (d / "wm").mkdir())),
+    # a layer outside the teacher folder's depth: refused from its config, before the dataset or a cache is touched
+    *[Row(f"cache-layer-{name}-{layer}", ["cache", "build", f"{T}/c", "--teacher", name, "--weights", f"{T}/{folder}",
+                                          f"--layer={layer}", "--dataset", D, "--force"], expect,
+          lambda d, w, folder=folder: (_copy("dataset")(d, w), _copy(folder)(d, w),
+                                       (d / "dataset" / "digests.json").unlink(),  # a foreign dataset: no digests yet
+                                       _write("c/features.f16", "a finished cache --force would replace")(d, w)))
+      for name, folder, layer, expect in (
+          ("cosmos3-nano", "tc", "999", r"teacher cosmos3-nano in .*tc': --layer=999 is out of range: this backbone "
+                                        r"has 4 layers \(use 0\.\.4.*the paper's teacher has 36 LM layers"),
+          ("cosmos3-nano", "tc", "-999", r"--layer=-999 is out of range: this backbone has 4 layers"),
+          ("cosmos3-nano", "tc", "latent", r"--layer must be an integer or one of .*got 'latent'"),
+          ("fast-wam", "tf", "999", r"has 4 DiT blocks: --layer 999 is none of them \(use a block 1\.\.4\); "
+                                    r"the paper's teacher has 30 DiT blocks"),
+          ("fast-wam", "tf", "0", r"--layer 0 is none of them \(use a block 1\.\.4\)"),
+          ("fast-wam", "tf", "final", r"--layer 'final' is none of them"),
+          ("vjepa2-ac", "tv", "999", r"tv' has 2 predictor blocks: --layer 999 is none of them \(use predictor_norm "
+                                     r"or a block 1\.\.2\); the paper's teacher has 24 predictor blocks"),
+          ("vjepa2-ac", "tv", "0", r"--layer 0 is none of them \(use predictor_norm or a block 1\.\.2\)"),
+      )],
     Row("teacher-horizon-zero", ["teacher", "train", "--out", f"{T}/t", "--horizon", "0"], r"--horizon: must be >= 1"),
     Row("search-timeout-negative", ["search", "x", "--timeout", "-5"], r"--timeout: must be a finite number > 0"),
     Row("variance-gain-negative", ["variance", "--gain", "-5"], r"--gain: must be a finite number > 0"),

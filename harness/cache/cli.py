@@ -19,19 +19,24 @@ def cmd_cache_build(args) -> int:
     from harness.teachers.extract import build_cache, dataset_identity, parse_shard, with_clips
     from harness.teachers.registry import load_teacher
 
+    from harness.teachers.registry import check_layer
+
     shard = parse_shard(args.shard)
+    # the layer against the teacher's depth first (its config only): a layer it does not have is refused
+    # before the dataset is opened (which may record a foreign dataset's digests) or anything is built
+    check_layer(args.teacher, args.weights, layer_arg(args.layer))
+    if args.device != "cpu" and not torch.cuda.is_available():
+        raise ThawError(f"--device {args.device} requested but torch sees no CUDA device")
     cfg, ds = dataset_from_args(args)
     out = Path(args.out)
-    if args.force:
+    teacher = load_teacher(args.teacher, args.weights, cfg.model.views, layer=layer_arg(args.layer),
+                           clip_frames=args.clip_frames)
+    if args.force:  # only once the teacher is known to load: a refused build keeps the old cache
         import shutil
 
         from harness.teachers.extract import shard_folder
 
         shutil.rmtree(shard_folder(out, shard), ignore_errors=True)
-    teacher = load_teacher(args.teacher, args.weights, cfg.model.views, layer=layer_arg(args.layer),
-                           clip_frames=args.clip_frames)
-    if args.device != "cpu" and not torch.cuda.is_available():
-        raise ThawError(f"--device {args.device} requested but torch sees no CUDA device")
     teacher.to(args.device)
     name, version = dataset_identity(cfg.data.dataset)
     folder = build_cache(out, teacher, with_clips(ds, teacher.info.clip_frames), cfg.model.views, dataset=name,

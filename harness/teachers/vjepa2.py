@@ -28,6 +28,12 @@ from harness.teachers.vjepa2_ac import checkpoint_file, load_predictor, read_con
 IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 
 
+def _check_layer(layer, depth: int) -> None:
+    if layer != "predictor_norm" and not (isinstance(layer, int) and not isinstance(layer, bool) and 1 <= layer <= depth):
+        raise ThawError(f"teacher.layer={layer!r} is not a V-JEPA 2-AC layer: this predictor has {depth} blocks, use "
+                        f"predictor_norm or a block 1..{depth}")
+
+
 class VJEPA2Teacher(Teacher):
     def __init__(self, encoder, predictor, layer: int | str, name: str, digest: str):
         self.encoder, self.predictor = encoder.eval(), predictor.eval()
@@ -38,9 +44,7 @@ class VJEPA2Teacher(Teacher):
         if int(cfg.hidden_size) != pc.embed_dim:
             raise ThawError(f"teacher {name}: the encoder is {cfg.hidden_size} wide but the AC predictor reads "
                             f"{pc.embed_dim}-wide tokens; they are not one V-JEPA 2-AC model")
-        if layer != "predictor_norm" and not (isinstance(layer, int) and 1 <= layer <= pc.depth):
-            raise ThawError(f"teacher.layer={layer!r} is not a V-JEPA 2-AC layer: use predictor_norm or a block "
-                            f"1..{pc.depth}")
+        _check_layer(layer, pc.depth)
         self.layer = layer
         self.info = TeacherInfo(name=name, layer=layer, dim=pc.width, reads=("actions", "state"), weights=digest,
                                 version="2")
@@ -58,8 +62,10 @@ class VJEPA2Teacher(Teacher):
                             "(the present frame with its state and action; the samples carry no past actions): "
                             "set clip_frames: 1")
         predictor = load_predictor(folder)
+        layer = "predictor_norm" if layer is None else layer
+        _check_layer(layer, predictor.cfg.depth)  # before the encoder (the larger half) is read
         encoder = VJEPA2Model.from_pretrained(str(folder))
-        return cls(encoder, predictor, "predictor_norm" if layer is None else layer, name, weights_digest(folder))
+        return cls(encoder, predictor, layer, name, weights_digest(folder))
 
     def _features(self, batch):
         images = as_tensor(batch["images"])

@@ -193,6 +193,16 @@ def checkpoint_file(folder: str | Path) -> Path:
     return found[0]
 
 
+def predictor_depth(folder: str | Path) -> int | None:
+    """The predictor's block count from its checkpoint's keys (memory-mapped: no tensor is read), or
+    None where the folder holds no readable checkpoint (the loader then says what is wrong)."""
+    try:
+        state = _released_state_dict(checkpoint_file(folder))
+    except ThawError:
+        return None
+    return len({k.split(".")[1] for k in state if k.startswith("predictor_blocks.")}) or None
+
+
 def read_config(folder: str | Path, state: dict[str, torch.Tensor] | None = None) -> ACPredictorConfig:
     folder = Path(folder).expanduser()
     state = _released_state_dict(checkpoint_file(folder)) if state is None else state
