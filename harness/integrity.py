@@ -11,6 +11,11 @@ what it already lists); readers `verify` a file before using it and refuse a mis
 naming the file. A file is hashed once per process while its inode, size and mtime stay the same
 (a training start verifies each data file when it first opens it, never again per sample).
 
+A parquet file (frames with their images stored inside, LeRobot's `image` features) also lists the
+digest of each BLOCK-byte piece: a reader opens it through `open_verified`, which checks only the
+pieces it reads (a training start reads the small state/action columns of every file, never the
+images; an episode's images are checked when that episode is first decoded).
+
 sha256 because hashlib's uses the CPU's SHA instructions where present (about twice blake2b's
 speed on the machines measured) and needs no dependency. A file the manifest does not list (a
 folder written before digests existed, or a file added by another tool) is read unverified;
@@ -20,6 +25,7 @@ a listed file that is missing, shorter, longer or different is refused.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import threading
@@ -34,8 +40,12 @@ MANIFEST = "digests.json"
 FORMAT = "thaw-digests/1"
 ALGORITHM = "sha256"
 _BLOCK = 1 << 22
+BLOCK = 1 << 18  # bytes per piece of a block-verified file: a start that reads 1 kB of a piece hashes 256 kB
+BLOCKED_SUFFIXES = (".parquet",)  # files read in parts (a column at a time), so verified a piece at a time
+_DIGEST_HEX = 32  # a piece's digest: sha256 cut to 128 bits (ample to see damage; keeps manifests small)
 
 _verified: dict[tuple, bool] = {}  # (path, dev, inode, size, mtime, digest) already checked by this process
+_pieces: dict[tuple, set[int]] = {}  # the same key -> pieces of it already checked (open_verified)
 _manifests: dict[tuple, dict] = {}  # manifest path + its stat -> parsed files mapping
 _lock = threading.Lock()
 # what this process has hashed to verify files: what `thaw bench integrity` reports as the cost
@@ -52,7 +62,15 @@ def file_digest(path: str | Path) -> str:
 
 
 def _entry(path: Path) -> dict[str, Any]:
-    return {ALGORITHM: file_digest(path), "size": path.stat().st_size}
+    size = path.stat().st_size
+    if path.suffix not in BLOCKED_SUFFIXES or size <= 4 * BLOCK:
+        return {ALGORITHM: file_digest(path), "size": size}
+    whole, blocks = hashlib.new(ALGORITHM), []
+    with open(path, "rb") as f:  # one pass: the whole file's digest and each piece's
+        while piece := f.read(BLOCK):
+            whole.update(piece)
+            blocks.append(hashlib.new(ALGORITHM, piece).hexdigest()[:_DIGEST_HEX])
+    return {ALGORITHM: whole.hexdigest(), "size": size, "block": BLOCK, "blocks": blocks}
 
 
 def manifest_path(root: str | Path) -> Path:
@@ -124,26 +142,38 @@ def recorded(root: str | Path, rel: str) -> dict | None:
     return None if m is None else m["files"].get(rel)
 
 
-def verify(path: str | Path, root: str | Path | None = None, what: str = "file") -> Path:
-    """Check `path` against the digest `root`'s manifest holds for it (root: the nearest folder above
-    `path` whose manifest lists it) and return it; a mismatch is one IntegrityError naming the file."""
-    path = Path(path)
-    found = _find(path, root)
-    if found is None:
-        return path
-    base, entry = found
+def _stat_checked(path: Path, base: Path, entry: dict, what: str) -> os.stat_result:
     try:
         st = path.stat()
     except FileNotFoundError:
         raise IntegrityError(f"{what} '{path}' is missing, though {manifest_path(base)} lists it: the folder is "
                              "incomplete; restore or regenerate it") from None
-    want = entry.get(ALGORITHM)
-    key = (str(path.absolute()), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, want)
-    if key in _verified:
-        return path
     if st.st_size != entry.get("size"):
         raise IntegrityError(f"{what} '{path}' is {st.st_size} bytes, but {entry.get('size')} were written "
                              f"({manifest_path(base)}): it is truncated or was changed; restore or regenerate it")
+    return st
+
+
+def _key(path: Path, st: os.stat_result, entry: dict) -> tuple:
+    return (str(path.absolute()), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, entry.get(ALGORITHM))
+
+
+def verify(path: str | Path, root: str | Path | None = None, what: str = "file", lazy: bool = False) -> Path:
+    """Check `path` against the digest `root`'s manifest holds for it (root: the nearest folder above
+    `path` whose manifest lists it) and return it; a mismatch is one IntegrityError naming the file.
+
+    `lazy`: a file with piece digests gets its size checked only, for a caller that then reads it
+    through `open_verified` (which checks each piece it reads)."""
+    path = Path(path)
+    found = _find(path, root)
+    if found is None:
+        return path
+    base, entry = found
+    st = _stat_checked(path, base, entry, what)
+    want = entry.get(ALGORITHM)
+    key = _key(path, st, entry)
+    if key in _verified or (lazy and entry.get("blocks")):
+        return path
     t0 = time.perf_counter()
     actual = file_digest(path)
     with _lock:
@@ -158,8 +188,82 @@ def verify(path: str | Path, root: str | Path | None = None, what: str = "file")
     return path
 
 
+class _PieceReader(io.RawIOBase):
+    """A read-only file whose every read is first checked against the digests of the pieces it covers
+    (each piece hashed once per process); what pyarrow reads a column at a time through."""
+
+    def __init__(self, path: Path, base: Path, entry: dict, what: str, key: tuple):
+        super().__init__()
+        self._f = open(path, "rb")  # noqa: SIM115 - closed with this reader
+        self._path, self._base, self._entry, self._what, self._key = path, base, entry, what, key
+        self._pos, self._size, self._block = 0, int(entry["size"]), int(entry["block"])
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def tell(self) -> int:
+        return self._pos
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        self._pos = {io.SEEK_SET: 0, io.SEEK_CUR: self._pos, io.SEEK_END: self._size}[whence] + offset
+        return self._pos
+
+    def readinto(self, buffer) -> int:
+        n = min(len(buffer), max(self._size - self._pos, 0))
+        if n <= 0:
+            return 0
+        self._check(self._pos, self._pos + n)
+        data = os.pread(self._f.fileno(), n, self._pos)
+        buffer[:len(data)] = data
+        self._pos += len(data)
+        return len(data)
+
+    def _check(self, start: int, stop: int) -> None:
+        done = _pieces.setdefault(self._key, set())
+        for i in range(start // self._block, (stop - 1) // self._block + 1):
+            if i in done:
+                continue
+            t0 = time.perf_counter()
+            piece = os.pread(self._f.fileno(), self._block, i * self._block)
+            actual = hashlib.new(ALGORITHM, piece).hexdigest()[:_DIGEST_HEX]
+            with _lock:
+                hashed["bytes"] += len(piece)
+                hashed["seconds"] += time.perf_counter() - t0
+            if actual != self._entry["blocks"][i]:
+                raise IntegrityError(
+                    f"{self._what} '{self._path}' does not match the digest recorded when it was written "
+                    f"(bytes {i * self._block}..{i * self._block + len(piece)}, {manifest_path(self._base)}): "
+                    "it is damaged or was changed; restore or regenerate it")
+            with _lock:
+                done.add(i)
+                if len(done) == len(self._entry["blocks"]):
+                    _verified[self._key] = True  # every piece checked: the whole file is
+
+    def close(self) -> None:
+        self._f.close()
+        super().close()
+
+
+def open_verified(path: str | Path, root: str | Path | None = None, what: str = "file"):
+    """`path` opened for reading (binary), verified: a file with piece digests through a reader that checks
+    each piece it reads, any other listed file verified whole first; an unlisted file as it is."""
+    path = Path(path)
+    found = _find(path, root)
+    if found is None:
+        return open(path, "rb")  # noqa: SIM115 - the caller closes it
+    base, entry = found
+    if not entry.get("blocks"):
+        verify(path, base, what)
+        return open(path, "rb")  # noqa: SIM115
+    st = _stat_checked(path, base, entry, what)
+    return _PieceReader(path, base, entry, what, _key(path, st, entry))
+
+
 def verify_many(paths: Iterable[str | Path], root: str | Path | None = None, what: str = "file",
-                threads: int | None = None) -> None:
+                threads: int | None = None, lazy: bool = False) -> None:
     """`verify` each path, several at once: hashlib releases the GIL while it hashes, so a start that
     checks many files (a dataset's frame files) runs at the disk's speed on a multi-core node."""
     from concurrent.futures import ThreadPoolExecutor
@@ -168,10 +272,10 @@ def verify_many(paths: Iterable[str | Path], root: str | Path | None = None, wha
     threads = threads or min(8, os.cpu_count() or 1, max(len(paths), 1))
     if threads <= 1 or len(paths) <= 1:
         for p in paths:
-            verify(p, root, what)
+            verify(p, root, what, lazy)
         return
     with ThreadPoolExecutor(threads) as pool:
-        for _ in pool.map(lambda p: verify(p, root, what), paths):
+        for _ in pool.map(lambda p: verify(p, root, what, lazy), paths):
             pass
 
 
@@ -230,4 +334,5 @@ def forget() -> None:
     """Drop what this process has verified (tests that damage a file in place and read it again)."""
     with _lock:
         _verified.clear()
+        _pieces.clear()
         _manifests.clear()

@@ -62,3 +62,46 @@ def test_a_relative_root_records_its_files_once(tmp_path, monkeypatch):
     integrity.record(root, [root / "data" / "f.bin"])
     assert set(integrity.read_manifest(root)["files"]) == {"data/f.bin"}
     integrity.verify(root / "data" / "f.bin", root)
+
+
+def test_images_in_parquet_are_verified_a_piece_at_a_time(tmp_path):
+    """A start hashes only the pieces holding state and action; an episode's images are checked when
+    they are first read, and a changed byte among them is refused there, naming the file."""
+    import numpy as np
+
+    from harness.data.episode import Episode
+    from harness.data.lerobot_read import LeRobotDataset
+    from harness.data.lerobot_write import write_lerobot_v3
+
+    rng = np.random.default_rng(0)
+    eps = [Episode(f"t{i}", rng.normal(size=(40, 9)).astype(np.float32), rng.uniform(-1, 1, (40, 7)).astype(np.float32),
+                   {v: rng.integers(0, 256, (40, 64, 64, 3), dtype=np.uint8) for v in ("agentview", "wrist")})
+           for i in range(4)]
+    write_lerobot_v3(tmp_path / "ds", eps, fps=20, storage="image")
+    files = integrity.read_manifest(tmp_path / "ds")["files"]
+    (rel, entry), = [(k, e) for k, e in files.items() if k.startswith("data/")]
+    assert len(entry["blocks"]) == -(-entry["size"] // integrity.BLOCK)
+    integrity.forget()
+    before = integrity.hashed["bytes"]
+    ds = LeRobotDataset(tmp_path / "ds")
+    assert integrity.hashed["bytes"] - before < entry["size"] / 2  # not the images
+    np.testing.assert_array_equal(ds.frames(3, ds.resolve_camera("wrist")), eps[3].images["wrist"])
+
+    path = tmp_path / "ds" / rel
+    import pyarrow.parquet as pq
+
+    meta = pq.ParquetFile(path).metadata.row_group(2)  # episode 2's wrist images, past any piece with scalars
+    col = next(meta.column(i) for i in range(meta.num_columns) if "wrist" in meta.column(i).path_in_schema)
+    data = bytearray(path.read_bytes())
+    data[col.data_page_offset + col.total_compressed_size // 2] ^= 1
+    path.write_bytes(bytes(data))
+    integrity.forget()
+    ds = LeRobotDataset(tmp_path / "ds")  # the state and action pieces are whole
+    with pytest.raises(integrity.IntegrityError, match=r"dataset file '.*\.parquet' does not match the digest .*bytes "
+                                                       r"\d+\.\.\d+") as err:
+        for e in range(len(ds)):
+            for cam in ds.cameras.values():
+                ds.frames(e, cam)
+    assert "\n" not in str(err.value)
+    with pytest.raises(integrity.IntegrityError, match=r"does not match the digest"):
+        integrity.verify(path)  # and verified whole, it is refused too

@@ -6,7 +6,9 @@ Three figures, each measured on files this benchmark writes itself:
 - a LeRobot v3 dataset opened with its data files verified, against the same open with them
   already verified by this process (the reads alone): the share verification adds to a start;
 - every episode's frames decoded from its videos, against the hashing of those video files
-  (each is verified once, when first opened): the share verification adds to reading the data.
+  (each is verified once, when first opened): the share verification adds to reading the data;
+- the same episodes with their images inside the parquet, opened verified (only the pieces a start
+  reads: state and action) and already verified, beside what hashing those files whole would cost.
 Both shares are ratios of hashing to reading the same bytes, so they carry over to a dataset of
 any size; `at paper size` multiplies the throughput by the paper's datasets' step counts.
 """
@@ -47,6 +49,38 @@ def _best(fn, repeat: int = 3) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return min(times)
+
+
+def _image_in_parquet(root: Path, rng, episodes: int, frames: int, size: int) -> str:
+    """The same episodes with their frames as PNG inside the parquet (LeRobot's `image` features):
+    a start reads only the state/action columns, so only the pieces holding them are hashed."""
+    from harness.data.episode import Episode
+    from harness.data.lerobot_read import LeRobotDataset
+    from harness.data.lerobot_write import write_lerobot_v3
+
+    eps = (Episode(f"task {i % 4}", rng.normal(size=(frames, 9)).astype(np.float32),
+                   rng.uniform(-1, 1, (frames, 7)).astype(np.float32),
+                   {v: _frames(rng, frames, size) for v in ("agentview", "wrist")}) for i in range(episodes))
+    ds_root = root / "dataset-images"
+    write_lerobot_v3(ds_root, eps, fps=20, storage="image")
+    files = integrity.read_manifest(ds_root)["files"]
+    data = [ds_root / k for k in files if k.startswith("data/")]
+    data_bytes = sum(files[k]["size"] for k in files if k.startswith("data/"))
+
+    def open_cold():
+        integrity.forget()
+        before = integrity.hashed["bytes"]
+        LeRobotDataset(ds_root)
+        return integrity.hashed["bytes"] - before
+
+    read = open_cold()
+    cold = _best(open_cold)
+    warm = _best(lambda: LeRobotDataset(ds_root))
+    whole = _best(lambda: [integrity.file_digest(p) for p in data])
+    return (f"images in parquet ({episodes} episodes, {data_bytes / 1e6:.1f} MB of frame files with their PNGs): open "
+            f"{cold * 1e3:.1f} ms verified ({read / 1e6:.2f} MB hashed, the pieces holding state and action), "
+            f"{warm * 1e3:.1f} ms already verified: verification adds {100 * (cold - warm) / warm:.1f}% to the open; "
+            f"hashing the whole files at open would take {whole * 1e3:.1f} ms ({100 * whole / warm:.0f}% of it)")
 
 
 def integrity_costs(mb: int = 256, episodes: int = 40, frames: int = 120, size: int = 128,
@@ -114,6 +148,8 @@ def integrity_costs(mb: int = 256, episodes: int = 40, frames: int = 120, size: 
         lines.append(f"videos ({len(videos)} files, {video_bytes / 1e6:.1f} MB, {video_bytes / n_frames / len(cams):.0f} "
                      f"bytes per frame and view): decoding every frame {decode:.2f} s, hashing every file {hashing * 1e3:.1f} ms: "
                      f"verification adds {100 * hashing / decode:.2f}% to one pass over the data")
+
+        lines.append(_image_in_parquet(root, rng, episodes, frames, size))
 
         def repeat_verify():
             for _ in range(10_000):

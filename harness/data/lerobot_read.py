@@ -37,21 +37,25 @@ def _damaged(path, exc) -> ThawError:
                      "copy it again or regenerate it")
 
 
+def _read_parquet(path, read):
+    """`read(file)` on a parquet file opened verified (harness.integrity.open_verified: a file with piece
+    digests has only the pieces read checked, so the scalar columns of an image-in-parquet file cost
+    their own bytes, not the images'); a missing, truncated, foreign or changed file is one line naming it."""
+    with integrity.open_verified(path, what="dataset file") as f:
+        try:
+            return read(f)
+        except integrity.IntegrityError:
+            raise
+        except (OSError, pa.ArrowException) as exc:
+            raise _damaged(path, exc) from None
+
+
 def _table(path, columns=None) -> pa.Table:
-    """A parquet table; a missing, truncated, foreign or changed file is one line naming it."""
-    integrity.verify(path, what="dataset file")
-    try:
-        return pq.read_table(path, columns=columns)
-    except (OSError, pa.ArrowException) as exc:
-        raise _damaged(path, exc) from None
+    return _read_parquet(path, lambda f: pq.ParquetFile(f).read(columns=columns))
 
 
 def _schema(path) -> pa.Schema:
-    integrity.verify(path, what="dataset file")
-    try:
-        return pq.read_schema(path)
-    except (OSError, pa.ArrowException) as exc:
-        raise _damaged(path, exc) from None
+    return _read_parquet(path, lambda f: pq.ParquetFile(f).schema_arrow)
 
 
 @dataclass
@@ -227,7 +231,7 @@ class LeRobotDataset:
             for r in rows:
                 by_file.setdefault((r["data/chunk_index"], r["data/file_index"]), []).append(r)
             integrity.verify_many([self.root / self.info["data_path"].format(chunk_index=c, file_index=f)
-                                   for c, f in by_file], self.root, "dataset file")
+                                   for c, f in by_file], self.root, "dataset file", lazy=True)
             episodes = []
             for (chunk, file), file_rows in sorted(by_file.items()):
                 path = self.root / self.info["data_path"].format(chunk_index=chunk, file_index=file)
@@ -241,7 +245,8 @@ class LeRobotDataset:
             raise ThawError(f"dataset '{self.root}' ({self.version}) has no meta/episodes.jsonl")
         episodes = []
         listed = sorted(_jsonl(meta / "episodes.jsonl"), key=lambda r: r["episode_index"])
-        integrity.verify_many([self._v2_path("data_path", r["episode_index"]) for r in listed], self.root, "dataset file")
+        integrity.verify_many([self._v2_path("data_path", r["episode_index"]) for r in listed], self.root, "dataset file",
+                              lazy=True)
         for r in listed:
             path = self._v2_path("data_path", r["episode_index"])
             table = _table(path, columns=self._scalar_columns(_schema(path).names))
