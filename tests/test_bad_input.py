@@ -373,6 +373,14 @@ ROWS = [
     Row("trials-jsonl-trial-text", ["trials", "show", "--results", f"{T}/results"], r"trials\.jsonl:1: trial must be",
         _write("results/trials.jsonl", '{"policy": "p", "task": "lift", "platform": "franka", "trial": "x", '
                                        '"success": true, "note": ""}\n')),
+    Row("trials-jsonl-trial-negative", ["trials", "show", "--results", f"{T}/results"],
+        r"trials\.jsonl:1: trial must be a whole number >= 0, got -3",
+        _write("results/trials.jsonl", '{"policy": "p", "task": "lift", "platform": "franka", "trial": -3, '
+                                       '"success": true, "note": ""}\n')),
+    Row("teacher-init-over-a-teacher", ["teacher", "init", "fast-wam", f"{T}/tc"], r"--out '.*tc' already holds files",
+        _copy("tc")),
+    Row("teacher-train-over-a-teacher", ["teacher", "train", "--out", f"{T}/tc", "--dataset", D, "--steps", "1"],
+        r"--out '.*tc' already holds files", lambda d, w: (_copy("tc")(d, w), _copy("dataset")(d, w))),
     Row("curves-nan-line", ["curves", f"{T}/r", "--out", f"{T}/c"], r"metrics\.jsonl: step 1 has action_loss=nan",
         _write("r/metrics.jsonl", '{"step": 0, "action_loss": 1.0}\n{"step": 1, "action_loss": NaN}\n')),
     Row("curves-garbage-line", ["curves", f"{T}/r", "--out", f"{T}/c"], r"metrics\.jsonl: row 2 is not a metrics record",

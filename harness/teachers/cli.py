@@ -5,9 +5,23 @@ from __future__ import annotations
 from harness.cli.args import add_config_args, dataset_from_args, layer_arg, positive_float, positive_int
 
 
+def _refuse_existing(out: str) -> None:
+    """A teacher folder is written whole: one already holding files (another teacher, a policy) is never
+    written over, and refused before any training."""
+    from pathlib import Path
+
+    from harness.errors import ThawError
+
+    folder = Path(out).expanduser()
+    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+        raise ThawError(f"--out '{folder}' already holds {'files' if folder.is_dir() else 'a file'}; "
+                        "write the teacher to a new folder or delete that one first")
+
+
 def cmd_teacher_train(args) -> int:
     from harness.teachers.world_model import train_teacher
 
+    _refuse_existing(args.out)
     cfg, ds = dataset_from_args(args)
     model, wm, metrics = train_teacher(cfg, ds, args.out, kind=args.kind, horizon=args.horizon,
                                        action_steps=args.action_steps, latent_channels=args.latent_channels,
@@ -28,6 +42,7 @@ def cmd_teacher_train(args) -> int:
 def cmd_teacher_init(args) -> int:
     from harness.teachers.tiny import save_tiny_teacher
 
+    _refuse_existing(args.out)
     out = save_tiny_teacher(args.teacher, args.out, image_size=args.image_size, seed=args.seed)
     print(f"wrote a random-weight tiny {args.teacher} teacher to {out}")
     return 0
