@@ -158,6 +158,14 @@ def test_a_finished_cache_of_another_dataset_is_refused_and_leftovers_go(tmp_pat
     with pytest.raises(ThawError, match=r"already holds a finished cache built with dataset='a', this build has "
                                         r"dataset='b'"):
         build_cache(tmp_path / "c", wm_teacher, data, VIEWS, dataset="b", dataset_version="1", **kw)
+    import copy
+    import dataclasses
+
+    other = copy.copy(wm_teacher)
+    other.info = dataclasses.replace(wm_teacher.info, name="thaw-control")
+    # the teacher is named, not the code_version that differs with it and sorts first
+    with pytest.raises(ThawError, match=r"built with teacher='thaw-wm', this build has teacher='thaw-control'"):
+        build_cache(tmp_path / "c", other, data, VIEWS, dataset="a", dataset_version="1", **kw)
     assert build_cache(tmp_path / "c", wm_teacher, data, VIEWS, dataset="a", dataset_version="1", **kw) == built
     assert (built / "meta.json").read_bytes() == before
 

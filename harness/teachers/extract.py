@@ -90,7 +90,10 @@ def _same_finished(folder: Path, fp: dict) -> Path:
 
     have = json.loads(json.dumps(read_meta(folder).get("fingerprint", {})))
     want = json.loads(json.dumps(fp))
-    diff = next((k for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k)), None)
+    # the key a person recognises first (which dataset, teacher, layer), not the first in alphabetical order
+    first = ("dataset", "dataset_version", "teacher", "layer", "views", "teacher_dim", "dtype")
+    keys = [k for k in first if k in have or k in want] + sorted((set(have) | set(want)) - set(first))
+    diff = next((k for k in keys if have.get(k) != want.get(k)), None)
     if diff is not None:
         raise ThawError(f"'{folder}' already holds a finished cache built with {diff}={have.get(diff)!r}, this build "
                         f"has {diff}={want.get(diff)!r}; write it elsewhere or pass --force to replace it")
