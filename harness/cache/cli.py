@@ -17,9 +17,7 @@ def cmd_cache_build(args) -> int:
     import torch
 
     from harness.teachers.extract import build_cache, dataset_identity, parse_shard, with_clips
-    from harness.teachers.registry import load_teacher
-
-    from harness.teachers.registry import check_layer
+    from harness.teachers.registry import check_layer, load_teacher
 
     shard = parse_shard(args.shard)
     # the layer against the teacher's depth first (its config only): a layer it does not have is refused
