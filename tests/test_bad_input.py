@@ -117,6 +117,23 @@ def _nan_head_weight(data: bytes) -> bytes:
     return save(state)
 
 
+def _drop_a_head_tensor(data: bytes) -> bytes:
+    from safetensors.torch import load, save
+
+    state = load(data)
+    del state[next(k for k in sorted(state) if k.startswith("head."))]
+    return save(state)
+
+
+def _misshape_a_head_tensor(data: bytes) -> bytes:
+    from safetensors.torch import load, save
+
+    state = load(data)
+    key = next(k for k in sorted(state) if k.startswith("head.") and state[k].ndim == 2)
+    state[key] = state[key][:, :-1].contiguous()
+    return save(state)
+
+
 def _nan_stats(data: bytes) -> bytes:
     import json
 
@@ -263,6 +280,11 @@ ROWS = [
         _damage("policy", "normalization.json", "garbage")),
     Row("policy-weights-nan", EVAL, r"model\.safetensors': tensor 'head\..*' holds 1 non-finite",
         _rewritten("policy", "model.safetensors", _nan_head_weight)),
+    # a writer's whole file (digest recorded) that still does not fit the model: one line naming the tensor
+    Row("policy-weights-tensor-missing", EVAL, r"model\.safetensors.*head\.", _rewritten("policy", "model.safetensors",
+                                                                                     _drop_a_head_tensor)),
+    Row("policy-weights-tensor-misshaped", EVAL, r"model\.safetensors.*head\.", _rewritten("policy", "model.safetensors",
+                                                                                       _misshape_a_head_tensor)),
     Row("policy-normalization-nan", EVAL, r"normalization\.json': action\.stats\.mean\[0\] is nan",
         _rewritten("policy", "normalization.json", _nan_stats)),
     Row("export-onto-itself", ["export", P, P], r"export would overwrite its source", _copy("policy")),

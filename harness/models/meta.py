@@ -54,7 +54,9 @@ def assign_saved(module: nn.Module, path: str | Path, what: str = "weights") -> 
     every key of its state dict, no other). Tied parameters stay one object; a tie saved under
     one of its names only is filled for the others."""
     expected = module.state_dict(keep_vars=True)
-    return assign_state(module, read_safetensors_as(path, {k: v.dtype for k, v in expected.items()}, what), what)
+    # a mismatch names the file as well as the tensor
+    return assign_state(module, read_safetensors_as(path, {k: v.dtype for k, v in expected.items()}, what),
+                        f"{what} '{path}'")
 
 
 def assign_state(module: nn.Module, state: dict, what: str = "weights") -> nn.Module:
