@@ -51,6 +51,11 @@ def world(tmp_path_factory):
     assert main(["train", "--preset", "tiny", "--run-dir", str(root / "run"), f"data.dataset={root / 'dataset'}",
                  "train.steps=2", "train.checkpoint_every=1", "train.per_device_batch=2", "train.batch_size=2",
                  "track.wandb=disabled", "align.weight=0"]) == 0
+    # teacher folders as `thaw teacher train` and `thaw teacher init` write them (with their digests)
+    assert main(["teacher", "train", "--out", str(root / "wm"), "--dataset", str(root / "dataset"), "--steps", "1",
+                 "--horizon", "2", "--batch-size", "4", "model.image_size=16"]) == 0
+    for name, folder in (("cosmos3-nano", "tc"), ("vjepa2-ac", "tv"), ("fast-wam", "tf")):
+        assert main(["teacher", "init", name, str(root / folder), "--image-size", "32"]) == 0
     return root
 
 
@@ -112,6 +117,23 @@ def _nan_head_weight(data: bytes) -> bytes:
     return save(state)
 
 
+def _drop_a_head_tensor(data: bytes) -> bytes:
+    from safetensors.torch import load, save
+
+    state = load(data)
+    del state[next(k for k in sorted(state) if k.startswith("head."))]
+    return save(state)
+
+
+def _misshape_a_head_tensor(data: bytes) -> bytes:
+    from safetensors.torch import load, save
+
+    state = load(data)
+    key = next(k for k in sorted(state) if k.startswith("head.") and state[k].ndim == 2)
+    state[key] = state[key][:, :-1].contiguous()
+    return save(state)
+
+
 def _nan_stats(data: bytes) -> bytes:
     import json
 
@@ -135,6 +157,27 @@ def _eval_missing_lines(d, world):
     results.write_eval(d / "results", results.EvalRecord("eval-x", "ckpt-x", "tabletop-mini", 0, "local-a"), rows)
     path = d / "results" / "eval-x" / "episodes.jsonl"
     path.write_text("".join(path.read_text().splitlines(keepends=True)[:4]))
+
+
+def _eval_spec_broken(complete: bool):
+    """The folder `thaw eval {policy} --out {dir}/out` resumes (or finds finished), its eval_spec.json cut
+    mid-way: the record is refused in one line, never resumed or reported against a guessed spec."""
+    def prepare(d, world):
+        from harness import results
+        from harness.config import load_config
+        from harness.eval.runner import evaluation_base_id
+
+        shutil.copytree(world / "policy", d / "policy")
+        cfg = load_config("tiny")
+        run_id = evaluation_base_id(cfg, str(d / "policy"), cfg.eval.seeds[0], cfg.eval.device_slots[0])
+        out = d / "out"
+        rows = [{"task": "lift", "suite": "tabletop-mini", "episode": 0, "seed": 0, "success": True, "steps": 3,
+                 "return": None, "wall_s": 0.1}]
+        results.write_run(out, results.RunRecord(run_id, "eval", config={}, tags={}))
+        results.write_eval(out, results.EvalRecord(run_id, "ckpt-x", "tabletop-mini", 0, "local-a",
+                                                   complete=complete), rows)
+        (out / run_id / "eval_spec.json").write_text('{"tasks": ["lift", ')
+    return prepare
 
 
 def _write(rel, content: bytes | str, then=None):
@@ -237,11 +280,18 @@ ROWS = [
         _damage("policy", "normalization.json", "garbage")),
     Row("policy-weights-nan", EVAL, r"model\.safetensors': tensor 'head\..*' holds 1 non-finite",
         _rewritten("policy", "model.safetensors", _nan_head_weight)),
+    # a writer's whole file (digest recorded) that still does not fit the model: one line naming the tensor
+    Row("policy-weights-tensor-missing", EVAL, r"model\.safetensors.*head\.", _rewritten("policy", "model.safetensors",
+                                                                                     _drop_a_head_tensor)),
+    Row("policy-weights-tensor-misshaped", EVAL, r"model\.safetensors.*head\.", _rewritten("policy", "model.safetensors",
+                                                                                       _misshape_a_head_tensor)),
     Row("policy-normalization-nan", EVAL, r"normalization\.json': action\.stats\.mean\[0\] is nan",
         _rewritten("policy", "normalization.json", _nan_stats)),
     Row("export-onto-itself", ["export", P, P], r"export would overwrite its source", _copy("policy")),
     Row("export-onto-another-artefact", ["export", P, f"{T}/run"], r"export target .*run' already holds other files",
         lambda d, w: (_copy("policy")(d, w), _copy("run")(d, w))),
+    Row("eval-spec-broken-finished", EVAL, r"eval_spec\.json' is not valid JSON", _eval_spec_broken(True)),
+    Row("eval-spec-broken-resumed", EVAL, r"eval_spec\.json' is not valid JSON", _eval_spec_broken(False)),
     Row("policy-json-corrupt", EVAL, r"policy\.json' is not valid JSON", _damage("policy", "policy.json", "truncate")),
     Row("resume-optimizer-garbage", RESUME, r"optimizer state .*optimizer\.pt",
         _damage("run", "checkpoints/*/optimizer.pt", "garbage")),
@@ -259,6 +309,20 @@ ROWS = [
         _rewritten("run", "checkpoints/step_00000002/trainer.json", _forged_step)),
     Row("resume-done-json-broken", RESUME, r"done\.json' is not valid JSON", _write("run/done.json", "{\"steps\": 2", _copy("run"))),
     Row("resume-config-yaml-not-utf8", RESUME, r"config\.yaml' is not UTF-8", _damage("run", "config.yaml", "not-utf8")),
+    # --- damaged teachers: every reader of a teacher folder checks it first ---
+    *[Row(f"cache-teacher-{name}-{how}", ["cache", "build", f"{T}/c", "--teacher", name, "--weights", f"{T}/{folder}",
+                                          "--dataset", D, *extra], rf"teacher file .*{re.escape(rel)}' " + CHANGED,
+          lambda d, w, folder=folder, rel=rel, how=how: (_copy("dataset")(d, w), _damage(folder, rel, how)(d, w)))
+      for name, folder, rel, how, extra in (
+          ("thaw-wm", "wm", "model.safetensors", "flip", ["model.image_size=16"]),
+          ("thaw-wm", "wm", "teacher.json", "truncate", ["model.image_size=16"]),
+          ("cosmos3-nano", "tc", "model.safetensors", "flip", ["--layer", "2"]),
+          ("cosmos3-nano", "tc", "config.json", "garbage", ["--layer", "2"]),
+          ("vjepa2-ac", "tv", "vjepa2-ac.pt", "flip", []),
+          ("fast-wam", "tf", "transformer/diffusion_pytorch_model.safetensors", "flip", ["--layer", "2"]),
+          ("fast-wam", "tf", "vae/diffusion_pytorch_model.safetensors", "delete", ["--layer", "2"]))],
+    Row("teacher-bench-weights-flipped", ["teacher", "bench", "cosmos3-nano", f"{T}/tc", "--image-size", "32", "--layer", "2"],
+        r"teacher file .*tc/model\.safetensors' does not match the digest", _damage("tc", "model.safetensors", "flip")),
     # --- damaged datasets ---
     Row("dataset-parquet-missing", ["data", "info", D], r"dataset file .*\.parquet",
         _damage("dataset", "data/*/*.parquet", "delete")),
@@ -293,6 +357,25 @@ ROWS = [
     Row("cache-layer-not-the-teachers", ["cache", "build", f"{T}/c", "--teacher", "thaw-wm", "--weights", f"{T}/wm",
                                          "--layer", "999", "--dataset", D], r"one readable layer, 'latent'; --layer 999",
         lambda d, w: (_copy("dataset")(d, w), (d / "wm").mkdir())),
+    # a layer outside the teacher folder's depth: refused from its config, before the dataset or a cache is touched
+    *[Row(f"cache-layer-{name}-{layer}", ["cache", "build", f"{T}/c", "--teacher", name, "--weights", f"{T}/{folder}",
+                                          f"--layer={layer}", "--dataset", D, "--force"], expect,
+          lambda d, w, folder=folder: (_copy("dataset")(d, w), _copy(folder)(d, w),
+                                       (d / "dataset" / "digests.json").unlink(),  # a foreign dataset: no digests yet
+                                       _write("c/features.f16", "a finished cache --force would replace")(d, w)))
+      for name, folder, layer, expect in (
+          ("cosmos3-nano", "tc", "999", r"teacher cosmos3-nano in .*tc': --layer=999 is out of range: this backbone "
+                                        r"has 4 layers \(use 0\.\.4.*the paper's teacher has 36 LM layers"),
+          ("cosmos3-nano", "tc", "-999", r"--layer=-999 is out of range: this backbone has 4 layers"),
+          ("cosmos3-nano", "tc", "latent", r"--layer must be an integer or one of .*got 'latent'"),
+          ("fast-wam", "tf", "999", r"has 4 DiT blocks: --layer 999 is none of them \(use a block 1\.\.4\); "
+                                    r"the paper's teacher has 30 DiT blocks"),
+          ("fast-wam", "tf", "0", r"--layer 0 is none of them \(use a block 1\.\.4\)"),
+          ("fast-wam", "tf", "final", r"--layer 'final' is none of them"),
+          ("vjepa2-ac", "tv", "999", r"tv' has 2 predictor blocks: --layer 999 is none of them \(use predictor_norm "
+                                     r"or a block 1\.\.2\); the paper's teacher has 24 predictor blocks"),
+          ("vjepa2-ac", "tv", "0", r"--layer 0 is none of them \(use predictor_norm or a block 1\.\.2\)"),
+      )],
     Row("teacher-horizon-zero", ["teacher", "train", "--out", f"{T}/t", "--horizon", "0"], r"--horizon: must be >= 1"),
     Row("search-timeout-negative", ["search", "x", "--timeout", "-5"], r"--timeout: must be a finite number > 0"),
     Row("variance-gain-negative", ["variance", "--gain", "-5"], r"--gain: must be a finite number > 0"),
@@ -312,6 +395,14 @@ ROWS = [
     Row("trials-jsonl-trial-text", ["trials", "show", "--results", f"{T}/results"], r"trials\.jsonl:1: trial must be",
         _write("results/trials.jsonl", '{"policy": "p", "task": "lift", "platform": "franka", "trial": "x", '
                                        '"success": true, "note": ""}\n')),
+    Row("trials-jsonl-trial-negative", ["trials", "show", "--results", f"{T}/results"],
+        r"trials\.jsonl:1: trial must be a whole number >= 0, got -3",
+        _write("results/trials.jsonl", '{"policy": "p", "task": "lift", "platform": "franka", "trial": -3, '
+                                       '"success": true, "note": ""}\n')),
+    Row("teacher-init-over-a-teacher", ["teacher", "init", "fast-wam", f"{T}/tc"], r"--out '.*tc' already holds files",
+        _copy("tc")),
+    Row("teacher-train-over-a-teacher", ["teacher", "train", "--out", f"{T}/tc", "--dataset", D, "--steps", "1"],
+        r"--out '.*tc' already holds files", lambda d, w: (_copy("tc")(d, w), _copy("dataset")(d, w))),
     Row("curves-nan-line", ["curves", f"{T}/r", "--out", f"{T}/c"], r"metrics\.jsonl: step 1 has action_loss=nan",
         _write("r/metrics.jsonl", '{"step": 0, "action_loss": 1.0}\n{"step": 1, "action_loss": NaN}\n')),
     Row("curves-garbage-line", ["curves", f"{T}/r", "--out", f"{T}/c"], r"metrics\.jsonl: row 2 is not a metrics record",

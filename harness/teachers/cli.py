@@ -10,10 +10,24 @@ from harness.cli.args import add_config_args, layer_arg, positive_float, positiv
 from harness.errors import ThawError
 
 
+def _refuse_existing(out: str) -> None:
+    """A teacher folder is written whole: one already holding files (another teacher, a policy) is never
+    written over, and refused before any training."""
+    from pathlib import Path
+
+    from harness.errors import ThawError
+
+    folder = Path(out).expanduser()
+    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+        raise ThawError(f"--out '{folder}' already holds {'files' if folder.is_dir() else 'a file'}; "
+                        "write the teacher to a new folder or delete that one first")
+
+
 def cmd_teacher_train(args) -> int:
     from harness.data.dataset import dataset_from_args
     from harness.teachers.world_model import train_teacher
 
+    _refuse_existing(args.out)
     cfg, ds = dataset_from_args(args)
     model, wm, metrics = train_teacher(cfg, ds, args.out, kind=args.kind, horizon=args.horizon,
                                        action_steps=args.action_steps, latent_channels=args.latent_channels,
@@ -34,6 +48,7 @@ def cmd_teacher_train(args) -> int:
 def cmd_teacher_init(args) -> int:
     from harness.teachers.tiny import save_tiny_teacher
 
+    _refuse_existing(args.out)
     out = save_tiny_teacher(args.teacher, args.out, image_size=args.image_size, seed=args.seed)
     print(f"wrote a random-weight tiny {args.teacher} teacher to {out}")
     return 0
@@ -53,21 +68,24 @@ def cmd_cache_build(args) -> int:
 
     from harness.data.dataset import dataset_from_args, dataset_identity
     from harness.teachers.extract import build_cache, parse_shard, with_clips
-    from harness.teachers.registry import load_teacher
+    from harness.teachers.registry import check_layer, load_teacher
 
     shard = parse_shard(args.shard)
+    # the layer against the teacher's depth first (its config only): a layer it does not have is refused
+    # before the dataset is opened (which may record a foreign dataset's digests) or anything is built
+    check_layer(args.teacher, args.weights, layer_arg(args.layer))
+    if args.device != "cpu" and not torch.cuda.is_available():
+        raise ThawError(f"--device {args.device} requested but torch sees no CUDA device")
     cfg, ds = dataset_from_args(args)
     out = Path(args.out)
-    if args.force:
+    teacher = load_teacher(args.teacher, args.weights, cfg.model.views, layer=layer_arg(args.layer),
+                           clip_frames=args.clip_frames)
+    if args.force:  # only once the teacher is known to load: a refused build keeps the old cache
         import shutil
 
         from harness.teachers.extract import shard_folder
 
         shutil.rmtree(shard_folder(out, shard), ignore_errors=True)
-    teacher = load_teacher(args.teacher, args.weights, cfg.model.views, layer=layer_arg(args.layer),
-                           clip_frames=args.clip_frames)
-    if args.device != "cpu" and not torch.cuda.is_available():
-        raise ThawError(f"--device {args.device} requested but torch sees no CUDA device")
     teacher.to(args.device)
     name, version = dataset_identity(cfg.data.dataset)
     folder = build_cache(out, teacher, with_clips(ds, teacher.info.clip_frames), cfg.model.views, dataset=name,
