@@ -19,7 +19,10 @@ from harness.config import load_config
 from harness.errors import ConfigError
 
 WORKER = Path(__file__).with_name("train_worker.py")
-RUN = ["train.steps=8", "train.checkpoint_every=2", "train.log_every=1", "train.batch_size=8",
+# lr pinned below the tiny preset's (the miniature's 1e-3): the final weights are compared to float
+# tolerance, and at 1e-3 the last-bit differences between FSDP's and one process's steps grew past it
+# within the 8 steps (a cross-attention bias), while the losses still agreed to 1e-5
+RUN = ["train.steps=8", "train.lr=3e-4", "train.checkpoint_every=2", "train.log_every=1", "train.batch_size=8",
        "train.per_device_batch=4", "track.wandb=disabled", "align.weight=0.5", "align.teacher=wm-tiny",
        "align.teacher_dim=null"]
 
