@@ -113,15 +113,6 @@ def test_tables_and_variance_cli_say_how_many_errors(tmp_path, capsys):
     assert "count as failures" in capsys.readouterr().out
 
 
-@pytest.fixture(scope="module")
-def policy_dir(tmp_path_factory):
-    from eval_fixtures import save_tiny_policy
-
-    folder = tmp_path_factory.mktemp("policy")
-    save_tiny_policy(folder)
-    return str(folder)
-
-
 def _failing_on(calls_to_fail, monkeypatch):
     """PolicyRunner.infer raising on the given call numbers (1-based): a policy failing mid-run."""
     from harness.eval.policies import PolicyRunner

@@ -28,13 +28,6 @@ from harness.sim import cpu_share
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def policy_dir(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("policy")
-    save_tiny_policy(folder)
-    return str(folder)
-
-
 def _episodes(out, run_id):
     return results.read_episodes(Path(out) / run_id)
 

@@ -76,6 +76,8 @@ def test_eval_plan_prints_shards_batch_and_wall_time_for_both_paper_protocols(ca
     (["--gpu-obs-per-s", "0:10"], "batches >= 1"),
     (["--gpu-obs-per-s", "1:10", "--env-rates", "physics=1"], "--env-rates 'physics=1'"),
     ([], "give a checkpoint to measure"),
+    (["--gpu-obs-per-s", "1:10", "--startup-s", "-5"], "--startup-s -5.0"),
+    (["--gpu-obs-per-s", "1:10", "--env-rates", "physics=nan,render=60,reset=1"], "each > 0"),
 ])
 def test_eval_plan_refuses_bad_figures_in_one_line(argv, message, capsys):
     assert main(["bench", "eval-plan", "--protocol", "libero", "--env-rates", "physics=300,render=60,reset=1.5", *argv]

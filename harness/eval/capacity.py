@@ -209,6 +209,20 @@ def parse_supply(text: str) -> dict[int, float]:
     return out
 
 
+def parse_rates(text: str) -> dict:
+    """'physics=400,render=150,reset=0.2' (one core: steps/s, renders/s per view, seconds) -> the rates
+    predict() takes."""
+    try:
+        given = {k: float(v) for k, v in (item.split("=", 1) for item in text.split(","))}
+    except ValueError:
+        given = {}
+    if set(given) != {"physics", "render", "reset"} or not all(math.isfinite(v) and v > 0 for v in given.values()):
+        raise ValueError(f"--env-rates {text!r}: give physics=STEPS_PER_S,render=RENDERS_PER_S,reset=SECONDS "
+                         "(one core, each > 0), e.g. physics=400,render=150,reset=0.2")
+    return {"physics_steps_per_s": given["physics"], "renders_per_s": {"view": given["render"]},
+            "reset_s": given["reset"]}
+
+
 def format_prediction(p: Prediction, rates: dict, rates_from: str, supply_from: str) -> str:
     node = p.node
     device = "a GPU" if node.accelerator else "these CPU cores"

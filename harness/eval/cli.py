@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from harness.cli.args import CountsThenOverrides, add_config_args, bench_verbs, load_from_args, positive_int
@@ -167,19 +168,6 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _given_rates(text: str) -> dict:
-    """'physics=400,render=150,reset=0.2' (one core: steps/s, renders/s per view, seconds) -> rates."""
-    try:
-        given = {k: float(v) for k, v in (item.split("=", 1) for item in text.split(","))}
-    except ValueError:
-        given = {}
-    if set(given) != {"physics", "render", "reset"} or not all(v > 0 for v in given.values()):
-        raise ThawError(f"--env-rates {text!r}: give physics=STEPS_PER_S,render=RENDERS_PER_S,reset=SECONDS "
-                        "(one core, each > 0), e.g. physics=400,render=150,reset=0.2")
-    return {"physics_steps_per_s": given["physics"], "renders_per_s": {"view": given["render"]},
-            "reset_s": given["reset"]}
-
-
 def cmd_bench_eval_plan(args: argparse.Namespace) -> int:
     from harness.eval import capacity, timing
     from harness.eval.protocol import protocol_runs
@@ -195,8 +183,13 @@ def cmd_bench_eval_plan(args: argparse.Namespace) -> int:
                                             len(protocol_runs(cfg)), f"{cfg.data.benchmark} (this config)")
     else:
         protocol = capacity.paper_protocol(args.protocol)
+    if not (math.isfinite(args.startup_s) and args.startup_s >= 0):
+        raise ThawError(f"--startup-s {args.startup_s}: give the seconds a run spends before its first episode (>= 0)")
     if args.env_rates:
-        rates, rates_from = _given_rates(args.env_rates), "given"
+        try:
+            rates, rates_from = capacity.parse_rates(args.env_rates), "given"
+        except ValueError as exc:
+            raise ThawError(str(exc)) from None
     else:
         tasks = [t.name for t in get_benchmark(cfg.data.benchmark).resolve_tasks(cfg.eval.tasks or cfg.data.tasks)]
         rates = timing.scene_rates(cfg.data.benchmark, tasks, cfg.data.camera_size, cfg.model.views)
