@@ -124,6 +124,39 @@ def record(root: str | Path, paths: Iterable[str | Path], source: str = "thaw", 
     return atomic_write_json(manifest_path(root), data)
 
 
+def write_recorded(root: str | Path, path: str | Path, text: str) -> Path:
+    """Write `text` to `path` (a file under `root`) atomically, with its digest in root's manifest.
+
+    For a file rewritten in place (a run's record, marked complete at the end): the manifest first
+    lists the new digest with the old one as `previous`, then the file is replaced, then `previous`
+    is dropped; a kill at any point leaves the file matching a digest the manifest lists."""
+    from harness.io import atomic_write_json, atomic_write_text
+
+    root, path = Path(root), Path(path)
+    rel = path.absolute().relative_to(root.absolute()).as_posix()
+    data = text.encode("utf-8")
+    new = {ALGORITHM: hashlib.new(ALGORITHM, data).hexdigest(), "size": len(data)}
+    old = read_manifest(root) or {}
+    files = dict(old.get("files", {}))
+    current = files.get(rel)
+    head = {**{k: v for k, v in old.items() if k != "files"}, "format": FORMAT, "algorithm": ALGORITHM,
+            "source": old.get("source", "thaw")}
+    if current is not None and current.get(ALGORITHM) != new[ALGORITHM] and path.is_file():
+        previous = {k: current[k] for k in (ALGORITHM, "size") if k in current}
+        atomic_write_json(manifest_path(root), {**head, "files": {**files, rel: {**new, "previous": previous}}})
+    atomic_write_text(path, text)
+    if files.get(rel) != new:
+        atomic_write_json(manifest_path(root), {**head, "files": {**files, rel: new}})
+    return path
+
+
+def write_json_recorded(root: str | Path, path: str | Path, data: Any) -> Path:
+    """`write_recorded` of JSON as harness.io.atomic_write_json formats it."""
+    from harness.io import json_text
+
+    return write_recorded(root, path, json_text(data))
+
+
 def record_tree(root: str | Path, source: str = "thaw", skip: Iterable[str] = (), **fields: Any) -> Path:
     """Record every file under `root` (hidden files, lock files and `skip` prefixes excluded)."""
     root = Path(root)
@@ -169,6 +202,15 @@ def verify(path: str | Path, root: str | Path | None = None, what: str = "file",
     if found is None:
         return path
     base, entry = found
+    if "previous" not in entry:
+        return _verify_entry(path, base, entry, what, lazy)
+    try:  # a rewrite was under way (write_recorded): either the old content or the new is what was written
+        return _verify_entry(path, base, {k: v for k, v in entry.items() if k != "previous"}, what, lazy)
+    except IntegrityError:
+        return _verify_entry(path, base, entry["previous"], what, lazy)
+
+
+def _verify_entry(path: Path, base: Path, entry: dict, what: str, lazy: bool) -> Path:
     st = _stat_checked(path, base, entry, what)
     want = entry.get(ALGORITHM)
     key = _key(path, st, entry)
@@ -306,7 +348,7 @@ def check_present(root: str | Path, prefix: str = "", what: str = "file") -> int
         except FileNotFoundError:
             raise IntegrityError(f"{what} '{path}' is missing, though {manifest_path(root)} lists it: the folder "
                                  "is incomplete; restore or regenerate it") from None
-        if size != entry.get("size"):
+        if size not in (entry.get("size"), entry.get("previous", {}).get("size")):
             raise IntegrityError(f"{what} '{path}' is {size} bytes, but {entry.get('size')} were written "
                                  f"({manifest_path(root)}): it is truncated or was changed; restore or regenerate it")
     return len(listed)

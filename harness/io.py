@@ -204,12 +204,16 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"), len(text.encode()))
 
 
-def atomic_write_json(path: str | Path, data: Any, indent: int | None = 2) -> Path:
+def json_text(data: Any, indent: int | None = 2) -> str:
     """JSON with sorted keys; NaN/inf are refused (they are not JSON). indent=None: compact (no spaces),
     for large files read by programs."""
     separators = (",", ":") if indent is None else None
-    return atomic_write_text(path, json.dumps(data, indent=indent, sort_keys=True, allow_nan=False,
-                                              separators=separators) + "\n")
+    return json.dumps(data, indent=indent, sort_keys=True, allow_nan=False, separators=separators) + "\n"
+
+
+def atomic_write_json(path: str | Path, data: Any, indent: int | None = 2) -> Path:
+    """`json_text` of `data`, written atomically."""
+    return atomic_write_text(path, json_text(data, indent))
 
 
 @contextmanager

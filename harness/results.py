@@ -9,6 +9,9 @@ Layout (schema version 1)::
         episodes.jsonl    eval runs only: one JSON object per line, one line per episode
         memberships/      eval runs shared by several sweeps: one JSON object of tags per sweep cell
                           that counts the run besides the one that wrote it (add_membership)
+        digests.json      the digest of every file above as it was written (harness.integrity):
+                          a record edited afterwards (a seed, a config key, a spec's episode count)
+                          is refused in one line when it is read
       trials.jsonl        real-robot trials (Table III), one JSON object per line
 
 run.json::
@@ -65,7 +68,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import ThawError
-from harness.io import atomic_write_json, atomic_write_text, read_json_file, read_text
+from harness.io import atomic_write_text, read_json_file, read_text
 
 SCHEMA = 1
 RUN_FILE, EVAL_FILE, EPISODES_FILE, TRIALS_FILE = "run.json", "eval.json", "episodes.jsonl", "trials.jsonl"
@@ -257,9 +260,43 @@ def run_dir(root: str | Path, run_id: str) -> Path:
     return Path(root) / run_id
 
 
+def _write_record(folder: Path, name: str, data: dict[str, Any]) -> Path:
+    """A run's record file, written atomically with its digest in the folder's manifest: an edit made
+    after it was written (a config key, a seed, a spec's episode count) is refused when it is read."""
+    from harness import integrity
+
+    return integrity.write_json_recorded(folder, folder / name, data)
+
+
+def _read_record(path: Path, what: str) -> dict[str, Any]:
+    return _read_record_in(path.parent, path, what)
+
+
+def _read_record_in(folder: Path, path: Path, what: str) -> dict[str, Any]:
+    """A record file of `folder`, checked against the digest written with it (unlisted: as it is)."""
+    from harness import integrity
+
+    if path.is_file():
+        try:
+            integrity.verify(path, folder, what)
+        except ThawError as exc:
+            raise ResultsError(str(exc)) from None
+    return read_json(path)
+
+
 def write_run(root: str | Path, record: RunRecord) -> Path:
     record.validate()
-    return atomic_write_json(run_dir(root, record.run_id) / RUN_FILE, asdict(record))
+    folder = run_dir(root, record.run_id)
+    return _write_record(folder, RUN_FILE, asdict(record))
+
+
+def write_spec(root: str | Path, run_id: str, spec: dict[str, Any]) -> Path:
+    """An evaluation's spec (SPEC_FILE): what fixes its outcomes, and so how many episodes it holds."""
+    return _write_record(run_dir(root, run_id), SPEC_FILE, spec)
+
+
+def read_spec(folder: str | Path) -> dict[str, Any]:
+    return _read_record(Path(folder) / SPEC_FILE, "evaluation spec")
 
 
 def write_eval(root: str | Path, record: EvalRecord, episodes: Iterable[dict[str, Any]] | None = None) -> Path:
@@ -276,7 +313,7 @@ def write_eval(root: str | Path, record: EvalRecord, episodes: Iterable[dict[str
         write_jsonl_atomic(folder / EPISODES_FILE, rows)
         # the finished episode file and how many episodes it holds: a line lost later is refused
         integrity.record(folder, [folder / EPISODES_FILE], episodes=len(rows))
-    return atomic_write_json(folder / EVAL_FILE, asdict(record))
+    return _write_record(folder, EVAL_FILE, asdict(record))
 
 
 def append_episodes(root: str | Path, run_id: str, episodes: Iterable[dict[str, Any]]) -> None:
@@ -286,7 +323,7 @@ def append_episodes(root: str | Path, run_id: str, episodes: Iterable[dict[str, 
 
 def read_run(folder: str | Path) -> RunRecord:
     path = Path(folder) / RUN_FILE
-    return _from_dict(RunRecord, read_json(path), str(path))
+    return _from_dict(RunRecord, _read_record(path, "run record"), str(path))
 
 
 def read_eval(folder: str | Path) -> EvalRecord:
@@ -294,7 +331,7 @@ def read_eval(folder: str | Path) -> EvalRecord:
     completed (the episode file's digest) and against its spec (eval_spec.json: tasks x episodes,
     its slice of them): a record whose episode file holds another count is read as incomplete."""
     path = Path(folder) / EVAL_FILE
-    record = _from_dict(EvalRecord, read_json(path), str(path))
+    record = _from_dict(EvalRecord, _read_record(path, "evaluation record"), str(path))
     if not record.complete:
         return record
     from dataclasses import replace
@@ -318,7 +355,7 @@ def expected_episodes(folder: str | Path) -> int | None:
     path = Path(folder) / SPEC_FILE
     if not path.is_file():
         return None
-    spec = read_json(path)
+    spec = read_spec(folder)
     tasks, per_task = spec.get("tasks"), spec.get("episodes_per_task")
     shard, shards = spec.get("shard", 0) or 0, spec.get("shards", 1) or 1
     if not isinstance(tasks, list) or not all(isinstance(v, int) and not isinstance(v, bool)
@@ -352,7 +389,7 @@ def add_membership(folder: str | Path, tags: dict[str, Any]) -> None:
     body = json.dumps(tags, sort_keys=True)
     path = Path(folder) / MEMBERSHIPS_DIR / f"{hashlib.sha256(body.encode()).hexdigest()[:12]}.json"
     if not path.is_file():
-        atomic_write_json(path, tags)
+        _write_record(Path(folder), f"{MEMBERSHIPS_DIR}/{path.name}", tags)
 
 
 def memberships(folder: str | Path) -> list[dict[str, Any]]:
@@ -362,7 +399,7 @@ def memberships(folder: str | Path) -> list[dict[str, Any]]:
         return []
     out = []
     for p in sorted(d.glob("*.json")):
-        data = read_json(p)
+        data = _read_record_in(Path(folder), p, "run membership")
         if not isinstance(data, dict):
             raise ResultsError(f"{p}: a membership must be a JSON object of tags")
         out.append(data)

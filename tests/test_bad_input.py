@@ -7,6 +7,7 @@ tree (names, sizes, modification times) must be the same after the command as be
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import socket
@@ -157,6 +158,26 @@ def _eval_missing_lines(d, world):
     results.write_eval(d / "results", results.EvalRecord("eval-x", "ckpt-x", "tabletop-mini", 0, "local-a"), rows)
     path = d / "results" / "eval-x" / "episodes.jsonl"
     path.write_text("".join(path.read_text().splitlines(keepends=True)[:4]))
+
+
+def _eval_record_edited(name: str, edit):
+    """A finished evaluation in {dir}/results whose record file `name` was edited after it was written
+    (a seed, a config key, the spec's episode count, a tag set): refused at the file, never tabulated."""
+    def prepare(d, world):
+        from harness import results
+
+        rows = [{"task": "lift", "suite": "tabletop-mini", "episode": i, "seed": i, "success": True, "steps": 3,
+                 "return": None, "wall_s": 0.1} for i in range(2)]
+        results.write_run(d / "results", results.RunRecord("eval-x", "eval", config={"align": {"weight": 0.0}},
+                                                            tags={"study": "main"}))
+        results.write_spec(d / "results", "eval-x", {"tasks": ["lift"], "episodes_per_task": 2})
+        results.write_eval(d / "results", results.EvalRecord("eval-x", "ckpt-x", "tabletop-mini", 0, "local-a"), rows)
+        results.add_membership(d / "results" / "eval-x", {"study": "students"})
+        [path] = (d / "results" / "eval-x").glob(name)
+        data = json.loads(path.read_text())
+        edit(data)
+        path.write_text(json.dumps(data))
+    return prepare
 
 
 def _eval_spec_broken(complete: bool):
@@ -343,6 +364,16 @@ ROWS = [
         r"episodes\.jsonl' is \d+ bytes, but \d+ were written", _eval_missing_lines),
     Row("variance-episodes-missing-lines", ["variance", "--results", f"{T}/results"],
         r"episodes\.jsonl' is \d+ bytes, but \d+ were written", _eval_missing_lines),
+    Row("tables-eval-seed-edited", ["tables", "--results", f"{T}/results", "--out", f"{T}/tables"],
+        r"evaluation record '.*eval\.json' " + CHANGED, _eval_record_edited("eval.json", lambda r: r.update(eval_seed=1))),
+    Row("tables-run-config-edited", ["tables", "--results", f"{T}/results", "--out", f"{T}/tables"],
+        r"run record '.*run\.json' " + CHANGED, _eval_record_edited("run.json", lambda r: r["config"]["align"].update(weight=0.5))),
+    Row("variance-spec-count-edited", ["variance", "--results", f"{T}/results"],
+        r"evaluation spec '.*eval_spec\.json' " + CHANGED, _eval_record_edited("eval_spec.json",
+                                                                            lambda r: r.update(episodes_per_task=1))),
+    Row("tables-membership-edited", ["tables", "--results", f"{T}/results", "--out", f"{T}/tables"],
+        r"run membership '.*memberships/\w+\.json' " + CHANGED,
+        _eval_record_edited("memberships/*.json", lambda r: r.update(study="main"))),
     # --- values no setting or argument takes ---
     Row("override-5000-digits", ["config", "train.steps=" + "9" * 5000], r"train\.steps: the value has 5000 characters"),
     Row("views-twice", ["config", "model.views=[agentview,agentview]"], r"model\.views names 'agentview' twice"),

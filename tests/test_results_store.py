@@ -59,7 +59,9 @@ def test_incomplete_eval_is_left_out(tmp_path):
     (lambda d: d.update(colour="red"), "unknown field 'colour'"),
 ])
 def test_bad_run_json_names_file_and_field(tmp_path, mutate, message):
+    """A record written by hand or by another tool (no digests): each field is checked."""
     _eval_run(tmp_path, episodes=[])
+    (tmp_path / "eval-a" / "digests.json").unlink()
     path = tmp_path / "eval-a" / store.RUN_FILE
     data = json.loads(path.read_text())
     mutate(data)
@@ -103,3 +105,56 @@ def test_a_finished_record_missing_episodes_is_refused_or_incomplete(tmp_path):
 def test_missing_root_is_one_line(tmp_path):
     with pytest.raises(ThawError, match="is not a folder"):
         load_results(tmp_path / "nope")
+
+
+def test_record_files_are_digested_and_an_edit_is_refused(tmp_path):
+    """run.json, eval.json, eval_spec.json and a membership are listed in the run's digests.json as they
+    are written: a later edit (a seed, a config key, the spec's count) is one line naming the file."""
+    _eval_run(tmp_path, episodes=[_episode(0), _episode(1)])
+    store.write_spec(tmp_path, "eval-a", {"tasks": ["t"], "episodes_per_task": 2})
+    store.add_membership(tmp_path / "eval-a", {"study": "students"})
+    listed = json.loads((tmp_path / "eval-a" / "digests.json").read_text())["files"]
+    assert {"run.json", "eval.json", "eval_spec.json", "episodes.jsonl"} <= set(listed)
+    assert any(k.startswith("memberships/") for k in listed) and not any("previous" in e for e in listed.values())
+    assert len(load_results(tmp_path).evals) == 1
+    for name, edit in [("eval.json", lambda r: r.update(eval_seed=7)),
+                       ("run.json", lambda r: r["config"]["align"].update(weight=0.0)),
+                       ("eval_spec.json", lambda r: r.update(episodes_per_task=1))]:
+        path = tmp_path / "eval-a" / name
+        original = path.read_text()
+        data = json.loads(original)
+        edit(data)
+        path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+        with pytest.raises(ThawError, match=rf"'{path}' (is \d+ bytes, but|does not match the digest)") as err:
+            load_results(tmp_path)
+        assert "\n" not in str(err.value)
+        path.write_text(original)
+        assert len(load_results(tmp_path).evals) == 1
+
+
+@pytest.mark.parametrize("kill_at", ["before the file", "before the manifest"])
+def test_a_record_rewrite_killed_midway_reads_as_one_of_its_versions(tmp_path, monkeypatch, kill_at):
+    """Marking a record complete rewrites eval.json in place: the manifest lists the new digest beside
+    the old one first, so a kill before or after the file is replaced leaves a readable record (the
+    unfinished one, or the finished one), and finishing again settles it."""
+    from harness import io
+
+    _eval_run(tmp_path, complete=False)
+    real, replaced = io.atomic_write_text, []
+
+    def killed(path, text):
+        if kill_at == "before the file" and str(path).endswith("eval.json"):
+            raise KeyboardInterrupt
+        if kill_at == "before the manifest" and str(path).endswith("digests.json") and replaced:
+            raise KeyboardInterrupt
+        replaced.extend([path] if str(path).endswith("eval.json") else [])
+        return real(path, text)
+
+    monkeypatch.setattr(io, "atomic_write_text", killed)
+    with pytest.raises(KeyboardInterrupt):
+        _eval_run(tmp_path, episodes=[_episode(0)])
+    monkeypatch.setattr(io, "atomic_write_text", real)
+    assert store.read_eval(tmp_path / "eval-a").complete is (kill_at == "before the manifest")
+    _eval_run(tmp_path, episodes=[_episode(0)])
+    listed = json.loads((tmp_path / "eval-a" / "digests.json").read_text())["files"]
+    assert "previous" not in listed["eval.json"] and store.read_eval(tmp_path / "eval-a").complete

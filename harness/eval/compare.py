@@ -177,14 +177,13 @@ def _close(out_dir: Path, run_id: str, tasks: list[str], stop: dict[str, Any]) -
     its spec says how many per task (so the store reads it as complete), its tags why it stopped."""
     folder = results.run_dir(out_dir, run_id)
     upto = stop["episodes_per_task"]
-    spec_path = folder / results.SPEC_FILE
-    spec = read_json_file(spec_path, "evaluation spec")
+    spec = results.read_spec(folder)
     if not records.is_complete(folder):
         acquire_claim(folder, "evaluation run")
         rec = results.read_eval(folder)
         records.finish(out_dir, dataclasses.replace(rec, episodes_per_task=upto), _keys(tasks, upto))
     if spec["episodes_per_task"] != upto:  # after the record: a kill between the two is closed again
-        atomic_write_json(spec_path, {**spec, "episodes_per_task": upto})
+        results.write_spec(out_dir, run_id, {**spec, "episodes_per_task": upto})
     run = results.read_run(folder)
     stopped = {k: stop[k] for k in ("reason", "round", "pairs", "episodes", "mean", "low", "high")}
     results.write_run(out_dir, dataclasses.replace(

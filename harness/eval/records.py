@@ -23,7 +23,6 @@ from typing import Any
 
 from harness import results
 from harness.errors import ThawError
-from harness.io import atomic_write_json, read_json_file
 from harness.locks import acquire_claim, release_claim
 
 SPEC_FILE = "eval_spec.json"
@@ -67,15 +66,14 @@ def open_run(out_dir: Path, run: results.RunRecord, record: results.EvalRecord, 
     is refused in one line instead of interleaving its records with this one's."""
     folder = results.run_dir(out_dir, run.run_id)
     acquire_claim(folder, "evaluation run")
-    spec_path = folder / SPEC_FILE
-    if spec_path.is_file():
-        stored = read_json_file(spec_path, "evaluation spec")
+    if (folder / SPEC_FILE).is_file():
+        stored = results.read_spec(folder)
         if stored != spec:
             diff = sorted(k for k in set(stored) | set(spec) if stored.get(k) != spec.get(k))
             raise ThawError(f"{folder} holds an evaluation with a different spec (differs in: {', '.join(diff)}); "
                             "use another out_dir or remove that folder")
     else:
-        atomic_write_json(spec_path, spec)
+        results.write_spec(out_dir, run.run_id, spec)
     if not (folder / results.RUN_FILE).is_file():
         results.write_run(out_dir, run)
     results.write_eval(out_dir, record)  # complete=False, this run's device fingerprint

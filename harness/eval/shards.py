@@ -21,7 +21,6 @@ from pathlib import Path
 from harness import results
 from harness.errors import ThawError
 from harness.eval import records
-from harness.io import atomic_write_json, read_json_file
 
 SHARD = results.SHARD_RUN
 
@@ -61,7 +60,7 @@ def merge_shards(out_dir: str | Path, shard_run_ids: list[str], into: str | Path
             raise ThawError(f"shard {run_id} is missing or unfinished in {out_dir}; re-run that shard alone "
                             f"(eval.shard={i} eval.shards={n}), then merge again")
     folders = [results.run_dir(out_dir, f"{base}-shard{i}of{n}") for i in range(n)]
-    specs = [read_json_file(f / records.SPEC_FILE, "evaluation spec") for f in folders]
+    specs = [results.read_spec(f) for f in folders]
     parent = slice_of(base)
     spec = {k: v for k, v in specs[0].items() if k not in records.SHARD_KEYS}
     total = len(spec["tasks"]) * spec["episodes_per_task"]
@@ -90,8 +89,7 @@ def merge_shards(out_dir: str | Path, shard_run_ids: list[str], into: str | Path
         device["shards"] = devices
     run = results.read_run(folders[0])
     results.write_run(into, results.RunRecord(**{**asdict(run), "run_id": base}))
-    atomic_write_json(results.run_dir(into, base) / records.SPEC_FILE,
-                      {**spec, "shards": parent[1], "shard": parent[0]})
+    results.write_spec(into, base, {**spec, "shards": parent[1], "shard": parent[0]})
     record = results.EvalRecord(**{**asdict(first), "run_id": base, "device": device, "complete": True})
     results.write_eval(into, record, episodes=merged)
     return base
