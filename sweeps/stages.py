@@ -25,7 +25,7 @@ from typing import Any
 from harness.errors import ThawError
 from harness.eval.fingerprint import node_name
 from harness.heap import no_collections
-from harness.io import atomic_write_json
+from harness.io import atomic_write_json, read_json_file
 from harness.results import (
     SHARD_RUN,
     add_membership,
@@ -75,7 +75,7 @@ class StageCall:
 
     def _run(self, done: Path) -> dict[str, Any]:
         if done.is_file():  # a finished stage run again (retry, duplicate submit) does nothing
-            return json.loads(done.read_text())
+            return read_json_file(done, "stage done marker")
         # one thread per allotted CPU: stable timing, and the same float sums on every backend.
         # torch reads OMP_NUM_THREADS when first imported (the stages import it lazily, after this)
         os.environ["OMP_NUM_THREADS"] = str(self.threads)
@@ -188,7 +188,7 @@ class TrainStage:
         from harness.train import checkpoint as ckpt
 
         last = ckpt.latest(Path(self.run_dir) / "checkpoints")
-        step = json.loads((last / "trainer.json").read_text())["step"] if last is not None else 0
+        step = read_json_file(last / "trainer.json", "trainer state")["step"] if last is not None else 0
         return {"resume_step": int(step)}
 
     def __call__(self) -> dict[str, Any]:
@@ -201,7 +201,7 @@ def final_checkpoint(train_run_dir: str | Path) -> str:
     done = Path(train_run_dir) / "done.json"
     if not done.is_file():
         raise ThawError(f"no finished training in {train_run_dir} (done.json missing)")
-    return json.loads(done.read_text())["final_checkpoint"]
+    return read_json_file(done, "training done marker")["final_checkpoint"]
 
 
 class EvalStage:
@@ -232,7 +232,7 @@ def _run_of_done(done_file: str | Path, results_root: Path) -> Path | None:
     done = Path(done_file)
     if not done.is_file():
         return None
-    result = json.loads(done.read_text()).get("result")
+    result = read_json_file(done, "stage done marker").get("result")
     run_id = result.get("run_id") if isinstance(result, dict) else result
     if not isinstance(run_id, str):
         return None

@@ -439,3 +439,15 @@ def test_the_example_site_profile_plans_the_paper_sweeps(tmp_path):
     evals = [n for n in graph.nodes.values() if n.stage == "eval"]
     assert {n.resources["partition"] for n in evals} == {"a100", "rtx5090"}
     assert all(n.resources["time_min"] == spec.resources["eval"]["time_min"] for n in evals)  # the spec's budget
+
+
+def test_a_damaged_done_marker_is_one_line(tmp_path):
+    """A sweep reads its stages' done markers (which checkpoint a training finished with, which run an
+    evaluation wrote): a damaged one names the file instead of a JSON traceback."""
+    from harness.errors import ThawError
+    from sweeps.stages import final_checkpoint
+
+    (tmp_path / "done.json").write_text('{"final_checkpoint": ')
+    with pytest.raises(ThawError, match=r"training done marker '.*done\.json' is not valid JSON") as err:
+        final_checkpoint(tmp_path)
+    assert "\n" not in str(err.value)
