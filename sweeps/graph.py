@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from sweeps import eval_sizing
 from sweeps.cells import Cell
 from sweeps.profiles import Profile
 from sweeps.spec import SweepSpec
@@ -218,6 +219,26 @@ def build_graph(spec: SweepSpec, cells: list[Cell], profile: Profile, root: str 
             shapes[(stage, slot)] = (res, digest(res, 16))
         return shapes[(stage, slot)]
 
+    # (eval section, data section, slot) -> (resources, their digest, the sizing the job's kwargs carry)
+    sized: dict[tuple[int, int, str], tuple[dict[str, Any], str, dict[str, Any] | None]] = {}
+    pinned = "time_min" in (spec.resources or {}).get("eval", {})
+
+    def eval_resources(config: dict[str, Any], slot: str) -> tuple[dict[str, Any], str, dict[str, Any] | None]:
+        key = (id(config["eval"]), id(config["data"]), slot)
+        if key not in sized:
+            from sweeps.cells import digest
+
+            res, rd = resources("eval", slot)
+            s = eval_sizing.size(config, slot, res, profile.eval_plan, spec_sized="eval" in (spec.resources or {}))
+            if s is None:
+                sized[key] = (res, rd, None)
+            else:
+                if not pinned:  # the spec's time limit stands; otherwise the plan's (or the budget's)
+                    res = {**res, "time_min": s.time_min}
+                    rd = digest(res, 16)
+                sized[key] = (res, rd, {"eval": s.eval, "predicted_min": round(s.predicted_min, 1), "source": s.source})
+        return sized[key]
+
     done_names = _listing(p["done"])
     legacy = _legacy_trainings(cells, p, _listing(p["runs"]), done_names)
     sharing: dict[str, dict[str, None]] = {}
@@ -255,11 +276,11 @@ def build_graph(spec: SweepSpec, cells: list[Cell], profile: Profile, root: str 
         eval_keys = []
         for seed, slot in cell.protocol:
             ekey = f"eval/{cell.evaluation}/s{seed}-{slot}"
-            res, rd = resources("eval", slot)
+            res, rd, sizing = eval_resources(config, slot)
             legacy_done = f"eval__{cell.id}__s{seed}-{slot}.done.json"
             _add(g, Node(ekey, "eval", (cell.id,), (tkey,), "sweeps.stages:EvalStage",
                          {"impl": targets["eval"], "config": config, "train_run_dir": run_dir, "eval_seed": int(seed),
-                          "device_slot": slot, "out_dir": results},
+                          "device_slot": slot, "out_dir": results, **({"sizing": sizing} if sizing else {})},
                          f"{shared_done}/{legacy_done}" if legacy_done in done_names else done(ekey), res,
                          _group("eval", rd, (tkey,)), slot), sharing)
             eval_keys.append(ekey)

@@ -3,7 +3,7 @@
 `check_shapes` (every backend) refuses a job shape that would fail inside its job: an effective batch
 that does not divide across the training's ranks (train.batch_size = per_device_batch x ranks x
 accumulation), more tasks on a node than it has GPUs for, an evaluation that its spec gives less time
-or memory than its benchmark's episodes need (sweeps.resources.eval_budget). `check_cluster` (SLURM) puts every
+or memory than its benchmark's episodes need (the plan of its node or the worst-case budget: sweeps.eval_sizing). `check_cluster` (SLURM) puts every
 distinct job shape to the cluster with `sbatch --test-only` (the very script submitit would submit, so
 nothing is queued). A refusal is one line naming the stage, the cell or slot, and what would be right."""
 
@@ -62,27 +62,26 @@ def check_shapes(graph: Graph, cell_names: dict[str, str] | None = None,
                 raise SpecError(f"{where}: {exc} ({_world(res)} ranks: tasks_per_node x nodes); "
                                 "set train.batch_size or train.per_device_batch so that it divides") from None
         elif n.stage == "eval" and (spec_resources or {}).get("eval"):
-            _check_eval_budget(where + f", slot {n.slot}", n.kwargs["config"], res)
+            _check_eval_budget(where + f", slot {n.slot}", n.kwargs["config"], res, n.kwargs.get("sizing"))
     return len(graph.nodes)
 
 
-def _check_eval_budget(where: str, config: dict[str, Any], res: dict[str, Any]) -> None:
+def _check_eval_budget(where: str, config: dict[str, Any], res: dict[str, Any], sizing: dict[str, Any] | None) -> None:
     """An evaluation's time and memory against what its episodes need at the job's cores (the paper
-    benchmarks only: the others have no step budget to plan from)."""
-    from sweeps.resources import eval_budget, registry_episodes_per_task
+    benchmarks only, whose jobs are sized: sweeps.eval_sizing; the others have no step budget)."""
+    from sweeps.resources import eval_budget
 
-    bench = config["data"]["benchmark"]
-    default_episodes = registry_episodes_per_task(bench)
-    if default_episodes is None or not ("time_min" in res or "mem_gb" in res):
+    if sizing is None or not ("time_min" in res or "mem_gb" in res):
         return
-    cpus = int(res.get("cpus") or 1)
-    need = eval_budget(bench, cpus)
-    scale = int(config["eval"]["episodes_per_task"]) / default_episodes
-    minutes = max(1, int(need["time_min"] * scale + 0.999))
+    bench, cpus = config["data"]["benchmark"], int(res.get("cpus") or 1)
+    minutes = max(1, int(sizing["predicted_min"] + 0.999))
+    source = ("the plan of its node, sweeps.eval_sizing" if sizing["source"] == "plan"
+              else "sweeps.resources.eval_budget")
     if "time_min" in res and int(res["time_min"]) < minutes:
         raise SpecError(f"{where}: time_min={res['time_min']} is below the {minutes} min that "
                         f"{config['eval']['episodes_per_task']} episodes per task of {bench} need on {cpus} cores "
-                        "if every episode runs to its step limit (sweeps.resources.eval_budget); raise time_min or cpus")
+                        f"if every episode runs to its step limit ({source}); raise time_min or cpus")
+    need = eval_budget(bench, cpus)
     if "mem_gb" in res and float(res["mem_gb"]) < need["mem_gb"]:
         raise SpecError(f"{where}: mem_gb={res['mem_gb']} is below the {need['mem_gb']} GB an evaluation with "
                         f"{cpus} simulator processes and the policy needs; raise mem_gb")

@@ -7,7 +7,8 @@ job's resources are the eval stage's, overlaid by its slot's, overlaid by the sp
 SLURM sites also set: `setup` (shell lines every job runs first, e.g. `module load cuda`),
 `array_parallelism` (array tasks running at once), `max_jobs` (jobs of one sweep in the queue at
 once; a later launch submits the rest), `requeue` (times a preempted or timed-out job is requeued)
-and `max_array_size` (the cluster's MaxArraySize; arrays are cut below it).
+and `max_array_size` (the cluster's MaxArraySize; arrays are cut below it). `eval_plan` holds the
+figures evaluation jobs are sized from (sweeps.eval_sizing).
 """
 
 from __future__ import annotations
@@ -18,13 +19,14 @@ from typing import Any
 
 from harness.errors import did_you_mean
 from harness.io import load_yaml
+from sweeps.eval_sizing import PlanFigures, parse_plan
 from sweeps.resources import RESOURCE_KEYS, check_resources
 from sweeps.spec import STAGES, SpecError, find_yaml
 
 PROFILE_DIR = Path(__file__).parent / "profiles"
 BACKENDS = ("local", "slurm")
 TOP_KEYS = ("name", "backend", "description", "max_parallel", "stages", "slots", "setup", "array_parallelism",
-            "max_jobs", "requeue", "max_array_size")
+            "max_jobs", "requeue", "max_array_size", "eval_plan")
 # integer settings: least value, default
 LIMITS = {"max_parallel": (1, 2), "array_parallelism": (1, 256), "max_jobs": (1, 5000), "requeue": (0, 3),
           "max_array_size": (2, 1001)}
@@ -44,6 +46,7 @@ class Profile:
     max_jobs: int = 5000
     requeue: int = 3
     max_array_size: int = 1001
+    eval_plan: PlanFigures | None = None  # what evaluation jobs are sized from (sweeps.eval_sizing)
 
     def settings(self) -> dict[str, Any]:
         """What the backends read from the manifest."""
@@ -103,5 +106,5 @@ def load_profile(name_or_path: str | Path = "local") -> Profile:
         name=str(data.get("name", p.stem)), path=where, backend=backend,
         stages={s: check_resources(f"{where}: stages.{s}", b) for s, b in stages.items()},
         slots={str(s): check_resources(f"{where}: slots.{s}", b) for s, b in slots.items()},
-        setup=tuple(setup), **ints,
+        setup=tuple(setup), eval_plan=parse_plan(where, data.get("eval_plan")), **ints,
     )

@@ -206,7 +206,11 @@ def final_checkpoint(train_run_dir: str | Path) -> str:
 
 class EvalStage:
     def __init__(self, impl: str, config: dict[str, Any], train_run_dir: str, eval_seed: int, device_slot: str,
-                 out_dir: str):
+                 out_dir: str, sizing: dict[str, Any] | None = None):
+        # sizing (sweeps.eval_sizing): the workers, episodes in flight and batch its node's plan gives;
+        # result-neutral settings, so the evaluation and its record are the same whatever they are
+        if sizing and sizing.get("eval"):
+            config = {**config, "eval": {**config["eval"], **sizing["eval"]}}
         self.impl, self.config, self.train_run_dir = impl, config, train_run_dir
         self.eval_seed, self.device_slot, self.out_dir = eval_seed, device_slot, out_dir
 

@@ -18,16 +18,45 @@ def plan_table(spec, cells, graph) -> str:
              c.get("model.backbone.family"), str(c.get("align.layer")), str(c.get("train.steps")),
              f"{len(c.protocol)} ({'x'.join(map(str, (len(set(s for s, _ in c.protocol)), len(set(d for _, d in c.protocol)))))})"]
             for c in cells]
+    hours, sources = _eval_hours(graph)
+    if hours:  # evaluations of a paper benchmark: their predicted hours (sweeps.eval_sizing)
+        for row, c in zip(rows, cells, strict=True):
+            row.append(f"{hours[c.id]:.1f}" if c.id in hours else "-")
     stages = Counter(n.stage for n in graph.nodes.values())
     head = (f"sweep {spec.name} (table {spec.table or '-'}, study {spec.study or '-'}): {len(cells)} cells, "
             f"jobs: " + ", ".join(f"{stages[s]} {s}" for s in ("cache", "train", "eval", "aggregate")))
     header = ["cell", "name", "cache", "lambda", "backbone", "align.layer", "steps", "eval runs (seeds x slots)"]
+    if hours:
+        header.append("eval h")
+        head += ("\neval h: the cell's evaluation runs one after another, every episode at its step limit "
+                 "(docs/eval-planning.md):" + "".join(f"\n  {s}" for s in sorted(sources)))
     if spec.dry_run:  # a dry run: which real cell each dry cell stands for
         head += f"\ndry run of {spec.dry_run.get('of')}: shrunk sizes, the paper's shapes"
         header.append("paper cell")
         for row, c in zip(rows, cells, strict=True):
             row.append(spec.dry_run.get("cells", {}).get(c.name, "-"))
     return head + "\n" + _table(header, rows)
+
+
+def _eval_hours(graph) -> tuple[dict[str, float], set[str]]:
+    """{cell: predicted hours of its evaluation jobs}, and what the predictions came from: the plan of each
+    job's node (the profile's eval_plan figures) or the worst-case budget."""
+    hours: dict[str, float] = {}
+    sources: dict[tuple, str] = {}
+    for n in graph.nodes.values():
+        sizing = n.kwargs.get("sizing") if n.stage == "eval" else None
+        if sizing:
+            key = (n.kwargs["config"]["data"]["benchmark"], n.slot)
+            if key not in sources:
+                ev = sizing["eval"]
+                how = (f"the plan of its node: eval.workers={ev['workers']}, eval.env_slots={ev['env_slots']}, "
+                       f"--max-batch {ev['max_batch']}" if sizing["source"] == "plan" else
+                       "the worst-case budget of 5 control steps/s per core (no eval_plan figures in the profile)")
+                sources[key] = (f"{key[0]} on {key[1]}: {sizing['predicted_min']:.0f} min a run, time_min "
+                                f"{n.resources.get('time_min')}, from {how}")
+            for c in n.cells:
+                hours[c] = hours.get(c, 0.0) + sizing["predicted_min"] / 60
+    return hours, set(sources.values())
 
 
 def _summary(states: list[str]) -> str:

@@ -1,7 +1,9 @@
 """Sweep engine: specs, cells, the graph, the local bounded pool, manifest idempotence, retry."""
 
 import json
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -416,29 +418,73 @@ def test_resources_are_checked_against_one_schema(tmp_path, capsys):
     assert not root.exists()
 
 
-def test_paper_eval_jobs_are_sized_from_episodes_and_step_limits():
+def test_paper_eval_jobs_are_sized_from_episodes_and_step_limits(tmp_path):
+    """Without plan figures a paper evaluation job gets the worst-case budget of its own benchmark (the
+    spec sizes its cores and memory, not its time): every episode at its step limit."""
+    from sweeps.graph import build_graph
+    from sweeps.profiles import load_profile
     from sweeps.resources import eval_budget
 
     for name in ("paper-main", "paper-students", "paper-layer", "paper-teacher", "paper-lambda"):
         spec = load_spec(name)
-        res = spec.resources["eval"]
-        for bench in {c.get("data.benchmark") for c in plan_cells(spec)}:
-            need = eval_budget(bench, res["cpus"])
-            assert res["time_min"] >= need["time_min"] and res["mem_gb"] >= need["mem_gb"], (name, bench, need)
+        assert "time_min" not in spec.resources["eval"], name
+        graph = build_graph(spec, plan_cells(spec), load_profile("slurm"), tmp_path / name)
+        for n in (n for n in graph.nodes.values() if n.stage == "eval"):
+            need = eval_budget(n.kwargs["config"]["data"]["benchmark"], n.resources["cpus"])
+            assert n.resources["time_min"] == need["time_min"] and n.resources["mem_gb"] >= need["mem_gb"], name
+            assert n.kwargs["sizing"]["source"] == "worst-case budget" and n.kwargs["sizing"]["eval"] == {}
     assert eval_budget("libero", 16) == {"time_min": 172, "mem_gb": 24}  # 660,000 steps at 80 steps/s, x1.25
+    assert eval_budget("robocasa-gr1", 16)["time_min"] == 90
 
 
-def test_the_example_site_profile_plans_the_paper_sweeps(tmp_path):
+def test_the_example_site_profile_plans_the_paper_sweeps(tmp_path, capsys):
+    """With a profile's eval_plan figures every paper evaluation job gets the workers, episodes in flight
+    and --max-batch of its node's plan and the plan's minutes x the margin as its time limit; the stage
+    ids stay those of the unsized plan (those settings are result-neutral), and `thaw sweep plan`
+    prints each cell's predicted evaluation hours."""
+    from harness.eval import capacity
+    from sweeps.eval_sizing import job_protocol
     from sweeps.graph import build_graph
     from sweeps.profiles import load_profile
 
     profile = load_profile("site-example")
-    assert profile.setup and profile.max_jobs == 4000 and profile.requeue == 3
+    assert profile.setup and profile.max_jobs == 4000 and profile.requeue == 3 and profile.eval_plan.margin == 1.5
     spec = load_spec("paper-main")
-    graph = build_graph(spec, plan_cells(spec), profile, tmp_path)
+    cells = plan_cells(spec)
+    graph = build_graph(spec, cells, profile, tmp_path / "site")
+    plain = build_graph(spec, cells, load_profile("slurm"), tmp_path / "plain")
+    assert set(graph.nodes) == set(plain.nodes)
     evals = [n for n in graph.nodes.values() if n.stage == "eval"]
     assert {n.resources["partition"] for n in evals} == {"a100", "rtx5090"}
-    assert all(n.resources["time_min"] == spec.resources["eval"]["time_min"] for n in evals)  # the spec's budget
+    for n in evals:
+        config = n.kwargs["config"]
+        node = capacity.Node(16, profile.eval_plan.supply[n.slot], accelerator=True, reserved=1)
+        p = capacity.predict(job_protocol(config), node, profile.eval_plan.env_rates[config["data"]["benchmark"]])
+        assert n.kwargs["sizing"]["eval"] == {"workers": p.shards, "env_slots": p.slots, "max_batch": p.max_batch}
+        assert n.resources["time_min"] == math.ceil(p.minutes_per_run * 1.5) and p.shards == 15
+        assert n.kwargs["sizing"]["predicted_min"] == round(p.minutes_per_run, 1)
+    from sweeps.stages import EvalStage
+
+    stage = EvalStage(**evals[0].kwargs)
+    assert stage.config["eval"]["workers"] == 15 and evals[0].kwargs["config"]["eval"]["workers"] == 0
+    assert thaw(["sweep", "plan", "paper-main", "--profile", "site-example", "--root", str(tmp_path / "r")]) == 0
+    out = capsys.readouterr().out
+    assert "libero on a100:" in out and "eval.workers=15" in out and "eval h" in out
+    libero = [c for c in cells if c.get("data.benchmark") == "libero"][0]
+    hours = sum(n.kwargs["sizing"]["predicted_min"] for n in evals if libero.id in n.cells) / 60
+    assert re.search(rf"{libero.id}\s.*\s{hours:.1f}\s*$", out, re.M), out
+
+
+def test_a_bad_eval_plan_is_one_line(tmp_path, capsys):
+    for body, message in (("eval_plan: {supply: {a100: '8'}}", "eval_plan.supply.a100: policy supply '8'"),
+                          ("eval_plan: {env_rates: {libero: 'physics=1'}}", "eval_plan.env_rates.libero: --env-rates"),
+                          ("eval_plan: {margin: 0.5}", "eval_plan.margin must be a number >= 1"),
+                          ("eval_plan: {speed: 3}", "eval_plan.speed: unknown key")):
+        profile = tmp_path / "p.yaml"
+        profile.write_text("name: p\nbackend: local\n" + body + "\n")
+        err = _one_line_error(capsys, ["sweep", "plan", "paper-main", "--profile", str(profile), "--root",
+                                       str(tmp_path / "root")])
+        assert message in err, err
 
 
 def test_a_damaged_done_marker_is_one_line(tmp_path):

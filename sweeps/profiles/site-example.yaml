@@ -20,3 +20,12 @@ stages:
 slots:                                  # the protocol's device slots: where an evaluation must run
   a100: {partition: a100, constraint: a100, gres: "gpu:a100:1"}
   rtx5090: {partition: rtx5090, constraint: rtx5090, gres: "gpu:rtx5090:1"}
+eval_plan:                              # what evaluation jobs are sized from (docs/eval-planning.md)
+  # PLACEHOLDERS, not measurements of any site: replace each with your own. supply: the policy's
+  # observations/s at batch sizes on each slot's GPU (`thaw bench policy CHECKPOINT --device cuda
+  # --batch 1 8 32` on that GPU). env_rates: one core's rates for the benchmark's scenes, measured in its
+  # own environment (`thaw bench eval-plan` prints them).
+  supply: {a100: "1:150,8:900,32:2400", rtx5090: "1:120,8:700,32:1800"}
+  env_rates: {libero: "physics=300,render=60,reset=1.5", robocasa-gr1: "physics=200,render=40,reset=3"}
+  margin: 1.5                           # time limit = predicted minutes x this
+  reserved_cores: 1                     # kept by the policy server

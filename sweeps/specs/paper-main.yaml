@@ -17,9 +17,10 @@ teachers:
 resources:
   cache: {gpus: 4, time_min: 120}
   train: {gpus: 4, cpus: 32, mem_gb: 320, time_min: 2880}
-  # eval: one job evaluates one checkpoint once (seed x slot); sized by sweeps.resources.eval_budget:
-  # LIBERO (4 suites x 10 tasks x 50 episodes, limits 220/280/300/520), the longer of its two
-  # benchmarks: 660,000 control steps if every episode runs to its limit,
-  # at 5 steps/s per core on 16 cores, x1.25 for policy calls and resets = 172 min;
-  # memory: 1 GB per simulator process + 8 GB = 24 GB.
-  eval: {cpus: 16, mem_gb: 24, time_min: 172}
+  # eval: one job evaluates one checkpoint once (seed x slot) on 16 cores. Its time limit, workers and
+  # --max-batch come from the plan of its node (sweeps.eval_sizing: the profile's eval_plan figures for
+  # the slot's GPU and the benchmark's scenes, the prediction x the profile's margin); without figures
+  # the limit is the worst-case budget (sweeps.resources.eval_budget: every episode at its step limit at
+  # 5 control steps/s per core, x1.25: 172 min for LIBERO's 660,000 steps, 90 for RoboCasa-GR1's 345,600).
+  # Memory: 1 GB per simulator process + 8 GB = 24 GB. `thaw sweep plan` prints each cell's eval hours.
+  eval: {cpus: 16, mem_gb: 24}
