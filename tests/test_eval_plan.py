@@ -94,3 +94,29 @@ def test_eval_plan_measures_demand_and_cpu_supply_here(tmp_path, capsys):
     out = capsys.readouterr().out
     assert re.search(r"demand, one core \(measured here on tabletop-mini: lift\): \d+ physics steps/s", out), out
     assert "supply (measured here" in out and re.search(r"plan: [12] client shards? ", out), out
+
+
+@pytest.mark.slow
+def test_the_plan_predicts_runs_measured_here(tmp_path, capsys):
+    """The benchmark check behind docs/eval-planning.md's validation figures: an untrained policy (every
+    episode runs to its limit, as the plan assumes) evaluated here at 1 and 2 workers with 1 and 2 episodes
+    in flight each, against the plan's rate from this machine's measured scene rates and policy supply.
+    A timing check: run it on a quiet machine (`pytest -m slow tests/test_eval_plan.py`); the default and
+    CI suites leave it out."""
+    from harness.eval.plan_check import TOLERANCE
+
+    save_tiny_policy(tmp_path / "policy")
+    assert main(["bench", "eval-plan", str(tmp_path / "policy"), "eval.tasks=[lift]", "eval.episodes_per_task=8",
+                 "eval.max_steps=60", "--validate", "1x1,2x1,1x2,2x2"]) == 0
+    out = capsys.readouterr().out
+    rows = re.findall(r"^\s+([12])\s+([12])\s+8\s+8\s+([\d.]+)\s+([\d.]+)\s+([+-]\d+)%$", out, re.M)
+    assert len(rows) == 4, out  # every episode ran to its limit
+    assert all(abs(float(p) / float(m) - 1) <= TOLERANCE for _, _, p, m, _ in rows), out
+
+
+def test_validate_needs_a_checkpoint_and_shapes(capsys):
+    assert main(["bench", "eval-plan", "--validate", "1x1"]) == 2
+    assert "give the checkpoint to evaluate" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["bench", "eval-plan", "p", "--validate", "1x0"])
+    assert "WORKERSxSLOTS pairs" in capsys.readouterr().err

@@ -168,6 +168,16 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _shapes(text: str) -> list[tuple[int, int]]:
+    try:
+        shapes = [tuple(int(x) for x in item.split("x")) for item in text.split(",")]
+    except ValueError:
+        shapes = []
+    if not shapes or any(len(s) != 2 or min(s) < 1 for s in shapes):
+        raise argparse.ArgumentTypeError(f"{text!r}: give WORKERSxSLOTS pairs, e.g. 1x1,2x1,1x2,2x2 (each >= 1)")
+    return shapes
+
+
 def cmd_bench_eval_plan(args: argparse.Namespace) -> int:
     from harness.eval import capacity, timing
     from harness.eval.protocol import protocol_runs
@@ -175,6 +185,14 @@ def cmd_bench_eval_plan(args: argparse.Namespace) -> int:
     from harness.sim.registry import get_benchmark
 
     cfg = load_from_args(args)
+    if args.validate:
+        from harness.eval.plan_check import format_validation, validate
+
+        if not args.checkpoint:
+            raise ThawError("bench eval-plan --validate: give the checkpoint to evaluate (one that never succeeds, "
+                            "e.g. `thaw init --out POLICY`)")
+        print(format_validation(validate(cfg, args.checkpoint, args.validate, args.rounds)))
+        return 0
     cores = args.cores or available_cores()
     slots = args.slots or cfg.eval.env_slots
     if args.protocol == "config":
@@ -328,6 +346,11 @@ def register(verbs) -> None:
     p.add_argument("--slots", type=positive_int, help="episodes in flight per shard (default: eval.env_slots)")
     p.add_argument("--max-batch", type=positive_int, help="the largest batch the server may form (default: as needed)")
     p.add_argument("--startup-s", type=float, default=60.0, help="seconds a run spends before its first episode (default 60)")
+    p.add_argument("--validate", metavar="WxS,...", type=_shapes,
+                   help="instead of a plan: run this config's evaluation here at each W workers x S episodes in "
+                        "flight (e.g. 1x1,2x1,1x2,2x2) with CHECKPOINT (one that never succeeds, so every episode "
+                        "runs to its limit as the plan assumes) and print the plan's prediction beside each")
+    p.add_argument("--rounds", type=positive_int, default=1, help="with --validate: runs of each shape (median)")
     p.set_defaults(func=cmd_bench_eval_plan)
     for name, func, what in (("policy", cmd_bench_policy, "policy observations/s against batch size"),
                              ("serve", cmd_bench_serve, "policy server latency vs in-process")):
