@@ -129,10 +129,18 @@ def write_recorded(root: str | Path, path: str | Path, text: str) -> Path:
 
     For a file rewritten in place (a run's record, marked complete at the end): the manifest first
     lists the new digest with the old one as `previous`, then the file is replaced, then `previous`
-    is dropped; a kill at any point leaves the file matching a digest the manifest lists."""
+    is dropped; a kill at any point leaves the file matching a digest the manifest lists. Writers of one
+    folder take turns (two sweeps' aggregates filing memberships of one evaluation at once), so neither's
+    entry is lost from the manifest."""
+    from harness.locks import serialized
+
+    with serialized(manifest_path(root)):
+        return _write_recorded(Path(root), Path(path), text)
+
+
+def _write_recorded(root: Path, path: Path, text: str) -> Path:
     from harness.io import atomic_write_json, atomic_write_text
 
-    root, path = Path(root), Path(path)
     rel = path.absolute().relative_to(root.absolute()).as_posix()
     data = text.encode("utf-8")
     new = {ALGORITHM: hashlib.new(ALGORITHM, data).hexdigest(), "size": len(data)}

@@ -158,3 +158,26 @@ def test_a_record_rewrite_killed_midway_reads_as_one_of_its_versions(tmp_path, m
     _eval_run(tmp_path, episodes=[_episode(0)])
     listed = json.loads((tmp_path / "eval-a" / "digests.json").read_text())["files"]
     assert "previous" not in listed["eval.json"] and store.read_eval(tmp_path / "eval-a").complete
+
+
+def _file_memberships(folder, who):
+    for i in range(15):
+        store.add_membership(folder, {"sweep": f"{who}-{i}"})
+
+
+def test_memberships_filed_by_two_processes_at_once_are_all_listed(tmp_path):
+    """Two sweeps' aggregates filing memberships of one evaluation at the same time: every file they write
+    is in the run's manifest afterwards (its writers take turns), so none is read unverified."""
+    import multiprocessing as mp
+
+    _eval_run(tmp_path, episodes=[_episode(0)])
+    ctx = mp.get_context("spawn")
+    procs = [ctx.Process(target=_file_memberships, args=(tmp_path / "eval-a", who)) for who in ("a", "b")]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+        assert p.exitcode == 0
+    listed = json.loads((tmp_path / "eval-a" / "digests.json").read_text())["files"]
+    assert len([k for k in listed if k.startswith("memberships/")]) == 30
+    assert len(store.memberships(tmp_path / "eval-a")) == 30
