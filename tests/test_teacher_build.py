@@ -56,6 +56,36 @@ def test_world_model_beats_copy_the_present_on_heldout_episodes(episodes):
     assert metrics["heldout_future_mse"] < 0.9 * metrics["heldout_copy_present"]
 
 
+def test_warp_is_the_identity_at_zero_flow_and_moves_pixels_by_the_flow():
+    model = FrameModel(WorldModelConfig(horizon=2, action_steps=2))
+    frames = torch.randint(0, 256, (2, 2, 64, 64, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+    now = model.small(frames)
+    # a fresh world model's flow and residual are zero: it starts exactly at copying the present frame
+    torch.testing.assert_close(model(frames, torch.randn(2, 2, 7)), now)
+    flow = torch.zeros(4, 2, 32, 32)
+    flow[:, 0] = 2 / 32  # one pixel to the right, in half-widths: each pixel reads its right neighbour
+    moved = FrameModel.warped(now, flow).view(now.shape)
+    torch.testing.assert_close(moved[..., :-1], now[..., 1:])
+    flow[:, 0], flow[:, 1] = 0, -2 / 32  # one pixel up: each row reads the row above it
+    moved = FrameModel.warped(now, flow).view(now.shape)
+    torch.testing.assert_close(moved[..., 1:, :], now[..., :-1, :])
+
+
+def test_a_teacher_saved_before_the_warp_loads_as_residual_only(tmp_path):
+    import json
+
+    old = FrameModel(WorldModelConfig(horizon=2, action_steps=2, warp=False))
+    folder = save_world_model(old, tmp_path / "wm")
+    saved = json.loads((folder / "teacher.json").read_text())
+    del saved["config"]["warp"]  # what a teacher of an earlier harness wrote
+    (folder / "teacher.json").write_text(json.dumps(saved))
+    from harness import integrity
+    from harness.teachers.world_model import load_world_model
+
+    integrity.record(folder, [folder / "model.safetensors", folder / "teacher.json"])
+    assert load_world_model(folder).cfg.warp is False
+
+
 def test_control_teacher_same_size_and_never_reads_the_future(episodes):
     tr = transitions(episodes, 2, 2)
     scrambled = transitions(episodes, 2, 2)

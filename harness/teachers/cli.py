@@ -3,6 +3,7 @@ runs one over a dataset to write its feature cache (the cache package itself nev
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from harness.cache.cli import cache_verbs, info_line
@@ -32,7 +33,7 @@ def cmd_teacher_train(args) -> int:
     model, wm, metrics = train_teacher(cfg, ds, args.out, kind=args.kind, horizon=args.horizon,
                                        action_steps=args.action_steps, latent_channels=args.latent_channels,
                                        steps=args.steps, batch_size=args.batch_size, lr=args.lr, stride=args.stride,
-                                       seed=args.seed)
+                                       seed=args.seed, warp=args.warp)
     n = sum(p.numel() for p in model.parameters())
     if wm.kind == "world":
         ratio = metrics["heldout_future_mse"] / max(metrics["heldout_copy_present"], 1e-12)
@@ -118,6 +119,9 @@ def register(verbs) -> None:
     p.add_argument("--lr", type=positive_float, default=3e-3)
     p.add_argument("--stride", type=positive_int, default=1, help="use every N-th frame")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--warp", action=argparse.BooleanOptionalAction, default=True,
+                   help="world model: move the present frame's pixels along a predicted flow, then add a residual "
+                        "(--no-warp: the residual only)")
     p.set_defaults(func=cmd_teacher_train)
 
     p = tv.add_parser("init", help="save a random-weight tiny teacher folder (tests, demos; no download)")

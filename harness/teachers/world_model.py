@@ -3,8 +3,12 @@
 `FrameModel`: a conv encoder maps each view's current frame to a latent f (the teacher
 feature, D_t = `dim`); a decoder maps (f, embedded actions a[t : t+S], view embedding) to a
 low-resolution frame.
-  - world model (horizon k > 0): the decoder predicts frame t+k as a change on top of the
-    current frame, so the latent must carry what the actions will do to the scene;
+  - world model (horizon k > 0): the decoder predicts frame t+k as a change of the current
+    frame: a flow field that moves the current frame's pixels (`warp`; an arm that moves, a
+    wrist camera that moves with the hand, shift what they see rather than repaint it) plus a
+    residual. The decoder sees the scene only through the latent (no skip connection from the
+    encoder): the current frame reaches the output only as the canvas the flow moves, so where
+    things are and how the actions move them must be carried by the latent;
   - control (horizon 0): the same architecture, parameter for parameter, reconstructs the
     current frame from the latent (an autoencoder). No future target is ever seen. (With the
     residual path a present-frame target would be trivially zero, so the control has none.)
@@ -40,6 +44,10 @@ class WorldModelConfig:
     action_steps: int = 4  # S: actions fed to the decoder (same for world model and control)
     horizon: int = 4  # k frames ahead; 0 = control teacher (reconstruct the present)
     target_size: int = 32
+    decoder_channels: int = 64  # width of the decoder's first (grid-resolution) layer
+    # the world model moves the present frame's pixels along a flow field it predicts from the latent and
+    # the actions, then adds a residual; without it, it only adds a residual (teachers saved before it)
+    warp: bool = True
 
     @property
     def kind(self) -> str:
@@ -72,11 +80,14 @@ class FrameModel(nn.Module):
         cond = 16
         self.action_embed = nn.Linear(cfg.action_steps * cfg.action_dim, cond)
         self.view_embed = nn.Embedding(len(cfg.views), cond)
-        dec, c = [nn.Conv2d(cfg.latent_channels + cond, 64, 3, padding=1), nn.GELU()], 64
+        c = cfg.decoder_channels
+        dec = [nn.Conv2d(cfg.latent_channels + cond, c, 3, padding=1), nn.GELU()]
         for _ in range(int(np.log2(cfg.target_size // cfg.grid))):
             dec += [nn.ConvTranspose2d(c, max(c // 2, 16), 4, 2, 1), nn.GELU()]
             c = max(c // 2, 16)
-        self.decoder = nn.Sequential(*dec, nn.Conv2d(c, 3, 3, padding=1))
+        # 3 residual channels, then 2 flow channels (x, y) where the model warps; the control, the same
+        # modules parameter for parameter, reads the first 3 as its reconstruction
+        self.decoder = nn.Sequential(*dec, nn.Conv2d(c, 3 + 2 * cfg.warp, 3, padding=1))
         # zero output at init: the world model starts exactly at "copy the present" and can only
         # improve on it by learning what the actions do
         nn.init.zeros_(self.decoder[-1].weight)
@@ -111,10 +122,25 @@ class FrameModel(nn.Module):
         cond = self.action_embed(actions.flatten(1).float()).unsqueeze(1) + self.view_embed.weight.unsqueeze(0)
         cond = cond.flatten(0, 1)[:, :, None, None].expand(-1, -1, g, g)
         s = self.cfg.target_size
-        out = self.decoder(torch.cat([z, cond], dim=1)).view(B, V, 3, s, s)
-        if self.cfg.horizon > 0:
-            out = out + self.small(frames)  # predict the change the actions cause
-        return out
+        out = self.decoder(torch.cat([z, cond], dim=1))
+        residual = out[:, :3].reshape(B, V, 3, s, s)
+        if self.cfg.horizon == 0:
+            return residual
+        now = self.small(frames)
+        if self.cfg.warp:
+            now = self.warped(now, out[:, 3:5]).view(B, V, 3, s, s)
+        return now + residual  # the change the actions cause, all of it computed from the latent
+
+    @staticmethod
+    def warped(now: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
+        """Each output pixel read from the present frame [B, V, 3, s, s] at its position plus `flow`
+        [B*V, 2, s, s] (in units of the frame's half-width): how a moving arm or a moving wrist camera
+        carries what it sees. Zero flow is the identity."""
+        n, _, s, _ = flow.shape
+        axis = (torch.arange(s, dtype=flow.dtype) * 2 + 1) / s - 1  # pixel centres in [-1, 1]
+        base = torch.stack(torch.meshgrid(axis, axis, indexing="xy"), dim=-1)  # [s, s, (x, y)]
+        grid = base.unsqueeze(0) + flow.movedim(1, -1)
+        return F.grid_sample(now.flatten(0, 1), grid, mode="bilinear", padding_mode="border", align_corners=False)
 
 
 @dataclass
@@ -169,9 +195,11 @@ def _loss(model: FrameModel, tr: Transitions, idx: np.ndarray) -> torch.Tensor:
 @torch.no_grad()
 def evaluate(model: FrameModel, tr: Transitions, idx: np.ndarray, batch: int = 256) -> dict[str, float]:
     """Held-out MSE (pixels in [0, 1] at target_size) of the model's target, and of copying the present
-    frame as the prediction of frame t+k."""
+    frame as the prediction of frame t+k; both also per view (a wrist camera moves with the hand, so its
+    whole image changes, where a fixed camera sees only the arm and the objects move)."""
     model.eval()
-    tot, copy, future_pred, n = 0.0, 0.0, 0.0, 0
+    tot, n = 0.0, 0
+    copy, future_pred = torch.zeros(len(model.cfg.views)), torch.zeros(len(model.cfg.views))
     for i in range(0, len(idx), batch):
         sel = idx[i:i + batch]
         frames, fut = torch.from_numpy(tr.frames[sel]), torch.from_numpy(tr.future[sel])
@@ -180,11 +208,14 @@ def evaluate(model: FrameModel, tr: Transitions, idx: np.ndarray, batch: int = 2
         target = now if model.cfg.horizon == 0 else later
         w = len(sel)
         tot += F.mse_loss(pred, target).item() * w
-        copy += F.mse_loss(now, later).item() * w
-        future_pred += F.mse_loss(pred, later).item() * w
+        copy += (now - later).pow(2).mean((2, 3, 4)).sum(0)
+        future_pred += (pred - later).pow(2).mean((2, 3, 4)).sum(0)
         n += w
     model.train()
-    return {"heldout_loss": tot / n, "heldout_copy_present": copy / n, "heldout_future_mse": future_pred / n}
+    per_view = {v: {"future_mse": future_pred[i].item() / n, "copy_present": copy[i].item() / n}
+                for i, v in enumerate(model.cfg.views)}
+    return {"heldout_loss": tot / n, "heldout_copy_present": copy.mean().item() / n,
+            "heldout_future_mse": future_pred.mean().item() / n, "heldout_views": per_view}
 
 
 def train_world_model(tr: Transitions, cfg: WorldModelConfig, steps: int = 500, batch_size: int = 32,
@@ -230,7 +261,8 @@ def save_world_model(model: FrameModel, folder: str | Path, metrics: dict | None
 
 def train_teacher(run_cfg, ds, out: str | Path, kind: str = "world", horizon: int = 4, action_steps: int = 4,
                   latent_channels: int = 4, steps: int = 1000, batch_size: int = 32, lr: float = 3e-3,
-                  stride: int = 1, seed: int = 0, progress: bool = True) -> tuple[FrameModel, WorldModelConfig, dict]:
+                  stride: int = 1, seed: int = 0, warp: bool = True, progress: bool = True
+                  ) -> tuple[FrameModel, WorldModelConfig, dict]:
     """Train the harness world model (kind "world": predicts the frame `horizon` steps ahead) or its
     same-size control (kind "control": reconstructs the present) on a FrameDataset, and save it."""
     from harness.errors import ThawError
@@ -240,7 +272,7 @@ def train_teacher(run_cfg, ds, out: str | Path, kind: str = "world", horizon: in
         raise ThawError("--horizon must be >= 1 for a world model (the control teacher is --kind control)")
     wm = WorldModelConfig(views=tuple(run_cfg.model.views), image_size=run_cfg.model.image_size,
                           action_dim=int(ds.source.episodes[0].action.shape[1]), action_steps=action_steps,
-                          horizon=horizon_used, latent_channels=latent_channels)
+                          horizon=horizon_used, latent_channels=latent_channels, warp=warp)
     # the control sees the same frames/actions; its `future` is simply never read
     longest = max((e.length for e in ds.source.episodes), default=0)
     if horizon_used >= longest:  # every target would be the clamped last frame: no future to learn
@@ -260,6 +292,7 @@ def load_world_model(folder: str | Path) -> FrameModel:
         raise ThawError(f"'{folder}' is not a harness world-model folder (no {CONFIG_FILE}; train one with `thaw teacher train`)")
     integrity.verify_tree(folder, "teacher file")
     raw = read_json_file(folder / CONFIG_FILE, "world-model config")["config"]
+    raw.setdefault("warp", False)  # saved before the warp existed: residual only
     cfg = WorldModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
     model = FrameModel(cfg)
     model.load_state_dict(load_safetensors(folder / WEIGHTS_FILE, "world-model weights"))
