@@ -114,6 +114,7 @@ RANGES: dict[str, Range] = {
     "reproduce.corpus_seed": _r(0, SEED_MAX),
     "reproduce.teacher_steps": _r(1, BIG),
     "reproduce.teacher_horizon": _r(1, 10**6, note="frames ahead; the control teacher has none"),
+    "reproduce.teacher_seed": _r(0, SEED_MAX),
 }
 
 # Sequences that must name at least one item (an empty list would silently run nothing)

@@ -250,6 +250,10 @@ class ReproduceConfig:
     corpus_seed: int = 1  # not data.seed: none of the corpus' initial states is a demonstration's
     teacher_steps: int = 300
     teacher_horizon: int = 4  # k: the world model predicts the frame k steps ahead (and the probe's target)
+    # the world model moves the present frame's pixels along a flow it predicts from its latent and the
+    # actions (harness.teachers.world_model); false: it only paints a residual on the present frame
+    teacher_warp: bool = True
+    teacher_seed: int = 0  # both teachers' initialisation and batches
     perturbation: str | None = None  # a perturbed re-evaluation of every checkpoint (harness.eval.perturb)
 
 

@@ -124,7 +124,8 @@ class Reproduction:
                 continue  # trained by an earlier, interrupted run
             kind = "world" if name == "thaw-wm" else "control"
             train_teacher(cfg, dataset_from_config(cfg), folder, kind=kind, horizon=self.r.teacher_horizon,
-                          steps=self.r.teacher_steps, progress=self.progress)
+                          steps=self.r.teacher_steps, seed=self.r.teacher_seed, warp=self.r.teacher_warp,
+                          progress=self.progress)
 
     def teacher_dim(self) -> int:
         """D_t of the trained teachers (both the same size by construction)."""
@@ -307,9 +308,12 @@ class Reproduction:
         saved = {name: json.loads((folder / "teacher.json").read_text()) for name, folder in self.teachers.items()}
         wm, control = saved["thaw-wm"]["metrics"], saved["thaw-control"]["metrics"]
         k = saved["thaw-wm"]["config"]["horizon"]
+        views = wm.get("heldout_views", {})  # per view since the teacher reports it
+        each = ", ".join(f"{v} {m['future_mse'] / m['copy_present']:.2f}x" for v, m in views.items())
         return (f"On {wm['heldout_frames']} held-out corpus frames the world model predicts the frame {k} steps ahead "
                 f"with MSE {wm['heldout_future_mse']:.5f}, against {wm['heldout_copy_present']:.5f} for copying the "
-                f"present frame ({wm['heldout_future_mse'] / wm['heldout_copy_present']:.2f}x); the control teacher "
+                f"present frame ({wm['heldout_future_mse'] / wm['heldout_copy_present']:.2f}x"
+                f"{'; ' + each if each else ''}); the control teacher "
                 f"reconstructs the present frame (held-out MSE {control['heldout_loss']:.5f}) and never sees a future one.")
 
     def probe(self) -> dict[str, Any] | None:

@@ -73,7 +73,7 @@ def _teacher_cost(cfg) -> float:
     from harness.teachers.world_model import FrameModel, WorldModelConfig
 
     wm = WorldModelConfig(views=tuple(cfg.model.views), image_size=cfg.model.image_size,
-                          action_dim=cfg.model.head.action_dim)
+                          action_dim=cfg.model.head.action_dim, warp=cfg.reproduce.teacher_warp)
     model = FrameModel(wm)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
     frames = torch.zeros(32, len(wm.views), wm.image_size, wm.image_size, 3, dtype=torch.uint8)

@@ -45,9 +45,10 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     # (each shown to 0.1 s, the total too: they agree within half a tenth per figure)
     assert "analysis" in times and float(times["total"]) == pytest.approx(
         sum(float(v) for k, v in times.items() if k != "total"), abs=0.05 * len(times) + 1e-9)
-    # how far ahead the world model predicts, against copying the present, and the probe of its features
+    # how far ahead the world model predicts, against copying the present (in all and per view), and the
+    # probe of its features
     assert re.search(r"predicts the frame 4 steps ahead with MSE [\d.]+, against [\d.]+ for copying the present "
-                     r"frame \([\d.]+x\)", report)
+                     r"frame \([\d.]+x; agentview [\d.]+x, wrist [\d.]+x\)", report)
     probe = json.loads((out / "report" / "probe.json").read_text())
     assert set(probe["scores"]) == {"world-model teacher", "control teacher", "baseline student (seed 0)",
                                 "copy the present position"}

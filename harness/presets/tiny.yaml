@@ -26,9 +26,11 @@ eval:
   episodes_per_task: 4
 reproduce:
   train_seeds: [0, 1]
-  corpus_episodes_per_task: 6
+  corpus_episodes_per_task: 12  # 6 held the world model at 0.66x copying the present (docs/miniature.md)
   corpus_max_steps: 240
   corpus_seed: 1
-  teacher_steps: 300
+  teacher_steps: 1000  # past a few hundred steps the teacher memorises its corpus; more data is the lever
   teacher_horizon: 4
+  teacher_warp: true  # the world model moves the present frame's pixels along a predicted flow
+  teacher_seed: 0
   perturbation: null
