@@ -7,8 +7,10 @@ low-resolution frame.
     frame: a flow field that moves the current frame's pixels (`warp`; an arm that moves, a
     wrist camera that moves with the hand, shift what they see rather than repaint it) plus a
     residual. The decoder sees the scene only through the latent (no skip connection from the
-    encoder): the current frame reaches the output only as the canvas the flow moves, so where
-    things are and how the actions move them must be carried by the latent;
+    encoder): the current frame reaches the output only as the canvas the flow moves, so the
+    part of the prediction that depends on the scene (where the arm is, which pixels move) is
+    carried by the latent; a flow the actions alone fix (the wrist camera's own motion) needs
+    none of it (docs/miniature.md measures both);
   - control (horizon 0): the same architecture, parameter for parameter, reconstructs the
     current frame from the latent (an autoencoder). No future target is ever seen. (With the
     residual path a present-frame target would be trivially zero, so the control has none.)
@@ -129,7 +131,7 @@ class FrameModel(nn.Module):
         now = self.small(frames)
         if self.cfg.warp:
             now = self.warped(now, out[:, 3:5]).view(B, V, 3, s, s)
-        return now + residual  # the change the actions cause, all of it computed from the latent
+        return now + residual  # the change, computed from the latent and the actions alone
 
     @staticmethod
     def warped(now: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
