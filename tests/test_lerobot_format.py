@@ -154,3 +154,25 @@ def test_data_show_writes_png(tmp_path, capsys):
     img = Image.open(out)
     assert img.width == 4 * 16 * 2 and img.height == 2 * 16 * 2 + 14  # 4 frames x 2 views, scaled 2x
     assert main(["data", "show", str(tmp_path / "ds"), "--episode", "9", "--out", str(out)]) == 2
+
+
+def test_decoded_frames_stay_cached_within_the_memory_budget_beyond_the_count(tmp_path, monkeypatch):
+    write_lerobot_v3(tmp_path / "ds", _episodes(lengths=(4, 4, 4, 4), size=16), fps=20, storage="image")
+    decoded = []
+    real = LeRobotDataset._image_frames
+    monkeypatch.setattr(LeRobotDataset, "_image_frames", lambda self, ep, key: decoded.append(ep.index) or real(self, ep, key))
+    one = 4 * 16 * 16 * 3  # bytes of one (episode, camera)'s frames
+    # a count of 2 alone would re-decode at every visit of 4 episodes; a budget of all 4 keeps them
+    ds = LeRobotDataset(tmp_path / "ds", cache_episodes=2, cache_mb=4 * one / 2**20)
+    cam = ds.resolve_camera("wrist")
+    for _ in range(3):
+        for i in range(4):
+            ds.frames(i, cam)
+    assert decoded == [0, 1, 2, 3]
+    # a budget of 3 episodes' frames (and a count of 2): the oldest goes, and comes back decoded again
+    decoded.clear()
+    ds = LeRobotDataset(tmp_path / "ds", cache_episodes=2, cache_mb=3 * one / 2**20)
+    for i in (0, 1, 2, 3, 1, 0):
+        ds.frames(i, cam)
+    assert decoded == [0, 1, 2, 3, 0]
+    assert ds._cache_bytes == sum(a.nbytes for a in ds._cache.values()) == 3 * one

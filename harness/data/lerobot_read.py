@@ -132,7 +132,8 @@ class LeRobotDataset:
     """A LeRobot dataset on disk, read with pyarrow and PyAV (no `lerobot` dependency)."""
 
     def __init__(self, root: str | Path, state_key: str = "observation.state", action_key: str = "action",
-                 cache_episodes: int = 64, state_parts=(), action_parts=(), state_sin_cos: bool = False):
+                 cache_episodes: int = 64, state_parts=(), action_parts=(), state_sin_cos: bool = False,
+                 cache_mb: float = 1024):
         self.root = Path(root)
         if not self.root.is_dir():
             raise ThawError(f"dataset folder '{self.root}' does not exist")
@@ -162,7 +163,12 @@ class LeRobotDataset:
         self.tasks = self._read_tasks()
         self.episodes = self._read_episodes()
         self._cache: OrderedDict = OrderedDict()
+        # decoded frames are kept for at least `cache_episodes` (episode, camera) pairs, and beyond that
+        # for as many as fit in `cache_mb`: a random minibatch touches every episode, so a count alone
+        # re-decodes videos at every step once a small-frame dataset has more episodes than it
+        # (72 demonstrations of 64 px frames: 2 training steps/s instead of 10)
         self._cache_size = cache_episodes
+        self._cache_bytes, self._cache_budget = 0, round(cache_mb * 2**20)
         self._stats: dict | None = None
 
     # --- metadata -------------------------------------------------------------------------
@@ -294,8 +300,9 @@ class LeRobotDataset:
             raise ThawError(f"dataset '{self.root}': episode {ep.index} camera {camera_key} has {len(arr)} frames, "
                             f"its parquet has {ep.length}")
         self._cache[key] = arr
-        while len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
+        self._cache_bytes += arr.nbytes
+        while len(self._cache) > self._cache_size and self._cache_bytes > self._cache_budget:
+            self._cache_bytes -= self._cache.popitem(last=False)[1].nbytes
         return arr
 
     def _video_frames(self, ep: EpisodeRecord, key: str) -> np.ndarray:
