@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from harness.sim import render, robot_models
+from harness.sim.placement import narrow_placement
 from harness.sim.tasks import ACTION_DIM, CONTROL_HZ, VIEW_CAMERAS, VIEWS, check_views, get_task
 
 
@@ -70,6 +71,8 @@ class SeededRobosuiteEnv:
             seed=0,
             **spec.env_kwargs,
         )
+        if spec.placement is not None:
+            narrow_placement(self.robosuite, spec.placement)
         self.view_cameras = view_cameras
         self._rendering = True
         # CPU seconds this env has spent in resets and steps (renders included): what its work cost

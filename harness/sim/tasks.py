@@ -34,6 +34,11 @@ class TaskSpec:
     # the robosuite observation key of the position of the object the task moves ("" = none named):
     # a play corpus records it, so a probe can ask what a teacher's features know of where it goes
     moved_object: str = ""
+    # half-widths (m) of the x and y ranges the task's movable objects are placed in, about their
+    # robosuite reference point (None: robosuite's own). LIBERO's initial states differ by a few cm;
+    # robosuite's Stack (+-8 cm) and PickPlaceCan (the whole bin) spread theirs far wider than a few
+    # dozen demonstrations of a small student cover (docs/miniature.md)
+    placement: tuple[float, float] | None = None
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -58,6 +63,9 @@ TASKS: dict[str, TaskSpec] = {
             ),
             max_steps=240,
             moved_object="cubeA_pos",  # the red cube, carried onto the green one
+            # +-6 cm, not robosuite's +-8: any first cube leaves room for the second (their
+            # footprints need about 6.4 cm between centres), so every seed places both
+            placement=(0.06, 0.06),
         ),
         TaskSpec(
             "can-to-bin",
@@ -70,6 +78,7 @@ TASKS: dict[str, TaskSpec] = {
             ),
             max_steps=360,
             moved_object="Can_pos",
+            placement=(0.015, 0.015),  # about bin 1's centre, not anywhere in it (+-12 x 17 cm)
         ),
     )
 }
