@@ -73,7 +73,8 @@ def test_predict_action_runs_backbone_once_and_head_per_step(monkeypatch):
 
 def test_tiny_student_overfits_a_few_pairs():
     torch.manual_seed(0)
-    cfg, policy = build_policy("tiny", ["align.weight=0"])
+    # its own chunk of 8: 300 steps fit 4 x 8 random actions tenfold, not the preset's 4 x 16
+    cfg, policy = build_policy("tiny", ["align.weight=0", "model.head.chunk=8"])
     batch = make_batch(cfg, batch_size=4, instructions=["pick", "stack it", "place the can", "lift"])
     batch.pop("teacher_features")
 

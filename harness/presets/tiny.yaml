@@ -4,7 +4,7 @@ description: "Tiny Qwen3-VL-architecture student (random init, ~1M params) with 
 # run around the students (reproduce: training seeds, the teachers' play corpus and training).
 model:
   backbone: {family: qwen3_vl, arch: tiny}
-  head: {hidden: 64, layers: 2, heads: 4, chunk: 8, action_dim: 7, state_dim: 9, flow_steps: 4}
+  head: {hidden: 64, layers: 2, heads: 4, chunk: 16, action_dim: 7, state_dim: 9, flow_steps: 4}  # 16 predicted, 8 executed (eval.replan_every)
   views: [agentview, wrist]
   image_size: 64
 align:
@@ -13,17 +13,18 @@ align:
   teacher_dim: 32
 data:
   tasks: [lift, stack, can-to-bin]
-  episodes_per_task: 8  # the student's scripted demonstrations of each task
+  episodes_per_task: 24  # the student's scripted demonstrations of each task (docs/miniature.md: what each lever bought)
 train:
-  steps: 900
+  steps: 1800
   batch_size: 8
   per_device_batch: 8
   lr: 1.0e-3
-  checkpoint_every: 450
+  checkpoint_every: 900
 eval:
   seeds: [0, 1]
   device_slots: [local-a]  # two slots on one machine are one replicate (analysis.replicates)
   episodes_per_task: 4
+  replan_every: 8
 reproduce:
   train_seeds: [0, 1]
   corpus_episodes_per_task: 6
