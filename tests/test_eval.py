@@ -212,7 +212,8 @@ def test_workers_without_a_spare_core_gather_their_requests_into_batches(policy_
     cores = sorted(os.sched_getaffinity(0))
     os.sched_setaffinity(0, cores[:2])  # the workers spawned here inherit it
     try:
-        cfg = eval_cfg(tasks=("lift",), episodes_per_task=5, max_steps=12)
+        # its own replan interval: 12 steps, a request every 4, three per episode
+        cfg = eval_cfg(tasks=("lift",), episodes_per_task=5, max_steps=12, replan_every=4)
         stats = {}
         run = evaluate(eval_cfg(cfg, workers=2, env_slots=2), policy_dir, 0, "local-a", tmp_path / "gathered",
                        stats=stats)

@@ -228,7 +228,7 @@ def test_predict_action_and_training_loss_equal_the_reference_head(starvla_run, 
 
     _, _, source, _, ref = starvla_run
     policy = QwenGR00T.from_pretrained(imported).eval()
-    cfg = load_config("tiny")
+    cfg = load_config("tiny", overrides=[f"model.head.chunk={policy.cfg.head.chunk}"])  # the imported head's
     backbone = VLBackbone.from_hf(source, policy.backbone.tokenizer, cfg.model).eval()
     batch = make_batch(cfg, batch_size=2)
     inputs = backbone.encode(batch["images"], batch["instruction"])
