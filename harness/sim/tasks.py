@@ -63,9 +63,8 @@ TASKS: dict[str, TaskSpec] = {
             ),
             max_steps=240,
             moved_object="cubeA_pos",  # the red cube, carried onto the green one
-            # +-6 cm, not robosuite's +-8: any first cube leaves room for the second (their
-            # footprints need about 6.4 cm between centres), so every seed places both
-            placement=(0.06, 0.06),
+            # robosuite's +-8 cm kept: +-6 cm (and +-6 x 2) bought no stack success and drops the
+            # expert to 46/50 (docs/miniature.md)
         ),
         TaskSpec(
             "can-to-bin",
