@@ -34,6 +34,11 @@ class TaskSpec:
     # the robosuite observation key of the position of the object the task moves ("" = none named):
     # a play corpus records it, so a probe can ask what a teacher's features know of where it goes
     moved_object: str = ""
+    # half-widths (m) of the x and y ranges the task's movable objects are placed in, about their
+    # robosuite reference point (None: robosuite's own). LIBERO's initial states differ by a few cm;
+    # robosuite's Stack (+-8 cm) and PickPlaceCan (the whole bin) spread theirs far wider than a few
+    # dozen demonstrations of a small student cover (docs/miniature.md)
+    placement: tuple[float, float] | None = None
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -58,6 +63,8 @@ TASKS: dict[str, TaskSpec] = {
             ),
             max_steps=240,
             moved_object="cubeA_pos",  # the red cube, carried onto the green one
+            # robosuite's +-8 cm kept: +-6 cm (and +-6 x 2) bought no stack success and drops the
+            # expert to 46/50 (docs/miniature.md)
         ),
         TaskSpec(
             "can-to-bin",
@@ -70,6 +77,7 @@ TASKS: dict[str, TaskSpec] = {
             ),
             max_steps=360,
             moved_object="Can_pos",
+            placement=(0.015, 0.015),  # about bin 1's centre, not anywhere in it (+-12 x 17 cm)
         ),
     )
 }
