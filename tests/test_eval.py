@@ -149,6 +149,7 @@ def test_expert_scores_at_least_95_percent_and_random_zero(tmp_path):
     assert sum(r["success"] for r in rows) == 0
 
 
+@pytest.mark.slow  # 15-25 s: run by .ci/run's slow group, outside the default suite's budget
 def test_workers_and_batching_give_the_in_process_episodes(policy_dir, tmp_path):
     cfg = eval_cfg(tasks=("lift", "stack"), episodes_per_task=2, max_steps=6)
     one = evaluate(cfg, policy_dir, 0, "local-a", tmp_path / "one")

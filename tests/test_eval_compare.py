@@ -35,6 +35,7 @@ def _arm_rows(out, record, arm):
     return results.read_episodes(folder)
 
 
+@pytest.mark.slow  # 15-25 s: run by .ci/run's slow group, outside the default suite's budget
 def test_two_tiny_policies_stop_at_the_cap_on_matched_episodes_and_a_killed_comparison_resumes(
         policies, tmp_path, capsys, monkeypatch):
     a, b = policies

@@ -187,6 +187,7 @@ def _assert_same_dataset(a: LeRobotDataset, b: LeRobotDataset):
             np.testing.assert_array_equal(a.frames(i, key), b.frames(i, key))
 
 
+@pytest.mark.slow  # 15-25 s: run by .ci/run's slow group, outside the default suite's budget
 def test_generate_round_trip_and_resume(tmp_path):
     spec = GenerateSpec(tasks=("lift",), episodes_per_task=2, seed=7, camera_size=32)
     summary = generate(tmp_path / "ds", spec, workers=1, progress=False)

@@ -74,6 +74,7 @@ def _run_worker(run_dir, *overrides, env=None):
                             env={**os.environ, **(env or {})}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
 
+@pytest.mark.slow  # 15-25 s: run by .ci/run's slow group, outside the default suite's budget
 def test_sigkill_and_resume_is_bit_identical(tmp_path):
     full = tmp_path / "full"
     assert _run_worker(full).wait(timeout=300) == 0
