@@ -132,10 +132,14 @@ def write_recorded(root: str | Path, path: str | Path, text: str) -> Path:
     is dropped; a kill at any point leaves the file matching a digest the manifest lists. Writers of one
     folder take turns (two sweeps' aggregates filing memberships of one evaluation at once), so neither's
     entry is lost from the manifest."""
+    from harness.io import disk_error
     from harness.locks import serialized
 
-    with serialized(manifest_path(root)):
-        return _write_recorded(Path(root), Path(path), text)
+    try:
+        with serialized(manifest_path(root)):
+            return _write_recorded(Path(root), Path(path), text)
+    except OSError as exc:  # the lock file itself on a full or read-only disk: one line naming the folder
+        raise (disk_error(exc, Path(root)) or exc) from None
 
 
 def _write_recorded(root: Path, path: Path, text: str) -> Path:
