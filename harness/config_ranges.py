@@ -88,6 +88,7 @@ RANGES: dict[str, Range] = {
     "train.warmup_steps": _r(0, BIG),
     "train.min_lr_ratio": _r(0, 1),
     "train.grad_clip": _r(0, 1e9, note="0 turns clipping off"),
+    "train.augment_shift": _r(0, 64, note="pixels; 0 turns the random shift off"),
     "train.seed": _r(0, SEED_MAX),
     "train.checkpoint_every": _r(1, BIG),
     "train.keep_last": _r(0, 10**6, note="0 keeps every checkpoint"),

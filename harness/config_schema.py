@@ -175,6 +175,9 @@ class TrainConfig:
     warmup_steps: int = 10
     min_lr_ratio: float = 0.1
     grad_clip: float = 1.0
+    # random-shift augmentation: each training image is shifted by up to this many pixels (0: off;
+    # harness.train.augment says why a few pixels matter to a student trained on few demonstrations)
+    augment_shift: int = 0
     seed: int = 0
     checkpoint_every: int = 100
     keep_last: int = 2

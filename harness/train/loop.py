@@ -49,6 +49,7 @@ from harness.tracking import MetricsLog, WandbMirror
 from harness.train import checkpoint as ckpt
 from harness.train import distributed as dist_utils
 from harness.train import fsdp, validation
+from harness.train.augment import random_shift, shift_offsets
 from harness.train.optim import build_optimizer
 from harness.train.sampler import StepSampler, flow_draws
 from harness.train.schedule import accumulation_steps, lr_factor
@@ -325,6 +326,10 @@ def _micro_batches(run: _Run, train_data, sampler: StepSampler, step: int):
     for positions in sampler.micro_batches(step, run.info.rank, run.info.world, run.accum):
         batch = collate([train_data[sampler.index(p)] for p in positions])
         batch["flow_noise"], batch["flow_tau"] = flow_draws(run.cfg.model.head, run.cfg.train.seed, positions)
+        shift = run.cfg.train.augment_shift
+        if shift > 0:
+            offsets = shift_offsets(run.cfg.train.seed, positions, batch["images"].shape[1], shift)
+            batch["images"] = random_shift(batch["images"], offsets, shift)
         if run.cache is not None:
             feats = run.cache.lookup(batch["trajectory_id"].numpy(), batch["base_index"].numpy())
             batch["teacher_features"] = torch.from_numpy(feats).float()
