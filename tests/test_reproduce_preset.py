@@ -11,13 +11,13 @@ from reproduce.app import PRESETS, Reproduction
 def test_thaw_config_prints_the_reproductions_sizes(capsys):
     assert main(["config", "--preset", "tiny"]) == 0
     cfg = yaml.safe_load(capsys.readouterr().out)
-    assert cfg["train"]["steps"] == 1800 and cfg["train"]["lr"] == 1e-3  # not the 200 at 3e-4 of before
+    assert cfg["train"]["steps"] == 5400 and cfg["train"]["lr"] == 1e-3  # not the 200 at 3e-4 of before
     assert cfg["data"]["tasks"] == ["lift", "stack", "can-to-bin"] and cfg["data"]["episodes_per_task"] == 24
     assert cfg["model"]["head"]["chunk"] == 16 and cfg["eval"]["replan_every"] == 8
     assert cfg["eval"]["episodes_per_task"] == 4 and cfg["eval"]["seeds"] == [0, 1]
     assert cfg["eval"]["device_slots"] == ["local-a"]
     r = cfg["reproduce"]
-    assert r["train_seeds"] == [0, 1] and r["teacher_steps"] == 1000 and r["corpus_episodes_per_task"] == 12
+    assert r["train_seeds"] == [0, 1, 2] and r["teacher_steps"] == 1000 and r["corpus_episodes_per_task"] == 12
     assert r["teacher_warp"] is True and r["teacher_horizon"] == 4 and r["teacher_seed"] == 0
     assert r["corpus_max_steps"] >= 212  # the longest demonstrations' later phases are in the corpus
 

@@ -15,18 +15,18 @@ data:
   tasks: [lift, stack, can-to-bin]
   episodes_per_task: 24  # the student's scripted demonstrations of each task (docs/miniature.md: what each lever bought)
 train:
-  steps: 1800
+  steps: 5400  # 1,800 left the student fitting its own demonstrations loosely, can-to-bin at 0/8 (docs/miniature.md)
   batch_size: 8
   per_device_batch: 8
   lr: 1.0e-3
-  checkpoint_every: 900
+  checkpoint_every: 1800
 eval:
   seeds: [0, 1]
   device_slots: [local-a]  # two slots on one machine are one replicate (analysis.replicates)
   episodes_per_task: 4
   replan_every: 8
 reproduce:
-  train_seeds: [0, 1]
+  train_seeds: [0, 1, 2]  # the headline interval resamples training seeds: two cannot estimate that spread
   corpus_episodes_per_task: 12  # 6 held the world model at 0.66x copying the present (docs/miniature.md)
   corpus_max_steps: 240
   corpus_seed: 1
