@@ -1,4 +1,4 @@
-"""A task's narrowed initial-state spread (TaskSpec.placement) on real robosuite: its movable objects
+"""A task's narrowed initial-state spread (TaskSpec.placement, TaskSpec.regions) on real robosuite: its movable objects
 land inside the narrowed ranges, fixed placements and narrower ranges keep theirs, and PickPlaceCan's
 cleared objects need no room in it."""
 
@@ -57,5 +57,36 @@ def test_narrowing_keeps_fixed_and_narrower_samplers_and_drops_cleared_objects(m
         for seed in range(4):  # and it still places the can, now within 1 cm of bin 1's centre in x
             env.reset(seed)
             assert abs(env.raw_obs["Can_pos"][0] - CENTRES["can-to-bin"][0] - mid) <= 0.01 + 1e-6
+    finally:
+        env.close()
+
+
+def test_stacks_cubes_start_in_their_own_regions_and_the_expert_still_stacks():
+    from harness.data.collect import rollout
+
+    regions = {name: (x, y, half) for name, x, y, half in TASKS["stack"].regions}
+    env = TabletopEnv("stack", cameras=False)
+    try:
+        offsets = {"cubeA": [], "cubeB": []}
+        for seed in range(12):
+            env.reset(seed)
+            for name, (x, y, _) in regions.items():
+                offsets[name].append(env.raw_obs[f"{name}_pos"][:2] - np.array([x, y]))
+        for name, (_, _, half) in regions.items():
+            d = np.abs(np.array(offsets[name]))
+            assert (d <= half + 1e-6).all(), (name, d.max(axis=0))
+            assert (d.max(axis=0) > half / 3).all()  # a spread within the region, not one scene
+        assert sum(rollout(env, seed, 0.05, record=False)[0] for seed in range(6)) == 6
+    finally:
+        env.close()
+
+
+def test_a_region_for_an_object_the_task_lacks_is_refused_naming_the_objects():
+    from harness.sim.placement import place_in_regions
+
+    env = TabletopEnv("lift", cameras=False)
+    try:
+        with pytest.raises(ValueError, match="no movable object 'cubeZ' in Lift; objects: cube"):
+            place_in_regions(env.robosuite, (("cubeZ", 0.0, 0.0, 0.01),))
     finally:
         env.close()

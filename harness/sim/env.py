@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from harness.sim import render, robot_models
-from harness.sim.placement import narrow_placement
+from harness.sim.placement import narrow_placement, place_in_regions
 from harness.sim.tasks import ACTION_DIM, CONTROL_HZ, VIEW_CAMERAS, VIEWS, check_views, get_task
 
 
@@ -73,6 +73,8 @@ class SeededRobosuiteEnv:
         )
         if spec.placement is not None:
             narrow_placement(self.robosuite, spec.placement)
+        if spec.regions:
+            place_in_regions(self.robosuite, spec.regions)
         self.view_cameras = view_cameras
         self._rendering = True
         # CPU seconds this env has spent in resets and steps (renders included): what its work cost

@@ -26,6 +26,29 @@ def _cleared_objects(env) -> set[str]:
     return {obj.name for i, obj in enumerate(env.objects) if i != env.object_id}
 
 
+def place_in_regions(env, regions: tuple[tuple[str, float, float, float], ...]) -> None:
+    """Give each named object of robosuite `env` a square of its own, as LIBERO's task files give
+    every object its own initial region: (object, x, y, half-width), x and y about the sampler's
+    reference point. The one sampler robosuite draws them all from (Stack: both cubes anywhere in
+    +-8 cm) becomes one per object, drawn in the order given, on the same generator (env.rng), with
+    the same turn, height and collision check."""
+    from robosuite.utils.placement_samplers import SequentialCompositeSampler, UniformRandomSampler
+
+    shared = env.placement_initializer
+    objects = {o.name: o for o in shared.mujoco_objects}
+    missing = [name for name, *_ in regions if name not in objects]
+    if missing:
+        raise ValueError(f"no movable object '{missing[0]}' in {type(env).__name__}; objects: {', '.join(objects)}")
+    composite = SequentialCompositeSampler(name=shared.name)
+    for name, x, y, half in regions:
+        composite.append_sampler(UniformRandomSampler(
+            name=f"{name}Region", mujoco_objects=objects[name], x_range=[x - half, x + half],
+            y_range=[y - half, y + half], rotation=shared.rotation, rotation_axis=shared.rotation_axis,
+            ensure_object_boundary_in_range=False, ensure_valid_placement=True, reference_pos=shared.reference_pos,
+            z_offset=shared.z_offset, rng=env.rng))
+    env.placement_initializer = composite
+
+
 def narrow_placement(env, half_ranges: tuple[float, float]) -> int:
     """Place the objects' centres of robosuite `env`'s movable samplers within +-half_ranges of their
     range's centre, a range already narrower keeping its own width. A sampler that kept whole objects

@@ -39,6 +39,9 @@ class TaskSpec:
     # robosuite's Stack (+-8 cm) and PickPlaceCan (the whole bin) spread theirs far wider than a few
     # dozen demonstrations of a small student cover (docs/miniature.md)
     placement: tuple[float, float] | None = None
+    # each movable object its own initial square instead, as LIBERO's task files give them:
+    # (robosuite object name, x, y, half-width) in m about the placement's reference point
+    regions: tuple[tuple[str, float, float, float], ...] = ()
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -63,8 +66,9 @@ TASKS: dict[str, TaskSpec] = {
             ),
             max_steps=240,
             moved_object="cubeA_pos",  # the red cube, carried onto the green one
-            # robosuite's +-8 cm kept: +-6 cm (and +-6 x 2) bought no stack success and drops the
-            # expert to 46/50 (docs/miniature.md)
+            # the red cube on one side, the green on the other, each within +-2 cm: robosuite draws
+            # both anywhere in +-8 cm, and no student here told them apart (docs/miniature.md)
+            regions=(("cubeA", 0.0, -0.06, 0.02), ("cubeB", 0.0, 0.06, 0.02)),
         ),
         TaskSpec(
             "can-to-bin",
