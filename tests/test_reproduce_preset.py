@@ -14,7 +14,7 @@ def test_thaw_config_prints_the_reproductions_sizes(capsys):
     assert cfg["train"]["steps"] == 5400 and cfg["train"]["lr"] == 1e-3  # not the 200 at 3e-4 of before
     assert cfg["data"]["tasks"] == ["lift", "stack", "can-to-bin"] and cfg["data"]["episodes_per_task"] == 24
     assert cfg["model"]["head"]["chunk"] == 16 and cfg["eval"]["replan_every"] == 8
-    assert cfg["eval"]["episodes_per_task"] == 4 and cfg["eval"]["seeds"] == [0, 1]
+    assert cfg["eval"]["episodes_per_task"] == 16 and cfg["eval"]["seeds"] == [0, 1]
     assert cfg["eval"]["device_slots"] == ["local-a"]
     r = cfg["reproduce"]
     assert r["train_seeds"] == [0, 1, 2] and r["teacher_steps"] == 1000 and r["corpus_episodes_per_task"] == 12

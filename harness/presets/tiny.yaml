@@ -23,7 +23,7 @@ train:
 eval:
   seeds: [0, 1]
   device_slots: [local-a]  # two slots on one machine are one replicate (analysis.replicates)
-  episodes_per_task: 4
+  episodes_per_task: 16  # 96 matched episodes per task and arm: a projected 8-point half-width (docs/miniature.md)
   replan_every: 8
 reproduce:
   train_seeds: [0, 1, 2]  # the headline interval resamples training seeds: two cannot estimate that spread

@@ -81,7 +81,7 @@ TASKS: dict[str, TaskSpec] = {
             ),
             max_steps=360,
             moved_object="Can_pos",
-            placement=(0.015, 0.015),  # about bin 1's centre, not anywhere in it (+-12 x 17 cm)
+            placement=(0.03, 0.03),  # about bin 1's centre, as Lift's cube; not anywhere in it (+-12 x 17 cm)
         ),
     )
 }
