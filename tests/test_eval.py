@@ -4,6 +4,7 @@ Episodes are kept short (a few steps) so the default run stays fast; the long ch
 >= 95% over many episodes) are marked slow.
 """
 
+import collections
 import gc
 import json
 import os
@@ -223,6 +224,11 @@ def test_workers_without_a_spare_core_gather_their_requests_into_batches(policy_
     sizes = stats["batch_sizes"]
     assert sum(sizes) == 5 * 3 and stats["batch_timeouts"] == 0, stats  # 12 steps, a request every 4
     assert sum(sizes) / len(sizes) >= 1.5, sizes
+    # where the workers' time went: every request counted once with its round trip, every forward timed
+    spent = stats["worker_spent"]
+    assert sum(w["requests"] for w in spent) == 5 * 3 and all(w["env_s"] > 0 for w in spent), spent
+    assert all(w["round_trip_s"] > 0 and w["wait_s"] >= 0 for w in spent if w["requests"]), spent
+    assert {b: c for b, (c, _) in stats["forward_wall"].items()} == collections.Counter(sizes), stats["forward_wall"]
     # and with fewer cores than processes the workers yield to the policy's process
     assert stats["worker_niceness"] == [os.nice(0) + cpu_share.WORKER_NICENESS] * 2, stats["worker_niceness"]
     one = evaluate(cfg, policy_dir, 0, "local-a", tmp_path / "one")

@@ -62,6 +62,12 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm: list, conn: Conn
     active: dict[int, tuple] = {}  # slot -> (item, its episode generator)
     asking: set[int] = set()  # slots whose next item the evaluating process has not sent yet
     span = [None, None]  # wall-clock times its first episode started and its last one ended
+    # where its time went between them (seconds): inside its episodes' own code (resets, physics,
+    # renders, making requests), blocked on its pipe (no slot could step: every one waits for an
+    # answer or an item), and each request's round trip (sent to answered, whatever it did meanwhile)
+    spent = {"env_s": 0.0, "wait_s": 0.0, "round_trip_s": 0.0, "requests": 0}
+    sent: dict[int, float] = {}  # slot -> when its request went out
+    clock = time.perf_counter
 
     def ask(slot: int) -> None:
         asking.add(slot)
@@ -78,7 +84,13 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm: list, conn: Conn
         for slot in range(len(executors)):
             ask(slot)
         while active or asking:
+            t0 = clock()
             kind, slot, payload = conn.recv()
+            t1 = clock()
+            if span[0] is not None:
+                spent["wait_s"] += t1 - t0
+            if kind == "act":
+                spent["round_trip_s"] += t1 - sent.pop(slot)
             if kind == "fail":  # the policy failed; the evaluating process reports why
                 raise RuntimeError(payload)
             if kind == "item":
@@ -93,16 +105,20 @@ def _worker_main(wid: int, spec: EpisodeSpec, slots: int, warm: list, conn: Conn
                 # a scripted episode never asks for anything: it runs to its end in this first step
                 request = next(steps) if kind == "item" else steps.send(payload)
             except StopIteration as done:
+                spent["env_s"] += clock() - t1
                 results.put(("episode", wid, item, *done.value))
                 ask(slot)
                 continue
+            spent["env_s"] += clock() - t1
             active[slot] = (item, steps)
+            sent[slot] = clock()
+            spent["requests"] += 1
             conn.send(("act", slot, request))
         span[1] = time.time()
     except BaseException:
         results.put(("error", wid, None, traceback.format_exc(), None))
     finally:
-        out = {"span": span, "env_cpu_s": sum(executor.cpu_s() for executor in executors),
+        out = {"span": span, "spent": spent, "env_cpu_s": sum(executor.cpu_s() for executor in executors),
                "env_builds": sum(executor.builds for executor in executors), "niceness": os.nice(0)}
         try:
             for executor in executors:
@@ -142,6 +158,8 @@ class EnvWorkerPool:
         self.spans: dict[int, tuple] = {}  # worker -> its first episode's start, last one's end (pool seconds)
         self.env_cpu_s: dict[int, float] = {}  # worker -> its envs' CPU seconds (EpisodeExecutor.cpu_s)
         self.env_builds: dict[int, int] = {}  # worker -> the envs it built
+        self.spent: dict[int, dict] = {}  # worker -> where its episodes' time went (_worker_main)
+        self.forwards: dict[int, list] = {}  # batch size -> [calls, wall seconds in the policy's infer]
         self.niceness_seen: dict[int, int] = {}  # worker -> its niceness as it exited
         self.procs = [ctx.Process(target=_worker_main, daemon=True,
                                   args=(w, spec, self.slots, self.warm[w], pipes[w][1], self.result_q, self.threads,
@@ -205,6 +223,8 @@ class EnvWorkerPool:
                 stats["env_slots"] = self.slots
                 stats["env_cpu_s"] = sum(self.env_cpu_s.values())
                 stats["env_builds"] = sum(self.env_builds.values())
+                stats["worker_spent"] = [self.spent[w] for w in sorted(self.spent)]
+                stats["forward_wall"] = {b: list(c) for b, c in sorted(self.forwards.items())}
                 stats["worker_niceness"] = [self.niceness_seen[w] for w in sorted(self.niceness_seen)]
                 stats["pool_started"] = self.started
                 stats["core_marks"] = self.core_marks
@@ -282,7 +302,11 @@ class EnvWorkerPool:
         if infer is None:
             raise ThawError("a worker asked for actions but this evaluation has no policy to answer")
         try:
+            t0 = time.perf_counter()
             answers = infer([r for _, r in batch])
+            calls = self.forwards.setdefault(len(batch), [0, 0.0])
+            calls[0] += 1
+            calls[1] += time.perf_counter() - t0
             self.streak.ok()
         except Exception as exc:
             try:  # a transient failure: the batch's episodes end as policy errors, the others go on
@@ -323,6 +347,7 @@ class EnvWorkerPool:
                 if None not in payload["span"]:
                     self.spans[wid] = tuple(t - self.started for t in payload["span"])
                 self.env_cpu_s[wid], self.env_builds[wid] = payload["env_cpu_s"], payload["env_builds"]
+                self.spent[wid] = payload["spent"]
                 self.niceness_seen[wid] = payload["niceness"]
                 alive.discard(wid)
 
