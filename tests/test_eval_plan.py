@@ -94,6 +94,9 @@ def test_eval_plan_measures_demand_and_cpu_supply_here(tmp_path, capsys):
     out = capsys.readouterr().out
     assert re.search(r"demand, one core \(measured here on tabletop-mini: lift\): \d+ physics steps/s", out), out
     assert "supply (measured here" in out and re.search(r"plan: [12] client shards? ", out), out
+    # the views priced through the env's own step, and a waited-for call's overhead measured across a pipe
+    assert re.search(r"a step drawing every view [\d.]+ ms more than one drawing none", out), out
+    assert re.search(r"a waited-for call [\d.]+ ms beyond its forward", out), out
 
 
 @pytest.mark.slow

@@ -29,12 +29,22 @@ class EpisodeWork:
 
 
 def episode_work(physics_steps_per_s: float, renders_per_s: dict[str, float], reset_s: float, steps: int,
-                 replan_every: int) -> EpisodeWork:
+                 replan_every: int, render_step_s: float | None = None) -> EpisodeWork:
     """An episode of `steps` control steps on a scene with these one-core rates, rendered on demand
-    (each view drawn once per policy call; the reset's first observation is in `reset_s`)."""
+    (each view drawn once per policy call; the reset's first observation is in `reset_s`).
+
+    `render_step_s`, where measured (harness.sim.limits: a step drawing every view against one drawing
+    none, through the env's own step), is what drawing the views costs an episode per policy call; the
+    per-view rates (each camera drawn alone in a loop) stand in for it where it is not."""
     queries = max(1, math.ceil(steps / replan_every))
-    renders = sum((queries - 1) / r for r in renders_per_s.values())
-    return EpisodeWork(steps, reset_s + steps / physics_steps_per_s + renders, queries)
+    per_call = render_step_s if render_step_s else sum(1 / r for r in renders_per_s.values())
+    return EpisodeWork(steps, reset_s + steps / physics_steps_per_s + (queries - 1) * per_call, queries)
+
+
+def work_of(rates: dict, steps: int, replan_every: int) -> EpisodeWork:
+    """episode_work from the rates predict() takes (scene_rates' or parse_rates')."""
+    return episode_work(rates["physics_steps_per_s"], rates["renders_per_s"], rates["reset_s"], steps, replan_every,
+                        rates.get("render_step_s"))
 
 
 def supply_at(supply: dict[int, float], batch: int) -> float:
@@ -58,6 +68,10 @@ class Node:
     accelerator: bool  # True: the policy runs on a GPU (its server keeps `reserved` cores); False: on these cores
     reserved: int = 1  # cores the policy's process keeps on a GPU node (its host side: decode, batching)
     label: str = ""
+    # seconds a call costs a worker that waits for it beyond the forward's time at `supply`: the
+    # transport, and a forward begun on a core that idled while the worker stepped (measured:
+    # harness.eval.timing.call_round_trip; 0 where not measured, e.g. a given GPU figure)
+    call_overhead_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -79,9 +93,11 @@ class Choice:
 def rate(work: EpisodeWork, node: Node, shards: int, slots: int, batch: int) -> tuple[float, str]:
     """(episodes/min, the bound) of `shards` workers with `slots` episodes in flight each, the policy
     answering at `batch`. With one slot a worker waits for each answer (at the batch's latency); with
-    two or more it steps another episode meanwhile. On a CPU node the policy's work shares the cores."""
+    two or more it steps another episode meanwhile. On a CPU node the policy's work shares the cores.
+
+    A waited-for call costs the batch's forward plus the node's measured `call_overhead_s`."""
     mu = supply_at(node.supply, batch)
-    wait = 0.0 if slots > 1 else work.queries * batch / mu
+    wait = 0.0 if slots > 1 else work.queries * (batch / mu + node.call_overhead_s)
     if node.accelerator:
         env = 60 * shards / (work.env_seconds + wait)
         policy = 60 * mu / work.queries
@@ -173,8 +189,7 @@ def predict(protocol: Protocol, node: Node, rates: dict, slots: int = 2, max_bat
     setting is the one with the fewest minutes among the shard counts whose supply stays ahead of
     demand on every part (the fewest shards on a tie; one shard if none stays ahead). `rates`: one
     core's physics_steps_per_s, renders_per_s (per view) and reset_s for the benchmark's scenes."""
-    works = [(part, episode_work(rates["physics_steps_per_s"], rates["renders_per_s"], rates["reset_s"],
-                                 part.max_steps, protocol.replan_every)) for part in protocol.parts]
+    works = [(part, work_of(rates, part.max_steps, protocol.replan_every)) for part in protocol.parts]
     options = []
     for n in range(1, shard_limit(node) + 1):
         chosen = tuple((part, option(work, node, n, slots, max_batch)) for part, work in works)
@@ -231,8 +246,11 @@ def format_prediction(p: Prediction, rates: dict, rates_from: str, supply_from: 
              + (f" ({node.label})" if node.label else ""),
              "  demand, one core (" + rates_from + f"): {rates['physics_steps_per_s']:.0f} physics steps/s, renders "
              + ", ".join(f"{v} {r:.0f}/s" for v, r in rates["renders_per_s"].items())
-             + f", reset {rates['reset_s'] * 1e3:.0f} ms",
-             f"  supply ({supply_from}): " + ", ".join(f"{r:.0f} obs/s at batch {b}" for b, r in sorted(node.supply.items())),
+             + f", reset {rates['reset_s'] * 1e3:.0f} ms"
+             + (f", a step drawing every view {rates['render_step_s'] * 1e3:.1f} ms more than one drawing none"
+                if rates.get("render_step_s") else ""),
+             f"  supply ({supply_from}): " + ", ".join(f"{r:.0f} obs/s at batch {b}" for b, r in sorted(node.supply.items()))
+             + (f"; a waited-for call {node.call_overhead_s * 1e3:.1f} ms beyond its forward" if node.call_overhead_s or not node.accelerator else ""),
              f"  {'part':<16} {'episodes':>8} {'steps':>6} {'env s/episode':>13} {'demand obs/s':>12} "
              f"{'supply obs/s':>12} {'episodes/min':>12} {'bound':>6}"]
     for part, c in p.parts:

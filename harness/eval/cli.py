@@ -217,7 +217,7 @@ def cmd_bench_eval_plan(args: argparse.Namespace) -> int:
             supply = capacity.parse_supply(args.gpu_obs_per_s)
         except ValueError as exc:
             raise ThawError(str(exc)) from None
-        supply_from, accelerator = "given for the node's GPU", True
+        supply_from, accelerator, overhead = "given for the node's GPU", True, 0.0
     else:
         if not args.checkpoint:
             raise ThawError("bench eval-plan: give a checkpoint to measure the policy's supply on these CPU cores, "
@@ -225,7 +225,10 @@ def cmd_bench_eval_plan(args: argparse.Namespace) -> int:
         batches = sorted({1, 2, 4, 8, 16} | {min(cores * slots, 32)})
         supply, supply_from, accelerator = timing.cpu_supply(args.checkpoint, batches), \
             f"measured here, {args.checkpoint} on one CPU thread", False
-    node = capacity.Node(cores, supply, accelerator, args.reserved_cores, args.gpu_label or "")
+        longest = max(part.max_steps for part in protocol.parts)
+        overhead = timing.cpu_call_overhead(args.checkpoint, rates, longest, protocol.replan_every)
+    node = capacity.Node(cores, supply, accelerator, args.reserved_cores, args.gpu_label or "",
+                         call_overhead_s=overhead)
     prediction = capacity.predict(protocol, node, rates, slots, args.max_batch, args.startup_s)
     print(capacity.format_prediction(prediction, rates, rates_from, supply_from))
     return 0

@@ -31,7 +31,8 @@ def validate(cfg: RunConfig, checkpoint: str, shapes: list[tuple[int, int]], rou
     batches = sorted({1, 2, 4, *(min(w * s, 32) for w, s in shapes)})
     rates = timing.scene_rates(cfg.data.benchmark, tasks, cfg.data.camera_size, cfg.model.views)
     supply = timing.cpu_supply(checkpoint, batches)
-    node = capacity.Node(cores, supply, accelerator=False)
+    overhead = timing.cpu_call_overhead(checkpoint, rates, max(limits.values()), cfg.eval.replan_every)
+    node = capacity.Node(cores, supply, accelerator=False, call_overhead_s=overhead)
     rows = []
     for workers, slots in shapes:
         run_cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, max_batch=max(cfg.eval.max_batch,
@@ -45,15 +46,14 @@ def validate(cfg: RunConfig, checkpoint: str, shapes: list[tuple[int, int]], rou
             n = sum(1 for e in measured["rows"] if e["task"] == task)
             if not n:
                 continue
-            work = capacity.episode_work(rates["physics_steps_per_s"], rates["renders_per_s"], rates["reset_s"],
-                                         limit, cfg.eval.replan_every)
+            work = capacity.work_of(rates, limit, cfg.eval.replan_every)
             minutes += n / capacity.option(work, node, workers, slots, workers * slots).episodes_per_min
         predicted = len(steps) / minutes
         rows.append({"workers": workers, "slots": slots, "episodes": len(steps),
                      "at_limit": sum(s >= limits[e["task"]] for s, e in zip(steps, measured["rows"], strict=True)),
                      "predicted_per_min": predicted, "measured_per_min": measured["in_episode_per_min"],
                      "error": predicted / measured["in_episode_per_min"] - 1})
-    return {"cores": cores, "rates": rates, "supply": supply, "rows": rows, "tasks": tasks}
+    return {"cores": cores, "rates": rates, "supply": supply, "call_overhead_s": overhead, "rows": rows, "tasks": tasks}
 
 
 def format_validation(result: dict[str, Any]) -> str:
@@ -61,8 +61,9 @@ def format_validation(result: dict[str, Any]) -> str:
     lines = [f"evaluation plan vs measured runs here ({result['cores']} cores; {', '.join(result['tasks'])}): "
              f"one core {r['physics_steps_per_s']:.0f} physics steps/s, renders "
              + ", ".join(f"{v} {x:.0f}/s" for v, x in r["renders_per_s"].items())
-             + f", reset {r['reset_s'] * 1e3:.0f} ms; policy "
-             + ", ".join(f"{x:.0f} obs/s at batch {b}" for b, x in sorted(result["supply"].items())),
+             + f", reset {r['reset_s'] * 1e3:.0f} ms, a rendered step {r.get('render_step_s', 0) * 1e3:.1f} ms more; policy "
+             + ", ".join(f"{x:.0f} obs/s at batch {b}" for b, x in sorted(result["supply"].items()))
+             + f", a waited-for call {result.get('call_overhead_s', 0) * 1e3:.1f} ms beyond its forward",
              f"  {'workers':>7} {'slots':>5} {'episodes':>8} {'at limit':>8} {'predicted/min':>13} "
              f"{'measured/min':>12} {'error':>7}"]
     for row in result["rows"]:

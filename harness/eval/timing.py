@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 from harness.config_schema import RunConfig
+from harness.sim import cpu_share
 
 
 def _timed_evaluation(cfg: RunConfig, checkpoint: str, render_every_step: bool) -> dict:
@@ -325,7 +326,8 @@ def scene_rates(benchmark: str, tasks, image_size: int, views, steps: int = 200)
     n = len(sims)
     return {"physics_steps_per_s": n / sum(1 / s.physics_steps_per_s for s in sims),
             "renders_per_s": {v: n / sum(1 / s.renders_per_s[v] for s in sims) for v in sims[0].renders_per_s},
-            "reset_s": sum(s.reset_s for s in sims) / n}
+            "reset_s": sum(s.reset_s for s in sims) / n,
+            "render_step_s": sum(s.render_step_s for s in sims) / n}
 
 
 def cpu_supply(checkpoint: str, batches: list[int], iters: int = 10) -> dict[int, float]:
@@ -341,3 +343,83 @@ def cpu_supply(checkpoint: str, batches: list[int], iters: int = 10) -> dict[int
         return {r["batch"]: r["obs_per_s"] for r in policy_throughput(runner, batches, iters=iters)}
     finally:
         torch.set_num_threads(threads)
+
+
+def _ask_in_turn(conn, requests: list, gap_s: float) -> None:
+    """A one-slot env worker's side of `call_round_trip`: send a request, wait for its answer, then
+    be away `gap_s` (stepping its env, in a run) before the next; sends back each round trip (s)."""
+    times = []
+    for request in requests:
+        t0 = time.perf_counter()
+        conn.send(("act", 0, request))
+        conn.recv()
+        times.append(time.perf_counter() - t0)
+        time.sleep(gap_s)
+    conn.send(("done", 0, times))
+
+
+def call_round_trip(checkpoint: str, gap_s: float, calls: int = 20, warmup: int = 3) -> dict:
+    """What one policy call costs a worker that waits for it, on this machine's CPU: a spawned process
+    sends batch-1 requests over a pipe, as an env worker does, and this process answers each with the
+    policy on one thread, as the evaluating process does; between calls the asker is away `gap_s` (its
+    env work per call), so this process idles as it does in a run. -> the median round trip, the
+    median forward inside it, and the forward's median in a tight loop (policy_throughput's way).
+
+    The round trip is more than a forward timed back to back: the transport, and a forward that
+    starts on a core that idled meanwhile (docs/eval-planning.md)."""
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    import torch
+
+    from harness.eval.policies import PolicyRunner, resolve_checkpoint
+
+    runner = PolicyRunner(resolve_checkpoint(checkpoint), "cpu")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    ctx = mp.get_context("spawn")
+    ours, theirs = ctx.Pipe()
+    try:
+        requests = [_request(runner, i) for i in range(warmup + calls)]
+        loop = [statistics.median(_timed(runner, requests[:1]) for _ in range(5))]
+        asker = ctx.Process(target=_ask_in_turn, args=(theirs, requests, gap_s), daemon=True)
+        with cpu_share.children_threads(1):
+            asker.start()
+        theirs.close()
+        forwards = []
+        while True:
+            if not wait([ours], 0.02):  # the pool's own wait for requests (harness.eval.workers)
+                if not asker.is_alive():
+                    raise RuntimeError(f"the asking process exited (code {asker.exitcode}) before its last call")
+                continue
+            kind, _, payload = ours.recv()
+            if kind == "done":
+                round_trips = payload
+                break
+            t0 = time.perf_counter()
+            answer = runner.infer([payload])[0]
+            forwards.append(time.perf_counter() - t0)
+            ours.send(("act", 0, answer))
+        asker.join(timeout=10)
+        loop.append(statistics.median(_timed(runner, requests[:1]) for _ in range(5)))
+    finally:
+        torch.set_num_threads(threads)
+        ours.close()
+    return {"round_trip_s": statistics.median(round_trips[warmup:]), "forward_s": statistics.median(forwards[warmup:]),
+            "forward_loop_s": statistics.median(loop), "gap_s": gap_s}
+
+
+def _timed(runner, requests: list) -> float:
+    t0 = time.perf_counter()
+    runner.infer(requests)
+    return time.perf_counter() - t0
+
+
+def cpu_call_overhead(checkpoint: str, rates: dict, steps: int, replan_every: int) -> float:
+    """A CPU node's `capacity.Node.call_overhead_s`: a waited-for call's round trip beyond the forward's
+    time measured back to back, the asker away for one policy call's env work between calls."""
+    from harness.eval.capacity import work_of
+
+    work = work_of(rates, steps, replan_every)
+    measured = call_round_trip(checkpoint, work.env_seconds / work.queries)
+    return max(0.0, measured["round_trip_s"] - measured["forward_loop_s"])

@@ -21,6 +21,10 @@ class SimRates:
     physics_steps_per_s: float  # control steps without rendering, the scripted expert acting
     renders_per_s: dict[str, float]  # one camera view drawn (and read back) at the camera size
     reset_s: float  # a seeded reset, including the first observation's renders
+    # what a step that draws every view costs beyond one that draws none, timed through the env's own
+    # step as an episode takes it (robosuite's camera observables, the flip to top-first rows): the
+    # views' renders as an episode pays them, where `renders_per_s` times each camera's draw alone
+    render_step_s: float = 0.0
 
     def work_seconds(self, resets: int, steps: int, renders_per_view: int) -> float:
         """One core's time for `resets` resets, `steps` control steps and `renders_per_view` renders
@@ -52,6 +56,20 @@ def _measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...],
                 if term or trunc:
                     break
             seed += 1
+        # rendered and unrendered steps taking turns under the expert, so both see the same scenes
+        drawn, plain, seed = [], [], seed + 1
+        while len(drawn) < renders // 4:
+            env.reset(seed)
+            expert = bench.make_expert(task, env, seed)
+            for k in range(2 * renders):
+                action = expert.act(env.raw_obs)
+                t0 = time.perf_counter()
+                _, _, term, trunc, _ = env.step(action, render=k % 2 == 0)
+                (plain if k % 2 else drawn).append(time.perf_counter() - t0)
+                if term or trunc or len(drawn) >= renders // 4:
+                    break
+            seed += 1
+        render_step = max(0.0, sorted(drawn)[len(drawn) // 2] - sorted(plain)[len(plain) // 2])
         sim, per_view = env.robosuite.sim, {}
         for view in env.views:
             camera = env.view_cameras[view]
@@ -61,7 +79,7 @@ def _measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...],
             per_view[view] = renders / (time.perf_counter() - t0)
     finally:
         env.close()
-    return asdict(SimRates(task, done / physics, per_view, sorted(resets)[len(resets) // 2]))
+    return asdict(SimRates(task, done / physics, per_view, sorted(resets)[len(resets) // 2], render_step))
 
 
 def measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...], steps: int = 200,
