@@ -112,7 +112,7 @@ def test_the_plan_predicts_runs_measured_here(tmp_path, capsys):
     assert main(["bench", "eval-plan", str(tmp_path / "policy"), "eval.tasks=[lift]", "eval.episodes_per_task=8",
                  "eval.max_steps=60", "--validate", "1x1,2x1,1x2,2x2"]) == 0
     out = capsys.readouterr().out
-    rows = re.findall(r"^\s+([12])\s+([12])\s+8\s+8\s+([\d.]+)\s+([\d.]+)\s+([+-]\d+)%$", out, re.M)
+    rows = re.findall(r"^\s+([12])\s+([12])\s+8\s+8\s+([\d.]+)\s+([\d.]+)\s+([+-]\d+)%\s+[\d.]+/[\d.]+\s+[\d.]+/[\d.]+$", out, re.M)
     assert len(rows) == 4, out  # every episode ran to its limit
     assert all(abs(float(p) / float(m) - 1) <= TOLERANCE for _, _, p, m, _ in rows), out
 

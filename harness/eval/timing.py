@@ -102,6 +102,7 @@ def _episodes_row(workers: int, run: dict) -> dict:
             "after_s": stats.get("after_s", 0.0), "idle": stats.get("idle"),
             "env_cpu_s": stats.get("env_cpu_s", 0.0), "env_builds": stats.get("env_builds", 0),
             "policy_cpu": stats.get("policy_cpu", {}), "stolen_s": stats.get("stolen_s", 0.0),
+            "worker_spent": stats.get("worker_spent", []), "forward_wall": stats.get("forward_wall", {}),
             "rows": [{k: e[k] for k in ("task", "steps", "queries")} for e in episodes]}
 
 
