@@ -94,6 +94,9 @@ def test_eval_plan_measures_demand_and_cpu_supply_here(tmp_path, capsys):
     out = capsys.readouterr().out
     assert re.search(r"demand, one core \(measured here on tabletop-mini: lift\): \d+ physics steps/s", out), out
     assert "supply (measured here" in out and re.search(r"plan: [12] client shards? ", out), out
+    # the views priced through the env's own step, and a waited-for call's overhead measured across a pipe
+    assert re.search(r"a step drawing every view [\d.]+ ms more than one drawing none", out), out
+    assert re.search(r"a waited-for call [\d.]+ ms beyond its forward", out), out
 
 
 @pytest.mark.slow
@@ -109,7 +112,7 @@ def test_the_plan_predicts_runs_measured_here(tmp_path, capsys):
     assert main(["bench", "eval-plan", str(tmp_path / "policy"), "eval.tasks=[lift]", "eval.episodes_per_task=8",
                  "eval.max_steps=60", "--validate", "1x1,2x1,1x2,2x2"]) == 0
     out = capsys.readouterr().out
-    rows = re.findall(r"^\s+([12])\s+([12])\s+8\s+8\s+([\d.]+)\s+([\d.]+)\s+([+-]\d+)%$", out, re.M)
+    rows = re.findall(r"^\s+([12])\s+([12])\s+8\s+8\s+([\d.]+)\s+([\d.]+)\s+([+-]\d+)%\s+[\d.]+/[\d.]+\s+[\d.]+/[\d.]+$", out, re.M)
     assert len(rows) == 4, out  # every episode ran to its limit
     assert all(abs(float(p) / float(m) - 1) <= TOLERANCE for _, _, p, m, _ in rows), out
 
