@@ -39,3 +39,12 @@ def test_a_waited_for_call_is_timed_from_another_process_across_a_pipe(tmp_path)
     m = timing.call_round_trip(str(tmp_path / "policy"), gap_s=0.01, calls=5, warmup=1)
     # each round trip holds its forward (and the transport): so do their medians
     assert m["round_trip_s"] >= m["forward_s"] > 0 and m["forward_loop_s"] > 0 and m["gap_s"] == 0.01
+
+
+def test_the_rendered_step_is_timed_only_for_the_plan_that_reads_it():
+    from harness.sim import limits
+
+    plain = limits.measure("tabletop-mini", "lift", 64, ("agentview", "wrist"), steps=20, renders=8)
+    planned = limits.measure("tabletop-mini", "lift", 64, ("agentview", "wrist"), steps=20, renders=8, render_step=True)
+    assert plain.render_step_s == 0.0  # reproduce's estimate and the benches pay no extra steps
+    assert planned.render_step_s > 0.0  # drawing two views costs a step something

@@ -323,7 +323,7 @@ def scene_rates(benchmark: str, tasks, image_size: int, views, steps: int = 200)
     benchmark (harness.sim.limits), averaged as time is: an average episode's cost, not its rate."""
     from harness.sim import limits
 
-    sims = [limits.measure(benchmark, t, image_size, tuple(views), steps=steps) for t in tasks]
+    sims = [limits.measure(benchmark, t, image_size, tuple(views), steps=steps, render_step=True) for t in tasks]
     n = len(sims)
     return {"physics_steps_per_s": n / sum(1 / s.physics_steps_per_s for s in sims),
             "renders_per_s": {v: n / sum(1 / s.renders_per_s[v] for s in sims) for v in sims[0].renders_per_s},

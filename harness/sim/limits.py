@@ -9,6 +9,7 @@ threads (harness.sim.cpu_share), i.e. what a worker of a fully subscribed machin
 from __future__ import annotations
 
 import multiprocessing as mp
+import statistics
 import time
 from dataclasses import asdict, dataclass
 
@@ -34,7 +35,7 @@ class SimRates:
 
 
 def _measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...], steps: int,
-             renders: int) -> dict:
+             renders: int, render_step: bool) -> dict:
     from harness.sim.registry import get_benchmark
 
     bench = get_benchmark(benchmark)
@@ -58,7 +59,7 @@ def _measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...],
             seed += 1
         # rendered and unrendered steps taking turns under the expert, so both see the same scenes
         drawn, plain, seed = [], [], seed + 1
-        while len(drawn) < renders // 4:
+        while render_step and len(drawn) < renders // 4:
             env.reset(seed)
             expert = bench.make_expert(task, env, seed)
             for k in range(2 * renders):
@@ -69,7 +70,7 @@ def _measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...],
                 if term or trunc or len(drawn) >= renders // 4:
                     break
             seed += 1
-        render_step = max(0.0, sorted(drawn)[len(drawn) // 2] - sorted(plain)[len(plain) // 2])
+        step_cost = max(0.0, statistics.median(drawn) - statistics.median(plain)) if render_step else 0.0
         sim, per_view = env.robosuite.sim, {}
         for view in env.views:
             camera = env.view_cameras[view]
@@ -79,16 +80,18 @@ def _measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...],
             per_view[view] = renders / (time.perf_counter() - t0)
     finally:
         env.close()
-    return asdict(SimRates(task, done / physics, per_view, sorted(resets)[len(resets) // 2], render_step))
+    return asdict(SimRates(task, done / physics, per_view, sorted(resets)[len(resets) // 2], step_cost))
 
 
 def measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...], steps: int = 200,
-            renders: int = 100) -> SimRates:
-    """SimRates of `task`, measured in a fresh process limited to one thread per pool."""
+            renders: int = 100, render_step: bool = False) -> SimRates:
+    """SimRates of `task`, measured in a fresh process limited to one thread per pool.
+    `render_step`: also time rendered against unrendered steps (SimRates.render_step_s; the capacity
+    plan's figure), which the other callers leave out of their time."""
     with cpu_share.children_threads(1):
         pool = mp.get_context("spawn").Pool(1, cpu_share.limit_this_process, (1,))
     with pool:
-        rates = pool.apply(_measure, (benchmark, task, image_size, tuple(views), steps, renders))
+        rates = pool.apply(_measure, (benchmark, task, image_size, tuple(views), steps, renders, render_step))
     return SimRates(**rates)
 
 
