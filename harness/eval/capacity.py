@@ -90,6 +90,12 @@ class Choice:
         return self.demand <= HEADROOM * self.supply
 
 
+def waited_call_s(node: Node, batch: int) -> float:
+    """What one policy call costs a worker that waits for it: the batch's forward plus the node's
+    measured overhead (transport, a forward begun on a core that idled)."""
+    return batch / supply_at(node.supply, batch) + node.call_overhead_s
+
+
 def rate(work: EpisodeWork, node: Node, shards: int, slots: int, batch: int) -> tuple[float, str]:
     """(episodes/min, the bound) of `shards` workers with `slots` episodes in flight each, the policy
     answering at `batch`. With one slot a worker waits for each answer (at the batch's latency); with
@@ -97,7 +103,7 @@ def rate(work: EpisodeWork, node: Node, shards: int, slots: int, batch: int) -> 
 
     A waited-for call costs the batch's forward plus the node's measured `call_overhead_s`."""
     mu = supply_at(node.supply, batch)
-    wait = 0.0 if slots > 1 else work.queries * (batch / mu + node.call_overhead_s)
+    wait = 0.0 if slots > 1 else work.queries * waited_call_s(node, batch)
     if node.accelerator:
         env = 60 * shards / (work.env_seconds + wait)
         policy = 60 * mu / work.queries

@@ -50,7 +50,7 @@ def validate(cfg: RunConfig, checkpoint: str, shapes: list[tuple[int, int]], rou
             choice = capacity.option(work, node, workers, slots, workers * slots)
             minutes += n / choice.episodes_per_min
             env_s += n * work.env_seconds
-            call_s += n * work.queries * (choice.max_batch / choice.supply + node.call_overhead_s)
+            call_s += n * work.queries * capacity.waited_call_s(node, choice.max_batch)
         predicted = len(steps) / minutes
         # where the workers' time went in the run, beside the plan's figures for the same (harness.eval.workers)
         spent = measured["worker_spent"]
