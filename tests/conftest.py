@@ -1,6 +1,16 @@
 import os
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+if "THAW_SCENE_CACHE" not in os.environ:
+    # compiled scenes kept for this run only (its subprocesses inherit it): tests never read a
+    # cache another run wrote, and leave none in the user's home
+    import atexit
+    import shutil
+    import tempfile
+
+    _scenes = tempfile.mkdtemp(prefix="thaw-scenes-")
+    os.environ["THAW_SCENE_CACHE"] = _scenes
+    atexit.register(shutil.rmtree, _scenes, True)
 
 import pytest
 import torch

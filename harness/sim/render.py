@@ -105,7 +105,8 @@ SHARED_CONTEXTS = _SharedContexts()
 
 def use_cheap_rendering() -> None:
     """Patch robosuite's render context: no MSAA, no reflection, own GL context (drawing and
-    freeing), one context per scene (`_SharedContexts`). Idempotent."""
+    freeing), one context per scene (`_SharedContexts`); and its scene compile, through the
+    compiled-scene cache (harness.sim.scene_cache). Idempotent."""
     global _PATCHED
     if _PATCHED:
         return
@@ -114,10 +115,10 @@ def use_cheap_rendering() -> None:
     import mujoco
     from robosuite.utils import binding_utils
 
-    compile_sim = binding_utils.MjSim.from_xml_string.__func__
+    from harness.sim import scene_cache
 
     def from_xml_string(cls, xml):
-        sim = compile_sim(cls, xml)
+        sim = cls(scene_cache.compiled(xml))  # robosuite's own: MjSim(MjModel.from_xml_string(xml))
         sim.thaw_xml_sha = hashlib.sha1(xml.encode()).hexdigest()  # what the scene's render context is made of
         return sim
 
