@@ -48,3 +48,24 @@ def test_the_rendered_step_is_timed_only_for_the_plan_that_reads_it():
     planned = limits.measure("tabletop-mini", "lift", 64, ("agentview", "wrist"), steps=20, renders=8, render_step=True)
     assert plain.render_step_s == 0.0  # reproduce's estimate and the benches pay no extra steps
     assert planned.render_step_s > 0.0  # drawing two views costs a step something
+
+
+def test_a_first_steps_one_time_cost_is_left_out_of_the_step_rate(monkeypatch):
+    # robosuite's controllers are numba functions compiled on their first call: in a fresh install
+    # that one-time cost read as a 260 ms step and reproduce announced hours instead of minutes
+    import time
+
+    from harness.sim import limits
+    from harness.sim.env import TabletopEnv
+
+    step, calls = TabletopEnv.step, []
+
+    def first_call_compiles(self, *args, **kwargs):
+        calls.append(None)
+        if len(calls) == 1:
+            time.sleep(2.0)
+        return step(self, *args, **kwargs)
+
+    monkeypatch.setattr(TabletopEnv, "step", first_call_compiles)
+    rates = limits.SimRates(**limits._measure("tabletop-mini", "lift", 32, ("agentview",), 20, 4, False))
+    assert 20 / rates.physics_steps_per_s < 1.0  # the 2 s are not in the 20 timed steps

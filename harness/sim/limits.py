@@ -34,6 +34,9 @@ class SimRates:
         return resets * self.reset_s + steps / self.physics_steps_per_s + draw
 
 
+_WARM_STEPS = 3
+
+
 def _measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...], steps: int,
              renders: int, render_step: bool) -> dict:
     from harness.sim.registry import get_benchmark
@@ -42,6 +45,12 @@ def _measure(benchmark: str, task: str, image_size: int, views: tuple[str, ...],
     env = bench.make_env(task, image_size=image_size, views=views)
     try:
         env.reset(0)  # the first render builds the GL context: untimed
+        # so do the first steps: robosuite's controllers are numba functions, compiled on their first
+        # call (about 10 s in a fresh install, before numba has cached them); counted, that one-time
+        # cost made a 3 ms step read as 260 ms
+        expert = bench.make_expert(task, env, 0)
+        for _ in range(_WARM_STEPS):
+            env.step(expert.act(env.raw_obs), render=False)
         resets, seed, done, physics = [], 0, 0, 0.0
         while done < steps:
             t0 = time.perf_counter()
