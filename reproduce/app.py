@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import platform
 import shutil
 import time
 from pathlib import Path
@@ -277,6 +278,7 @@ class Reproduction:
         probe = self._probe_summary()
         if probe:
             teacher.append(probe)
+        teacher.append(environment_summary(res.evals))
         # this stage's own time so far, so the table's total is every stage's: all that is left after
         # this point is writing the files
         times.append(("analysis", (state.get("analysis") or {}).get("seconds", 0.0) + time.perf_counter() - started))
@@ -464,3 +466,25 @@ class Reproduction:
         total = sum(v["seconds"] for v in self.state().values())
         log(f"report: {self.out / 'report' / 'report.md'} (and report.html); stages took {total:.1f} s in all")
         return {"out": str(self.out), "report": str(self.out / "report" / "report.md"), "stages": self.state()}
+
+
+def environment_summary(evals) -> str:
+    """Where the figures came from: the evaluations' own fingerprints (harness.eval.fingerprint) and the
+    packages installed here. Training and evaluation are bit-for-bit repeatable in one environment,
+    not across CPUs whose kernels round differently or across package versions."""
+    from importlib import metadata
+
+    def seen(col: str) -> str:
+        values = sorted({str(v) for v in evals[col].dropna()}) if col in evals else []
+        return " / ".join(values) or "unrecorded"
+
+    versions = []
+    for pkg in ("torch", "transformers", "mujoco", "robosuite", "numpy"):
+        try:
+            versions.append(f"{pkg} {metadata.version(pkg)}")
+        except metadata.PackageNotFoundError:
+            versions.append(f"{pkg} not installed")
+    return (f"Environment: evaluated on {seen('device.cpu')} (torch's CPU kernels: {seen('device.cpu_capability')}; "
+            f"renderer {seen('device.renderer')}), with {', '.join(versions)}, Python {platform.python_version()}. "
+            "The figures repeat bit for bit in the same environment; another CPU or other package versions "
+            "can move them (floating-point kernels that round differently).")

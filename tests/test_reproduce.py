@@ -53,6 +53,13 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     assert set(probe["scores"]) == {"world-model teacher", "control teacher", "baseline student (seed 0)",
                                 "copy the present position"}
     assert "A linear probe (ridge regression) of the moved object's world position 4 steps ahead" in report
+    # the environment the figures came from, read from the evaluations' fingerprints
+    import torch
+
+    env_line = re.search(r"^Environment: evaluated on (.+?) \(torch's CPU kernels: (\w+); renderer .+?\), with "
+                         r"torch (\S+), .*robosuite \S+, numpy \S+, Python ", report, re.M)
+    assert env_line and env_line.group(2) == torch.backends.cpu.get_cpu_capability()
+    assert env_line.group(3).rstrip(",") == torch.__version__ and "unrecorded" not in env_line.group(0)
     html = (out / "report" / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 1
     curves = out / "report" / "figures" / "training_curves.png"
