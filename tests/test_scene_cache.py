@@ -23,10 +23,16 @@ def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("THAW_SCENE_CACHE", str(folder))
     compiles = []
     real = scene_cache._compile
+    monkeypatch.setattr(scene_cache, "_COMPILED_HERE", set())
     monkeypatch.setattr(scene_cache, "_compile", lambda xml: compiles.append(xml) or real(xml))
     mesh = tmp_path / "tet.obj"
     mesh.write_text(MESH)
     return folder, compiles, mesh
+
+
+def another_process():
+    """What a process that has not built the scene yet sees: nothing compiled here."""
+    scene_cache._COMPILED_HERE.clear()
 
 
 def rollout(model, steps=50):
@@ -41,10 +47,25 @@ def rollout(model, steps=50):
 def test_a_scene_built_before_loads_instead_of_compiling_and_steps_alike(cache):
     folder, compiles, mesh = cache
     first = scene_cache.compiled(scene(mesh))
+    another_process()
     second = scene_cache.compiled(scene(mesh))
     assert len(compiles) == 1 and len(list(folder.glob("*.mjb"))) == 1
     assert np.array_equal(rollout(first), rollout(second))
     assert np.array_equal(first.mesh_vert, second.mesh_vert)
+
+
+def test_a_scene_this_process_compiled_is_compiled_again_not_loaded(cache, monkeypatch):
+    # MuJoCo keeps the parsed assets of its compiles: a second compile beats reading the binary back
+    folder, compiles, mesh = cache
+    loads = []
+    real = scene_cache._load
+    monkeypatch.setattr(scene_cache, "_load", lambda path: loads.append(path) or real(path))
+    scene_cache.compiled(scene(mesh))
+    scene_cache.compiled(scene(mesh))
+    assert len(compiles) == 2 and len(loads) == 1  # the first call's miss only
+    another_process()
+    scene_cache.compiled(scene(mesh))
+    assert len(compiles) == 2 and len(loads) == 2
 
 
 def test_an_edited_asset_or_another_xml_is_a_miss(cache):
@@ -69,6 +90,7 @@ def test_an_edited_asset_or_another_xml_is_a_miss(cache):
 def test_a_damaged_entry_is_compiled_afresh_and_rewritten_never_loaded(cache, damage):
     folder, compiles, mesh = cache
     good = rollout(scene_cache.compiled(scene(mesh)))
+    another_process()
     (entry,) = folder.glob("*.mjb")
     blob = bytearray(entry.read_bytes())
     if damage == "flip":
@@ -76,6 +98,10 @@ def test_a_damaged_entry_is_compiled_afresh_and_rewritten_never_loaded(cache, da
     entry.write_bytes(bytes(blob[: len(blob) // 3]) if damage == "truncate" else b"" if damage == "empty" else bytes(blob))
     again = scene_cache.compiled(scene(mesh))
     assert len(compiles) == 2 and np.array_equal(rollout(again), good)
+    entry.with_suffix(".sha256").unlink()  # a digest lost (a writer killed between its two files)
+    another_process()
+    scene_cache.compiled(scene(mesh))
+    assert len(compiles) == 3
     assert scene_cache._load(entry) is not None  # rewritten whole
 
 
@@ -105,10 +131,11 @@ def test_the_folder_keeps_under_its_limit_dropping_the_least_recently_loaded(cac
     size = entry_a.stat().st_size
     monkeypatch.setenv("THAW_SCENE_CACHE_MB", str(1.5 * size / 2**20))  # room for one entry
     scene_cache.compiled(b)
-    assert [p.name for p in folder.glob("*.mjb")] == [f"{scene_cache.key(b)}.mjb"]
+    assert sorted(p.name for p in folder.iterdir()) == [f"{scene_cache.key(b)}.mjb", f"{scene_cache.key(b)}.sha256"]
     stale = folder / "x.mjb12345.tmp"  # a writer killed before its rename
     stale.write_bytes(b"partial")
     os.utime(stale, (1, 1))
+    another_process()
     scene_cache.compiled(a)
     assert not stale.exists()
 
@@ -126,9 +153,11 @@ def test_a_robosuite_scene_from_the_cache_steps_and_draws_as_the_compiled_one(tm
     from harness.sim.registry import get_benchmark
 
     monkeypatch.setenv("THAW_SCENE_CACHE", str(tmp_path / "scenes"))
+    monkeypatch.setattr(scene_cache, "_COMPILED_HERE", set())
     bench = get_benchmark("tabletop-mini")
     runs = []
-    for _ in range(2):  # the first compiles and keeps the scene, the second loads it
+    for _ in range(2):  # the first compiles and keeps the scene, the second (as another process) loads it
+        another_process()
         env = TabletopEnv("lift", image_size=32)
         try:
             obs, _ = env.reset(3)

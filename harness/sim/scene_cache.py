@@ -1,15 +1,18 @@
 """Compiled MuJoCo scenes kept on disk, so that a process building a scene it has built before loads it.
 
 Compiling a robosuite scene's XML is 1-2 CPU-seconds, paid by every worker that generates data or
-runs episodes, once per task; loading the compiled binary (MJB) is a tenth of that. On a 2-core
+runs episodes, once per task; loading the compiled binary (MJB) is about 0.25 s. On a 2-core
 machine that compile is most of an evaluation's start-up, which nothing can overlap.
 
 An entry is keyed by what the compiled model is made of: MuJoCo's version, the XML text, and the
 size and modification time of every file the XML names (meshes, textures: the binary embeds
-them, so an edited asset must miss). Each file starts with the SHA-256 of the binary it holds; a
-damaged entry fails that check, is compiled afresh and rewritten, never loaded. Entries are
-written to a temporary file and renamed, so processes building the same scene at once race
-harmlessly: each rename puts the same bytes in place.
+them, so an edited asset must miss). Beside each binary (`KEY.mjb`, loaded by MuJoCo straight
+from its path) lies the SHA-256 of its bytes (`KEY.sha256`); a damaged entry fails that check, is
+compiled afresh and rewritten, never loaded. Files are written to a temporary name and renamed,
+so processes building the same scene at once race harmlessly: each rename puts the same bytes in
+place. A scene this process has compiled already is compiled again rather than loaded: MuJoCo
+keeps the parsed meshes and textures of its compiles, so a second compile (0.1-0.2 s) beats a load
+(about 0.25 s for a 64 MB binary); the first compile in a process is what costs 1-2 s.
 
 A robosuite scene's binary is large (tens of MB: its meshes and textures), so the directory is
 kept under `THAW_SCENE_CACHE_MB` (default 2048) by removing the entries loaded least recently.
@@ -34,7 +37,7 @@ from harness.errors import ThawError
 _DEFAULT_MB = 2048
 _STALE_TMP_S = 3600.0
 _FILE_ATTR = re.compile(r'\bfile="([^"]+)"')
-_DIGEST = hashlib.sha256().digest_size
+_COMPILED_HERE: set[str] = set()  # keys this process compiled: MuJoCo holds their parsed assets
 
 
 def directory() -> Path | None:
@@ -63,16 +66,21 @@ def key(xml: str) -> str | None:
     return h.hexdigest()
 
 
+def _sidecar(path: Path) -> Path:
+    return path.with_suffix(".sha256")
+
+
 def _load(path: Path) -> mujoco.MjModel | None:
     try:
-        blob = path.read_bytes()
+        body, digest = path.read_bytes(), _sidecar(path).read_text().strip()
     except OSError:
         return None
-    digest, body = blob[:_DIGEST], blob[_DIGEST:]
-    if len(digest) < _DIGEST or hashlib.sha256(body).digest() != digest:
-        return None  # truncated or damaged: compiled afresh and rewritten
+    if hashlib.sha256(body).hexdigest() != digest:
+        return None  # truncated, damaged or half-written: compiled afresh and rewritten
     try:
-        model = mujoco.MjModel.from_binary_path("scene.mjb", {"scene.mjb": body})
+        # from its path, not from the bytes just read: MuJoCo's own file read is twice as fast as
+        # handing it the buffer; a rename meanwhile can only put the same bytes there
+        model = mujoco.MjModel.from_binary_path(str(path))
     except ValueError:
         return None
     try:
@@ -80,6 +88,20 @@ def _load(path: Path) -> mujoco.MjModel | None:
     except OSError:
         pass
     return model
+
+
+def _write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except OSError:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
 
 
 def _limit_bytes() -> int:
@@ -115,10 +137,11 @@ def _prune(folder: Path, keep: Path) -> None:
             break
         if p == keep:
             continue
-        try:
-            p.unlink()
-        except OSError:
-            pass
+        for f in (p, _sidecar(p)):
+            try:
+                f.unlink()
+            except OSError:
+                pass
         total -= size
 
 
@@ -128,17 +151,11 @@ def _store(path: Path, model: mujoco.MjModel) -> None:
     body = body.tobytes()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            f.write(hashlib.sha256(body).digest() + body)
-        os.replace(tmp, path)
+        _write(path, body)
+        _write(_sidecar(path), hashlib.sha256(body).hexdigest().encode())
         _prune(path.parent, keep=path)
     except OSError:
-        # a read-only or full disk costs this process its speed-up, never its scene
-        try:
-            os.unlink(tmp)
-        except (OSError, UnboundLocalError):
-            pass
+        pass  # a read-only or full disk costs this process its speed-up, never its scene
 
 
 def _compile(xml: str) -> mujoco.MjModel:
@@ -151,8 +168,11 @@ def compiled(xml: str) -> mujoco.MjModel:
     if folder is None or k is None:
         return _compile(xml)
     path = folder / f"{k}.mjb"
+    if k in _COMPILED_HERE:
+        return _compile(xml)
     model = _load(path)
     if model is None:
         model = _compile(xml)
+        _COMPILED_HERE.add(k)
         _store(path, model)
     return model
