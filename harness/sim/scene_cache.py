@@ -91,6 +91,8 @@ def _load(path: Path) -> mujoco.MjModel | None:
 
 
 def _write(path: Path, data: bytes) -> None:
+    # harness.io.atomic_write_bytes without its fsync: a cache entry needs no durability (a torn one
+    # fails its digest and is compiled again), and fsyncing 64 MB per scene slowed the test suite
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
