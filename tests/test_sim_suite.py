@@ -162,6 +162,28 @@ def test_envs_of_one_scene_share_a_render_context_and_build_and_draw_as_robosuit
     assert not SHARED_CONTEXTS.held  # the last env of a scene frees its context
 
 
+_FIRST_ENV_FREED = """
+import gc, weakref
+from harness.sim.env import TabletopEnv
+from harness.sim.render import SHARED_CONTEXTS
+env = TabletopEnv("lift", image_size=32)
+env.reset(3)
+sim = weakref.ref(env.robosuite.sim)
+env.close()
+del env
+gc.collect()
+print(sim() is None, len(SHARED_CONTEXTS.held))
+"""
+
+
+def test_the_first_env_of_a_process_is_freed_on_close():
+    """The first render context of a process imports PyOpenGL, which keeps an ImportError (its
+    optional accelerator) with a traceback through that import: closed, the first env, its sim and
+    its scene's shared context must still be freed. A fresh process, since the import happens once."""
+    out = subprocess.run([sys.executable, "-c", _FIRST_ENV_FREED], check=True, capture_output=True, text=True)
+    assert out.stdout.split() == ["True", "0"]
+
+
 _INITIAL: dict = {}
 
 

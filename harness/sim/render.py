@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import sys
 
 # MuJoCo picks its GL backend at import time; EGL works headless with Mesa, osmesa is the
 # fallback a user can choose by exporting MUJOCO_GL themselves.
@@ -103,6 +104,17 @@ class _SharedContexts:
 SHARED_CONTEXTS = _SharedContexts()
 
 
+def _forget_gl_import_traceback() -> None:
+    """PyOpenGL keeps the ImportError of its optional compiled accelerator as a module global.
+    Its traceback holds every frame of that import, and the import happens inside the first render
+    context robosuite builds in a process: that context, its sim and its env (and the shared
+    context they hold) would never be freed. Once imported, the error's traceback is of no use."""
+    dispatch = sys.modules.get("OpenGL._dispatch")
+    err = getattr(dispatch, "_IMPORT_ERROR", None)
+    if isinstance(err, BaseException):
+        err.__traceback__ = None
+
+
 def use_cheap_rendering() -> None:
     """Patch robosuite's render context: no MSAA, no reflection, own GL context (drawing and
     freeing), one context per scene (`_SharedContexts`); and its scene compile, through the
@@ -128,6 +140,7 @@ def use_cheap_rendering() -> None:
         self.model._model.vis.quality.offsamples = 0  # must precede the GL context creation
         SHARED_CONTEXTS.attach(self, lambda: original(self))
         self.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        _forget_gl_import_traceback()
 
     render = binding_utils.MjRenderContext.render
 
