@@ -5,8 +5,12 @@ teacher training in harness, the sweep engine, the analysis and the table writer
 depends on is in its imports, and it sits above all of them (`reproduce -> paper_tables, analysis,
 sweeps, harness`).
 
-Stages (each idempotent; `stages.json` records which finished and how long they took, so an
-interrupted run resumes at the first unfinished one and `--fresh` starts over):
+Stages (each idempotent; `stages.json` records which finished, what each was made from and how
+long it took, so an interrupted run resumes at the first unfinished one and `--fresh` starts over).
+A finished stage whose inputs have changed since (a preset with more training seeds or episodes, a
+new code version's sizes) runs again: the sweep keeps every job whose own inputs are unchanged, so
+only the new students train; a data stage whose settings changed is refused in one line, since
+its folder holds the old data:
 
     demos        the student's few scripted demonstrations of the evaluated tasks (`thaw data generate`)
     corpus       the teachers' "elsewhere": play rollouts of every task at several noise levels, kept
@@ -391,6 +395,41 @@ class Reproduction:
         return stages
 
     # ---- bookkeeping ----------------------------------------------------------------------------
+    def stage_inputs(self, name: str, made: dict[str, str]) -> str:
+        """Digest of what stage `name` is made from; `made`: the digests of the stages before it.
+        The data stages: their generation settings, and the teachers' their corpus and training
+        settings (never the sizes of the students, which they do not read); the sweep: the whole
+        preset (what it trains and evaluates), over the demos and teachers it reads."""
+        from harness.config import config_to_dict
+        from harness.data.generate import GenerateSpec
+        from sweeps.cells import digest
+
+        corpus = GenerateSpec.from_config(self.cfg, self._suite(), self.r.corpus_episodes_per_task, self.r.corpus_seed,
+                                          kind="play", max_steps=self.r.corpus_max_steps).as_json()
+        own = {
+            "demos": lambda: GenerateSpec.from_config(self.cfg, self.tasks, None, None).as_json(),
+            "corpus": lambda: corpus,
+            "teachers": lambda: {"corpus": corpus, "horizon": self.r.teacher_horizon, "steps": self.r.teacher_steps,
+                                 "seed": self.r.teacher_seed, "warp": self.r.teacher_warp,
+                                 "views": list(self.cfg.model.views), "image_size": self.cfg.model.image_size},
+            "sweep": lambda: {"config": config_to_dict(self.cfg), "demos": made["demos"],
+                              "teachers": made["teachers"]},
+            "perturbed": lambda: {"sweep": made["sweep"], "perturbation": self.r.perturbation},
+            "analysis": lambda: {"sweep": made["sweep"], "perturbed": made["perturbed"]},
+        }[name]()
+        return digest(json.loads(json.dumps(own, default=str)), 16)
+
+    def _changed(self, name: str, recorded: dict[str, Any], inputs: str) -> str | None:
+        """Why finished stage `name` must run again (None: it stands). A stage finished before its
+        inputs were recorded runs again too: each stage finds its own finished work (the data
+        stages check their folders' settings, the sweep its jobs), so only the changed part runs."""
+        if recorded.get("inputs") == inputs:
+            return None
+        if name == "teachers" and recorded.get("inputs"):
+            raise ThawError(f"{self.out}: its teachers were trained with other settings than this preset's "
+                            "(reproduce.teacher_* or the corpus); run `thaw reproduce --fresh` or choose another --out")
+        return "its inputs changed since it ran" if recorded.get("inputs") else "it ran before its inputs were recorded"
+
     def state(self) -> dict[str, dict[str, Any]]:
         return json.loads(self.state_file.read_text()) if self.state_file.is_file() else {}
 
@@ -438,21 +477,35 @@ class Reproduction:
         stages = [("demos", self.demos), ("corpus", self.corpus_stage), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
                   ("perturbed", self.perturbed), ("analysis", self.analysis)]
         log(f"thaw reproduce --preset {self.name} -> {self.out} ({self.preset.description})")
-        todo = [name for name, _ in stages if not self.state().get(name, {}).get("done")]
+        made: dict[str, str] = {}  # each stage's inputs digest, which the later stages' include
+        for name, _ in stages:
+            made[name] = self.stage_inputs(name, made)
+        before = self.state()
+        # what runs: the unfinished stages and the finished ones whose inputs changed (a changed
+        # teachers' stage is refused here, before anything runs)
+        rerun = {name: self._changed(name, before[name], made[name]) for name, _ in stages
+                 if before.get(name, {}).get("done")}
+        todo = [name for name, _ in stages if not before.get(name, {}).get("done") or rerun.get(name)]
         estimate = self.estimate(todo, log) if todo else {}
         bar = tqdm(total=len(stages), desc="reproduce", unit="stage", disable=not progress, dynamic_ncols=True)
         took, expected = 0.0, 0.0  # this invocation's stages: measured, and as estimated
         for i, (name, fn) in enumerate(stages, 1):
             state = self.state()
-            if state.get(name, {}).get("done"):
-                log(f"[{i}/{len(stages)}] {name}: already done ({state[name]['seconds']:.1f} s earlier)")
-                bar.update(1)
-                continue
+            inputs, recorded = made[name], state.get(name, {})
+            if recorded.get("done"):
+                why = rerun.get(name)
+                if why is None:
+                    log(f"[{i}/{len(stages)}] {name}: already done ({recorded['seconds']:.1f} s earlier)")
+                    bar.update(1)
+                    continue
+                log(f"[{i}/{len(stages)}] {name}: done before, but {why}: running it again (what it finds "
+                    f"finished is kept)")
             t0 = time.perf_counter()
             fn()
             seconds = time.perf_counter() - t0
             state = self.state()
-            state[name] = {"done": True, "seconds": seconds}
+            # a stage run again adds its time to what it took before: the folder's work in all
+            state[name] = {"done": True, "seconds": recorded.get("seconds", 0.0) + seconds, "inputs": inputs}
             atomic_write_json(self.state_file, state)
             took, expected = took + seconds, expected + estimate.get(name, 0.0)
             left = sum(estimate.get(n, 0.0) for n, _ in stages[i:] if n in todo)

@@ -11,6 +11,7 @@ the step limit: the tasks' limits are set at about twice the expert's mean lengt
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass
 
@@ -88,8 +89,24 @@ def _teacher_cost(cfg) -> float:
     return _timed(step, 3)
 
 
+_MEASURED: dict[str, UnitCosts] = {}  # this process's measurements, by what they measured
+
+
 def calibrate(cfg, task: str) -> UnitCosts:
-    """Measure the unit costs on this machine (a few seconds); `task`: the simulated task timed."""
+    """Measure the unit costs on this machine (a few seconds); `task`: the simulated task timed. A
+    process measures one config's costs once: a second reproduction in it (extended with more seeds,
+    say) is on the same machine, and the measurement costs about as much as a small stage."""
+    from harness.config import config_to_dict
+
+    what = config_to_dict(cfg)
+    what.pop("reproduce", None)  # the run around the students: of it, only the teacher's kind is timed
+    key = json.dumps([what, task, cfg.reproduce.teacher_warp], sort_keys=True, default=str)
+    if key not in _MEASURED:
+        _MEASURED[key] = _calibrate(cfg, task)
+    return _MEASURED[key]
+
+
+def _calibrate(cfg, task: str) -> UnitCosts:
     from harness.sim import cpu_share, limits
 
     t0 = time.perf_counter()

@@ -86,6 +86,8 @@ def test_eval_plan_refuses_bad_figures_in_one_line(argv, message, capsys):
     assert message in err and len(err.splitlines()) == 1, err
 
 
+# measures this machine's scene and policy rates (about 18 s): in .ci/run's slow group
+@pytest.mark.slow
 def test_eval_plan_measures_demand_and_cpu_supply_here(tmp_path, capsys):
     """No figure given: the scenes' rates are measured here and the policy's supply on one CPU thread."""
     save_tiny_policy(tmp_path / "policy")

@@ -71,6 +71,34 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     again = capsys.readouterr().out
     assert again.count("already done") == 6
 
+    # a preset with one more training seed: the data stages stand, the sweep trains only the new students
+    import dataclasses
+
+    from harness.errors import ThawError
+    from reproduce.app import Reproduction
+
+    def with_reproduce(**changes):
+        rep = Reproduction("quick", out)
+        rep.cfg = dataclasses.replace(rep.cfg, reproduce=dataclasses.replace(rep.r, **changes),
+                                      eval=dataclasses.replace(rep.cfg.eval, seeds=(0,)))
+        rep.r = rep.cfg.reproduce
+        return rep
+
+    trained = set(out.glob("sweeps/runs/*/train/done.json"))
+    lines: list[str] = []
+    # (one eval seed and no perturbed stage keep the new students' evaluations few)
+    with_reproduce(train_seeds=(0, 1), perturbation=None).run(progress=False, log=lines.append)
+    assert sum("already done" in line for line in lines) == 3  # demos, corpus, teachers
+    assert any(line.startswith("[4/6] sweep: done before, but its inputs changed") for line in lines)
+    now = set(out.glob("sweeps/runs/*/train/done.json"))
+    assert trained < now and len(now) == 2 * len(trained)  # one new student per arm, the old ones kept
+    extended = json.loads((out / "stages.json").read_text())
+    assert extended["sweep"]["seconds"] > stages["sweep"]["seconds"]  # the folder's sweep time in all
+    assert extended["demos"] == {**stages["demos"], "inputs": extended["demos"]["inputs"]}
+    # teachers trained with other settings are not reused, nor retrained over
+    with pytest.raises(ThawError, match=r"teachers were trained with other settings .* --fresh"):
+        with_reproduce(train_seeds=(0, 1), teacher_steps=21).run(progress=False, log=lines.append)
+
 
 @pytest.mark.slow
 def test_reproduce_killed_during_training_resumes_without_repeating_stages(tmp_path):

@@ -64,6 +64,8 @@ def policy(tmp_path_factory):
     return folder
 
 
+# starts and kills a real server (about 15 s): in .ci/run's slow group
+@pytest.mark.slow
 def test_an_error_reply_and_a_killed_server_end_one_episode_each_and_the_run_goes_on(policy, tmp_path):
     port = _free_port()
     server = _serve(policy, port)
