@@ -144,6 +144,7 @@ def comparison(res: Results, base: Group, other: Group, confidence: float = 0.95
     ck = stats.paired_bootstrap(_checkpoints_frame(fa), _checkpoints_frame(fb), confidence=confidence)
     seeds = set(fa["train_seed"]) & set(fb["train_seed"])
     d = stats.method_bootstrap(fa, fb, confidence=confidence) if len(seeds) >= 2 else ck
+    per_seed = stats.seed_differences(fa, fb) if len(seeds) >= 2 else []
     p = float(pa["success"].mean())
     resolvable = stats.smallest_gain_episodes(min(max(p, 0.01), 0.99), d.episodes)  # points, NaN if none
     resolved = d.low > 0 or d.high < 0
@@ -164,7 +165,8 @@ def comparison(res: Results, base: Group, other: Group, confidence: float = 0.95
                 "At this base rate no gain is resolvable with this many episodes."))
     return {"label": other.label, "diff": d.diff, "low": d.low, "high": d.high, "half_width": (d.high - d.low) / 2,
             "episodes": d.episodes, "scenes": d.scenes, "seeds": d.seeds, "tasks": d.tasks, "level": d.level,
-            "checkpoints": (ck.low, ck.high), "resolvable": resolvable, "resolved": resolved, "text": text}
+            "checkpoints": (ck.low, ck.high), "resolvable": resolvable, "resolved": resolved, "text": text,
+            "seed_diffs": per_seed}
 
 
 def recipe_report(res: Results, groups: list[Group], title: str, stage_times: list[tuple[str, float]] = (),

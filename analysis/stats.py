@@ -117,6 +117,29 @@ def method_bootstrap(a: pd.DataFrame, b: pd.DataFrame, seed_col: str = "train_se
                       seeds=len(per_seed), exact=dist.exact)
 
 
+def seed_differences(a: pd.DataFrame, b: pd.DataFrame, seed_col: str = "train_seed") -> list[float]:
+    """Each training seed's paired difference B - A in points (the mean over tasks of the per-task
+    difference on its matched episodes): the values whose spread the method interval is made of."""
+    m = matched(a, b, [seed_col, *KEYS])
+    return [100.0 * float(np.mean([s.mean for s in _task_strata(g)])) for _, g in m.groupby(seed_col, sort=True)]
+
+
+def seeds_for_half_width(diffs: list[float], target: float, confidence: float = 0.95, most: int = 10_000
+                         ) -> int | None:
+    """Training seeds per arm that bring the method interval's half-width to `target` points at the
+    spread of `diffs` (seed_differences), each seed evaluated on as many episodes as these were:
+    the smallest S with t(S-1) * s / sqrt(S) <= target, which the expanded percentile interval
+    (bootstrap.quantiles) approximates. None with fewer than 2 seeds, or beyond `most`."""
+    if len(diffs) < 2:
+        return None
+    sd = float(np.std(diffs, ddof=1))
+    q = 1 - (1 - confidence) / 2
+    for n in range(2, most + 1):
+        if bootstrap.t_quantile(q, n - 1) * sd / math.sqrt(n) <= target:
+            return n
+    return None
+
+
 # --- variance decomposition -------------------------------------------------------------------
 
 @dataclass(frozen=True)

@@ -507,10 +507,12 @@ class Reproduction:
             # a stage run again adds its time to what it took before: the folder's work in all
             state[name] = {"done": True, "seconds": recorded.get("seconds", 0.0) + seconds, "inputs": inputs}
             atomic_write_json(self.state_file, state)
-            took, expected = took + seconds, expected + estimate.get(name, 0.0)
+            if name not in rerun:  # a stage run again may find its work done: its time says nothing of the rate
+                took, expected = took + seconds, expected + estimate.get(name, 0.0)
             left = sum(estimate.get(n, 0.0) for n, _ in stages[i:] if n in todo)
-            # the rest, rescaled by how the stages so far compared with their estimates
-            rest = f"; about {left * took / expected / 60:.1f} min left" if left and expected > 0 else ""
+            # the rest, rescaled by how the stages run from scratch so far compared with their estimates
+            scale = took / expected if expected > 0 else 1.0
+            rest = f"; about {left * scale / 60:.1f} min left" if left else ""
             log(f"[{i}/{len(stages)}] {name}: done in {seconds:.1f} s{rest}")
             bar.update(1)
         bar.close()

@@ -60,6 +60,16 @@ def test_the_headline_interval_is_over_training_seeds_with_the_checkpoints_one_b
     ck = re.search(r"these checkpoints: 95% paired CI \[([-+.\d]+), ([-+.\d]+)\]", first).groups()
     # the method interval adds the training seeds' variation: never narrower than the episode-only one
     assert float(method[1]) - float(method[0]) >= float(ck[1]) - float(ck[0])
+    # the episodes' power is said to be about episodes only, and the seeds' spread says what 8 points takes
+    text = "\n".join(conclusions(res, GROUPS, "x", target=8.0))
+    assert "(episodes only: the spread between training seeds is not in it)" in text
+    seeds = re.search(r"Training seeds: the 2 seeds' paired differences \(distilled-wm − baseline: ([-+.\d]+), "
+                      r"([-+.\d]+)\) have an sd of ([.\d]+) points, .* a half-width of 8 points takes about (\d+) "
+                      r"training seeds per arm", text)
+    assert seeds, text
+    from analysis.stats import seeds_for_half_width
+
+    assert int(seeds.group(4)) == seeds_for_half_width([float(seeds.group(1)), float(seeds.group(2))], 8.0)
 
 
 def test_a_width_is_not_met_when_tasks_at_the_floor_make_it_narrow(tmp_path):

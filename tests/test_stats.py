@@ -242,6 +242,32 @@ def test_method_interval_covers_the_true_difference():
     assert (m.low, m.high) == bootstrap.distribution(st).quantiles(0.95, expand=seeds)
 
 
+def test_seed_differences_and_the_seeds_a_width_takes():
+    """Each seed's paired difference is the mean over tasks of its per-task difference; the seeds a
+    half-width takes follow t(S-1) s / sqrt(S), and at a study's own seed count that projection is
+    about the width its method interval has."""
+    a, b = _simulated_study(np.random.default_rng(5), 4, 3, 40, 0.15, 0.1)
+    by_hand = [100 * float(np.mean([gb["success"].mean() - ga["success"].mean()
+                                    for (_, ga), (_, gb) in zip(sa.groupby("task"), sb.groupby("task"), strict=True)]))
+               for (_, sa), (_, sb) in zip(a.groupby("train_seed"), b.groupby("train_seed"), strict=True)]
+    assert stats.seed_differences(a, b) == pytest.approx(by_hand)
+    # the 3-seed reproduction's differences (+9.4, +26.0, +15.6; sd 8.4) take 7 seeds for 8 points
+    diffs = [9.4, 26.0, 15.6]
+    assert stats.seeds_for_half_width(diffs, 8.0) == 7
+    sd = float(np.std(diffs, ddof=1))
+    from analysis.bootstrap import t_quantile
+
+    assert t_quantile(0.975, 6) * sd / math.sqrt(7) <= 8.0 < t_quantile(0.975, 5) * sd / math.sqrt(6)
+    assert stats.seeds_for_half_width([5.0], 8.0) is None and stats.seeds_for_half_width([1.0, 1.0], 8.0) == 2
+    widths = []
+    for seed in range(20):
+        a, b = _simulated_study(np.random.default_rng(100 + seed), 4, 3, 40, 0.15, 0.1)
+        m = stats.method_bootstrap(a, b)
+        d = stats.seed_differences(a, b)
+        widths.append((m.high - m.low) / 2 / (t_quantile(0.975, 3) * float(np.std(d, ddof=1)) / 2))
+    assert 0.7 <= float(np.median(widths)) <= 1.4, widths
+
+
 def test_variance_components_unbalanced_counts_by_hand():
     # 3 seeds x 2 devices [[50, 54], [52, 57], [47, 53]]: MS_seed 61/6, MS_dev 37.5, MS_res 1/2
     runs = pd.DataFrame({"eval_seed": [0, 0, 1, 1, 2, 2], "device_slot": ["a", "b"] * 3,
