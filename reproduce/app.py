@@ -246,7 +246,9 @@ class Reproduction:
         state = self.state()
         r = self.r
         skipped = {"perturbed"} if r.perturbation is None else set()  # the note says it was not run
-        times = [(k, state[k]["seconds"]) for k in STAGES if "seconds" in state.get(k, {}) and k not in skipped]
+        # (an analysis run again is this stage: its earlier time is added to this run's below)
+        times = [(k, state[k]["seconds"]) for k in STAGES
+                 if "seconds" in state.get(k, {}) and k not in skipped and k != "analysis"]
 
         def filters(w: float, t: str | None, perturbation: str) -> tuple[str, ...]:
             return (f"align.weight={w:g}", f"eval.perturbation={perturbation}", *([f"align.teacher={t}"] if t else ()))

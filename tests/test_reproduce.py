@@ -95,6 +95,8 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     extended = json.loads((out / "stages.json").read_text())
     assert extended["sweep"]["seconds"] > stages["sweep"]["seconds"]  # the folder's sweep time in all
     assert extended["demos"] == {**stages["demos"], "inputs": extended["demos"]["inputs"]}
+    report = (out / "report" / "report.md").read_text()
+    assert len(re.findall(r"^\| analysis \|", report, re.M)) == 1  # the analysis run again is one row, both times
     # teachers trained with other settings are not reused, nor retrained over
     with pytest.raises(ThawError, match=r"teachers were trained with other settings .* --fresh"):
         with_reproduce(train_seeds=(0, 1), teacher_steps=21).run(progress=False, log=lines.append)
