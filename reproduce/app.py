@@ -397,8 +397,8 @@ class Reproduction:
         return stages
 
     # ---- bookkeeping ----------------------------------------------------------------------------
-    def stage_inputs(self, name: str, made: dict[str, str]) -> str:
-        """Digest of what stage `name` is made from; `made`: the digests of the stages before it.
+    def stage_inputs(self) -> dict[str, str]:
+        """{stage: digest of what it is made from}, each later stage's over the earlier ones it reads.
         The data stages: their generation settings, and the teachers' their corpus and training
         settings (never the sizes of the students, which they do not read); the sweep: the whole
         preset (what it trains and evaluates), over the demos and teachers it reads."""
@@ -406,20 +406,20 @@ class Reproduction:
         from harness.data.generate import GenerateSpec
         from sweeps.cells import digest
 
-        corpus = GenerateSpec.from_config(self.cfg, self._suite(), self.r.corpus_episodes_per_task, self.r.corpus_seed,
-                                          kind="play", max_steps=self.r.corpus_max_steps).as_json()
-        own = {
-            "demos": lambda: GenerateSpec.from_config(self.cfg, self.tasks, None, None).as_json(),
-            "corpus": lambda: corpus,
-            "teachers": lambda: {"corpus": corpus, "horizon": self.r.teacher_horizon, "steps": self.r.teacher_steps,
-                                 "seed": self.r.teacher_seed, "warp": self.r.teacher_warp,
-                                 "views": list(self.cfg.model.views), "image_size": self.cfg.model.image_size},
-            "sweep": lambda: {"config": config_to_dict(self.cfg), "demos": made["demos"],
-                              "teachers": made["teachers"]},
-            "perturbed": lambda: {"sweep": made["sweep"], "perturbation": self.r.perturbation},
-            "analysis": lambda: {"sweep": made["sweep"], "perturbed": made["perturbed"]},
-        }[name]()
-        return digest(json.loads(json.dumps(own, default=str)), 16)
+        def of(obj) -> str:
+            return digest(json.loads(json.dumps(obj, default=str)), 16)
+
+        r = self.r
+        corpus = GenerateSpec.from_config(self.cfg, self._suite(), r.corpus_episodes_per_task, r.corpus_seed,
+                                          kind="play", max_steps=r.corpus_max_steps).as_json()
+        d = {"demos": of(GenerateSpec.from_config(self.cfg, self.tasks, None, None).as_json()), "corpus": of(corpus)}
+        d["teachers"] = of({"corpus": corpus, "horizon": r.teacher_horizon, "steps": r.teacher_steps,
+                            "seed": r.teacher_seed, "warp": r.teacher_warp, "views": list(self.cfg.model.views),
+                            "image_size": self.cfg.model.image_size})
+        d["sweep"] = of({"config": config_to_dict(self.cfg), "demos": d["demos"], "teachers": d["teachers"]})
+        d["perturbed"] = of({"sweep": d["sweep"], "perturbation": r.perturbation})
+        d["analysis"] = of({"sweep": d["sweep"], "perturbed": d["perturbed"]})
+        return d
 
     def _changed(self, name: str, recorded: dict[str, Any], inputs: str) -> str | None:
         """Why finished stage `name` must run again (None: it stands). A stage finished before its
@@ -479,9 +479,7 @@ class Reproduction:
         stages = [("demos", self.demos), ("corpus", self.corpus_stage), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
                   ("perturbed", self.perturbed), ("analysis", self.analysis)]
         log(f"thaw reproduce --preset {self.name} -> {self.out} ({self.preset.description})")
-        made: dict[str, str] = {}  # each stage's inputs digest, which the later stages' include
-        for name, _ in stages:
-            made[name] = self.stage_inputs(name, made)
+        made = self.stage_inputs()
         before = self.state()
         # what runs: the unfinished stages and the finished ones whose inputs changed (a changed
         # teachers' stage is refused here, before anything runs)
