@@ -42,7 +42,7 @@ import yaml
 from tqdm import tqdm
 
 from harness.errors import ThawError
-from harness.io import atomic_write_json, atomic_write_text
+from harness.io import atomic_write_json, atomic_write_text, read_json_file
 
 STAGES = ("demos", "corpus", "teachers", "sweep", "perturbed", "analysis")
 VARIANTS = {  # label -> (align.weight, teacher); the report compares each to the first
@@ -433,7 +433,13 @@ class Reproduction:
         return "its inputs changed since it ran" if recorded.get("inputs") else "it ran before its inputs were recorded"
 
     def state(self) -> dict[str, dict[str, Any]]:
-        return json.loads(self.state_file.read_text()) if self.state_file.is_file() else {}
+        if not self.state_file.is_file():
+            return {}
+        state = read_json_file(self.state_file, "reproduce stage record")
+        if not isinstance(state, dict) or not all(isinstance(v, dict) for v in state.values()):
+            raise ThawError(f"reproduce stage record '{self.state_file}' is not a map of stages; it is damaged: "
+                            "delete it and re-run (finished data, teachers and jobs are found and kept), or use --fresh")
+        return state
 
     def publish(self, folder: Path) -> None:
         """Copy the report (Markdown, HTML, PNG figures, stage times, tables) to e.g. docs/."""

@@ -125,3 +125,14 @@ def test_reproduce_killed_during_training_resumes_without_repeating_stages(tmp_p
     assert "[1/6] demos: already done" in again.stdout and "[3/6] teachers: already done" in again.stdout
     after = json.loads((out / "stages.json").read_text())
     assert {k: after[k] for k in before} == before  # finished stages were not run again
+
+
+@pytest.mark.parametrize("damage", ['{"demos": {"done": tr', '["demos"]'])
+def test_a_damaged_stage_record_is_one_line(tmp_path, damage):
+    from harness.errors import ThawError
+    from reproduce.app import Reproduction
+
+    (tmp_path / "stages.json").write_text(damage)
+    with pytest.raises(ThawError, match=r"reproduce stage record '.*stages.json' .*damaged") as err:
+        Reproduction("quick", tmp_path).run(progress=False, log=lambda line: None)
+    assert "\n" not in str(err.value)
