@@ -171,13 +171,10 @@ def _filesystem_state(path: Path) -> int | None:
     return errno.ENOSPC if st.f_bavail * st.f_frsize < (1 << 20) else None
 
 
-def atomic_write(path: str | Path, write: Callable[[Path], None], size: int | None = None,
-                 durable: bool = True) -> Path:
+def atomic_write(path: str | Path, write: Callable[[Path], None], size: int | None = None) -> Path:
     """Call `write(tmp_path)` on a temporary sibling, fsync it, then rename it over `path`.
 
     For writers that want a file name (parquet, video, safetensors); a crash leaves no partial `path`.
-    `durable=False` leaves out the fsync: for a cache, whose entry a reader verifies and rebuilds
-    (fsyncing a 64 MB compiled scene at every miss is most of its write time).
     """
     path = Path(path)
     try:
@@ -188,9 +185,8 @@ def atomic_write(path: str | Path, write: Callable[[Path], None], size: int | No
     os.close(fd)
     try:
         write(Path(tmp))
-        if durable:
-            with open(tmp, "rb") as f:
-                os.fsync(f.fileno())
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
@@ -200,8 +196,8 @@ def atomic_write(path: str | Path, write: Callable[[Path], None], size: int | No
     return path
 
 
-def atomic_write_bytes(path: str | Path, data: bytes, durable: bool = True) -> Path:
-    return atomic_write(path, lambda tmp: tmp.write_bytes(data), len(data), durable)
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    return atomic_write(path, lambda tmp: tmp.write_bytes(data), len(data))
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
