@@ -91,7 +91,7 @@ def _load(path: Path) -> mujoco.MjModel | None:
 
 
 def _write(path: Path, data: bytes) -> None:
-    # harness.io.atomic_write_bytes without its fsync: a cache entry needs no durability (a torn one
+    # harness.io.atomic_write_bytes without its fsync (and harness.io is a sibling floor, not below this one): a cache entry needs no durability (a torn one
     # fails its digest and is compiled again), and fsyncing 64 MB per scene slowed the test suite
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
