@@ -145,6 +145,7 @@ def comparison(res: Results, base: Group, other: Group, confidence: float = 0.95
     seeds = set(fa["train_seed"]) & set(fb["train_seed"])
     d = stats.method_bootstrap(fa, fb, confidence=confidence) if len(seeds) >= 2 else ck
     per_seed = stats.seed_differences(fa, fb) if len(seeds) >= 2 else []
+    within = stats.episode_variance(fa, fb) if len(seeds) >= 2 else 0.0
     p = float(pa["success"].mean())
     resolvable = stats.smallest_gain_episodes(min(max(p, 0.01), 0.99), d.episodes)  # points, NaN if none
     resolved = d.low > 0 or d.high < 0
@@ -166,7 +167,7 @@ def comparison(res: Results, base: Group, other: Group, confidence: float = 0.95
     return {"label": other.label, "diff": d.diff, "low": d.low, "high": d.high, "half_width": (d.high - d.low) / 2,
             "episodes": d.episodes, "scenes": d.scenes, "seeds": d.seeds, "tasks": d.tasks, "level": d.level,
             "checkpoints": (ck.low, ck.high), "resolvable": resolvable, "resolved": resolved, "text": text,
-            "seed_diffs": per_seed}
+            "seed_diffs": per_seed, "episode_var": within}
 
 
 def recipe_report(res: Results, groups: list[Group], title: str, stage_times: list[tuple[str, float]] = (),

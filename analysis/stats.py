@@ -124,18 +124,60 @@ def seed_differences(a: pd.DataFrame, b: pd.DataFrame, seed_col: str = "train_se
     return [100.0 * float(np.mean([s.mean for s in _task_strata(g)])) for _, g in m.groupby(seed_col, sort=True)]
 
 
-def seeds_for_half_width(diffs: list[float], target: float, confidence: float = 0.95, most: int = 10_000
-                         ) -> int | None:
+def episode_variance(a: pd.DataFrame, b: pd.DataFrame, seed_col: str = "train_seed") -> float:
+    """The mean over training seeds of the variance (points^2) that resampling a seed's matched
+    episodes gives its paired difference: the method interval's second level, sum over tasks of
+    var(d) / (n T^2) per seed."""
+    m = matched(a, b, [seed_col, *KEYS])
+    per_seed = []
+    for _, g in m.groupby(seed_col, sort=True):
+        st = _task_strata(g)
+        per_seed.append(1e4 * sum(((s.plus + s.minus) / s.n - s.mean ** 2) / s.n for s in st) / len(st) ** 2)
+    return float(np.mean(per_seed)) if per_seed else 0.0
+
+
+def method_half_width(sd: float, seeds: int, within: float = 0.0, confidence: float = 0.95) -> float:
+    """The method interval's projected half-width (points) with `seeds` training seeds per arm whose
+    paired differences spread with sd `sd`, each seed's episodes resampled with variance `within`
+    (episode_variance): the bootstrap's variance of the mean is ((S-1)/S s^2 + w) / S, and the
+    expanded percentile interval (bootstrap.quantiles) multiplies its sd by sqrt(S/(S-1)) t(S-1)."""
+    q = 1 - (1 - confidence) / 2
+    S = seeds
+    return bootstrap.t_quantile(q, S - 1) * math.sqrt((sd ** 2 + within * S / (S - 1)) / S)
+
+
+def seeds_for_half_width(diffs: list[float], target: float, within: float = 0.0, confidence: float = 0.95,
+                         most: int = 10_000) -> int | None:
     """Training seeds per arm that bring the method interval's half-width to `target` points at the
-    spread of `diffs` (seed_differences), each seed evaluated on as many episodes as these were:
-    the smallest S with t(S-1) * s / sqrt(S) <= target, which the expanded percentile interval
-    (bootstrap.quantiles) approximates. None with fewer than 2 seeds, or beyond `most`."""
+    spread of `diffs` (seed_differences), each seed evaluated on as many episodes as these were
+    (their resampling variance `within`, episode_variance): the smallest S whose
+    method_half_width is <= target. None with fewer than 2 seeds, or beyond `most`."""
     if len(diffs) < 2:
         return None
     sd = float(np.std(diffs, ddof=1))
-    q = 1 - (1 - confidence) / 2
     for n in range(2, most + 1):
-        if bootstrap.t_quantile(q, n - 1) * sd / math.sqrt(n) <= target:
+        if method_half_width(sd, n, within, confidence) <= target:
+            return n
+    return None
+
+
+def assured_seeds(diffs: list[float], target: float, within: float = 0.0, chance: float = 0.8,
+                  confidence: float = 0.95, most: int = 200, draws: int = 20_000, seed: int = 0) -> int | None:
+    """Training seeds per arm for a study that keeps these seeds' `diffs` and adds more: the smallest
+    S whose method_half_width is <= target with probability >= `chance` when the S - k new seeds'
+    differences are drawn normal with these seeds' mean and sd (a projection at the observed sd alone,
+    seeds_for_half_width, meets the target only about half the time). None with fewer than 2 seeds,
+    or beyond `most`."""
+    if len(diffs) < 2:
+        return None
+    known = np.asarray(diffs, dtype=float)
+    rng = np.random.default_rng(seed)
+    q = 1 - (1 - confidence) / 2
+    for n in range(len(known), most + 1):
+        new = rng.normal(known.mean(), known.std(ddof=1), size=(draws, n - len(known)))
+        sd = np.concatenate([np.broadcast_to(known, (draws, len(known))), new], axis=1).std(axis=1, ddof=1)
+        half = bootstrap.t_quantile(q, n - 1) * np.sqrt((sd ** 2 + within * n / (n - 1)) / n)
+        if float((half <= target).mean()) >= chance:
             return n
     return None
 

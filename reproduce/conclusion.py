@@ -7,6 +7,8 @@ was sized for, and the power the run had.
 
 from __future__ import annotations
 
+import math
+
 import pandas as pd
 
 from analysis.load import Results
@@ -64,17 +66,20 @@ def width_verdict(half_width: float, target: float, tasks: int, flat: list[str])
     return "met" if half_width <= target else "not met"
 
 
-def seed_power(diffs: list[float], target: float) -> str:
+def seed_power(diffs: list[float], target: float, within: float = 0.0) -> str:
     """What the training seeds' spread says about the interval's width: the seeds per arm that the
-    width target takes at this spread (analysis.stats.seeds_for_half_width)."""
-    from analysis.stats import seeds_for_half_width
+    width target takes at this spread, each seed's episodes resampled as these were
+    (analysis.stats.seeds_for_half_width)."""
+    from analysis.stats import method_half_width, seeds_for_half_width
 
     sd = float(pd.Series(diffs).std(ddof=1))
-    need = seeds_for_half_width(diffs, target)
-    at = (f"about {need} training seeds per arm" if need else "more training seeds than a run could afford")
+    need = seeds_for_half_width(diffs, target, within)
+    at = (f"about {need} training seeds per arm (projected half-width {method_half_width(sd, need, within):.1f})"
+          if need else "more training seeds than a run could afford")
     return (f"Training seeds: the {len(diffs)} seeds' paired differences (distilled-wm − baseline: "
             f"{', '.join(f'{d:+.1f}' for d in diffs)}) have an sd of {sd:.1f} points, which is what the method CI "
-            f"is made of; at that spread a half-width of {target:g} points takes {at}, each evaluated as these were.")
+            f"is made of, with the resampling of each seed's episodes (sd {math.sqrt(within):.1f} points) on top; "
+            f"at that spread a half-width of {target:g} points takes {at}, each evaluated as these were.")
 
 
 def conclusions(res: Results, groups: dict[str, Group], lacks: str, target: float | None = HALF_WIDTH_TARGET
@@ -107,7 +112,7 @@ def conclusions(res: Results, groups: dict[str, Group], lacks: str, target: floa
     lines.append(f"Power: with {main['episodes']} matched episodes a two-proportion test at 80% power resolves "
                  f"{power}" + (" (episodes only: the spread between training seeds is not in it)." if seeded else "."))
     if seeded and target is not None:
-        lines.append(seed_power(main["seed_diffs"], target))
+        lines.append(seed_power(main["seed_diffs"], target, main.get("episode_var", 0.0)))
     if target is not None:
         lines.append(f"The evaluation was sized for a half-width of at most {target:g} points; this run's is "
                      f"{main['half_width']:.1f} ({width_verdict(main['half_width'], target, main['tasks'], flat)}).")

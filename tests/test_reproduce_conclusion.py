@@ -4,10 +4,11 @@ the control comparison is stated, floor tasks are named, and the CI width is che
 import random
 import re
 
+import pytest
 from results_fixtures import write_eval_run
 
 from analysis.load import load_results
-from analysis.report import Group
+from analysis.report import Group, comparison
 from reproduce.conclusion import conclusions
 
 GROUPS = {"baseline": Group("baseline", ("align.weight=0",)),
@@ -64,12 +65,14 @@ def test_the_headline_interval_is_over_training_seeds_with_the_checkpoints_one_b
     text = "\n".join(conclusions(res, GROUPS, "x", target=8.0))
     assert "(episodes only: the spread between training seeds is not in it)" in text
     seeds = re.search(r"Training seeds: the 2 seeds' paired differences \(distilled-wm − baseline: ([-+.\d]+), "
-                      r"([-+.\d]+)\) have an sd of ([.\d]+) points, .* a half-width of 8 points takes about (\d+) "
-                      r"training seeds per arm", text)
+                      r"([-+.\d]+)\) have an sd of ([.\d]+) points, .* each seed's episodes \(sd ([.\d]+) points\) "
+                      r"on top; .* a half-width of 8 points takes about (\d+) training seeds per arm", text)
     assert seeds, text
     from analysis.stats import seeds_for_half_width
 
-    assert int(seeds.group(4)) == seeds_for_half_width([float(seeds.group(1)), float(seeds.group(2))], 8.0)
+    main = comparison(res, GROUPS["baseline"], GROUPS["distilled-wm"])
+    assert float(seeds.group(4)) == pytest.approx(main["episode_var"] ** 0.5, abs=0.05) and main["episode_var"] > 0
+    assert int(seeds.group(5)) == seeds_for_half_width(main["seed_diffs"], 8.0, main["episode_var"])
 
 
 def test_a_width_is_not_met_when_tasks_at_the_floor_make_it_narrow(tmp_path):

@@ -268,6 +268,40 @@ def test_seed_differences_and_the_seeds_a_width_takes():
     assert 0.7 <= float(np.median(widths)) <= 1.4, widths
 
 
+def test_the_projected_half_width_is_the_method_interval_s_at_a_sizing_s_seed_count():
+    """At 8 and 12 seeds (3 tasks, 32 episodes, seed noise comparable to the episodes', as in the
+    miniature) the projection with each seed's episode resampling is the interval's half-width within
+    5%; without that term it falls short, as t(S-1) s / sqrt(S) did for the 8-seed reproduction."""
+    for seeds in (8, 12):
+        with_w, without = [], []
+        for k in range(6):
+            a, b = _simulated_study(np.random.default_rng(200 + k), seeds, 3, 32, 0.1, 0.1)
+            m = stats.method_bootstrap(a, b)
+            sd = float(np.std(stats.seed_differences(a, b), ddof=1))
+            w = stats.episode_variance(a, b)
+            half = (m.high - m.low) / 2
+            with_w.append(half / stats.method_half_width(sd, seeds, w))
+            without.append(half / stats.method_half_width(sd, seeds))
+        print(f"{seeds} seeds: interval / projection {np.round(with_w, 3)}, without episodes {np.round(without, 3)}")
+        assert all(0.95 <= r <= 1.05 for r in with_w), with_w
+        assert float(np.median(without)) > 1.03
+    # the episode term by hand: one seed, two tasks of 4 pairs, d = (+1, 0, 0, -1) and (+1, +1, 0, 0)
+    a = pd.DataFrame([{"train_seed": 0, "eval_seed": 0, "device_slot": "a", "task": t, "episode": e, "success": False}
+                      for t in ("x", "y") for e in range(4)])
+    b = a.assign(success=[True, False, False, False, True, True, False, False])
+    a.loc[3, "success"] = True
+    var = (0.5 / 4 + (0.5 - 0.25) / 4) / 4  # var(d) / n per task, over T^2
+    assert stats.episode_variance(a, b) == pytest.approx(1e4 * var)
+    # the 8-seed reproduction (sd 10.8, its 10.0-point half-width implies an episode term of about 23.5):
+    # 11 seeds at its spread, 12 for an 80% chance that the added seeds keep the width under 8
+    eight = [9.4, 26.0, 15.6, -1.0, 15.6, 30.2, 26.0, 7.3]
+    assert stats.method_half_width(float(np.std(eight, ddof=1)), 8, 23.5) == pytest.approx(10.0, abs=0.05)
+    assert stats.seeds_for_half_width(eight, 8.0, within=23.5) == 11
+    assert stats.assured_seeds(eight, 8.0, within=23.5) == 12
+    assert stats.assured_seeds(eight, 8.0, within=23.5, chance=0.5) == 11
+    assert stats.assured_seeds([5.0], 8.0) is None
+
+
 def test_variance_components_unbalanced_counts_by_hand():
     # 3 seeds x 2 devices [[50, 54], [52, 57], [47, 53]]: MS_seed 61/6, MS_dev 37.5, MS_res 1/2
     runs = pd.DataFrame({"eval_seed": [0, 0, 1, 1, 2, 2], "device_slot": ["a", "b"] * 3,
