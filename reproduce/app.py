@@ -386,15 +386,38 @@ class Reproduction:
         from sweeps.profiles import load_profile
 
         costs = calibrate(self.cfg, self.tasks[0])
+        held = self.held_jobs() if "sweep" in todo else {}
         stages = stage_seconds(self.cfg, costs, self.tasks, self._suite(), load_profile("local").max_parallel,
-                               arms=len(VARIANTS), workers=self.preset.workers)
+                               arms=len(VARIANTS), workers=self.preset.workers, held=held)
         stages = {k: v for k, v in stages.items() if k in todo}
-        atomic_write_json(self.out / "estimate.json", {"unit_costs": costs.as_json(), "stages": stages})
+        atomic_write_json(self.out / "estimate.json", {"unit_costs": costs.as_json(), "stages": stages, "held": held})
+        if held:
+            log(f"this folder holds {held['train']} of {held['trainings']} trainings and {held['eval']} of "
+                f"{held['evaluations']} evaluations finished: the sweep runs the rest")
         log(f"estimated on this machine: about {sum(stages.values()) / 60:.1f} min for {', '.join(todo)} (measured "
             f"here now: {costs.physics_step * 1e3:.1f} ms a simulator step + {costs.render * 1e3:.1f} ms to draw its "
             f"views, {costs.student_step * 1e3:.0f} ms a student training step, on {costs.cores} core(s); evaluation "
             "counted as if every episode ran to its step limit, so an upper bound there)")
         return stages
+
+    def held_jobs(self) -> dict[str, int]:
+        """The sweep's trainings and evaluations this folder already holds finished (a folder run again
+        after a preset change): the sweep reuses them, so the estimate leaves them out. Empty before
+        the teachers exist (the sweep's plan needs their size), which is every fresh folder."""
+        from sweeps.launch import plan
+        from sweeps.spec import parse_spec
+        from sweeps.state import DoneMarkers
+
+        if not self.sweeps.is_dir() or not (self.teachers["thaw-wm"] / "teacher.json").is_file():
+            return {}
+        _, _, _, graph = plan(parse_spec(self.spec()), "local", str(self.sweeps))
+        done = DoneMarkers()
+        count = {"train": 0, "eval": 0, "trainings": 0, "evaluations": 0}
+        for node in graph.nodes.values():
+            if node.stage in ("train", "eval"):
+                count["trainings" if node.stage == "train" else "evaluations"] += 1
+                count[node.stage] += done(node.done_file)
+        return count if count["train"] or count["eval"] else {}
 
     # ---- bookkeeping ----------------------------------------------------------------------------
     def stage_inputs(self) -> dict[str, str]:

@@ -128,11 +128,12 @@ def _calibrate(cfg, task: str) -> UnitCosts:
 
 
 def stage_seconds(cfg, costs: UnitCosts, tasks: tuple[str, ...], suite: tuple[str, ...], parallel: int,
-                  arms: int = 3, workers: int = 2) -> dict[str, float]:
+                  arms: int = 3, workers: int = 2, held: dict[str, int] | None = None) -> dict[str, float]:
     """Estimated seconds of each stage; `tasks`: the evaluated tasks (the demonstrations'), `suite`:
     the corpus' tasks, `parallel`: sweep jobs at once (the local profile's max_parallel), `arms`: the
     students of each training seed (baseline, distilled-wm, distilled-control), `workers`: the
-    simulator processes generating the data."""
+    simulator processes generating the data, `held`: the sweep's trainings ("train") and evaluations
+    ("eval") already finished, which it reuses."""
     from harness.sim.registry import get_benchmark
 
     bench, r, c = get_benchmark(cfg.data.benchmark), cfg.reproduce, costs
@@ -159,7 +160,9 @@ def stage_seconds(cfg, costs: UnitCosts, tasks: tuple[str, ...], suite: tuple[st
         return runs * cfg.eval.episodes_per_task * per_episode + runs * len(tasks) * c.env_build
 
     protocol = students * len(cfg.eval.seeds) * len(cfg.eval.device_slots)
-    sweep = (students * cfg.train.steps * c.student_step + evaluation(protocol)) / jobs
+    held = held or {}
+    trained, evaluated = max(students - held.get("train", 0), 0), max(protocol - held.get("eval", 0), 0)
+    sweep = (trained * cfg.train.steps * c.student_step + evaluation(evaluated)) / jobs
     perturbed = evaluation(students) if r.perturbation else 0.0
     # the probe: a student forward over at most ~2,000 corpus frames, in batches about the training batch
     corpus_frames = sum(r.corpus_episodes_per_task * min(limits[t], r.corpus_max_steps) for t in suite)

@@ -90,6 +90,10 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     with_reproduce(train_seeds=(0, 1), perturbation=None).run(progress=False, log=lines.append)
     assert sum("already done" in line for line in lines) == 3  # demos, corpus, teachers
     assert any(line.startswith("[4/6] sweep: done before, but its inputs changed") for line in lines)
+    # announced for the new students only: the old ones' trainings and seed-0 evaluations are held
+    assert json.loads((out / "estimate.json").read_text())["held"] == {"train": 3, "trainings": 6, "eval": 3,
+                                                                       "evaluations": 6}
+    assert "this folder holds 3 of 6 trainings and 3 of 6 evaluations finished: the sweep runs the rest" in lines
     now = set(out.glob("sweeps/runs/*/train/done.json"))
     assert trained < now and len(now) == 2 * len(trained)  # one new student per arm, the old ones kept
     extended = json.loads((out / "stages.json").read_text())

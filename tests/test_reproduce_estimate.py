@@ -38,3 +38,17 @@ def test_the_estimate_follows_the_presets_sizes():
     quick = load_config("tiny-quick")
     q = stage_seconds(quick, _costs(), ("lift",), SUITE, parallel=2)
     assert q["perturbed"] > 0 and sum(q.values()) < sum(base.values()) / 5
+
+
+def test_the_jobs_a_folder_holds_are_left_out_of_the_estimate():
+    cfg = load_config("tiny")
+    whole = stage_seconds(cfg, _costs(), TASKS, SUITE, parallel=2)["sweep"]
+    students = 3 * len(cfg.reproduce.train_seeds)
+    runs = students * len(cfg.eval.seeds) * len(cfg.eval.device_slots)
+    # two thirds of the students trained and evaluated already: a third of the sweep is left
+    held = {"train": 2 * students // 3, "eval": 2 * runs // 3}
+    assert stage_seconds(cfg, _costs(), TASKS, SUITE, parallel=2, held=held)["sweep"] == pytest.approx(whole / 3)
+    everything = {"train": students, "eval": runs}
+    assert stage_seconds(cfg, _costs(), TASKS, SUITE, parallel=2, held=everything)["sweep"] == 0.0
+    trained = stage_seconds(cfg, _costs(), TASKS, SUITE, parallel=2, held={"train": students})["sweep"]
+    assert 0 < trained < whole  # their evaluations still to run
