@@ -384,6 +384,50 @@ def digest_of_manifest(root: str | Path) -> str | None:
     return hashlib.sha256(json.dumps(m["files"], sort_keys=True).encode()).hexdigest()
 
 
+SMALL = 1 << 20  # unlisted files up to this size are known by their bytes, larger ones by size and time
+
+
+def content_id(path: str | Path | None) -> str | None:
+    """What the file or folder at `path` holds, as one short digest, or None where `path` is no local
+    file or folder (a hub name, a path the planning machine does not see). Stage ids include it, so a
+    teacher retrained in place or a dataset regenerated under the same path is a new cache and a new
+    training rather than the old ones reused.
+
+    A folder's files its manifest lists are known by their recorded digests where the harness wrote
+    them (source "thaw": the bytes, so a regeneration that writes the same bytes keeps its id); every
+    other file by its bytes up to SMALL (a dataset's meta/ JSON: its normalisation statistics) and
+    beyond that by size and modification time, which a tool rewriting it changes. A manifest that
+    first use is still filling in is left out, so reading a foreign dataset does not change its id."""
+    if path is None:
+        return None
+    root = Path(path)
+    try:
+        if root.is_file():
+            return "f" + _digest_of([_file_identity(root, root.name)])
+        if not root.is_dir():
+            return None
+    except OSError:
+        return None
+    m = read_manifest(root)
+    listed = m["files"] if m is not None and m.get("source") == "thaw" else {}
+    parts = [(rel, entry.get(ALGORITHM)) for rel, entry in sorted(listed.items())]
+    for f in sorted(root.rglob("*")):
+        rel = f.relative_to(root).as_posix()
+        if rel in listed or rel == MANIFEST or not f.is_file():
+            continue
+        parts.append(_file_identity(f, rel))
+    return "d" + _digest_of(parts)
+
+
+def _file_identity(f: Path, rel: str) -> tuple:
+    st = f.stat()
+    return (rel, file_digest(f)) if st.st_size <= SMALL else (rel, st.st_size, st.st_mtime_ns)
+
+
+def _digest_of(parts: list) -> str:
+    return hashlib.sha256(json.dumps(parts).encode()).hexdigest()[:16]
+
+
 def forget() -> None:
     """Drop what this process has verified (tests that damage a file in place and read it again)."""
     with _lock:

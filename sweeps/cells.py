@@ -9,7 +9,9 @@ A cell is what a sweep aggregates (its protocol included); its stages have ids o
 hash of what decides that stage's output and nothing else (`train_id`, `eval_id`): a training does not
 depend on how its checkpoint is later evaluated, so two cells that differ only in their protocol (Table
 IV's 0.8B GR1 cells and Table II's) share one training, and an evaluation (checkpoint, eval seed, slot,
-eval settings) shared by two protocols runs once.
+eval settings) shared by two protocols runs once. A training's and a cache's ids include what the
+dataset and the teacher's weights hold (harness.integrity.content_id), so a teacher retrained in place
+is a new cache rather than a stale one reused.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from harness.config import (
 from harness.config_schema import RunConfig
 from harness.errors import ConfigError
 from harness.eval.protocol import protocol_runs
+from harness.integrity import content_id
 from sweeps.spec import SpecError, SweepSpec
 
 
@@ -98,6 +101,9 @@ def section_digests(config: dict[str, Any]) -> dict[str, str]:
     out = {name: digest(result_keys({name: value}), 16) for name, value in config.items()
            if isinstance(value, dict) and name != "track"}
     out[""] = digest(result_keys({k: v for k, v in config.items() if not isinstance(v, dict)}), 16)
+    held = content_id(config.get("data", {}).get("dataset"))
+    if held is not None:  # what the dataset holds, beside its path (integrity.content_id)
+        out["dataset"] = held
     return out
 
 
@@ -108,9 +114,10 @@ def _eval_digest(config: dict[str, Any]) -> str:
 
 
 def train_id(config: dict[str, Any], cache: CacheKey | None, digests: dict[str, str] | None = None) -> str:
-    """The hash of what decides a training's checkpoint: model, data, align, train (seed included) and
-    the teacher cache it reads (by the cache's own id: the sweep injects its path), not eval.*, names
-    or tracking tags. `digests`: section_digests(config) where the caller has them."""
+    """The hash of what decides a training's checkpoint: model, data, align, train (seed included),
+    what the dataset holds (section_digests) and the teacher cache it reads (by the cache's own id: the
+    sweep injects its path), not eval.*, names or tracking tags. `digests`: section_digests(config)
+    where the caller has them."""
     d = section_digests(config) if digests is None else digests
     body = {name: value for name, value in d.items() if name != "eval"}
     if cache is not None:
@@ -142,6 +149,7 @@ class _Sections:
         self._digests: dict[int, str] = {}
         self._texts: dict[int, str] = {}
         self._eval_digests: dict[int, str] = {}
+        self._contents: dict[Any, str | None] = {}  # dataset path -> integrity.content_id
         from harness.config import _hints
 
         self._hints = _hints(RunConfig)
@@ -199,6 +207,11 @@ class _Sections:
                 out[name] = d
         top = result_keys({k: v for k, v in config.items() if not isinstance(v, dict)})
         out[""] = digest(top, 16) if top else _NO_KEYS  # the top-level keys are names and paths (neutral)
+        dataset = config.get("data", {}).get("dataset")
+        if dataset not in self._contents:  # a dataset's files are read once per plan, not once per cell
+            self._contents[dataset] = content_id(dataset)
+        if self._contents[dataset] is not None:
+            out["dataset"] = self._contents[dataset]
         e = self._eval_digests.get(id(config["eval"]))
         if e is None:
             e = self._eval_digests[id(config["eval"])] = _eval_digest(config)
@@ -279,6 +292,11 @@ def _cache_key(spec: SweepSpec, cfg: RunConfig, where: str,
             "clip_frames": int(t.get("clip_frames", 1)), "image_size": int(t.get("image_size", cfg.model.image_size)),
             "dtype": str(t.get("dtype", "float16")), "dataset": cfg.data.dataset, "views": list(cfg.model.views),
             "benchmark": cfg.data.benchmark}
+    # what the weights and the dataset hold, beside their paths: a teacher retrained in place is a new cache
+    for name, where_ in (("weights_content", t["weights"]), ("dataset_content", cfg.data.dataset)):
+        held = content_id(where_)
+        if held is not None:
+            body[name] = held
     return CacheKey(id="k" + digest(body), teacher=teacher, weights=t["weights"], layer=t.get("layer"),
                     clip_frames=body["clip_frames"], image_size=body["image_size"], dtype=body["dtype"],
                     dataset=cfg.data.dataset, views=tuple(cfg.model.views))

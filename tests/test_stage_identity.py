@@ -52,6 +52,61 @@ def test_the_training_id_leaves_out_the_protocol_tags_and_names(tmp_path):
     assert e.train == a.train and e.evaluation != a.evaluation
 
 
+def _ids(spec: Path) -> dict[str, tuple[str, str | None]]:
+    """cell name -> (train id, cache id)"""
+    return {c.name: (c.train, c.cache.id if c.cache else None) for c in plan_cells(load_spec(spec))}
+
+
+def test_a_teacher_or_dataset_changed_in_place_is_a_new_cache_and_training(tmp_path):
+    from harness import integrity
+
+    spec = write_spec(tmp_path, axes={"align.weight": [0.0, 0.5]})
+    absent = _ids(spec)  # neither folder exists yet: known by their paths, as on a planning machine
+    teacher, data = tmp_path / "teacher", tmp_path / "ds"
+    (data / "meta").mkdir(parents=True)
+    teacher.mkdir()
+    (teacher / "model.safetensors").write_bytes(b"weights v1")
+    integrity.record(teacher, [teacher / "model.safetensors"])
+    (data / "data.parquet").write_bytes(b"episodes v1")
+    integrity.record(data, [data / "data.parquet"])
+    (data / "meta" / "stats.json").write_text('{"action": {"mean": [0.0]}}')
+    first = _ids(spec)
+    assert first["weight=0"][0] != absent["weight=0"][0]  # what the dataset holds is in every training id
+    assert first == _ids(spec)  # planned again, unchanged: the same ids
+    # the teacher retrained in place (same path, other bytes): a new cache and a new distilled training,
+    # the baseline untouched
+    (teacher / "model.safetensors").write_bytes(b"weights v2")
+    integrity.record(teacher, [teacher / "model.safetensors"])
+    retrained = _ids(spec)
+    assert retrained["weight=0"] == first["weight=0"]
+    assert retrained["weight=0.5"][1] != first["weight=0.5"][1] and retrained["weight=0.5"][0] != first["weight=0.5"][0]
+    # the same bytes written again (a deterministic retraining): the ids stand
+    (teacher / "model.safetensors").write_bytes(b"weights v2")
+    integrity.record(teacher, [teacher / "model.safetensors"])
+    assert _ids(spec) == retrained
+    # other normalisation statistics in the dataset's (unlisted) meta: every training and cache is new
+    (data / "meta" / "stats.json").write_text('{"action": {"mean": [0.5]}}')
+    restated = _ids(spec)
+    assert all(restated[n][0] != retrained[n][0] for n in restated)
+    assert restated["weight=0.5"][1] != retrained["weight=0.5"][1]
+
+
+def test_a_foreign_dataset_keeps_its_id_while_first_use_records_its_digests(tmp_path):
+    from harness import integrity
+
+    data = tmp_path / "ds"
+    (data / "data").mkdir(parents=True)
+    big = data / "data" / "file-000.parquet"
+    big.write_bytes(b"x" * (integrity.SMALL + 1))
+    (data / "info.json").write_text("{}")
+    before = integrity.content_id(data)
+    integrity.record(data, [big], source="first-use")  # what a first read records in a foreign dataset
+    assert integrity.content_id(data) == before
+    big.write_bytes(b"y" * (integrity.SMALL + 2))  # rewritten by another tool: size and time change
+    assert integrity.content_id(data) != before
+    assert integrity.content_id(tmp_path / "absent") is None and integrity.content_id("org/hub-name") is None
+
+
 def test_cells_differing_in_protocol_train_and_evaluate_once_and_both_tables_read_them(tmp_path, monkeypatch):
     monkeypatch.setenv("THAW_STANDIN_SLEEP", "0")
     root, profile = tmp_path / "root", write_profile(tmp_path)
