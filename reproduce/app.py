@@ -480,6 +480,14 @@ class Reproduction:
 
     def run(self, fresh: bool = False, progress: bool = True, log=print, publish: str | Path | None = None
             ) -> dict[str, Any]:
+        from harness.locks import claim
+
+        # one reproduction per folder: two would launch one sweep twice and race on stages.json
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        with claim(self.out, "reproduction folder"):
+            return self._run(fresh, progress, log, publish)
+
+    def _run(self, fresh: bool, progress: bool, log, publish: str | Path | None) -> dict[str, Any]:
         if fresh and self.out.exists():
             from sweeps.launch import cancel
 

@@ -131,6 +131,24 @@ def test_reproduce_killed_during_training_resumes_without_repeating_stages(tmp_p
     assert {k: after[k] for k in before} == before  # finished stages were not run again
 
 
+def test_a_second_reproduction_of_one_folder_is_refused(tmp_path, capsys):
+    from filelock import FileLock
+
+    from harness.cli import main
+    from harness.locks import lock_path
+
+    out = tmp_path / "repro"
+    other = FileLock(str(lock_path(out)), timeout=0)  # a reproduction running in another process
+    other.acquire()
+    try:
+        assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 2
+    finally:
+        other.release()
+    err = capsys.readouterr().err
+    assert f"reproduction folder '{out.resolve()}' is being written by another process" in err
+    assert not (out / "stages.json").exists()  # nothing ran
+
+
 @pytest.mark.parametrize("damage", ['{"demos": {"done": tr', '["demos"]'])
 def test_a_damaged_stage_record_is_one_line(tmp_path, damage):
     from harness.errors import ThawError
