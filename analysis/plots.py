@@ -7,6 +7,7 @@ a labelled, empty figure, so a figure set regenerates from any store.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import matplotlib
@@ -61,11 +62,12 @@ def seed_device_spread(scores: pd.DataFrame, stem, metric: str = "avg", labels: 
 
 def spread_figure(scores: pd.DataFrame, metric: str = "avg", labels: dict[str, str] | None = None):
     """The figure seed_device_spread saves."""
-    fig, ax = plt.subplots(figsize=(5, 3))
+    n = scores["checkpoint_id"].nunique() if not scores.empty else 0
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.0 + 0.22 * n), 3))  # a column per checkpoint stays readable
     if scores.empty:
         _empty(ax, "eval runs")
     else:
-        ckpts = sorted(scores["checkpoint_id"].astype(str).unique(), key=lambda ck: (labels or {}).get(ck, ck))
+        ckpts = sorted(scores["checkpoint_id"].astype(str).unique(), key=lambda ck: _natural((labels or {}).get(ck, ck)))
         slots = sorted(scores["device_slot"].astype(str).unique())
         markers, colours = "osD^v<>", plt.rcParams["axes.prop_cycle"].by_key()["color"]
         for i, ck in enumerate(ckpts):
@@ -83,6 +85,11 @@ def spread_figure(scores: pd.DataFrame, metric: str = "avg", labels: dict[str, s
     ax.set_ylabel("success (%)")
     ax.set_title("Seed x device spread of each checkpoint", fontsize=9)
     return fig
+
+
+def _natural(text: str) -> tuple:
+    """Sort key that orders the numbers inside a label by value: "seed 2" before "seed 10"."""
+    return tuple((0, int(part), "") if part.isdigit() else (1, 0, part) for part in re.split(r"(\d+)", text))
 
 
 def success_vs(scores: pd.DataFrame, key: str, stem, label: str | None = None, order=None) -> list[Path]:

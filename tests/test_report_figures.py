@@ -39,3 +39,17 @@ def test_the_spread_figure_names_checkpoints_by_arm_and_seed():
     assert ticks == ["baseline, seed 0", "distilled-wm, seed 0"]
     assert not any("ckpt" in t for t in ticks)
     plt.close(fig)
+
+
+def test_the_spread_figure_orders_seeds_by_number_and_widens_with_checkpoints():
+    ids = [f"ckpt-{s:02d}" for s in range(12)]
+    scores = pd.DataFrame({"checkpoint_id": ids, "device_slot": ["local-a"] * 12, "eval_seed": [0] * 12,
+                           "avg": [float(s) for s in range(12)]})
+    labels = {ck: f"baseline, seed {s}" for s, ck in enumerate(ids)}
+    fig = spread_figure(scores, labels=labels)
+    ticks = [t.get_text() for t in fig.axes[0].get_xticklabels()]
+    assert ticks == [f"baseline, seed {s}" for s in range(12)]  # seed 2 before seed 10
+    few = spread_figure(scores.iloc[:2], labels=labels)
+    assert fig.get_figwidth() > few.get_figwidth() == 5.0
+    plt.close(fig)
+    plt.close(few)
