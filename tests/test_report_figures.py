@@ -42,13 +42,13 @@ def test_the_spread_figure_names_checkpoints_by_arm_and_seed():
 
 
 def test_the_spread_figure_orders_seeds_by_number_and_widens_with_checkpoints():
-    ids = [f"ckpt-{s:02d}" for s in range(12)]
-    scores = pd.DataFrame({"checkpoint_id": ids, "device_slot": ["local-a"] * 12, "eval_seed": [0] * 12,
-                           "avg": [float(s) for s in range(12)]})
+    ids = [f"ckpt-{s:02d}" for s in range(24)]
+    scores = pd.DataFrame({"checkpoint_id": ids, "device_slot": ["local-a"] * 24, "eval_seed": [0] * 24,
+                           "avg": [float(s) for s in range(24)]})
     labels = {ck: f"baseline, seed {s}" for s, ck in enumerate(ids)}
     fig = spread_figure(scores, labels=labels)
     ticks = [t.get_text() for t in fig.axes[0].get_xticklabels()]
-    assert ticks == [f"baseline, seed {s}" for s in range(12)]  # seed 2 before seed 10
+    assert ticks == [f"baseline, seed {s}" for s in range(24)]  # seed 2 before seed 10
     few = spread_figure(scores.iloc[:2], labels=labels)
     assert fig.get_figwidth() > few.get_figwidth() == 5.0
     plt.close(fig)
