@@ -44,6 +44,7 @@ from tqdm import tqdm
 from harness.errors import ThawError
 from harness.io import atomic_write_json, atomic_write_text, read_json_file
 
+RUNS_CSV = "runs.csv"  # every protocol run's episode outcomes, beside the report
 STAGES = ("demos", "corpus", "teachers", "sweep", "perturbed", "analysis")
 VARIANTS = {  # label -> (align.weight, teacher); the report compares each to the first
     "baseline": (0.0, None),
@@ -243,6 +244,7 @@ class Reproduction:
         spread = self._spread_frame(res)
         if not spread.empty:  # the paper's figure, but each checkpoint named by its arm and training seed
             seed_device_spread(spread, figures / "seed_device_spread", labels=self._checkpoint_labels(res))
+        atomic_write_text(reports / RUNS_CSV, self.runs_table(res).to_csv(index=False))
         state = self.state()
         r = self.r
         skipped = {"perturbed"} if r.perturbation is None else set()  # the note says it was not run
@@ -298,6 +300,28 @@ class Reproduction:
 
         flat = scores_for(res).reset_index()
         return flat.dropna(subset=["avg"]) if "avg" in flat else flat
+
+    def runs_table(self, res) -> Any:
+        """One row per protocol run and task: arm, training seed, eval seed, device slot, perturbation,
+        episodes, successes and every episode's outcome in episode order ("x" success, "." failure: not
+        a number a CSV reader would parse). The
+        report's figures are sums of these rows, so a run of any subset of the training seeds can be
+        checked against the published ones row by row (tests/test_reproduce_published.py)."""
+        import pandas as pd
+
+        labels = self._checkpoint_labels(res)
+        ev = res.evals.set_index("run_id")
+        rows = []
+        for (run, task), g in res.episodes.sort_values("episode").groupby(["run_id", "task"], sort=False):
+            e = ev.loc[run]
+            arm, _, seed = labels[str(e["checkpoint_id"])].rpartition(", seed ")
+            rows.append({"arm": arm, "train_seed": int(seed), "eval_seed": int(e["eval_seed"]),
+                         "device_slot": str(e["device_slot"]), "perturbation": str(e.get("eval.perturbation", "none")),
+                         "task": task, "episodes": len(g), "successes": int(g["success"].sum()),
+                         "outcomes": "".join("x" if s else "." for s in g["success"])})
+        cols = ["arm", "train_seed", "eval_seed", "device_slot", "perturbation", "task", "episodes", "successes",
+                "outcomes"]
+        return pd.DataFrame(rows, columns=cols).sort_values(cols[:6], kind="stable").reset_index(drop=True)
 
     def _checkpoint_labels(self, res) -> dict[str, str]:
         """checkpoint id -> "arm, seed s": a checkpoint is one arm's student of one training seed."""
@@ -471,7 +495,7 @@ class Reproduction:
         src = self.out / "report"
         figures = [src / "figures" / f"{n}.png" for n in ("training_curves", "seed_device_spread")]
         files = [*src.glob("report.*"), src / "stage_times.json", *(f for f in figures if f.is_file()),
-                 *(f for f in (src / "probe.json",) if f.is_file()), *(src / "tables").glob("*.md")]
+                 *(f for f in (src / "probe.json", src / RUNS_CSV) if f.is_file()), *(src / "tables").glob("*.md")]
         with atomic_dir(folder) as tmp:
             for f in files:
                 dest = tmp / f.relative_to(src)
