@@ -39,6 +39,47 @@ def test_the_published_report_is_what_a_rerun_gives(tmp_path):
     assert rerun["claims"] == published["claims"]
 
 
+@pytest.mark.slow
+def test_a_fresh_reproduction_of_one_training_seed_gives_its_published_runs(tmp_path):
+    """The whole preset takes hours on 2 cores; its training seeds are independent of each other, so a
+    fresh reproduction of seed 0 alone (data, corpus, teachers and that seed's three students: about 40
+    minutes here) checks the published runs of that seed episode for episode (runs.csv)."""
+    import dataclasses
+
+    import pandas as pd
+
+    from reproduce.app import RUNS_CSV, Reproduction
+
+    rep = Reproduction("tiny", tmp_path / "repro")
+    rep.cfg = dataclasses.replace(rep.cfg, reproduce=dataclasses.replace(rep.r, train_seeds=(0,)))
+    rep.r = rep.cfg.reproduce
+    rep.run(progress=False)
+    got = pd.read_csv(tmp_path / "repro" / "report" / RUNS_CSV, dtype=str)
+    published = pd.read_csv(PUBLISHED.parent / RUNS_CSV, dtype=str)
+    want = published[published["train_seed"] == "0"].reset_index(drop=True)
+    assert len(want) == 3 * 2 * 3  # arms x eval seeds x tasks
+    pd.testing.assert_frame_equal(got, want)
+
+
+def test_the_published_runs_add_up_to_the_report_s_per_task_table():
+    import pandas as pd
+
+    from reproduce.app import RUNS_CSV
+
+    runs = pd.read_csv(PUBLISHED.parent / RUNS_CSV, dtype={"outcomes": str})
+    assert (runs["outcomes"].str.len() == runs["episodes"]).all()
+    assert (runs["outcomes"].str.count("x") == runs["successes"]).all()
+    table = re.search(r"## Per-task success \(%\)\n\n\| task \| (.*?) \|\n\| ---.*?\n((?:\|.*\n)+)",
+                      PUBLISHED.read_text())
+    arms = table.group(1).split(" | ")
+    sums = runs[runs["perturbation"] == "none"].groupby(["task", "arm"])[["successes", "episodes"]].sum()
+    for line in table.group(2).strip().splitlines():
+        task, *rates = [c.strip() for c in line.strip("|").split("|")]
+        for arm, rate in zip(arms, rates, strict=True):
+            row = sums.loc[(task, arm)]
+            assert f"{100 * row['successes'] / row['episodes']:.1f}" == rate, (task, arm)
+
+
 def test_the_comparison_reads_the_results_and_leaves_the_stage_times_out():
     report = PUBLISHED.read_text()
     got = figures(report)
