@@ -33,6 +33,11 @@ RESULT_NEUTRAL = ("name", "description", "out_dir", "track.", "align.cache", "tr
                   # what a reproduction runs around a run (its seeds, the teachers' corpus): a student's
                   # teacher is pinned by its cache's fingerprint, not by these
                   "reproduce")
+# Keys added to the schema after the ids' key set was fixed (tests/id_keys.txt), each with the value that
+# computes what runs did before the key existed: at that value the key is left out of every id, so a new
+# setting renames no finished job and a store keeps its results across the upgrade
+# (tests/test_config_ids.py holds every new key to this).
+ADDED_KEYS: dict[str, Any] = {}
 
 __all__ = [
     "RunConfig",
@@ -299,8 +304,10 @@ def _neutral(key: str) -> bool:
 
 
 def result_keys(config: dict[str, Any]) -> dict[str, Any]:
-    """A config as flat dotted keys, without the RESULT_NEUTRAL ones: what decides the result."""
-    return {k: v for k, v in _flatten(config).items() if not _neutral(k)}
+    """A config as flat dotted keys, without the RESULT_NEUTRAL ones and the ADDED_KEYS at the value that
+    computes what runs did before them: what decides the result."""
+    return {k: v for k, v in _flatten(config).items()
+            if not _neutral(k) and not (k in ADDED_KEYS and v == ADDED_KEYS[k])}
 
 
 def first_result_difference(a: dict[str, Any], b: dict[str, Any]) -> tuple[str, Any, Any] | None:
