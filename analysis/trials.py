@@ -4,11 +4,18 @@ Trials live in `<results>/trials.jsonl` (harness.results). There is no simulator
 a trial is a person's record: `thaw trials add` appends outcomes, `thaw trials import` reads a
 CSV with the columns policy, task, platform, success (1/0, true/false, yes/no) and optionally
 trial and note.
+
+A person's record cannot be re-run, so the file seals itself: its last line holds the sha256 of the
+lines above it (written in the same atomic write), and a file whose rows differ from it (a flipped
+bit, a hand edit) is refused in one line rather than counted. A file written before the seal is
+read as it is, and sealed by the next recording.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 import math
 from pathlib import Path
 from statistics import NormalDist
@@ -16,6 +23,7 @@ from typing import Any
 
 from harness import results as store
 from harness.errors import ThawError
+from harness.io import atomic_write_text
 from harness.locks import serialized
 
 TRIAL_COLUMNS = ["policy", "task", "platform", "trial", "success", "note"]
@@ -45,9 +53,36 @@ def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+SEAL = "trials_sha256"  # the key of the last line: sha256 of the file's text above it
+
+
+def _lines(rows: list[dict[str, Any]]) -> str:
+    return "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rows)
+
+
+def _write_sealed(path: Path, rows: list[dict[str, Any]]) -> None:
+    body = _lines(rows)
+    atomic_write_text(path, body + json.dumps({SEAL: hashlib.sha256(body.encode()).hexdigest(),
+                                               "rows": len(rows)}) + "\n")
+
+
+def _unsealed(path: Path, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows above the seal, checked against it; a file without one as it is."""
+    seals = [i for i, r in enumerate(rows) if SEAL in r]
+    if not seals:
+        return rows
+    above = path.read_bytes().decode("utf-8", errors="replace").rstrip("\n").rpartition("\n")[0]
+    body = above + "\n" if above else ""
+    if seals != [len(rows) - 1] or hashlib.sha256(body.encode()).hexdigest() != rows[-1][SEAL]:
+        raise ThawError(f"{path}: its trials differ from the digest its last line records (damaged, or edited "
+                        "by hand); restore it from a copy, or, to keep a deliberate edit, delete that last line "
+                        "(the next `thaw trials add` or `import` seals the file again)")
+    return rows[:-1]
+
+
 def read_trials(root: str | Path) -> list[dict[str, Any]]:
     path = store.trials_path(root)
-    rows = store.read_jsonl(path) if path.is_file() else []
+    rows = _unsealed(path, store.read_jsonl(path)) if path.is_file() else []
     for i, row in enumerate(rows, 1):
         trial = row.get("trial")
         if isinstance(trial, bool) or not isinstance(trial, int) or trial < 0:
@@ -124,7 +159,7 @@ def _append_numbered(root: str | Path, rows: list[dict[str, Any]]) -> None:
                             f"already recorded in {store.trials_path(root)}; leave 'trial' empty to number it")
         taken.add((*key, r["trial"]))
         counts[key] = counts.get(key, 0) + 1
-    store.write_jsonl_atomic(store.trials_path(root), existing + rows)
+    _write_sealed(store.trials_path(root), existing + rows)
 
 
 def summarize_trials(trials) -> Any:

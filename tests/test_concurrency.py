@@ -34,7 +34,9 @@ def test_64_concurrent_trials_add_keep_every_row(tmp_path):
     for p in procs:
         p.join(60)
     assert [p.exitcode for p in procs] == [0] * 64
-    rows = results.read_jsonl(results.trials_path(tmp_path))
+    from analysis.trials import read_trials
+
+    rows = read_trials(tmp_path)  # the file's seal checked: every writer's rows under one digest
     assert len(rows) == 64 * 3
     for task in ("task0", "task1"):  # numbered 0..95 per cell, each index once
         assert sorted(r["trial"] for r in rows if r["task"] == task) == list(range(96))

@@ -114,6 +114,36 @@ def test_trials_add_import_and_table_iii(tmp_path, capsys):
     assert "missing column 'platform'" in capsys.readouterr().err
 
 
+def test_a_trial_record_changed_after_it_was_written_is_refused(tmp_path, capsys):
+    from harness.results import trials_path
+
+    root = tmp_path / "results"
+    root.mkdir()
+    # a record from before the seal: read as it is, and sealed by the next recording
+    trials_path(root).write_text('{"note": "", "platform": "p", "policy": "a", "success": true, "task": "t", '
+                                 '"trial": 0}\n')
+    assert main(["trials", "add", "--results", str(root), "--policy", "a", "--task", "t", "--platform", "p",
+                 "1", "0"]) == 0
+    text = trials_path(root).read_text()
+    assert text.count("\n") == 4 and '"trials_sha256"' in text.splitlines()[-1]
+    assert main(["trials", "show", "--results", str(root)]) == 0
+    assert "66.7%  2/3" in capsys.readouterr().out
+    # one outcome flipped on disk: refused in one line, not counted
+    trials_path(root).write_text(text.replace('"success": false', '"success": true', 1))
+    assert main(["trials", "show", "--results", str(root)]) == 2
+    err = capsys.readouterr().err
+    assert "its trials differ from the digest its last line records" in err and len(err.strip().splitlines()) == 1
+    assert main(["tables", "--results", str(root), "--out", str(tmp_path / "t"), "--table", "III"]) == 2
+    # a deliberate edit is kept by removing the seal; the next recording seals it again
+    trials_path(root).write_text("".join(text.replace('"success": false', '"success": true', 1)
+                                         .splitlines(keepends=True)[:-1]))
+    assert main(["trials", "add", "--results", str(root), "--policy", "a", "--task", "t", "--platform", "p",
+                 "1"]) == 0
+    capsys.readouterr()
+    assert main(["trials", "show", "--results", str(root)]) == 0
+    assert "100.0%  4/4" in capsys.readouterr().out
+
+
 def test_bench_prints_figures(capsys):
     assert main(["bench-tables", "--rows", "20000"]) == 0
     out = capsys.readouterr().out
