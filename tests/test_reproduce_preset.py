@@ -17,7 +17,7 @@ def test_thaw_config_prints_the_reproductions_sizes(capsys):
     assert cfg["eval"]["episodes_per_task"] == 16 and cfg["eval"]["seeds"] == [0, 1]
     assert cfg["eval"]["device_slots"] == ["local-a"]
     r = cfg["reproduce"]
-    assert r["train_seeds"] == list(range(12)) and r["teacher_steps"] == 1000 and r["corpus_episodes_per_task"] == 12
+    assert r["train_seeds"] == list(range(13)) and r["teacher_steps"] == 1000 and r["corpus_episodes_per_task"] == 12
     assert r["teacher_warp"] is True and r["teacher_horizon"] == 4 and r["teacher_seed"] == 0
     assert r["corpus_max_steps"] >= 212  # the longest demonstrations' later phases are in the corpus
 

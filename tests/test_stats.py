@@ -292,13 +292,14 @@ def test_the_projected_half_width_is_the_method_interval_s_at_a_sizing_s_seed_co
     a.loc[3, "success"] = True
     var = (0.5 / 4 + (0.5 - 0.25) / 4) / 4  # var(d) / n per task, over T^2
     assert stats.episode_variance(a, b) == pytest.approx(1e4 * var)
-    # the 8-seed reproduction (sd 10.8, its 10.0-point half-width implies an episode term of about 23.5):
-    # 11 seeds at its spread, 12 for an 80% chance that the added seeds keep the width under 8
+    # the 8-seed reproduction: its seeds' differences (sd 10.8) and its episode term (27.9 points^2) project
+    # 10.2 points at 8 seeds (its interval: 10.0), 12 seeds at that spread, and 13 for an 80% chance that
+    # the added seeds keep the width under 8 (the preset's count)
     eight = [9.4, 26.0, 15.6, -1.0, 15.6, 30.2, 26.0, 7.3]
-    assert stats.method_half_width(float(np.std(eight, ddof=1)), 8, 23.5) == pytest.approx(10.0, abs=0.05)
-    assert stats.seeds_for_half_width(eight, 8.0, within=23.5) == 11
-    assert stats.assured_seeds(eight, 8.0, within=23.5) == 12
-    assert stats.assured_seeds(eight, 8.0, within=23.5, chance=0.5) == 11
+    assert stats.method_half_width(float(np.std(eight, ddof=1)), 8, 27.9) == pytest.approx(10.2, abs=0.05)
+    assert stats.seeds_for_half_width(eight, 8.0, within=27.9) == 12
+    assert stats.assured_seeds(eight, 8.0, within=27.9) == 13
+    assert stats.assured_seeds(eight, 8.0, within=27.9, chance=0.5) == 11
     assert stats.assured_seeds([5.0], 8.0) is None
 
 

@@ -26,7 +26,7 @@ eval:
   episodes_per_task: 16  # 96 matched episodes per task and arm: a projected 8-point half-width (docs/miniature.md)
   replan_every: 8
 reproduce:
-  train_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]  # the method CI resamples them: half-width 20.3 with 3, 10.0 with 8; 12 for 8 points (docs/miniature.md)
+  train_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]  # the method CI resamples them: half-width 20.3 with 3, 10.0 with 8; 13 for an 80% chance of 8 points (docs/miniature.md)
   corpus_episodes_per_task: 12  # 6 held the world model at 0.66x copying the present (docs/miniature.md)
   corpus_max_steps: 240
   corpus_seed: 1
