@@ -121,7 +121,14 @@ def seed_differences(a: pd.DataFrame, b: pd.DataFrame, seed_col: str = "train_se
     """Each training seed's paired difference B - A in points (the mean over tasks of the per-task
     difference on its matched episodes): the values whose spread the method interval is made of."""
     m = matched(a, b, [seed_col, *KEYS])
-    return [100.0 * float(np.mean([s.mean for s in _task_strata(g)])) for _, g in m.groupby(seed_col, sort=True)]
+    groups = sorted(m.groupby(seed_col), key=lambda kg: _seed_order(kg[0]))
+    return [100.0 * float(np.mean([s.mean for s in _task_strata(g)])) for _, g in groups]
+
+
+def _seed_order(seed) -> tuple:
+    """Training seeds in numeric order where they are numbers ("2" before "10"), else as text."""
+    text = str(seed)
+    return (0, int(text), "") if text.isdigit() else (1, 0, text)
 
 
 def episode_variance(a: pd.DataFrame, b: pd.DataFrame, seed_col: str = "train_seed") -> float:

@@ -251,6 +251,11 @@ def test_seed_differences_and_the_seeds_a_width_takes():
                                     for (_, ga), (_, gb) in zip(sa.groupby("task"), sb.groupby("task"), strict=True)]))
                for (_, sa), (_, sb) in zip(a.groupby("train_seed"), b.groupby("train_seed"), strict=True)]
     assert stats.seed_differences(a, b) == pytest.approx(by_hand)
+    # seeds kept as text (the report's frames) are still listed in numeric order: "2" before "10"
+    a12, b12 = _simulated_study(np.random.default_rng(6), 12, 2, 10, 0.15, 0.1)
+    as_text = stats.seed_differences(a12.assign(train_seed=a12["train_seed"].astype(str)),
+                                     b12.assign(train_seed=b12["train_seed"].astype(str)))
+    assert as_text == pytest.approx(stats.seed_differences(a12, b12))
     # the 3-seed reproduction's differences (+9.4, +26.0, +15.6; sd 8.4) take 7 seeds for 8 points
     diffs = [9.4, 26.0, 15.6]
     assert stats.seeds_for_half_width(diffs, 8.0) == 7
