@@ -1,7 +1,7 @@
 """The published report (docs/reproduce-tiny/) is what `thaw reproduce` gives a newcomer.
 
-Runs the default reproduction in full (tens of minutes on 2 cores), so it is slow-marked and left out of
-the default and CI suites: run it on the machine and environment the report names
+The full re-run takes about four hours on 2 cores and the one-seed re-run about 40 minutes, so both are
+slow-marked and left out of the default and CI suites: run them on the machine and environment the report names
 (`pytest -m slow tests/test_reproduce_published.py`). The figures a reader takes from the report are
 compared, not the stage times (those are the machine's load, not the recipe's): the success-rate table,
 what the run resolved, the world model against copying the present, and the probe.
