@@ -33,7 +33,7 @@ RESULT_NEUTRAL = ("name", "description", "out_dir", "track.", "align.cache", "tr
                   # what a reproduction runs around a run (its seeds, the teachers' corpus): a student's
                   # teacher is pinned by its cache's fingerprint, not by these
                   "reproduce")
-# Keys added to the schema after the ids' key set was fixed (tests/id_keys.txt), each with the value that
+# Keys added to the schema after the ids' key set was fixed (tests/golden/id_keys.txt), each with the value that
 # computes what runs did before the key existed: at that value the key is left out of every id, so a new
 # setting renames no finished job and a store keeps its results across the upgrade
 # (tests/test_config_ids.py holds every new key to this).
