@@ -21,7 +21,7 @@ from sweeps.cells import plan_cells
 from sweeps.graph import STANDIN_TARGETS
 from sweeps.launch import find_manifest, launch, plan, retry
 from sweeps.spec import load_spec
-from sweeps.state import node_states
+from sweeps.state import node_states, pid_alive
 
 # (cells, distinct teacher caches, evaluation runs) each paper grid implies
 PAPER_GRIDS = {
@@ -256,9 +256,10 @@ def test_relaunch_alone_resumes_after_the_runner_process_group_is_killed(tmp_pat
     running = _wait_running("tg", root, "train", 2)
     os.killpg(runner, signal.SIGKILL)  # the runner started its own session: this is everything it ran
     end = time.time() + 20
-    while any(psutil.pid_exists(int(s["job_id"])) and psutil.Process(int(s["job_id"])).status() != "zombie"
-              for s in running.values()):
-        assert time.time() < end, "the killed process group's jobs are still alive"
+    # the runner too: a SIGKILL is delivered asynchronously, and a runner not yet gone still owns its jobs
+    while pid_alive(runner) or any(psutil.pid_exists(int(s["job_id"])) and
+                                   psutil.Process(int(s["job_id"])).status() != "zombie" for s in running.values()):
+        assert time.time() < end, "the killed process group's runner or jobs are still alive"
         time.sleep(0.1)
     _, manifest = find_manifest("tg", root)
     states = node_states(manifest, root)
