@@ -150,7 +150,7 @@ def method_half_width(sd: float, seeds: int, within: float = 0.0, confidence: fl
     expanded percentile interval (bootstrap.quantiles) multiplies its sd by sqrt(S/(S-1)) t(S-1)."""
     q = 1 - (1 - confidence) / 2
     S = seeds
-    return bootstrap.t_quantile(q, S - 1) * math.sqrt((sd ** 2 + within * S / (S - 1)) / S)
+    return bootstrap.t_quantile(q, S - 1) * np.sqrt((np.asarray(sd) ** 2 + within * S / (S - 1)) / S)  # arrays too
 
 
 def seeds_for_half_width(diffs: list[float], target: float, within: float = 0.0, confidence: float = 0.95,
@@ -179,11 +179,10 @@ def assured_seeds(diffs: list[float], target: float, within: float = 0.0, chance
         return None
     known = np.asarray(diffs, dtype=float)
     rng = np.random.default_rng(seed)
-    q = 1 - (1 - confidence) / 2
     for n in range(len(known), most + 1):
         new = rng.normal(known.mean(), known.std(ddof=1), size=(draws, n - len(known)))
         sd = np.concatenate([np.broadcast_to(known, (draws, len(known))), new], axis=1).std(axis=1, ddof=1)
-        half = bootstrap.t_quantile(q, n - 1) * np.sqrt((sd ** 2 + within * n / (n - 1)) / n)
+        half = method_half_width(sd, n, within, confidence)
         if float((half <= target).mean()) >= chance:
             return n
     return None
