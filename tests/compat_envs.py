@@ -39,6 +39,18 @@ ENVS = {
 }
 
 
+def _free_disk(folder: Path) -> str:
+    root = next((p for p in (folder, *folder.parents) if p.exists()), Path("/"))
+    return f"{shutil.disk_usage(root).free / 2**30:.1f} GiB free under {root}"
+
+
+def _cannot_install(folder: Path, requirement: str, why: str):
+    # a half-made environment is removed: on a machine short of disk it would hold the space the
+    # next tool's environment needs (a failed torch install leaves gigabytes)
+    shutil.rmtree(folder, ignore_errors=True)
+    pytest.skip(f"{requirement} cannot be installed here: {why} ({_free_disk(folder)})")
+
+
 def compat_python(name: str) -> Path:
     """The python of the named tool's own environment (made on first use)."""
     requirements, probe = ENVS[name]
@@ -48,12 +60,17 @@ def compat_python(name: str) -> Path:
     want = "\n".join(requirements)
     if not (python.exists() and marker.is_file() and marker.read_text() == want):
         shutil.rmtree(folder, ignore_errors=True)
-        subprocess.run([getattr(sys, "_base_executable", sys.executable), "-m", "venv", str(folder)], check=True)
-        out = subprocess.run([str(python), "-m", "pip", "install", "--quiet", *requirements], capture_output=True,
-                             text=True, timeout=1800)
+        made = subprocess.run([getattr(sys, "_base_executable", sys.executable), "-m", "venv", str(folder)],
+                              capture_output=True, text=True, timeout=600)
+        if made.returncode != 0:
+            last = ((made.stderr or made.stdout).strip().splitlines() or [str(made.returncode)])[-1]
+            _cannot_install(folder, requirements[-1], f"its virtual environment could not be made: {last}")
+        # no wheel cache: the big environments' wheels would take their size on disk a second time
+        out = subprocess.run([str(python), "-m", "pip", "install", "--quiet", "--no-cache-dir", *requirements],
+                             capture_output=True, text=True, timeout=1800)
         if out.returncode != 0:
             errors = [line for line in out.stderr.splitlines() if "ERROR" in line] or out.stderr.splitlines()[-1:]
-            pytest.skip(f"{requirements[-1]} cannot be installed here: {errors[-1] if errors else out.returncode}")
+            _cannot_install(folder, requirements[-1], errors[-1] if errors else str(out.returncode))
         marker.write_text(want)
     check = subprocess.run([str(python), "-c", probe], capture_output=True, text=True, timeout=300)
     if check.returncode != 0:

@@ -41,6 +41,7 @@ def test_a_waited_for_call_is_timed_from_another_process_across_a_pipe(tmp_path)
     assert m["round_trip_s"] >= m["forward_s"] > 0 and m["forward_loop_s"] > 0 and m["gap_s"] == 0.01
 
 
+@pytest.mark.slow
 def test_the_rendered_step_is_timed_only_for_the_plan_that_reads_it():
     from harness.sim import limits
 

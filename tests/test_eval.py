@@ -206,6 +206,7 @@ def test_workers_keep_to_their_tasks_and_build_about_one_env_per_task(tmp_path):
     assert strip_time(_episodes(tmp_path / "two", two)) == strip_time(_episodes(tmp_path / "one", one))
 
 
+@pytest.mark.slow
 def test_workers_without_a_spare_core_gather_their_requests_into_batches(policy_dir, tmp_path):
     """Two workers on at most two cores, two episodes in flight each: the batcher waits for more
     requests until one worker has both its episodes waiting, so batches hold two or more; and a
@@ -301,6 +302,7 @@ def test_a_worker_killed_mid_run_is_reported_not_waited_for(policy_dir):
         pool.close()
 
 
+@pytest.mark.slow
 def test_rendering_only_observed_steps_gives_the_policy_the_every_step_images(policy_dir):
     """The policy receives bit-identical images whether every step renders or only the observed
     ones, so a seeded evaluation's actions, successes and step counts are unchanged."""

@@ -102,6 +102,7 @@ def test_a_narrow_sequence_stops_before_the_cap(policies, tmp_path):
     assert len(_arm_rows(tmp_path, rec, "A")) == 6  # the 4 episodes per arm under the cap were never run
 
 
+@pytest.mark.slow
 def test_a_real_difference_excludes_zero_early(tmp_path):
     assert main(["eval", "--compare", "scripted:random", "scripted:expert", "eval.tasks=[lift]", "eval.max_steps=70", "--max-episodes",
                  "40", "--round", "10", "--out", str(tmp_path), "--quiet"]) == 0

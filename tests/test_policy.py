@@ -71,6 +71,7 @@ def test_predict_action_runs_backbone_once_and_head_per_step(monkeypatch):
     assert calls == {"backbone": 2, "head": 11}
 
 
+@pytest.mark.slow
 def test_tiny_student_overfits_a_few_pairs():
     torch.manual_seed(0)
     # its own chunk of 8: 300 steps fit 4 x 8 random actions tenfold, not the preset's 4 x 16
