@@ -29,6 +29,7 @@ its folder holds the old data:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -483,10 +484,25 @@ class Reproduction:
         if not self.state_file.is_file():
             return {}
         state = read_json_file(self.state_file, "reproduce stage record")
+        damaged = (f"reproduce stage record '{self.state_file}' {{}}; it is damaged: delete it and re-run (finished "
+                   "data, teachers and jobs are found and kept), or use --fresh")
         if not isinstance(state, dict) or not all(isinstance(v, dict) for v in state.values()):
-            raise ThawError(f"reproduce stage record '{self.state_file}' is not a map of stages; it is damaged: "
-                            "delete it and re-run (finished data, teachers and jobs are found and kept), or use --fresh")
+            raise ThawError(damaged.format("is not a map of stages"))
+        for name, entry in state.items():
+            seconds = entry.get("seconds")
+            if not isinstance(entry.get("done"), bool):
+                raise ThawError(damaged.format(f"gives stage '{name}' no done: true/false"))
+            if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not seconds >= 0:
+                raise ThawError(damaged.format(f"gives stage '{name}' seconds {seconds!r}, not a number >= 0"))
         return state
+
+    def _record(self, name: str, seconds: float, done: bool, inputs: str) -> None:
+        """Add `seconds` to stage `name`'s time in stages.json. A stage that failed or was stopped keeps
+        its time as not done, so the resumed run's figure is the folder's work in all."""
+        state = self.state()
+        spent = state.get(name, {}).get("seconds", 0.0)
+        state[name] = {"done": done, "seconds": spent + seconds, "inputs": inputs}
+        atomic_write_json(self.state_file, state)
 
     def publish(self, folder: Path) -> None:
         """Copy the report (Markdown, HTML, PNG figures, stage times, tables) to e.g. docs/."""
@@ -508,7 +524,7 @@ class Reproduction:
 
         # one reproduction per folder: two would launch one sweep twice and race on stages.json
         self.out.parent.mkdir(parents=True, exist_ok=True)
-        with claim(self.out, "reproduction folder"):
+        with claim(self.out, "reproduction folder"), _terminate_as_exit():
             return self._run(fresh, progress, log, publish)
 
     def _run(self, fresh: bool, progress: bool, log, publish: str | Path | None) -> dict[str, Any]:
@@ -561,13 +577,18 @@ class Reproduction:
                     continue
                 log(f"[{i}/{len(stages)}] {name}: done before, but {why}: running it again (what it finds "
                     f"finished is kept)")
+            elif recorded.get("seconds"):
+                log(f"[{i}/{len(stages)}] {name}: resuming ({recorded['seconds']:.1f} s spent on it before it "
+                    "was stopped; what it finished is kept)")
             t0 = time.perf_counter()
-            fn()
+            try:
+                fn()
+            except BaseException:  # a failure, Ctrl-C or a kill's SIGTERM: the time spent stays on record
+                self._record(name, time.perf_counter() - t0, False, inputs)
+                raise
             seconds = time.perf_counter() - t0
-            state = self.state()
             # a stage run again adds its time to what it took before: the folder's work in all
-            state[name] = {"done": True, "seconds": recorded.get("seconds", 0.0) + seconds, "inputs": inputs}
-            atomic_write_json(self.state_file, state)
+            self._record(name, seconds, True, inputs)
             if name not in rerun:  # a stage run again may find its work done: its time says nothing of the rate
                 took, expected = took + seconds, expected + estimate.get(name, 0.0)
             left = sum(estimate.get(n, 0.0) for n, _ in stages[i:] if n in todo)
@@ -582,6 +603,30 @@ class Reproduction:
         total = sum(v["seconds"] for v in self.state().values())
         log(f"report: {self.out / 'report' / 'report.md'} (and report.html); stages took {total:.1f} s in all")
         return {"out": str(self.out), "report": str(self.out / "report" / "report.md"), "stages": self.state()}
+
+
+@contextlib.contextmanager
+def _terminate_as_exit():
+    """SIGTERM (`kill`, a scheduler's preemption) ends the run as Ctrl-C does: as an exception, so the
+    running stage's time is recorded and the folder's claim released, instead of the process dying
+    mid-stage with neither. Only where this thread may set handlers (the main thread)."""
+    import signal
+    import sys
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        print("thaw reproduce: terminated (SIGTERM); run it again to resume", file=sys.stderr)
+        raise SystemExit(128 + signum)
+
+    before = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
 
 
 def environment_summary(evals) -> str:

@@ -149,7 +149,8 @@ def test_a_second_reproduction_of_one_folder_is_refused(tmp_path, capsys):
     assert not (out / "stages.json").exists()  # nothing ran
 
 
-@pytest.mark.parametrize("damage", ['{"demos": {"done": tr', '["demos"]'])
+@pytest.mark.parametrize("damage", ['{"demos": {"done": tr', '["demos"]', '{"demos": {"done": "yes", "seconds": 1}}',
+                                    '{"demos": {"done": true, "seconds": -1}}', '{"demos": {"done": true}}'])
 def test_a_damaged_stage_record_is_one_line(tmp_path, damage):
     from harness.errors import ThawError
     from reproduce.app import Reproduction
@@ -158,3 +159,67 @@ def test_a_damaged_stage_record_is_one_line(tmp_path, damage):
     with pytest.raises(ThawError, match=r"reproduce stage record '.*stages.json' .*damaged") as err:
         Reproduction("quick", tmp_path).run(progress=False, log=lambda line: None)
     assert "\n" not in str(err.value)
+
+
+def _stand_in_stages(rep, **stages):
+    """A Reproduction whose stages are the given functions (the rest do nothing) and whose estimate
+    is empty: what is tested is the bookkeeping around the stages, not the stages."""
+    for name in ("demos", "corpus_stage", "teachers_stage", "sweep", "perturbed", "analysis"):
+        setattr(rep, name, stages.get(name, lambda *a, **k: None))
+    rep.estimate = lambda todo, log: {}
+    return rep
+
+
+def test_an_interrupted_stage_keeps_its_time_and_the_resumed_run_adds_to_it(tmp_path):
+    import time
+
+    from reproduce.app import Reproduction
+
+    def stopped():
+        time.sleep(0.2)
+        raise KeyboardInterrupt  # Ctrl-C half way through the corpus
+
+    with pytest.raises(KeyboardInterrupt):
+        _stand_in_stages(Reproduction("quick", tmp_path), corpus_stage=stopped).run(progress=False, log=lambda line: None)
+    first = json.loads((tmp_path / "stages.json").read_text())
+    assert first["demos"]["done"] and not first["corpus"]["done"] and first["corpus"]["seconds"] >= 0.2
+    assert set(first) == {"demos", "corpus"}
+    lines: list[str] = []  # the folder's claim was released: the resumed run runs
+    _stand_in_stages(Reproduction("quick", tmp_path), corpus_stage=lambda: time.sleep(0.1)).run(
+        progress=False, log=lines.append)
+    assert any(re.match(r"\[2/6\] corpus: resuming \(0\.\d s spent on it before it was stopped", line) for line in lines)
+    after = json.loads((tmp_path / "stages.json").read_text())
+    assert after["corpus"]["done"] and after["corpus"]["seconds"] >= first["corpus"]["seconds"] + 0.1
+    assert after["demos"] == first["demos"] and all(v["done"] for v in after.values())
+
+
+def test_sigterm_ends_a_reproduction_in_one_line_with_the_stage_time_kept(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = f"""
+import sys, time
+sys.path.insert(0, {str(__import__("pathlib").Path(__file__).parent)!r})
+from test_reproduce import _stand_in_stages
+from reproduce.app import Reproduction
+def long():
+    print("corpus started", flush=True)
+    time.sleep(60)
+_stand_in_stages(Reproduction("quick", {str(tmp_path)!r}), corpus_stage=long).run(progress=False)
+"""
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    for line in proc.stdout:
+        if "corpus started" in line or time.time() > deadline:
+            break
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    # (what robosuite's import prints before it aside) one line, no traceback
+    assert err.strip().splitlines()[-1] == "thaw reproduce: terminated (SIGTERM); run it again to resume"
+    assert "Traceback" not in err
+    stages = json.loads((tmp_path / "stages.json").read_text())
+    assert stages["demos"]["done"] and not stages["corpus"]["done"] and stages["corpus"]["seconds"] >= 0.3
