@@ -44,8 +44,8 @@ from tqdm import tqdm
 
 from harness.errors import ThawError
 from harness.io import atomic_write_json, atomic_write_text, read_json_file
+from reproduce.compare import RUNS_CSV
 
-RUNS_CSV = "runs.csv"  # every protocol run's episode outcomes, beside the report
 STAGES = ("demos", "corpus", "teachers", "sweep", "perturbed", "analysis")
 VARIANTS = {  # label -> (align.weight, teacher); the report compares each to the first
     "baseline": (0.0, None),

@@ -6,12 +6,22 @@ import argparse
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from reproduce import compare
     from reproduce.app import Reproduction
 
     preset = "quick" if args.quick else args.preset
     out = args.out or f"runs/reproduce-{preset}"
-    Reproduction(preset, out).run(fresh=args.fresh, progress=not args.no_progress, publish=args.publish)
-    return 0
+    rep = Reproduction(preset, out)
+    if args.compare_to:  # refused before hours of work, not after
+        compare.check_comparable(preset, Path(args.compare_to))
+    rep.run(fresh=args.fresh, progress=not args.no_progress, publish=args.publish)
+    if not args.compare_to:
+        return 0
+    differences, runs = compare.compare_reports(rep.out / "report", Path(args.compare_to))
+    print("\n".join(compare.describe(differences, runs, Path(args.compare_to))))
+    return 1 if differences else 0
 
 
 def register(verbs) -> None:
@@ -24,5 +34,8 @@ def register(verbs) -> None:
     p.add_argument("--out", help="output folder (default runs/reproduce-PRESET)")
     p.add_argument("--fresh", action="store_true", help="delete the output folder and start over")
     p.add_argument("--publish", metavar="DIR", help="also copy the finished report (md, html, figures) to DIR")
+    p.add_argument("--compare-to", metavar="DIR",
+                   help="then compare the report with a published one (e.g. docs/reproduce-tiny): every run's episode "
+                        "outcomes and the teachers' figures; exit 1 if they differ")
     p.add_argument("--no-progress", action="store_true", help="no progress bars (one line per stage still)")
     p.set_defaults(func=cmd_reproduce)

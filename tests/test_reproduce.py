@@ -67,9 +67,20 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     assert (out / "report" / "tables" / "table_I.tex").is_file()
 
     capsys.readouterr()
-    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
+    published = tmp_path / "published"
+    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress", "--publish", str(published)]) == 0
     again = capsys.readouterr().out
     assert again.count("already done") == 6
+    # held against what it published: the same; then against a copy with one episode flipped
+    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress", "--compare-to", str(published)]) == 0
+    assert "protocol runs' episode outcomes and the teachers' figures are the same" in capsys.readouterr().out
+    rows = (published / "runs.csv").read_text().splitlines()
+    *head, outcomes = rows[1].split(",")
+    flipped = ("." if outcomes[0] == "x" else "x") + outcomes[1:]
+    head[-1] = str(flipped.count("x"))
+    (published / "runs.csv").write_text("\n".join([rows[0], ",".join([*head, flipped]), *rows[2:]]) + "\n")
+    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress", "--compare-to", str(published)]) == 1
+    assert "1 difference(s):" in capsys.readouterr().out
 
     # a preset with one more training seed: the data stages stand, the sweep trains only the new students
     import dataclasses

@@ -1,6 +1,6 @@
 """The published report (docs/reproduce-tiny/) is what `thaw reproduce` gives a newcomer.
 
-The full re-run takes about four hours on 2 cores and the one-seed re-run about 40 minutes, so both are
+The full re-run takes about four hours on 2 cores and a re-run of one training seed about 40 minutes, so both are
 slow-marked and left out of the default and CI suites: run them on the machine and environment the report names
 (`pytest -m slow tests/test_reproduce_published.py`). The figures a reader takes from the report are
 compared, not the stage times (those are the machine's load, not the recipe's): the success-rate table,
@@ -37,34 +37,36 @@ def test_the_published_report_is_what_a_rerun_gives(tmp_path):
     published = figures(PUBLISHED.read_text())
     assert rerun["rows"] == published["rows"]
     assert rerun["claims"] == published["claims"]
+    from reproduce import compare
+
+    assert compare.compare_reports(tmp_path / "repro" / "report", PUBLISHED.parent)[0] == []
 
 
 @pytest.mark.slow
-def test_a_fresh_reproduction_of_one_training_seed_gives_its_published_runs(tmp_path):
+@pytest.mark.parametrize("seeds", [(0,), (3,), (8, 12)], ids=["seed0", "seed3", "seeds8+12"])
+def test_a_fresh_reproduction_of_some_training_seeds_gives_their_published_runs(tmp_path, seeds):
     """The whole preset takes hours on 2 cores; its training seeds are independent of each other, so a
-    fresh reproduction of seed 0 alone (data, corpus, teachers and that seed's three students: about 40
-    minutes here) checks the published runs of that seed episode for episode (runs.csv)."""
+    fresh reproduction of a few of them (data, corpus, teachers and those seeds' three students: about
+    40 minutes a seed here) checks the published runs of those seeds episode for episode (runs.csv), and
+    the teachers' figures, which no seed changes, as `thaw reproduce --compare-to` does."""
     import dataclasses
 
-    import pandas as pd
-
-    from reproduce.app import RUNS_CSV, Reproduction
+    from reproduce import compare
+    from reproduce.app import Reproduction
 
     rep = Reproduction("tiny", tmp_path / "repro")
-    rep.cfg = dataclasses.replace(rep.cfg, reproduce=dataclasses.replace(rep.r, train_seeds=(0,)))
+    rep.cfg = dataclasses.replace(rep.cfg, reproduce=dataclasses.replace(rep.r, train_seeds=seeds))
     rep.r = rep.cfg.reproduce
     rep.run(progress=False)
-    got = pd.read_csv(tmp_path / "repro" / "report" / RUNS_CSV, dtype=str)
-    published = pd.read_csv(PUBLISHED.parent / RUNS_CSV, dtype=str)
-    want = published[published["train_seed"] == "0"].reset_index(drop=True)
-    assert len(want) == 3 * 2 * 3  # arms x eval seeds x tasks
-    pd.testing.assert_frame_equal(got, want)
+    differences, runs = compare.compare_reports(tmp_path / "repro" / "report", PUBLISHED.parent)
+    assert runs == 3 * 2 * 3 * len(seeds)  # arms x eval seeds x tasks
+    assert differences == []
 
 
 def test_the_published_runs_add_up_to_the_report_s_per_task_table():
     import pandas as pd
 
-    from reproduce.app import RUNS_CSV
+    from reproduce.compare import RUNS_CSV
 
     runs = pd.read_csv(PUBLISHED.parent / RUNS_CSV, dtype={"outcomes": str})
     assert (runs["outcomes"].str.len() == runs["episodes"]).all()
