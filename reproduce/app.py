@@ -92,6 +92,7 @@ class Reproduction:
         self.sweep_name = f"reproduce-{budget_name}"
         self.results = self.sweeps / "results"  # the store every sweep under this root shares
         self.state_file = self.out / "stages.json"
+        self.heartbeat_s = 30.0  # how often a running stage's time so far is written to stages.json
 
     # ---- stages -------------------------------------------------------------------------------
     @property
@@ -497,12 +498,43 @@ class Reproduction:
         return state
 
     def _record(self, name: str, seconds: float, done: bool, inputs: str) -> None:
-        """Add `seconds` to stage `name`'s time in stages.json. A stage that failed or was stopped keeps
-        its time as not done, so the resumed run's figure is the folder's work in all."""
+        """Set stage `name`'s time in stages.json: what it took in all, this run's part included."""
         state = self.state()
-        spent = state.get(name, {}).get("seconds", 0.0)
-        state[name] = {"done": done, "seconds": spent + seconds, "inputs": inputs}
+        state[name] = {"done": done, "seconds": seconds, "inputs": inputs}
         atomic_write_json(self.state_file, state)
+
+    def _timed(self, name: str, fn, inputs: str) -> float:
+        """Run stage `name`, keeping its time on record: every `heartbeat_s` while it runs (a SIGKILL
+        loses at most that much), and as not done if it fails or is stopped, so the run that resumes
+        it adds to what it had run. -> this run's seconds."""
+        import threading
+
+        before = self.state().get(name, {}).get("seconds", 0.0)
+        t0 = time.perf_counter()
+        stop, lock = threading.Event(), threading.Lock()
+
+        def beat() -> None:
+            while not stop.wait(self.heartbeat_s):
+                with lock:
+                    try:
+                        if not stop.is_set():
+                            self._record(name, before + time.perf_counter() - t0, False, inputs)
+                    except (OSError, ThawError):
+                        pass  # a beat is a bound on what a SIGKILL loses; the stage's own end reports a bad disk
+
+        beating = threading.Thread(target=beat, name=f"reproduce-{name}-time", daemon=True)
+        beating.start()
+        done = False
+        try:
+            fn()
+            done = True
+        finally:  # a failure, Ctrl-C or a kill's SIGTERM too: the time spent stays on record
+            with lock:
+                stop.set()
+                seconds = time.perf_counter() - t0
+                self._record(name, before + seconds, done, inputs)
+            beating.join()
+        return seconds
 
     def publish(self, folder: Path) -> None:
         """Copy the report (Markdown, HTML, PNG figures, stage times, tables) to e.g. docs/."""
@@ -580,15 +612,8 @@ class Reproduction:
             elif recorded.get("seconds"):
                 log(f"[{i}/{len(stages)}] {name}: resuming ({recorded['seconds']:.1f} s spent on it before it "
                     "was stopped; what it finished is kept)")
-            t0 = time.perf_counter()
-            try:
-                fn()
-            except BaseException:  # a failure, Ctrl-C or a kill's SIGTERM: the time spent stays on record
-                self._record(name, time.perf_counter() - t0, False, inputs)
-                raise
-            seconds = time.perf_counter() - t0
             # a stage run again adds its time to what it took before: the folder's work in all
-            self._record(name, seconds, True, inputs)
+            seconds = self._timed(name, fn, inputs)
             if name not in rerun:  # a stage run again may find its work done: its time says nothing of the rate
                 took, expected = took + seconds, expected + estimate.get(name, 0.0)
             left = sum(estimate.get(n, 0.0) for n, _ in stages[i:] if n in todo)

@@ -204,8 +204,8 @@ def test_an_interrupted_stage_keeps_its_time_and_the_resumed_run_adds_to_it(tmp_
     assert after["demos"] == first["demos"] and all(v["done"] for v in after.values())
 
 
-def test_sigterm_ends_a_reproduction_in_one_line_with_the_stage_time_kept(tmp_path):
-    import signal
+def _stopped_in_the_corpus(folder, signum, after_s: float):
+    """A reproduction in another process whose corpus stage runs a minute, sent `signum` `after_s` into it."""
     import subprocess
     import sys
     import time
@@ -218,16 +218,37 @@ from reproduce.app import Reproduction
 def long():
     print("corpus started", flush=True)
     time.sleep(60)
-_stand_in_stages(Reproduction("quick", {str(tmp_path)!r}), corpus_stage=long).run(progress=False)
+rep = _stand_in_stages(Reproduction("quick", {str(folder)!r}), corpus_stage=long)
+rep.heartbeat_s = 0.2
+rep.run(progress=False)
 """
+    started = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     for line in proc.stdout:
         if "corpus started" in line or time.time() > deadline:
             break
-    time.sleep(0.3)
-    proc.send_signal(signal.SIGTERM)
+    time.sleep(after_s)
+    proc.send_signal(signum)
+    ran = time.perf_counter() - started  # more than the stage ran: the process's start-up is in it
     _, err = proc.communicate(timeout=60)
+    return proc, err, ran
+
+
+def test_a_sigkilled_stage_keeps_its_time_up_to_the_last_beat(tmp_path):
+    import signal
+
+    proc, _, ran = _stopped_in_the_corpus(tmp_path, signal.SIGKILL, 1.5)
+    assert proc.returncode == -signal.SIGKILL
+    stages = json.loads((tmp_path / "stages.json").read_text())
+    # written every 0.2 s while it ran: at most a beat (and a loaded machine's delay) is lost
+    assert not stages["corpus"]["done"] and 0.8 <= stages["corpus"]["seconds"] <= ran
+
+
+def test_sigterm_ends_a_reproduction_in_one_line_with_the_stage_time_kept(tmp_path):
+    import signal
+
+    proc, err, _ = _stopped_in_the_corpus(tmp_path, signal.SIGTERM, 0.3)
     assert proc.returncode == 143, err
     # (what robosuite's import prints before it aside) one line, no traceback
     assert err.strip().splitlines()[-1] == "thaw reproduce: terminated (SIGTERM); run it again to resume"
