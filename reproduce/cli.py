@@ -8,6 +8,7 @@ import argparse
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from harness.errors import ThawError
     from reproduce import compare
     from reproduce.app import Reproduction
 
@@ -15,6 +16,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     out = args.out or f"runs/reproduce-{preset}"
     rep = Reproduction(preset, out)
     if args.compare_to:  # refused before hours of work, not after
+        if args.publish and Path(args.publish).resolve() == Path(args.compare_to).resolve():
+            raise ThawError(f"--publish and --compare-to name one folder ('{args.compare_to}'): the report would be "
+                            "compared with itself; publish elsewhere, or compare first and publish after")
         compare.check_comparable(preset, Path(args.compare_to))
     rep.run(fresh=args.fresh, progress=not args.no_progress, publish=args.publish)
     if not args.compare_to:

@@ -102,3 +102,6 @@ def test_another_presets_report_is_refused_before_anything_runs(tmp_path, capsys
     assert "is a reproduction of preset 'tiny', not 'quick': compare it with `thaw reproduce --preset tiny" in err
     assert not out.exists()
     compare.check_comparable("tiny", PUBLISHED)  # the published folder is the tiny preset's
+    assert main(["reproduce", "--out", str(out), "--compare-to", str(PUBLISHED), "--publish", str(PUBLISHED)]) == 2
+    assert "--publish and --compare-to name one folder" in capsys.readouterr().err
+    assert not out.exists()
