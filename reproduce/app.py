@@ -74,13 +74,16 @@ PRESETS = {
 
 
 class Reproduction:
-    def __init__(self, budget_name: str, out: str | Path):
+    def __init__(self, budget_name: str, out: str | Path, train_seeds: tuple[int, ...] | None = None):
         from harness.config import load_config
 
         if budget_name not in PRESETS:
             raise ThawError(f"unknown reproduce preset '{budget_name}'; choose one of {', '.join(PRESETS)}")
         self.name, self.preset = budget_name, PRESETS[budget_name]
-        self.cfg = load_config(self.preset.config)
+        # train_seeds: some of the preset's students only (the seeds are independent of each other, so a
+        # run of a few checks those seeds' published runs); validated as the preset's own field is
+        seeds = () if train_seeds is None else (f"reproduce.train_seeds=[{','.join(map(str, train_seeds))}]",)
+        self.cfg = load_config(self.preset.config, overrides=seeds)
         self.r = self.cfg.reproduce
         self.progress = True  # the stages' own bars (run() sets it)
         self.out = Path(out).resolve()

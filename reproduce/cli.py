@@ -14,7 +14,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     preset = "quick" if args.quick else args.preset
     out = args.out or f"runs/reproduce-{preset}"
-    rep = Reproduction(preset, out)
+    rep = Reproduction(preset, out, tuple(args.train_seeds) if args.train_seeds is not None else None)
     if args.compare_to:  # refused before hours of work, not after
         if args.publish and Path(args.publish).resolve() == Path(args.compare_to).resolve():
             raise ThawError(f"--publish and --compare-to name one folder ('{args.compare_to}'): the report would be "
@@ -41,5 +41,8 @@ def register(verbs) -> None:
     p.add_argument("--compare-to", metavar="DIR",
                    help="then compare the report with a published one (e.g. docs/reproduce-tiny): every run's episode "
                         "outcomes and the teachers' figures; exit 1 if they differ")
+    p.add_argument("--train-seeds", type=int, nargs="+", metavar="SEED",
+                   help="train and evaluate only these training seeds' students (default: the preset's "
+                        "reproduce.train_seeds); with --compare-to, their runs are checked against the published ones")
     p.add_argument("--no-progress", action="store_true", help="no progress bars (one line per stage still)")
     p.set_defaults(func=cmd_reproduce)

@@ -463,6 +463,13 @@ ROWS = [
         _spec("space: {train.lr: {type: float, low: -0.1, high: 0.01}}\n")),
     Row("search-objective-list", ["search", f"{T}/spec.yaml", "--root", f"{T}/s"], r"objective must be a mapping",
         _spec("space: {train.lr: {type: float, low: 0.001, high: 0.01}}\nobjective: [val_action_mse]\n")),
+    # refused before any stage runs
+    Row("reproduce-train-seed-twice", ["reproduce", "--out", f"{T}/repro", "--train-seeds", "3", "3"],
+        r"reproduce\.train_seeds names 3 twice"),
+    Row("reproduce-train-seed-negative", ["reproduce", "--out", f"{T}/repro", "--train-seeds", "-1"],
+        r"reproduce\.train_seeds\[0\] must be >= 0"),
+    Row("reproduce-train-seed-text", ["reproduce", "--out", f"{T}/repro", "--train-seeds", "one"],
+        r"--train-seeds: invalid int value: 'one'"),
     # --- paths ---
     Row("init-out-is-a-file", ["init", "--out", f"{T}/file"], r"file", _write("file", "x")),
     Row("init-out-under-a-file", ["init", "--out", f"{T}/file/policy"], r"file", _write("file", "x")),

@@ -160,6 +160,16 @@ def test_a_second_reproduction_of_one_folder_is_refused(tmp_path, capsys):
     assert not (out / "stages.json").exists()  # nothing ran
 
 
+def test_train_seeds_run_some_of_the_preset_s_students_and_change_nothing_else(tmp_path):
+    import dataclasses
+
+    from reproduce.app import Reproduction
+
+    whole, some = Reproduction("tiny", tmp_path), Reproduction("tiny", tmp_path, train_seeds=(3, 5))
+    assert some.r.train_seeds == (3, 5) and len(whole.r.train_seeds) > 2
+    assert dataclasses.replace(some.cfg, reproduce=whole.r) == whole.cfg
+
+
 @pytest.mark.parametrize("damage", ['{"demos": {"done": tr', '["demos"]', '{"demos": {"done": "yes", "seconds": 1}}',
                                     '{"demos": {"done": true, "seconds": -1}}', '{"demos": {"done": true}}'])
 def test_a_damaged_stage_record_is_one_line(tmp_path, damage):

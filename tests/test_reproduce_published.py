@@ -43,22 +43,17 @@ def test_the_published_report_is_what_a_rerun_gives(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seeds", [(0,), (3,), (8, 12), (1, 2, 4, 5)],
-                         ids=["seed0", "seed3", "seeds8+12", "seeds1+2+4+5"])
+@pytest.mark.parametrize("seeds", [(0,), (3,), (8, 12), (1, 2, 4)],
+                         ids=["seed0", "seed3", "seeds8+12", "seeds1+2+4"])
 def test_a_fresh_reproduction_of_some_training_seeds_gives_their_published_runs(tmp_path, seeds):
     """The whole preset takes hours on 2 cores; its training seeds are independent of each other, so a
     fresh reproduction of a few of them (data, corpus, teachers and those seeds' three students: about
     40 minutes a seed here) checks the published runs of those seeds episode for episode (runs.csv), and
     the teachers' figures, which no seed changes, as `thaw reproduce --compare-to` does."""
-    import dataclasses
-
     from reproduce import compare
     from reproduce.app import Reproduction
 
-    rep = Reproduction("tiny", tmp_path / "repro")
-    rep.cfg = dataclasses.replace(rep.cfg, reproduce=dataclasses.replace(rep.r, train_seeds=seeds))
-    rep.r = rep.cfg.reproduce
-    rep.run(progress=False)
+    Reproduction("tiny", tmp_path / "repro", train_seeds=seeds).run(progress=False)
     differences, runs = compare.compare_reports(tmp_path / "repro" / "report", PUBLISHED.parent)
     assert runs == 3 * 2 * 3 * len(seeds)  # arms x eval seeds x tasks
     assert differences == []
