@@ -82,6 +82,7 @@ class Reproduction:
         self.name, self.preset = budget_name, PRESETS[budget_name]
         # train_seeds: some of the preset's students only (the seeds are independent of each other, so a
         # run of a few checks those seeds' published runs); validated as the preset's own field is
+        self.preset_seeds = load_config(self.preset.config).reproduce.train_seeds
         seeds = () if train_seeds is None else (f"reproduce.train_seeds=[{','.join(map(str, train_seeds))}]",)
         self.cfg = load_config(self.preset.config, overrides=seeds)
         self.r = self.cfg.reproduce
@@ -96,6 +97,13 @@ class Reproduction:
         self.results = self.sweeps / "results"  # the store every sweep under this root shares
         self.state_file = self.out / "stages.json"
         self.heartbeat_s = 30.0  # how often a running stage's time so far is written to stages.json
+
+    def _seeds_note(self) -> str:
+        """Where --train-seeds ran other students than the preset's, said wherever the preset is named."""
+        if self.r.train_seeds == self.preset_seeds:
+            return ""
+        return (f"training seeds {', '.join(map(str, self.r.train_seeds))} only (--train-seeds; the preset's are "
+                f"{', '.join(map(str, self.preset_seeds))})")
 
     # ---- stages -------------------------------------------------------------------------------
     @property
@@ -276,7 +284,8 @@ class Reproduction:
                 f"scripted demonstrations per task, {cfg.train.steps} steps at lr {cfg.train.lr:g} x "
                 f"{len(r.train_seeds)} training seed(s); the teachers train {r.teacher_steps} steps on a play corpus "
                 f"of {self._corpus_summary(corpus)} the student never sees; evaluated with {cfg.eval.episodes_per_task} "
-                f"episode(s) per task under {len(cfg.eval.seeds)} eval seed(s) x {len(slots)} device slot(s){perturbed}.")
+                f"episode(s) per task under {len(cfg.eval.seeds)} eval seed(s) x {len(slots)} device slot(s){perturbed}."
+                + (f" Here {self._seeds_note()}." if self._seeds_note() else ""))
         if len(slots) == 1:
             note += (" One device slot: slots on one machine would be one replicate (same hardware, same episodes), "
                      "so the device factor is not measured here; it needs two kinds of hardware (the slurm "
@@ -590,7 +599,7 @@ class Reproduction:
         progress = self.progress
         stages = [("demos", self.demos), ("corpus", self.corpus_stage), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
                   ("perturbed", self.perturbed), ("analysis", self.analysis)]
-        log(f"thaw reproduce --preset {self.name} -> {self.out} ({self.preset.description})")
+        log(f"thaw reproduce --preset {self.name} -> {self.out} ({'; '.join(filter(None, (self.preset.description, self._seeds_note())))})")
         made = self.stage_inputs()
         before = self.state()
         # what runs: the unfinished stages and the finished ones whose inputs changed (a changed

@@ -168,6 +168,7 @@ def test_train_seeds_run_some_of_the_preset_s_students_and_change_nothing_else(t
     whole, some = Reproduction("tiny", tmp_path), Reproduction("tiny", tmp_path, train_seeds=(3, 5))
     assert some.r.train_seeds == (3, 5) and len(whole.r.train_seeds) > 2
     assert dataclasses.replace(some.cfg, reproduce=whole.r) == whole.cfg
+    assert whole._seeds_note() == "" and some._seeds_note().startswith("training seeds 3, 5 only (--train-seeds; ")
 
 
 @pytest.mark.parametrize("damage", ['{"demos": {"done": tr', '["demos"]', '{"demos": {"done": "yes", "seconds": 1}}',
