@@ -6,6 +6,7 @@ import argparse
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    import os
     from pathlib import Path
 
     from harness.errors import ThawError
@@ -20,6 +21,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             raise ThawError(f"--publish and --compare-to name one folder ('{args.compare_to}'): the report would be "
                             "compared with itself; publish elsewhere, or compare first and publish after")
         compare.check_comparable(preset, Path(args.compare_to))
+        advice = compare.kernel_advice(compare.report_kernels(Path(args.compare_to)), compare.kernels_here(),
+                                       dict(os.environ))
+        if advice:
+            print(advice, flush=True)
     rep.run(fresh=args.fresh, progress=not args.no_progress, publish=args.publish)
     if not args.compare_to:
         return 0

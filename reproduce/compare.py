@@ -21,6 +21,12 @@ RUN_COLUMNS = ("arm", "train_seed", "eval_seed", "device_slot", "perturbation", 
                "outcomes")
 KEY = RUN_COLUMNS[:6]  # one protocol run of one task
 _TITLE = re.compile(r"^# THAW reproduction \((?P<preset>[\w-]+)\)$", re.M)
+_KERNELS = re.compile(r"^Environment: .*?torch's CPU kernels: (?P<isa>[^;)]+)", re.M)
+# torch's own kernels (ATEN_CPU_CAPABILITY) and the matrix products' libraries, which dispatch on the CPU
+# by themselves: on an AVX512 machine, the published AVX2 report's world model was matched bit for bit
+# only with all three limited (torch's variable alone left its figures off)
+_ISA_ORDER = {"DEFAULT": 0, "AVX2": 1, "AVX512": 2}
+_LIMIT_TO = {"AVX2": "ATEN_CPU_CAPABILITY=avx2 MKL_ENABLE_INSTRUCTIONS=AVX2 ONEDNN_MAX_CPU_ISA=AVX2"}
 _WORLD_MODEL = re.compile(r"^On \d+ held-out corpus frames the world model predicts[^\n]*$", re.M)
 
 
@@ -74,6 +80,40 @@ def check_comparable(preset: str, folder: Path) -> None:
     if named != preset:
         raise ThawError(f"'{folder}' is a reproduction of preset '{named}', not '{preset}': compare it with "
                         f"`thaw reproduce --preset {named} --compare-to {folder}`")
+
+
+def report_kernels(folder: Path) -> str | None:
+    """The instruction set of torch's CPU kernels a report's Environment line names (None: unrecorded)."""
+    report = Path(folder) / "report.md"
+    match = _KERNELS.search(report.read_text()) if report.is_file() else None
+    return match.group("isa").strip() if match else None
+
+
+def kernels_here() -> str:
+    import torch
+
+    return torch.backends.cpu.get_cpu_capability()
+
+
+def kernel_advice(published: str | None, here: str, environ: dict[str, str]) -> str | None:
+    """One line before a comparison whose runs will differ for the CPU's sake, not the recipe's: the
+    published report ran other kernels (floating-point sums that round differently), and what limits
+    this machine to the published ones where it can. None where nothing is to be said."""
+    limit = _LIMIT_TO.get(published or "")
+    if published is None or published == "unrecorded":
+        return None
+    if published == here:
+        if "ATEN_CPU_CAPABILITY" in environ and limit and not all(
+                k in environ for k in ("MKL_ENABLE_INSTRUCTIONS", "ONEDNN_MAX_CPU_ISA")):
+            return (f"note: ATEN_CPU_CAPABILITY limits torch's own kernels only; matrix products go through MKL "
+                    f"and oneDNN, which choose their own: set all of {limit} to run the published report's kernels")
+        return None
+    line = (f"note: the published report ran torch's CPU kernels {published} and this machine runs {here}: "
+            "floating-point sums round differently, so its runs and the world model's figures will differ from "
+            "the published ones for that reason alone")
+    if limit and _ISA_ORDER.get(here, -1) > _ISA_ORDER[published]:
+        return line + f"; to run the published kernels here, set {limit} (e.g. `{limit} thaw reproduce ...`)"
+    return line + "; this CPU cannot run them"
 
 
 def compare_runs(got: Any, published: Any) -> list[str]:
@@ -138,6 +178,10 @@ def compare_reports(here: Path, published: Path) -> tuple[list[str], int]:
     """(differences, runs compared) between a finished report folder and a published one."""
     got, want = read_runs(here / RUNS_CSV), read_runs(published / RUNS_CSV)
     lines = compare_runs(got, want) + compare_figures(teacher_figures(here), teacher_figures(published))
+    ran, made = report_kernels(here), report_kernels(published)
+    if lines and ran != made:  # the likeliest cause first, before the runs it moved
+        lines.insert(0, f"environment: torch's CPU kernels {ran or 'unrecorded'} here, {made or 'unrecorded'} "
+                        "published (the reports' Environment lines): kernels that round differently move every figure")
     return lines, len(got)
 
 

@@ -36,13 +36,15 @@ def test_the_published_report_agrees_with_itself_and_names_what_it_compared(copy
     assert figures["world model"].startswith("On ") and "probe: world-model teacher" in figures
 
 
-def test_one_flipped_episode_is_named_with_both_outcomes(copy):
-    def flip(row: str) -> str:
-        *head, episodes, successes, outcomes = row.split(",")
-        flipped = ("." if outcomes[0] == "x" else "x") + outcomes[1:]
-        return ",".join([*head, episodes, str(flipped.count("x")), flipped])
+def _flip(row: str) -> str:
+    """A runs.csv row with its first episode's outcome flipped (and its success count kept true)."""
+    *head, episodes, successes, outcomes = row.split(",")
+    flipped = ("." if outcomes[0] == "x" else "x") + outcomes[1:]
+    return ",".join([*head, episodes, str(flipped.count("x")), flipped])
 
-    _edit_runs(copy, 1, flip)
+
+def test_one_flipped_episode_is_named_with_both_outcomes(copy):
+    _edit_runs(copy, 1, _flip)
     differences, _ = compare.compare_reports(copy, PUBLISHED)
     assert len(differences) == 1
     arm, seed, eval_seed, slot, perturbation, task = PUBLISHED.joinpath(compare.RUNS_CSV).read_text().splitlines()[1].split(",")[:6]
@@ -105,3 +107,45 @@ def test_another_presets_report_is_refused_before_anything_runs(tmp_path, capsys
     assert main(["reproduce", "--out", str(out), "--compare-to", str(PUBLISHED), "--publish", str(PUBLISHED)]) == 2
     assert "--publish and --compare-to name one folder" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_published_report_names_its_kernels_and_a_run_on_other_kernels_is_told_why_before_it_runs():
+    assert compare.report_kernels(PUBLISHED) == "AVX2"
+    assert compare.kernel_advice("AVX2", "AVX2", {}) is None
+    advice = compare.kernel_advice("AVX2", "AVX512", {})
+    assert "\n" not in advice and "ran torch's CPU kernels AVX2 and this machine runs AVX512" in advice
+    assert "ATEN_CPU_CAPABILITY=avx2 MKL_ENABLE_INSTRUCTIONS=AVX2 ONEDNN_MAX_CPU_ISA=AVX2" in advice
+    assert compare.kernel_advice("AVX512", "AVX2", {}).endswith("this CPU cannot run them")
+    # torch's variable alone: the matrix products' libraries still dispatch on the CPU
+    assert "MKL_ENABLE_INSTRUCTIONS" in compare.kernel_advice("AVX2", "AVX2", {"ATEN_CPU_CAPABILITY": "avx2"})
+    limited = {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2"}
+    assert compare.kernel_advice("AVX2", "AVX2", limited) is None
+    assert compare.kernel_advice(None, "AVX512", {}) is None  # a report without an Environment line
+    assert compare.kernels_here()  # torch's own name for this machine's kernels ("AVX2", "AVX512", "DEFAULT", ...)
+
+
+def test_runs_made_on_other_kernels_lead_with_the_environment(copy):
+    report = copy / "report.md"
+    report.write_text(report.read_text().replace("torch's CPU kernels: AVX2", "torch's CPU kernels: AVX512"))
+    assert compare.compare_reports(copy, PUBLISHED)[0] == []  # same runs: nothing to explain
+    _edit_runs(copy, 1, _flip)
+    differences, _ = compare.compare_reports(copy, PUBLISHED)
+    assert differences[0].startswith("environment: torch's CPU kernels AVX512 here, AVX2 published")
+    assert len(differences) == 2 and differences[1].startswith("arm ")
+
+
+def test_the_kernel_note_is_printed_before_the_reproduction_runs(monkeypatch, tmp_path, capsys):
+    from harness.cli import main
+    from reproduce.app import Reproduction
+
+    def run(self, **kwargs):
+        print("stages would run now")
+        raise SystemExit(0)
+
+    monkeypatch.setattr(compare, "kernels_here", lambda: "AVX512")
+    monkeypatch.setattr(Reproduction, "run", run)
+    with pytest.raises(SystemExit):
+        main(["reproduce", "--out", str(tmp_path / "r"), "--train-seeds", "3", "--compare-to", str(PUBLISHED)])
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("note: the published report ran torch's CPU kernels AVX2 and this machine runs AVX512")
+    assert out[1] == "stages would run now"
