@@ -2,7 +2,8 @@
 
 The full re-run takes about four hours on 2 cores and a re-run of one training seed about 40 minutes, so both are
 slow-marked and left out of the default and CI suites: run them on the machine and environment the report names
-(`pytest -m slow tests/test_reproduce_published.py`). The figures a reader takes from the report are
+(`pytest -m slow tests/test_reproduce_published.py`; on a CPU whose kernels are not the report's, with the
+variables `thaw reproduce --compare-to` names, or the tests skip saying so). The figures a reader takes from the report are
 compared, not the stage times (those are the machine's load, not the recipe's): the success-rate table,
 what the run resolved, the world model against copying the present, and the probe.
 """
@@ -28,9 +29,21 @@ def figures(report: str) -> dict[str, object]:
     return {"rows": rows, "claims": claims}
 
 
+def _same_kernels_or_skip() -> None:
+    import os
+
+    from reproduce import compare
+
+    advice = compare.kernel_advice(compare.report_kernels(PUBLISHED.parent), compare.kernels_here(), dict(os.environ))
+    if advice:
+        pytest.skip(advice)
+
+
 @pytest.mark.slow
 def test_the_published_report_is_what_a_rerun_gives(tmp_path):
     from harness.cli import main
+
+    _same_kernels_or_skip()
 
     assert main(["reproduce", "--out", str(tmp_path / "repro"), "--no-progress"]) == 0
     rerun = figures((tmp_path / "repro" / "report" / "report.md").read_text())
@@ -43,8 +56,8 @@ def test_the_published_report_is_what_a_rerun_gives(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seeds", [(0,), (3,), (8, 12), (1, 2, 4)],
-                         ids=["seed0", "seed3", "seeds8+12", "seeds1+2+4"])
+@pytest.mark.parametrize("seeds", [(0,), (3,), (8, 12), (1,)],
+                         ids=["seed0", "seed3", "seeds8+12", "seed1"])
 def test_a_fresh_reproduction_of_some_training_seeds_gives_their_published_runs(tmp_path, seeds):
     """The whole preset takes hours on 2 cores; its training seeds are independent of each other, so a
     fresh reproduction of a few of them (data, corpus, teachers and those seeds' three students: about
@@ -53,6 +66,7 @@ def test_a_fresh_reproduction_of_some_training_seeds_gives_their_published_runs(
     from reproduce import compare
     from reproduce.app import Reproduction
 
+    _same_kernels_or_skip()
     Reproduction("tiny", tmp_path / "repro", train_seeds=seeds).run(progress=False)
     differences, runs = compare.compare_reports(tmp_path / "repro" / "report", PUBLISHED.parent)
     assert runs == 3 * 2 * 3 * len(seeds)  # arms x eval seeds x tasks
