@@ -113,7 +113,9 @@ def kernel_advice(published: str | None, here: str, environ: dict[str, str]) -> 
             "the published ones for that reason alone")
     if limit and _ISA_ORDER.get(here, -1) > _ISA_ORDER[published]:
         return line + f"; to run the published kernels here, set {limit} (e.g. `{limit} thaw reproduce ...`)"
-    return line + "; this CPU cannot run them"
+    if _ISA_ORDER.get(here, 99) < _ISA_ORDER.get(published, -1):
+        return line + "; this CPU cannot run them"
+    return line  # kernels of another architecture, or a limit not measured here
 
 
 def compare_runs(got: Any, published: Any) -> list[str]:

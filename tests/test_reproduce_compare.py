@@ -116,6 +116,7 @@ def test_the_published_report_names_its_kernels_and_a_run_on_other_kernels_is_to
     assert "\n" not in advice and "ran torch's CPU kernels AVX2 and this machine runs AVX512" in advice
     assert "ATEN_CPU_CAPABILITY=avx2 MKL_ENABLE_INSTRUCTIONS=AVX2 ONEDNN_MAX_CPU_ISA=AVX2" in advice
     assert compare.kernel_advice("AVX512", "AVX2", {}).endswith("this CPU cannot run them")
+    assert compare.kernel_advice("DEFAULT", "AVX512", {}).endswith("for that reason alone")  # no limit measured
     # torch's variable alone: the matrix products' libraries still dispatch on the CPU
     assert "MKL_ENABLE_INSTRUCTIONS" in compare.kernel_advice("AVX2", "AVX2", {"ATEN_CPU_CAPABILITY": "avx2"})
     limited = {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2"}
