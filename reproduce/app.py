@@ -82,9 +82,11 @@ class Reproduction:
         self.name, self.preset = budget_name, PRESETS[budget_name]
         # train_seeds: some of the preset's students only (the seeds are independent of each other, so a
         # run of a few checks those seeds' published runs); validated as the preset's own field is
-        self.preset_seeds = load_config(self.preset.config).reproduce.train_seeds
-        seeds = () if train_seeds is None else (f"reproduce.train_seeds=[{','.join(map(str, train_seeds))}]",)
-        self.cfg = load_config(self.preset.config, overrides=seeds)
+        self.cfg = load_config(self.preset.config)
+        self.preset_seeds = self.cfg.reproduce.train_seeds
+        if train_seeds is not None:
+            self.cfg = load_config(self.preset.config,
+                                   overrides=[f"reproduce.train_seeds=[{','.join(map(str, train_seeds))}]"])
         self.r = self.cfg.reproduce
         self.progress = True  # the stages' own bars (run() sets it)
         self.out = Path(out).resolve()
@@ -285,7 +287,7 @@ class Reproduction:
                 f"{len(r.train_seeds)} training seed(s); the teachers train {r.teacher_steps} steps on a play corpus "
                 f"of {self._corpus_summary(corpus)} the student never sees; evaluated with {cfg.eval.episodes_per_task} "
                 f"episode(s) per task under {len(cfg.eval.seeds)} eval seed(s) x {len(slots)} device slot(s){perturbed}."
-                + (f" Here {self._seeds_note()}." if self._seeds_note() else ""))
+                + (f" Here {seeds_note}." if (seeds_note := self._seeds_note()) else ""))
         if len(slots) == 1:
             note += (" One device slot: slots on one machine would be one replicate (same hardware, same episodes), "
                      "so the device factor is not measured here; it needs two kinds of hardware (the slurm "
