@@ -33,7 +33,7 @@ eval.json::
 
     {"schema": 1, "run_id": ..., "checkpoint_id": ..., "benchmark": "libero" | "robocasa-gr1" | ...,
      "eval_seed": 0, "device_slot": "a100", "device": {"gpu": ..., "driver": ..., "cuda": ...,
-     "torch": ..., "cpu": ..., "cpu_capability": ..., "mujoco_gl": ..., "renderer": ...},
+     "torch": ..., "cpu": ..., "cpu_capability": ..., "cpu_limits": ..., "mujoco_gl": ..., "renderer": ...},
      "episodes_per_task": 50, "complete": true}
 
 `device` is harness.eval.fingerprint's, read where the evaluation ran. A benchmark whose client

@@ -63,18 +63,22 @@ class Preset:
     description: str
     target: bool = False  # the report checks the CI's width against HALF_WIDTH_TARGET
     workers: int = 2  # simulator processes generating the data: how it runs, never what it makes
+    # the instruction set every CPU kernel is capped at (harness.kernels): a published report's figures
+    # repeat bit for bit only on its kernels, and a CPU with wider ones runs them capped. None: the CPU's own
+    cpu_kernels: str | None = None
 
 
 PRESETS = {
     # Sizes chosen by measurement on 2 cores (docs/miniature.md says why); the
     # paired CI's width, not the outcome, is what they were chosen for.
-    "tiny": Preset("tiny", "the default: the miniature of the paper's comparison", target=True),
+    "tiny": Preset("tiny", "the default: the miniature of the paper's comparison", target=True, cpu_kernels="AVX2"),
     "quick": Preset("tiny-quick", "a smoke run of every stage, a few minutes (the test suite runs it)"),
 }
 
 
 class Reproduction:
-    def __init__(self, budget_name: str, out: str | Path, train_seeds: tuple[int, ...] | None = None):
+    def __init__(self, budget_name: str, out: str | Path, train_seeds: tuple[int, ...] | None = None,
+                 native_kernels: bool = False):
         from harness.config import load_config
 
         if budget_name not in PRESETS:
@@ -99,6 +103,18 @@ class Reproduction:
         self.results = self.sweeps / "results"  # the store every sweep under this root shares
         self.state_file = self.out / "stages.json"
         self.heartbeat_s = 30.0  # how often a running stage's time so far is written to stages.json
+        self.native_kernels = native_kernels
+        self._kernels_note: str | None = None
+
+    def limit_kernels(self) -> str | None:
+        """Cap this process's CPU kernels (and its stages' processes') at the preset's, before anything
+        imports torch: the published report's figures repeat only on its kernels. -> the line saying
+        what runs (None: the preset runs the CPU's own). Called again, it says the same."""
+        from harness import kernels
+
+        if self._kernels_note is None and self.preset.cpu_kernels and not self.native_kernels:
+            self._kernels_note = kernels.limit_process(self.preset.cpu_kernels)[1]
+        return self._kernels_note
 
     def _seeds_note(self) -> str:
         """Where --train-seeds ran other students than the preset's, said wherever the preset is named."""
@@ -602,6 +618,8 @@ class Reproduction:
         stages = [("demos", self.demos), ("corpus", self.corpus_stage), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
                   ("perturbed", self.perturbed), ("analysis", self.analysis)]
         log(f"thaw reproduce --preset {self.name} -> {self.out} ({'; '.join(filter(None, (self.preset.description, self._seeds_note())))})")
+        if self.limit_kernels():
+            log(self.limit_kernels())
         made = self.stage_inputs()
         before = self.state()
         # what runs: the unfinished stages and the finished ones whose inputs changed (a changed
@@ -684,7 +702,11 @@ def environment_summary(evals) -> str:
             versions.append(f"{pkg} {metadata.version(pkg)}")
         except metadata.PackageNotFoundError:
             versions.append(f"{pkg} not installed")
-    return (f"Environment: evaluated on {seen('device.cpu')} (torch's CPU kernels: {seen('device.cpu_capability')}; "
-            f"renderer {seen('device.renderer')}), with {', '.join(versions)}, Python {platform.python_version()}. "
+    # the caps on MKL's and oneDNN's kernels, which torch's own capability does not show (absent: none set,
+    # or records from before they were kept)
+    limits = seen("device.cpu_limits")
+    limits = "" if limits == "unrecorded" else f"; capped by {limits}"
+    return (f"Environment: evaluated on {seen('device.cpu')} (torch's CPU kernels: {seen('device.cpu_capability')}"
+            f"{limits}; renderer {seen('device.renderer')}), with {', '.join(versions)}, Python {platform.python_version()}. "
             "The figures repeat bit for bit in the same environment; another CPU or other package versions "
             "can move them (floating-point kernels that round differently).")

@@ -15,7 +15,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     preset = "quick" if args.quick else args.preset
     out = args.out or f"runs/reproduce-{preset}"
-    rep = Reproduction(preset, out, tuple(args.train_seeds) if args.train_seeds is not None else None)
+    rep = Reproduction(preset, out, tuple(args.train_seeds) if args.train_seeds is not None else None,
+                       native_kernels=args.native_kernels)
+    rep.limit_kernels()  # before anything here imports torch, whose kernels are chosen once
     if args.compare_to:  # refused before hours of work, not after
         if args.publish and Path(args.publish).resolve() == Path(args.compare_to).resolve():
             raise ThawError(f"--publish and --compare-to name one folder ('{args.compare_to}'): the report would be "
@@ -49,5 +51,8 @@ def register(verbs) -> None:
     p.add_argument("--train-seeds", type=int, nargs="+", metavar="SEED",
                    help="train and evaluate only these training seeds' students (default: the preset's "
                         "reproduce.train_seeds); with --compare-to, their runs are checked against the published ones")
+    p.add_argument("--native-kernels", action="store_true",
+                   help="run this CPU's own floating-point kernels, not the preset's (tiny: AVX2, its published "
+                        "report's): faster or slower by CPU, and its figures then need not be the published ones")
     p.add_argument("--no-progress", action="store_true", help="no progress bars (one line per stage still)")
     p.set_defaults(func=cmd_reproduce)

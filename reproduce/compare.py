@@ -13,6 +13,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+from harness import kernels
 from harness.errors import ThawError
 from harness.io import read_json_file
 
@@ -22,11 +23,6 @@ RUN_COLUMNS = ("arm", "train_seed", "eval_seed", "device_slot", "perturbation", 
 KEY = RUN_COLUMNS[:6]  # one protocol run of one task
 _TITLE = re.compile(r"^# THAW reproduction \((?P<preset>[\w-]+)\)$", re.M)
 _KERNELS = re.compile(r"^Environment: .*?torch's CPU kernels: (?P<isa>[^;)]+)", re.M)
-# torch's own kernels (ATEN_CPU_CAPABILITY) and the matrix products' libraries, which dispatch on the CPU
-# by themselves: on an AVX512 machine, the published AVX2 report's world model was matched bit for bit
-# only with all three limited (torch's variable alone left its figures off)
-_ISA_ORDER = {"DEFAULT": 0, "AVX2": 1, "AVX512": 2}
-_LIMIT_TO = {"AVX2": "ATEN_CPU_CAPABILITY=avx2 MKL_ENABLE_INSTRUCTIONS=AVX2 ONEDNN_MAX_CPU_ISA=AVX2"}
 _WORLD_MODEL = re.compile(r"^On \d+ held-out corpus frames the world model predicts[^\n]*$", re.M)
 
 
@@ -99,7 +95,7 @@ def kernel_advice(published: str | None, here: str, environ: dict[str, str]) -> 
     """One line before a comparison whose runs will differ for the CPU's sake, not the recipe's: the
     published report ran other kernels (floating-point sums that round differently), and what limits
     this machine to the published ones where it can. None where nothing is to be said."""
-    limit = _LIMIT_TO.get(published or "")
+    limit = kernels.limit_assignments(published) if published in kernels.LIMITS else None
     if published is None or published == "unrecorded":
         return None
     if published == here:
@@ -111,9 +107,9 @@ def kernel_advice(published: str | None, here: str, environ: dict[str, str]) -> 
     line = (f"note: the published report ran torch's CPU kernels {published} and this machine runs {here}: "
             "floating-point sums round differently, so its runs and the world model's figures will differ from "
             "the published ones for that reason alone")
-    if limit and _ISA_ORDER.get(here, -1) > _ISA_ORDER[published]:
+    if limit and kernels.ISA_ORDER.get(here, -1) > kernels.ISA_ORDER[published]:
         return line + f"; to run the published kernels here, set {limit} (e.g. `{limit} thaw reproduce ...`)"
-    if _ISA_ORDER.get(here, 99) < _ISA_ORDER.get(published, -1):
+    if kernels.ISA_ORDER.get(here, 99) < kernels.ISA_ORDER.get(published, -1):
         return line + "; this CPU cannot run them"
     return line  # kernels of another architecture, or a limit not measured here
 

@@ -56,7 +56,7 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     # the environment the figures came from, read from the evaluations' fingerprints
     import torch
 
-    env_line = re.search(r"^Environment: evaluated on (.+?) \(torch's CPU kernels: (\w+); renderer .+?\), with "
+    env_line = re.search(r"^Environment: evaluated on (.+?) \(torch's CPU kernels: (\w+)(?:; capped by [^;]+)?; renderer .+?\), with "
                          r"torch (\S+), .*robosuite \S+, numpy \S+, Python ", report, re.M)
     assert env_line and env_line.group(2) == torch.backends.cpu.get_cpu_capability()
     assert env_line.group(3).rstrip(",") == torch.__version__ and "unrecorded" not in env_line.group(0)

@@ -150,3 +150,20 @@ def test_the_kernel_note_is_printed_before_the_reproduction_runs(monkeypatch, tm
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("note: the published report ran torch's CPU kernels AVX2 and this machine runs AVX512")
     assert out[1] == "stages would run now"
+
+
+def test_the_environment_line_names_the_caps_and_still_gives_torch_s_kernels(tmp_path):
+    import pandas as pd
+
+    from reproduce.app import environment_summary
+
+    caps = "ATEN_CPU_CAPABILITY=avx2 MKL_ENABLE_INSTRUCTIONS=AVX2 ONEDNN_MAX_CPU_ISA=AVX2"
+    evals = pd.DataFrame({"device.cpu": ["AMD EPYC"] * 2, "device.cpu_capability": ["AVX2"] * 2,
+                          "device.cpu_limits": [caps] * 2, "device.renderer": ["llvmpipe"] * 2})
+    line = environment_summary(evals)
+    assert f"(torch's CPU kernels: AVX2; capped by {caps}; renderer llvmpipe)" in line
+    (tmp_path / "report.md").write_text(line + "\n")
+    assert compare.report_kernels(tmp_path) == "AVX2"
+    # no cap set (None in every record), or records from before caps were kept: the line as before
+    for frame in (evals.assign(**{"device.cpu_limits": [None, None]}), evals.drop(columns="device.cpu_limits")):
+        assert "(torch's CPU kernels: AVX2; renderer llvmpipe)" in environment_summary(frame)

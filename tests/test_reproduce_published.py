@@ -1,17 +1,22 @@
 """The published report (docs/reproduce-tiny/) is what `thaw reproduce` gives a newcomer.
 
-The full re-run takes about four hours on 2 cores and a re-run of one training seed about 40 minutes, so both are
-slow-marked and left out of the default and CI suites: run them on the machine and environment the report names
-(`pytest -m slow tests/test_reproduce_published.py`; on a CPU whose kernels are not the report's, with the
-variables `thaw reproduce --compare-to` names, or the tests skip saying so). The figures a reader takes from the report are
-compared, not the stage times (those are the machine's load, not the recipe's): the success-rate table,
-what the run resolved, the world model against copying the present, and the probe.
-"""
+The full re-run takes about four hours on 2 cores and a re-run of one training seed about 30 minutes, so
+both are slow-marked and left out of the default and CI suites (`pytest -m slow
+tests/test_reproduce_published.py`). The preset caps the CPU's kernels at the report's (AVX2), so a CPU
+with wider ones gives its figures too; one that cannot run them skips, saying so. The figures a reader
+takes from the report are compared, not the stage times (those are the machine's load, not the
+recipe's): the success-rate table, what the run resolved, the world model against copying the present,
+and the probe."""
 
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
+
+from harness.kernels import LIMIT_VARIABLES
 
 pytest.importorskip("robosuite")
 pytest.importorskip("submitit")
@@ -30,29 +35,36 @@ def figures(report: str) -> dict[str, object]:
 
 
 def _same_kernels_or_skip() -> None:
-    import os
-
+    """The tiny preset caps its kernels at the report's (harness.kernels); a CPU that cannot run them
+    cannot give its figures, and the test says so instead of failing for the CPU's sake."""
+    from harness import kernels
     from reproduce import compare
 
-    advice = compare.kernel_advice(compare.report_kernels(PUBLISHED.parent), compare.kernels_here(), dict(os.environ))
+    published = compare.report_kernels(PUBLISHED.parent)
+    if published in kernels.LIMITS and kernels.cpu_has(published) is not False:
+        return
+    advice = compare.kernel_advice(published, compare.kernels_here(), {})
     if advice:
         pytest.skip(advice)
 
 
+def _reproduce(*args: str) -> subprocess.CompletedProcess:
+    """`thaw reproduce ARGS --compare-to docs/reproduce-tiny` as a user runs it: a fresh process, so that
+    the preset caps its kernels before torch is imported, with no cap of this one's environment."""
+    env = {k: v for k, v in os.environ.items() if k not in LIMIT_VARIABLES}
+    return subprocess.run([sys.executable, "-m", "harness.cli", "reproduce", *args, "--compare-to",
+                           str(PUBLISHED.parent), "--no-progress"], capture_output=True, text=True, env=env)
+
+
 @pytest.mark.slow
 def test_the_published_report_is_what_a_rerun_gives(tmp_path):
-    from harness.cli import main
-
     _same_kernels_or_skip()
-
-    assert main(["reproduce", "--out", str(tmp_path / "repro"), "--no-progress"]) == 0
+    done = _reproduce("--out", str(tmp_path / "repro"))
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     rerun = figures((tmp_path / "repro" / "report" / "report.md").read_text())
     published = figures(PUBLISHED.read_text())
     assert rerun["rows"] == published["rows"]
     assert rerun["claims"] == published["claims"]
-    from reproduce import compare
-
-    assert compare.compare_reports(tmp_path / "repro" / "report", PUBLISHED.parent)[0] == []
 
 
 @pytest.mark.slow
@@ -61,16 +73,13 @@ def test_the_published_report_is_what_a_rerun_gives(tmp_path):
 def test_a_fresh_reproduction_of_some_training_seeds_gives_their_published_runs(tmp_path, seeds):
     """The whole preset takes hours on 2 cores; its training seeds are independent of each other, so a
     fresh reproduction of a few of them (data, corpus, teachers and those seeds' three students: about
-    40 minutes a seed here) checks the published runs of those seeds episode for episode (runs.csv), and
+    30 minutes a seed here) checks the published runs of those seeds episode for episode (runs.csv), and
     the teachers' figures, which no seed changes, as `thaw reproduce --compare-to` does."""
-    from reproduce import compare
-    from reproduce.app import Reproduction
-
     _same_kernels_or_skip()
-    Reproduction("tiny", tmp_path / "repro", train_seeds=seeds).run(progress=False)
-    differences, runs = compare.compare_reports(tmp_path / "repro" / "report", PUBLISHED.parent)
-    assert runs == 3 * 2 * 3 * len(seeds)  # arms x eval seeds x tasks
-    assert differences == []
+    done = _reproduce("--out", str(tmp_path / "repro"), "--train-seeds", *map(str, seeds))
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    runs = 3 * 2 * 3 * len(seeds)  # arms x eval seeds x tasks
+    assert f"all {runs} protocol runs' episode outcomes and the teachers' figures are the same" in done.stdout
 
 
 def test_the_published_runs_add_up_to_the_report_s_per_task_table():

@@ -41,7 +41,8 @@ def _identity(meta: dict) -> dict:
     hardware and kernels computing it (not, say, the SLURM job a requeued server now runs in)."""
     device = meta.get("device") or {}
     return {**{k: v for k, v in meta.items() if k != "device"},
-            "device": {k: device.get(k) for k in ("gpu", "torch", "cuda", "torch_device", "cpu_capability")}}
+            "device": {k: device.get(k) for k in ("gpu", "torch", "cuda", "torch_device", "cpu_capability",
+                                                   "cpu_limits")}}
 
 
 class ServedPolicy:

@@ -11,6 +11,8 @@ import platform
 import subprocess
 from typing import Any
 
+from harness.kernels import set_limits
+
 
 def node_name() -> str:
     """The cluster node a job runs on (SLURM's name for it), else this machine's host name."""
@@ -79,6 +81,8 @@ def device_fingerprint(torch_device: str = "cpu") -> dict[str, Any]:
         # the instruction set torch's CPU kernels dispatch to ("AVX2", "AVX512", "DEFAULT", ...): one CPU
         # model name covers machines whose float reductions differ, and ATEN_CPU_CAPABILITY can lower it
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        # and the caps MKL and oneDNN (the matrix products) were given, which that name does not show
+        "cpu_limits": set_limits(os.environ),
         "host": platform.node(),
         "node": node_name(),
         "slurm_job": os.environ.get("SLURM_JOB_ID"),
