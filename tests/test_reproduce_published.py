@@ -68,8 +68,8 @@ def test_the_published_report_is_what_a_rerun_gives(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seeds", [(0,), (3,), (8, 12), (1,), (2, 4), (5,), (6, 7)],
-                         ids=["seed0", "seed3", "seeds8+12", "seed1", "seeds2+4", "seed5", "seeds6+7"])
+@pytest.mark.parametrize("seeds", [(0,), (3,), (8, 12), (1,), (2, 4), (5,), (6, 7), (9, 10)],
+                         ids=["seed0", "seed3", "seeds8+12", "seed1", "seeds2+4", "seed5", "seeds6+7", "seeds9+10"])
 def test_a_fresh_reproduction_of_some_training_seeds_gives_their_published_runs(tmp_path, seeds):
     """The whole preset takes hours on 2 cores; its training seeds are independent of each other, so a
     fresh reproduction of a few of them (data, corpus, teachers and those seeds' three students: about
