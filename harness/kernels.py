@@ -22,7 +22,7 @@ LIMIT_VARIABLES = ("ATEN_CPU_CAPABILITY", "MKL_ENABLE_INSTRUCTIONS", "ONEDNN_MAX
 ISA_ORDER = {"DEFAULT": 0, "AVX2": 1, "AVX512": 2}  # torch's names for x86-64's kernel widths
 # the values each library takes for a cap (a cap on a CPU that lacks the set is not measured here)
 LIMITS = {"AVX2": {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2"}}
-_CPU_FLAG = {"AVX2": "avx2", "AVX512": "avx512f"}
+_CPU_FLAG = {"AVX2": "avx2"}  # /proc/cpuinfo's flag for each set in LIMITS
 
 
 def limit_assignments(isa: str) -> str:
@@ -43,13 +43,13 @@ def cpu_flags() -> set[str] | None:
 
 
 def cpu_has(isa: str, flags: set[str] | None = None) -> bool | None:
-    """Whether this CPU can run `isa`'s kernels (None: unknown, e.g. no /proc/cpuinfo)."""
+    """Whether this CPU can run `isa`'s kernels, one of LIMITS' (None: unknown, e.g. no /proc/cpuinfo)."""
     if platform.machine().lower() not in ("x86_64", "amd64"):
         return False
     flags = cpu_flags() if flags is None else flags
     if flags is None:
         return None
-    return isa == "DEFAULT" or _CPU_FLAG.get(isa, "") in flags
+    return _CPU_FLAG[isa] in flags
 
 
 def set_limits(environ: Mapping[str, str]) -> str | None:

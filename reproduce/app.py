@@ -618,8 +618,8 @@ class Reproduction:
         stages = [("demos", self.demos), ("corpus", self.corpus_stage), ("teachers", self.teachers_stage), ("sweep", lambda: self.sweep(progress)),
                   ("perturbed", self.perturbed), ("analysis", self.analysis)]
         log(f"thaw reproduce --preset {self.name} -> {self.out} ({'; '.join(filter(None, (self.preset.description, self._seeds_note())))})")
-        if self.limit_kernels():
-            log(self.limit_kernels())
+        if kernels_note := self.limit_kernels():
+            log(kernels_note)
         made = self.stage_inputs()
         before = self.state()
         # what runs: the unfinished stages and the finished ones whose inputs changed (a changed
